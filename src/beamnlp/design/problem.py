@@ -1,0 +1,300 @@
+"""The gain-design problem and the result every solver returns (problem, solver, result).
+
+Design config (SPEC.md section 2, ``beamnlp-design/1``) plus the project's own keys:
+
+```yaml
+plant: experimental              # preset, plant YAML path, or mapping (SPEC.md section 5)
+plants: [...]                    # own: more plants for a multi-model design (same gains)
+controller:
+  structure: full                # full | partial | position   (own: g2, position, rate)
+  g2: 10.0
+constraints:
+  max_real: -2.5
+  estimator_window: [-55, -35]
+  min_stiffness: 1.0             # own: B1 G_sys G_th G_pot >= this (lb in / rad)
+  max_noise_gain: 0.1            # own: H2 gain from strain noise to V_a (V per V/sqrt(Hz))
+objective: sensitivity           # sensitivity | gain_norm | stiffness (own: maximise stiffness)
+solver: ipopt                    # ipopt | reference | scipy
+gains:                           # own
+  fixed: {G_sys: 1.0}
+  bounds: {G_est_th: [0.5, 10]}
+  start: {G_sys: 1.0, ...}       # starting gains (default: small gains, as the thesis did)
+multistart: {count: 0, seed: 0}  # own
+solver_options: {}               # own, passed to the solver
+```
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Ctx, as_float, as_float_list, as_int, as_str, check_keys, load_yaml
+from ..errors import ConfigError
+from ..jsonio import jsonable
+from ..loop.closedloop import ClosedLoop, Structure
+from ..plant.config import plant_from_config
+from ..plant.model import CHANNELS
+from ..spectral.eigen import analyse, eigen
+
+OBJECTIVES = ("sensitivity", "gain_norm", "stiffness")
+SOLVERS = ("ipopt", "reference", "scipy")
+STATUSES = ("optimal", "feasible", "infeasible", "failed")
+
+
+@dataclass
+class DesignProblem:
+    """What to design: the loops (one per plant), constraints, objective and starting point."""
+
+    loops: list                         # list[ClosedLoop], all of the same Structure
+    max_real: float = -2.5
+    estimator_window: tuple | None = None
+    objective: str = "sensitivity"
+    solver: str = "ipopt"
+    fixed: dict = field(default_factory=dict)
+    bounds: dict = field(default_factory=dict)
+    start: dict | None = None
+    min_stiffness: float | None = None
+    max_noise_gain: float | None = None
+    multistart: int = 0
+    seed: int = 0
+    solver_options: dict = field(default_factory=dict)
+    source: str | None = None           # the config file, for reports
+
+    @property
+    def loop(self) -> ClosedLoop:
+        return self.loops[0]
+
+    @property
+    def names(self) -> tuple:
+        return self.loop.names
+
+    def start_vector(self) -> np.ndarray:
+        """The starting gains: given ones, else small gains (the thesis's min-norm start)."""
+        if self.start is not None:
+            G = self.loop.gains_vector(self.start)
+        else:
+            G = np.full(self.loop.n_gains, 0.1)
+            G[0] = 1.0
+            G[self.loop.i_est] = 4.0     # estimator poles near -g0 g2 = -40, as in the thesis
+        for k, v in self.fixed.items():
+            G[self.names.index(k)] = v
+        return G
+
+    def bounds_arrays(self):
+        lo = np.full(self.loop.n_gains, -np.inf)
+        hi = np.full(self.loop.n_gains, np.inf)
+        lo[self.loop.i_est] = 1e-3       # estimator gains must stay positive (a stable filter)
+        for k, (a, b) in self.bounds.items():
+            i = self.names.index(k)
+            lo[i], hi[i] = a, b
+        for k, v in self.fixed.items():
+            i = self.names.index(k)
+            lo[i] = hi[i] = v
+        return lo, hi
+
+
+@dataclass
+class DesignResult:
+    """What every solver returns. ``status`` is honest: feasibility is rechecked here."""
+
+    status: str
+    solver: str
+    objective: str
+    gains: dict
+    eigenvalues: list
+    max_real: float
+    pi: float
+    gain_norm: float
+    wall_time_s: float
+    iterations: int
+    message: str = ""
+    function_evaluations: int = 0
+    history: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status in ("optimal", "feasible")
+
+    def to_json(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k not in ("history",)}
+        d["reason"] = d.pop("message")
+        return jsonable(d)
+
+
+def gain_norm(G, problem: DesignProblem | None = None) -> float:
+    """sum_i |G_i| over the design gains (eq. 7.3)."""
+    return float(np.sum(np.abs(G)))
+
+
+def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
+    """Independent recheck of a gain set: eigenvalues recomputed from the gains on every plant.
+
+    Returns (feasible, max_real over all plants, eigenvalues of the first plant, pi of the
+    first plant, details). Feasible means max Re lambda <= max_real + tol on every plant,
+    estimator window, stiffness bounds respected.
+    """
+    G = np.asarray(G, dtype=float)
+    details = {"per_plant_max_real": []}
+    ok = True
+    for loop in problem.loops:
+        ev = np.linalg.eigvals(loop.A(G))          # independent of the solver's machinery
+        mr = float(np.max(ev.real))
+        details["per_plant_max_real"].append(mr)
+        if not np.isfinite(mr) or mr > problem.max_real + tol:
+            ok = False
+    spec, der, sens = analyse(problem.loop, G)
+    if problem.estimator_window is not None:
+        win = estimator_window_eigs(problem.loop, spec)
+        details["estimator_eigs"] = win
+        lo, hi = problem.estimator_window
+        if any(not (lo - tol <= w <= hi + tol) for w in win):
+            ok = False
+    if problem.min_stiffness is not None:
+        k = problem.loop.position_stiffness(G)
+        details["stiffness"] = k
+        if k < problem.min_stiffness - tol:
+            ok = False
+    return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
+
+
+def estimator_window_eigs(loop: ClosedLoop, spec) -> list:
+    """Real parts of the eigenvalue most in each estimator state (SPEC.md section 2)."""
+    sl = loop.estimator_state_slice()
+    part = np.abs(spec.left.T * spec.right)         # participation |left_k right_k|, (N states, N eigs)
+    out = []
+    for k in range(sl.start, sl.stop):
+        j = int(np.argmax(part[k]))
+        out.append(float(spec.values[j].real))
+    return out
+
+
+def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wall: float,
+                iterations: int, message: str = "", nfev: int = 0, history=None,
+                extra=None) -> DesignResult:
+    """Build a DesignResult whose status never claims more than the independent check shows.
+
+    ``status_hint`` is what the solver believes (optimal / feasible / infeasible / failed).
+    A claimed optimal or feasible that fails the recheck becomes ``failed`` with the reason.
+    """
+    G = np.asarray(G, dtype=float)
+    finite = np.all(np.isfinite(G))
+    if finite:
+        ok, mr, ev, pi, details = evaluate(problem, G)
+    else:
+        ok, mr, ev, pi, details = False, float("nan"), np.array([]), float("nan"), {}
+    status = status_hint
+    if status in ("optimal", "feasible") and not ok:
+        status = "failed"
+        message = (message + "; " if message else "") + \
+            f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} or a bound violated"
+    if status == "infeasible" and ok:
+        status = "feasible"
+        message = (message + "; " if message else "") + "solver reported infeasible but the recheck passes"
+    ex = dict(extra or {})
+    ex.update({"recheck": details, "structure": problem.loop.structure.label,
+               "stiffness_lb_in_per_rad": problem.loop.position_stiffness(G) if finite else None})
+    return DesignResult(
+        status=status, solver=solver, objective=problem.objective,
+        gains=problem.loop.gains_dict(G) if finite else {k: None for k in problem.names},
+        eigenvalues=[[float(e.real), float(e.imag)] for e in ev],
+        max_real=mr, pi=float(pi), gain_norm=gain_norm(G) if finite else float("nan"),
+        wall_time_s=float(wall), iterations=int(iterations), message=message,
+        function_evaluations=int(nfev), history=list(history or []), extra=ex)
+
+
+# ---------------------------------------------------------------------- config reader
+DESIGN_KEYS = {"format", "plant", "plants", "controller", "constraints", "objective", "solver",
+               "gains", "multistart", "solver_options", "name"}
+
+
+def structure_from_config(spec, ctx: Ctx) -> Structure:
+    if spec is None:
+        return Structure.named("full")
+    check_keys(spec, {"structure", "g2", "position", "rate"}, ctx)
+    g2 = as_float(spec.get("g2", 10.0), ctx.sub("g2"), min=1e-9)
+    name = spec.get("structure", "full")
+    if name == "custom" or "position" in spec or "rate" in spec:
+        pos = spec.get("position", list(CHANNELS))
+        rate = spec.get("rate", [])
+        for key, lst in (("position", pos), ("rate", rate)):
+            if not isinstance(lst, list) or any(c not in CHANNELS for c in lst):
+                raise ctx.sub(key).error(f"must be a list of channels from {', '.join(CHANNELS)}")
+        if "Thm" not in pos and not rate:
+            raise ctx.sub("position").error("needs at least one measurement")
+        return Structure(tuple(pos), tuple(rate), g2)
+    name = as_str(name, ctx.sub("structure"), ("full", "partial", "position", "custom"))
+    return Structure.named(name, g2)
+
+
+def problem_from_config(path: str | Path, solver_override: str | None = None) -> DesignProblem:
+    path = Path(path)
+    data = load_yaml(path)
+    ctx = Ctx(path)
+    check_keys(data, DESIGN_KEYS, ctx)
+    if "format" in data and data["format"] != "beamnlp-design/1":
+        raise ctx.sub("format").error("must be beamnlp-design/1")
+    structure = structure_from_config(data.get("controller"), ctx.sub("controller"))
+    plants = [plant_from_config(data.get("plant", "experimental"), ctx.sub("plant"), path.parent)]
+    extra = data.get("plants", [])
+    if not isinstance(extra, list):
+        raise ctx.sub("plants").error("must be a list of plants")
+    for i, p in enumerate(extra):
+        plants.append(plant_from_config(p, ctx.sub("plants").sub(i), path.parent))
+    loops = [ClosedLoop(p, structure) for p in plants]
+    cons = data.get("constraints", {}) or {}
+    cc = ctx.sub("constraints")
+    check_keys(cons, {"max_real", "estimator_window", "min_stiffness", "max_noise_gain"}, cc)
+    max_real = as_float(cons.get("max_real", -2.5), cc.sub("max_real"))
+    win = None
+    if cons.get("estimator_window") is not None:
+        win = tuple(as_float_list(cons["estimator_window"], cc.sub("estimator_window"), 2))
+        if win[0] >= win[1]:
+            raise cc.sub("estimator_window").error("must be [low, high] with low < high")
+        if not structure.rate:
+            raise cc.sub("estimator_window").error("this structure has no estimators")
+    objective = as_str(data.get("objective", "sensitivity"), ctx.sub("objective"), OBJECTIVES)
+    solver = as_str(data.get("solver", "ipopt"), ctx.sub("solver"), SOLVERS)
+    if solver_override is not None:
+        if solver_override not in SOLVERS:
+            raise ConfigError(f"--solver must be one of {', '.join(SOLVERS)}", key="--solver")
+        solver = solver_override
+    names = loops[0].names
+    gains = data.get("gains", {}) or {}
+    gc = ctx.sub("gains")
+    check_keys(gains, {"fixed", "bounds", "start"}, gc)
+
+    def gain_map(key, value_fn):
+        m = gains.get(key, {}) or {}
+        if not isinstance(m, dict):
+            raise gc.sub(key).error("must be a mapping of gain names")
+        out = {}
+        for k, v in m.items():
+            if k not in names:
+                raise gc.sub(key).sub(k).error(f"unknown gain for this structure (gains: {', '.join(names)})")
+            out[k] = value_fn(v, gc.sub(key).sub(k))
+        return out
+
+    fixed = gain_map("fixed", lambda v, c: as_float(v, c))
+    bounds = gain_map("bounds", lambda v, c: tuple(as_float_list(v, c, 2)))
+    for k, (a, b) in bounds.items():
+        if a > b:
+            raise gc.sub("bounds").sub(k).error("must be [low, high] with low <= high")
+    start = gain_map("start", lambda v, c: as_float(v, c)) if "start" in gains else None
+    ms = data.get("multistart", {}) or {}
+    mc = ctx.sub("multistart")
+    check_keys(ms, {"count", "seed"}, mc)
+    opts = data.get("solver_options", {}) or {}
+    if not isinstance(opts, dict):
+        raise ctx.sub("solver_options").error("must be a mapping")
+    return DesignProblem(
+        loops=loops, max_real=max_real, estimator_window=win, objective=objective, solver=solver,
+        fixed=fixed, bounds=bounds, start=start,
+        min_stiffness=as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
+        max_noise_gain=as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0,
+                                allow_none=True),
+        multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0),
+        seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0),
+        solver_options=opts, source=str(path))

@@ -1,0 +1,241 @@
+"""Experiment files (SPEC.md section 3, ``beamnlp-experiment/1``): a YAML and the CSV it names.
+
+Readers reject, with one message naming the file and the row or key: a missing or
+non-monotonic ``t``, NaN or non-numeric cells, unknown channels, a missing CSV, an unknown
+preset, gains with unknown names. Readers never write to the input files.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .config import Ctx, as_float, as_float_list, as_str, check_keys, load_yaml
+from .errors import DataError
+from .loop.closedloop import SHORT, all_gain_names
+from .plant.config import plant_from_config
+from .plant.model import CHANNELS, Plant
+
+FORMAT = "beamnlp-experiment/1"
+COLUMNS = ("t", "Va") + CHANNELS
+EXPERIMENT_KEYS = {"format", "name", "plant", "controller", "initial", "reference", "data",
+                   "notes", "excluded"}
+
+
+@dataclass
+class Experiment:
+    """One test: the plant it ran on, the law that ran, its initial state, and the record.
+
+    ``gains`` is None for ``controller: open_loop`` (the logged Va drives the model).
+    ``mask`` marks samples per channel that are usable (False = excluded, e.g. clipped).
+    """
+
+    name: str
+    plant: Plant
+    plant_spec: object
+    gains: dict | None
+    g2: float
+    t: np.ndarray
+    channels: dict                     # name -> array (V); includes "Va" when logged
+    initial: dict = field(default_factory=dict)
+    reference_deg: float = 0.0
+    mask: dict = field(default_factory=dict)
+    source: Path | None = None
+    notes: str = ""
+
+    @property
+    def open_loop(self) -> bool:
+        return self.gains is None
+
+    @property
+    def outputs(self) -> list:
+        """Recorded measurement channels (not Va)."""
+        return [c for c in CHANNELS if c in self.channels]
+
+    def initial_state(self) -> tuple:
+        """(q0, qdot0) in the plant's coordinates, from theta_deg or explicit q/qdot."""
+        n = self.plant.n
+        q = np.zeros(n)
+        qd = np.zeros(n)
+        if "q" in self.initial:
+            q[:len(self.initial["q"])] = self.initial["q"]
+        if "qdot" in self.initial:
+            qd[:len(self.initial["qdot"])] = self.initial["qdot"]
+        if "theta_deg" in self.initial:
+            q[0] = math.radians(self.initial["theta_deg"])
+        return q, qd
+
+    def channel_mask(self, c: str) -> np.ndarray:
+        return self.mask.get(c, np.ones(len(self.t), dtype=bool))
+
+
+def _read_csv(path: Path):
+    if not path.is_file():
+        raise DataError("data file not found", file=str(path))
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise DataError("empty file: a header row is required", file=str(path), row=1)
+        header = [h.strip() for h in header]
+        if "t" not in header:
+            raise DataError("missing column 't'", file=str(path), row=1)
+        for h in header:
+            if h not in COLUMNS:
+                raise DataError(f"unknown channel {h!r} (allowed: {', '.join(COLUMNS)})",
+                                file=str(path), row=1)
+        if len(set(header)) != len(header):
+            raise DataError("duplicate column", file=str(path), row=1)
+        rows = []
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise DataError(f"expected {len(header)} cells, got {len(row)}", file=str(path), row=lineno)
+            vals = []
+            for h, cell in zip(header, row):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    raise DataError(f"non-numeric cell {cell!r} in column {h!r}", file=str(path), row=lineno)
+                if not math.isfinite(v):
+                    raise DataError(f"NaN or infinite cell in column {h!r}", file=str(path), row=lineno)
+                vals.append(v)
+            rows.append((lineno, vals))
+    if len(rows) < 2:
+        raise DataError("needs at least two samples", file=str(path))
+    arr = np.array([v for _, v in rows])
+    t = arr[:, header.index("t")]
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        raise DataError("column 't' is not increasing", file=str(path), row=rows[bad[0] + 1][0])
+    return {h: arr[:, i] for i, h in enumerate(header)}
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and validate an experiment YAML and its CSV."""
+    path = Path(path)
+    ctx = Ctx(path)
+    data = load_yaml(path)
+    check_keys(data, EXPERIMENT_KEYS, ctx, required=("data",))
+    if data.get("format", FORMAT) != FORMAT:
+        raise ctx.sub("format").error(f"must be {FORMAT}")
+    name = as_str(data.get("name", path.stem), ctx.sub("name"))
+    plant_spec = data.get("plant", "experimental")
+    plant = plant_from_config(plant_spec, ctx.sub("plant"), path.parent)
+    ctl = data.get("controller", "open_loop")
+    cc = ctx.sub("controller")
+    g2 = 10.0
+    if ctl == "open_loop":
+        gains = None
+    else:
+        check_keys(ctl, {"gains", "g2"}, cc)
+        g2 = as_float(ctl.get("g2", 10.0), cc.sub("g2"), min=1e-9)
+        raw = ctl.get("gains", {}) or {}
+        if not isinstance(raw, dict):
+            raise cc.sub("gains").error("must be a mapping of gain names to numbers")
+        known = all_gain_names()
+        gains = {}
+        for k, v in raw.items():
+            if k not in known:
+                raise cc.sub("gains").sub(k).error(f"unknown gain name (known: {', '.join(known)})")
+            gains[k] = as_float(v, cc.sub("gains").sub(k))
+        gains.setdefault("G_sys", 1.0)
+    init = data.get("initial", {}) or {}
+    ic = ctx.sub("initial")
+    check_keys(init, {"theta_deg", "q", "qdot"}, ic)
+    initial = {}
+    if "theta_deg" in init:
+        initial["theta_deg"] = as_float(init["theta_deg"], ic.sub("theta_deg"))
+    for k in ("q", "qdot"):
+        if k in init:
+            initial[k] = as_float_list(init[k], ic.sub(k))
+            if len(initial[k]) > plant.n:
+                raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
+    ref = data.get("reference", {}) or {}
+    rc = ctx.sub("reference")
+    check_keys(ref, {"theta_deg"}, rc)
+    ref_deg = as_float(ref.get("theta_deg", 0.0), rc.sub("theta_deg"))
+    csv_name = as_str(data["data"], ctx.sub("data"))
+    cols = _read_csv(path.parent / csv_name)
+    t = cols.pop("t")
+    if gains is None and "Va" not in cols:
+        raise DataError("open_loop experiments need the logged 'Va' column", file=str(path.parent / csv_name), row=1)
+    mask = {}
+    excl = data.get("excluded", {}) or {}
+    xc = ctx.sub("excluded")
+    check_keys(excl, set(COLUMNS[1:]), xc)
+    for c, ranges in excl.items():
+        m = np.ones(len(t), dtype=bool)
+        if not isinstance(ranges, list):
+            raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
+        for i, pair in enumerate(ranges):
+            if not (isinstance(pair, list) and len(pair) == 2):
+                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
+            m[int(pair[0]):int(pair[1])] = False
+        mask[c] = m
+    return Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
+                      channels=cols, initial=initial, reference_deg=ref_deg, mask=mask,
+                      source=path, notes=str(data.get("notes", "")))
+
+
+def _ranges(mask: np.ndarray) -> list:
+    """Index ranges [start, stop) where mask is False."""
+    out, i, n = [], 0, len(mask)
+    while i < n:
+        if not mask[i]:
+            j = i
+            while j < n and not mask[j]:
+                j += 1
+            out.append([i, j])
+            i = j
+        else:
+            i += 1
+    return out
+
+
+def write_experiment(exp: Experiment, out_dir: str | Path, name: str | None = None,
+                     digits: int = 10) -> Path:
+    """Write NAME.yaml and NAME.csv; returns the YAML path. Values keep ``digits`` significant digits."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = name or exp.name
+    doc = {"format": FORMAT, "name": name, "plant": exp.plant_spec}
+    if exp.gains is None:
+        doc["controller"] = "open_loop"
+    else:
+        doc["controller"] = {"gains": {k: float(v) for k, v in exp.gains.items()}, "g2": float(exp.g2)}
+    if exp.initial:
+        doc["initial"] = {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v))
+                          for k, v in exp.initial.items()}
+    doc["reference"] = {"theta_deg": float(exp.reference_deg)}
+    doc["data"] = f"{name}.csv"
+    excl = {c: _ranges(m) for c, m in exp.mask.items() if not np.all(m)}
+    if excl:
+        doc["excluded"] = excl
+    if exp.notes:
+        doc["notes"] = exp.notes
+    ypath = out_dir / f"{name}.yaml"
+    ypath.write_text(yaml.safe_dump(doc, sort_keys=False))
+    cols = ["t"] + [c for c in ("Va",) + CHANNELS if c in exp.channels]
+    fmt = f"{{:.{digits}g}}"
+    with (out_dir / f"{name}.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        data = [exp.t] + [exp.channels[c] for c in cols[1:]]
+        for row in zip(*data):
+            w.writerow([fmt.format(v) for v in row])
+    return ypath
+
+
+def gains_for_structure(gains: dict):
+    """(position, rate) channels implied by a gains mapping: position gains and estimators that are nonzero."""
+    pos = tuple(c for c in CHANNELS if gains.get(f"G_{SHORT[c]}", 0.0) != 0.0)
+    rate = tuple(c for c in CHANNELS if gains.get(f"G_est_{SHORT[c]}", 0.0) != 0.0)
+    return pos, rate
