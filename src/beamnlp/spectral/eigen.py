@@ -100,7 +100,8 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(np.eye(len(lam), dtype=bool), 0.0, 1.0 / diff)
         # sum_m At_k[i,m] At_l[m,i] inv[i,m], symmetrised in (k, l)
-        T = np.einsum("kim,lmi,im->ikl", At, At, inv, optimize=True)
+        with np.errstate(invalid="ignore", over="ignore"):
+            T = np.einsum("kim,lmi,im->ikl", At, At, inv, optimize=True)
         d2 = T + T.transpose(0, 2, 1)
         for k, l, Akl in d2A_pairs:
             diag = np.einsum("in,nm,mi->i", W, Akl, V)
