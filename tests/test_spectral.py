@@ -154,3 +154,41 @@ def test_closed_loop_statespace_interop():
     sys = loop.to_statespace(G)
     np.testing.assert_allclose(np.sort_complex(control.poles(sys)),
                                np.sort_complex(np.linalg.eigvals(loop.A(G))), atol=1e-8)
+
+
+def test_va_row_matches_the_law():
+    """V_a = G_sys (r - GP m - GV w) read off the closed loop equals the law written out."""
+    loop = ClosedLoop(preset("experimental"), Structure.named("full"))
+    G = np.array(TABLE_7_6_MIN_SENS)
+    c, d = loop.va_row(G)
+    n = loop.plant.n
+    expect = np.zeros(loop.n_states)
+    expect[:n] = -G[0] * G[loop.i_pos] @ loop.Tp
+    expect[2 * n:] = -G[0] * G[loop.i_rate]
+    np.testing.assert_allclose(c, expect, rtol=1e-12, atol=1e-12)
+    assert d == G[0]
+
+
+def test_extended_structure_integral_and_lowpass():
+    """Integral action removes the steady-state error; low-pass states have poles -G_lp."""
+    s = Structure(("Thm", "ST1"), ("Thm",), integral=True, lowpass=("ST1",))
+    loop = ClosedLoop(preset("experimental"), s)
+    assert loop.names == ("G_sys", "G_th", "G_ST1", "G_thdot", "G_int", "G_est_th", "G_lp_ST1")
+    G = loop.gains_vector({"G_sys": 1.0, "G_th": 2.0, "G_ST1": 0.5, "G_thdot": 5.0, "G_int": 1.0,
+                           "G_est_th": 4.0, "G_lp_ST1": 30.0})
+    A = loop.A(G)
+    assert np.max(np.linalg.eigvals(A).real) < 0
+    # steady state for theta_ref = 0.3 rad: theta -> 0.3 exactly (integrator)
+    z = np.linalg.solve(A, -loop.b_theta_ref(G) * 0.3)
+    assert z[0] == pytest.approx(0.3, rel=1e-10)
+    # derivatives of A are exact for the new gains too
+    dA = loop.dA(G)
+    for k in range(loop.n_gains):
+        e = np.zeros(loop.n_gains)
+        e[k] = 1e-3
+        np.testing.assert_allclose((loop.A(G + e) - loop.A(G - e)) / 2e-3, dA[k], atol=1e-9)
+    d2 = loop.d2A()
+    for k in range(loop.n_gains):
+        e = np.zeros(loop.n_gains)
+        e[k] = 1e-3
+        np.testing.assert_allclose((loop.dA(G + e) - loop.dA(G - e)) / 2e-3, d2[k], atol=1e-9)

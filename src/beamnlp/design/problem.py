@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Ctx, as_float, as_float_list, as_int, as_str, check_keys, load_yaml
+from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str, check_keys, load_yaml
 from ..errors import ConfigError
 from ..jsonio import jsonable
 from ..loop.closedloop import ClosedLoop, Structure
@@ -78,6 +78,7 @@ class DesignProblem:
             G = np.full(self.loop.n_gains, 0.1)
             G[0] = 1.0
             G[self.loop.i_est] = 4.0     # estimator poles near -g0 g2 = -40, as in the thesis
+            G[self.loop.i_lp] = 30.0     # low-pass filters at 30 rad/s
         for k, v in self.fixed.items():
             G[self.names.index(k)] = v
         return G
@@ -86,6 +87,7 @@ class DesignProblem:
         lo = np.full(self.loop.n_gains, -np.inf)
         hi = np.full(self.loop.n_gains, np.inf)
         lo[self.loop.i_est] = 1e-3       # estimator gains must stay positive (a stable filter)
+        lo[self.loop.i_lp] = 1e-3
         for k, (a, b) in self.bounds.items():
             i = self.names.index(k)
             lo[i], hi[i] = a, b
@@ -213,9 +215,19 @@ DESIGN_KEYS = {"format", "plant", "plants", "controller", "constraints", "object
 def structure_from_config(spec, ctx: Ctx) -> Structure:
     if spec is None:
         return Structure.named("full")
-    check_keys(spec, {"structure", "g2", "position", "rate"}, ctx)
+    check_keys(spec, {"structure", "g2", "position", "rate", "integral", "lowpass"}, ctx)
     g2 = as_float(spec.get("g2", 10.0), ctx.sub("g2"), min=1e-9)
     name = spec.get("structure", "full")
+    integral = as_bool(spec.get("integral", False), ctx.sub("integral"))
+    lowpass = spec.get("lowpass", [])
+    if not isinstance(lowpass, list) or any(c not in CHANNELS for c in lowpass):
+        raise ctx.sub("lowpass").error(f"must be a list of channels from {', '.join(CHANNELS)}")
+    if integral or lowpass:
+        base = structure_from_config({k: v for k, v in spec.items() if k not in ("integral", "lowpass")}, ctx)
+        missing = [c for c in lowpass if c not in base.position]
+        if missing:
+            raise ctx.sub("lowpass").error(f"channels without a position gain: {', '.join(missing)}")
+        return Structure(base.position, base.rate, base.g2, integral, tuple(lowpass))
     if name == "custom" or "position" in spec or "rate" in spec:
         pos = spec.get("position", list(CHANNELS))
         rate = spec.get("rate", [])

@@ -34,6 +34,10 @@ class Structure:
     position: tuple = CHANNELS
     rate: tuple = ("Thm", "ST2", "ST3")
     g2: float = 10.0
+    #: integral action on the angle: x_I' = G_pot theta_ref - Thm, V_a += G_sys G_int x_I
+    integral: bool = False
+    #: position measurements seen through a first-order low-pass x_f' = G_lp (m - x_f)
+    lowpass: tuple = ()
 
     @classmethod
     def named(cls, name: str, g2: float = 10.0) -> "Structure":
@@ -50,15 +54,25 @@ class Structure:
         names = ["G_sys"]
         names += [f"G_{SHORT[c]}" for c in self.position]
         names += [f"G_{SHORT[c]}dot" for c in self.rate]
+        if self.integral:
+            names.append("G_int")
         names += [f"G_est_{SHORT[c]}" for c in self.rate]
+        names += [f"G_lp_{SHORT[c]}" for c in self.lowpass]
         return tuple(names)
 
     @property
     def n_gains(self) -> int:
-        return 1 + len(self.position) + 2 * len(self.rate)
+        return len(self.gain_names)
+
+    @property
+    def extended(self) -> bool:
+        """True when the law goes beyond the thesis's (integral action or low-pass filters)."""
+        return self.integral or bool(self.lowpass)
 
     @property
     def label(self) -> str:
+        if self.extended:
+            return "custom"
         for nm in ("full", "partial", "position"):
             s = Structure.named(nm, self.g2)
             if s.position == self.position and s.rate == self.rate:
@@ -83,7 +97,12 @@ class ClosedLoop:
         p, s = self.plant, self.structure
         n = p.n
         nr = len(s.rate)
-        self.n_states = 2 * n + nr
+        ni = 1 if s.integral else 0
+        nf = len(s.lowpass)
+        for c in s.lowpass:
+            if c not in s.position:
+                raise ValueError(f"low-pass channel {c} has no position gain")
+        self.n_states = 2 * n + nr + ni + nf
         self.names = s.gain_names
         self.n_gains = len(self.names)
         Minv = np.linalg.inv(p.M)
@@ -92,38 +111,56 @@ class ClosedLoop:
         self.Tr = np.array([rows[c] for c in s.rate]).reshape(nr, n)
         mb = Minv @ p.B                          # (n,)
         N = self.n_states
+        iw = 2 * n                               # first estimator state
+        ix = 2 * n + nr                          # integrator state (if any)
+        jf = 2 * n + nr + ni                     # first low-pass state
         A0 = np.zeros((N, N))
         A0[:n, n:2 * n] = np.eye(n)
         A0[n:2 * n, :n] = -Minv @ p.K
         A0[n:2 * n, n:2 * n] = -Minv @ p.C
+        if s.integral:
+            A0[ix, :n] = -rows["Thm"]            # x_I' = -Thm (+ G_pot theta_ref)
         self.A0 = A0
         self._mb = mb
-        # index layout of the gain vector
+        # index layout of the gain vector: [G_sys, position, rate, (G_int), est, lowpass]
         npos = len(s.position)
         self.i_sys = 0
         self.i_pos = np.arange(1, 1 + npos)
         self.i_rate = np.arange(1 + npos, 1 + npos + nr)
-        self.i_est = np.arange(1 + npos + nr, 1 + npos + 2 * nr)
+        self.i_int = np.arange(1 + npos + nr, 1 + npos + nr + ni)
+        self.i_est = np.arange(1 + npos + nr + ni, 1 + npos + 2 * nr + ni)
+        self.i_lp = np.arange(1 + npos + 2 * nr + ni, 1 + npos + 2 * nr + ni + nf)
+        #: gains multiplied by G_sys (bilinear) and gains entering linearly
+        self.i_bil = np.arange(1, 1 + npos + nr + ni)
+        self.i_lin = np.concatenate([self.i_est, self.i_lp]).astype(int)
         # bilinear coefficient matrices: A += G_sys * G_j * P_j
-        self.P = np.zeros((npos + nr, N, N))
-        for j in range(npos):
-            self.P[j, n:2 * n, :n] = -np.outer(mb, self.Tp[j])
+        self.P = np.zeros((npos + nr + ni, N, N))
+        for j, c in enumerate(s.position):
+            if c in s.lowpass:
+                self.P[j, n:2 * n, jf + s.lowpass.index(c)] = -mb
+            else:
+                self.P[j, n:2 * n, :n] = -np.outer(mb, self.Tp[j])
         for j in range(nr):
-            self.P[npos + j, n:2 * n, 2 * n + j] = -mb
-        # linear (estimator) matrices: A += g0_j * E_j
-        self.E = np.zeros((nr, N, N))
+            self.P[npos + j, n:2 * n, iw + j] = -mb
+        if s.integral:
+            self.P[npos + nr, n:2 * n, ix] = mb
+        # linear (estimator, low-pass) matrices: A += G_j * E_j
+        self.E = np.zeros((nr + nf, N, N))
         for j in range(nr):
-            self.E[j, 2 * n + j, n:2 * n] = self.Tr[j]
-            self.E[j, 2 * n + j, 2 * n + j] = -s.g2
+            self.E[j, iw + j, n:2 * n] = self.Tr[j]
+            self.E[j, iw + j, iw + j] = -s.g2
+        for j, c in enumerate(s.lowpass):
+            self.E[nr + j, jf + j, :n] = rows[c]
+            self.E[nr + j, jf + j, jf + j] = -1.0
 
     # ------------------------------------------------------------------ matrices
     def A(self, G) -> np.ndarray:
         """Closed-loop state matrix for gain vector G (ordered as ``names``)."""
         G = np.asarray(G, dtype=float)
         gs = G[0]
-        A = self.A0 + gs * np.tensordot(G[1:1 + len(self.P)], self.P, axes=1)
+        A = self.A0 + gs * np.tensordot(G[self.i_bil], self.P, axes=1)
         if len(self.E):
-            A = A + np.tensordot(G[self.i_est], self.E, axes=1)
+            A = A + np.tensordot(G[self.i_lin], self.E, axes=1)
         return A
 
     def b_ref(self, G) -> np.ndarray:
@@ -133,19 +170,29 @@ class ClosedLoop:
         b[n:2 * n] = G[0] * self._mb
         return b
 
+    def b_theta_ref(self, G) -> np.ndarray:
+        """Input vector of a set-point angle theta_ref (rad): z' = A z + b theta_ref.
+
+        r = G_th G_pot theta_ref enters the law; with integral action the integrator also
+        integrates G_pot theta_ref - Thm.
+        """
+        b = self.b_ref(G) * self.reference_input(G, 1.0)
+        if self.structure.integral:
+            b[2 * self.plant.n + len(self.structure.rate)] = self.plant.T[0, 0]
+        return b
+
     def dA(self, G) -> np.ndarray:
         """Stack (n_gains, N, N) of dA/dG_k."""
         G = np.asarray(G, dtype=float)
         out = np.zeros((self.n_gains, self.n_states, self.n_states))
-        npr = len(self.P)
-        out[0] = np.tensordot(G[1:1 + npr], self.P, axes=1)
-        out[1:1 + npr] = G[0] * self.P
-        out[self.i_est] = self.E
+        out[0] = np.tensordot(G[self.i_bil], self.P, axes=1)
+        out[self.i_bil] = G[0] * self.P
+        out[self.i_lin] = self.E
         return out
 
     def d2A_pairs(self):
         """Nonzero second derivatives: list of (k, l, d2A/dG_k dG_l) with k < l."""
-        return [(0, 1 + j, self.P[j]) for j in range(len(self.P))]
+        return [(0, int(k), self.P[j]) for j, k in enumerate(self.i_bil)]
 
     def d2A(self) -> np.ndarray:
         """Dense (n_gains, n_gains, N, N) second-derivative tensor (constant in G)."""
@@ -183,8 +230,18 @@ class ClosedLoop:
         return float(G[self.i_pos[j]] * self.plant.T[0, 0] * theta_ref_rad)
 
     def estimator_state_slice(self) -> slice:
+        """The rate-estimator states (not the integrator or low-pass states)."""
         n = self.plant.n
-        return slice(2 * n, self.n_states)
+        return slice(2 * n, 2 * n + len(self.structure.rate))
+
+    def va_row(self, G):
+        """(c, d_r): V_a = c z + d_r r (V), the law as an output of the closed loop."""
+        G = np.asarray(G, dtype=float)
+        # G_sys sum_j G_j P_j has q''-rows M^{-1} B (x) c: recover c from the largest entry of M^{-1} B
+        c = G[0] * np.tensordot(G[self.i_bil], self.P, axes=1)[self.plant.n:2 * self.plant.n]
+        mb = self._mb
+        k = int(np.argmax(np.abs(mb)))
+        return c[k] / mb[k], G[0]
 
     def to_statespace(self, G):
         """Closed loop (input r, outputs the four channels and V_a) as python-control StateSpace."""
@@ -197,9 +254,7 @@ class ClosedLoop:
         n = self.plant.n
         Cy = np.zeros((5, self.n_states))
         Cy[:4, :n] = self.plant.T
-        # V_a = G_sys (r - GP Tp q - GV w)
-        Cy[4, :n] = -G[0] * G[self.i_pos] @ self.Tp
-        Cy[4, 2 * n:] = -G[0] * G[self.i_rate]
+        Cy[4], d = self.va_row(G)          # V_a = G_sys (r - GP m - GV w + G_int x_I)
         D = np.zeros((5, 1))
-        D[4, 0] = G[0]
+        D[4, 0] = d
         return control.ss(A, b, Cy, D, inputs=["r"], outputs=list(CHANNELS) + ["Va"])
