@@ -1,0 +1,528 @@
+"""Time-domain simulation of an experiment: exact discretization with stick-slip events.
+
+Plant (true, see ``truth.py``): M q'' + C q' + K q = B u + e_0 tau_f + F_nl, units lb, in,
+s, rad, V; u the amplifier input (V), tau_f the hub friction torque (lb in, opposing motion),
+F_nl the optional App. A.2 nonlinear terms. Measurements m = T_true q + n (V), n the sensor
+noise (strain channels only). The law of SEED-FACTS.md,
+
+    V_cmd = G_sys (r - GP . m - GV . w),      w_j' = g0_j (m_j' - g2 w_j),  w(0) = 0,
+
+is realised with xi_j = w_j - g0_j m_j (xi' = -g0 g2 xi - g0^2 g2 m), so the estimators take
+the noisy m itself, not its derivative. u = sat(V_cmd(t - delay) + offset); the logged Va is
+V_cmd (before delay, offset and saturation).
+
+Integration: the state is advanced over an internal grid (step <= ``step_s``, default 1 ms,
+refined so that it divides the sample interval, the control period and the delay) with the
+exact zero-order-hold discretization expm([[A, B], [0, 0]] h) of the linear part; inputs that
+are not part of the linear system (friction torque, noise, delayed/saturated command, the
+nonlinear terms) are held over each step. With a continuous law and no delay or saturation
+the controller is inside the linear system, so a linear run is exact to rounding. In the open
+loop the logged Va is interpolated linearly between samples (first-order hold, also exact).
+
+Stick-slip (``coulomb_friction``): in slip the hub sees -f sign(theta'); a sign change of
+theta' inside a step is located (regula falsi on the exact partial-step solution) and the hub
+stops there. In stick the hub is locked (theta' = 0 exactly, theta constant) while the beam
+modes move as a clamped beam (the locked reduced system is discretized exactly as well); the
+constraint torque tau_app = e_0' Q - M_0m M_mm^-1 Q_m (Q the non-friction generalized force)
+is evaluated at every grid point, and the hub breaks away when |tau_app| > stiction.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..loop.closedloop import SHORT
+from ..plant.model import CHANNELS, Plant
+from .effects import Effects, parse_effects
+from .truth import map_coordinates, measurement_matrix, true_plant
+
+DEFAULT_STEP_S = 1e-3
+
+
+@dataclass
+class SimResult:
+    """A simulated record on the experiment's sample times.
+
+    ``channels``: "Va" (V, the logged command) and "Thm", "ST1", "ST2", "ST3" (V, what the
+    instruments read, with sensor noise and recording noise as configured).
+    ``states``: (len(t), 2n) true-plant state [q, q'] (rad, in; rad/s, in/s).
+    ``torque``: amplifier torque B_0 u (lb in); ``friction``: hub friction torque (lb in,
+    the constraint torque while stuck); ``stuck``: True where the hub is locked.
+    """
+
+    t: np.ndarray
+    channels: dict
+    states: np.ndarray
+    torque: np.ndarray
+    friction: np.ndarray
+    stuck: np.ndarray
+    plant: Plant
+    info: dict = field(default_factory=dict)
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Hub angle (rad)."""
+        return self.states[:, 0]
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        return self.states[:, self.plant.n]
+
+    @property
+    def peak_torque(self) -> float:
+        return float(np.max(np.abs(self.torque))) if len(self.torque) else 0.0
+
+    @property
+    def rms_torque(self) -> float:
+        return float(np.sqrt(np.mean(self.torque ** 2))) if len(self.torque) else 0.0
+
+
+class _Law:
+    """The controller's gains arranged per channel (Thm, ST1, ST2, ST3)."""
+
+    def __init__(self, gains: dict, g2: float, Tm: np.ndarray, pot_gain: float, theta_ref: float):
+        self.Gs = float(gains.get("G_sys", 1.0))
+        self.GP = np.array([gains.get(f"G_{SHORT[c]}", 0.0) for c in CHANNELS], dtype=float)
+        GV = np.array([gains.get(f"G_{SHORT[c]}dot", 0.0) for c in CHANNELS], dtype=float)
+        g0 = np.array([gains.get(f"G_est_{SHORT[c]}", 0.0) for c in CHANNELS], dtype=float)
+        self.rate = [i for i in range(4) if g0[i] != 0.0]      # estimator channels
+        self.g0 = g0[self.rate]
+        self.GV = GV[self.rate]
+        self.g2 = float(g2)
+        self.lam = self.g0 * self.g2
+        self.Tr = Tm[self.rate]
+        self.r = float(self.GP[0] * pot_gain * theta_ref)    # r = G_th G_pot theta_ref
+        # V_cmd = Kq q + Kxi xi + Gs r + Kn n   (n: noise on the four channels)
+        Kn = self.GP.copy()
+        for j, c in enumerate(self.rate):
+            Kn[c] += self.GV[j] * self.g0[j]
+        self.Kn = -self.Gs * Kn
+        self.Kq = self.Kn @ Tm
+        self.Kxi = -self.Gs * self.GV
+
+    @property
+    def nr(self) -> int:
+        return len(self.rate)
+
+
+# input vector layout (held constant over a step)
+IU, IT, IR, IN, IO, IF = 0, 1, 2, 3, 7, 8
+
+
+def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
+                        recording_noise: float = 0.0, nonlinear: bool = False,
+                        step_s: float = DEFAULT_STEP_S, control_rate_hz: float | None = None):
+    """Simulate ``exp`` (an ``Experiment``) on its sample times ``exp.t``.
+
+    Parameters
+    ----------
+    exp : beamnlp.experiment.Experiment. Closed loop when ``exp.gains`` is a mapping (the
+        structure follows from which gains are nonzero; estimators exist for nonzero G_est_*),
+        open loop (the logged ``exp.channels["Va"]`` drives the model, linearly interpolated)
+        when it is None. Initial state from ``exp.initial_state()``, estimators start at w = 0.
+    effects : mapping in the vocabulary of SPEC.md section 5 (or an ``Effects``), None = nominal.
+    seed : seeds the sensor noise and the recording noise (independent streams).
+    noise : False switches ``sensor_noise`` off (the noise-free prediction).
+    recording_noise : white noise (V rms) added to the logged Thm..ST3, not fed back.
+    nonlinear : add App. A.2's q_i^2 and q_i theta' terms (explicit, held over each step).
+    step_s : largest internal step (s).
+    control_rate_hz : None = continuous-time law; a rate = the law sampled with a ZOH.
+    """
+    eff = parse_effects(effects)
+    if not noise:
+        eff = eff.without_noise()
+    return _Sim(exp, eff, seed, recording_noise, nonlinear, step_s, control_rate_hz).run()
+
+
+class _Sim:
+    def __init__(self, exp, eff: Effects, seed, recording_noise, nonlinear, step_s, control_rate_hz):
+        self.exp, self.eff, self.seed = exp, eff, int(seed)
+        self.rec_noise = float(recording_noise)
+        self.nonlinear = bool(nonlinear)
+        nominal = exp.plant
+        self.plant = p = true_plant(nominal, eff)
+        self.n = n = p.n
+        self.Tm = measurement_matrix(p, eff)
+        q0, qd0 = exp.initial_state()
+        self.x0 = np.concatenate([map_coordinates(nominal, p, q0), map_coordinates(nominal, p, qd0)])
+        self.open = exp.gains is None
+        self.sampled = (not self.open) and control_rate_hz is not None
+        self.Tc = 1.0 / float(control_rate_hz) if self.sampled else None
+        if self.open:
+            self.law = None
+            self.mode = "open"
+        else:
+            self.law = _Law(exp.gains, exp.g2, self.Tm, nominal.instruments.pot_gain,
+                            np.radians(exp.reference_deg))
+            if self.sampled:
+                self.mode = "sampled"
+            elif eff.delay_s > 0 or eff.saturation_volts is not None:
+                self.mode = "split"
+            else:
+                self.mode = "linear"
+        self.ctrl_states = self.mode in ("linear", "split")
+        self.nr = self.law.nr if self.ctrl_states else 0
+        self.N = 2 * n + self.nr
+        self.nv = IF + (n if nonlinear else 0)
+        self.step_s = float(step_s)
+        M = np.asarray(p.M)
+        self.Minv = np.linalg.inv(M)
+        L = np.zeros((n, n))
+        L[1:, 1:] = np.linalg.inv(M[1:, 1:])
+        self.Llock = L
+        # tau_app = w . Q,  Q = -K q - C q' + B u + F   (with theta' = 0)
+        w = np.zeros(n)
+        w[0] = 1.0
+        w[1:] = -M[0, 1:] @ L[1:, 1:]
+        self.wlock = w
+        self.cont = {"slip": self._continuous(self.Minv), "lock": self._continuous(L)}
+        self._cache = {}
+
+    # ----------------------------------------------------------------- matrices
+    def _continuous(self, Minv):
+        n, N, p = self.n, self.N, self.plant
+        A = np.zeros((N, N))
+        Bm = np.zeros((N, self.nv))
+        A[:n, n:2 * n] = np.eye(n)
+        A[n:2 * n, :n] = -Minv @ p.K
+        A[n:2 * n, n:2 * n] = -Minv @ p.C
+        bu = Minv @ p.B
+        Bm[n:2 * n, IT] = Minv[:, 0]
+        if self.nonlinear:
+            Bm[n:2 * n, IF:IF + n] = Minv
+        if self.mode != "linear":
+            Bm[n:2 * n, IU] = bu
+        if self.ctrl_states:
+            law = self.law
+            for j, c in enumerate(law.rate):
+                k = 2 * n + j
+                A[k, :n] = -law.g0[j] * law.lam[j] * self.Tm[c]
+                A[k, k] = -law.lam[j]
+                Bm[k, IN + c] = -law.g0[j] * law.lam[j]
+        if self.mode == "linear":
+            law = self.law
+            A[n:2 * n, :n] += np.outer(bu, law.Kq)
+            A[n:2 * n, 2 * n:] += np.outer(bu, law.Kxi)
+            Bm[n:2 * n, IR] = bu * law.Gs
+            Bm[n:2 * n, IN:IN + 4] += np.outer(bu, law.Kn)
+            Bm[n:2 * n, IO] = bu
+        return A, Bm
+
+    def _disc(self, kind: str, h: float):
+        """(Phi, Gamma0, Gamma1) of the exact ZOH (and FOH ramp) discretization over h."""
+        A, Bm = self.cont[kind]
+        N, nv = self.N, self.nv
+        foh = self.mode == "open"
+        size = N + nv * (2 if foh else 1)
+        E = np.zeros((size, size))
+        E[:N, :N] = A * h
+        E[:N, N:N + nv] = Bm * h
+        if foh:
+            E[N:N + nv, N + nv:] = np.eye(nv)
+        X = expm(E)
+        return X[:N, :N], X[:N, N:N + nv], (X[:N, N + nv:] if foh else None)
+
+    def _disc_cached(self, kind, key, h):
+        k = (kind, key)
+        if k not in self._cache:
+            self._cache[k] = self._disc(kind, h)
+        return self._cache[k]
+
+    # ----------------------------------------------------------------- grid
+    def _grid(self):
+        t = np.asarray(self.exp.t, dtype=float)
+        t0, tend = t[0], t[-1]
+        hmax = self.step_s
+        D = self.eff.delay_s
+        if self.sampled:
+            base_p = self.Tc
+        elif D > 0 and self.mode != "open":
+            base_p = D
+        else:
+            d = np.diff(t)
+            base_p = float(np.median(d)) if len(d) else hmax
+        h = base_p / max(1, int(np.ceil(base_p / hmax - 1e-9)))
+        K0 = int(np.floor((tend - t0) / h + 1e-9))
+        pts = [t0 + h * np.arange(K0 + 1), t]
+        ctrl_t = None
+        if self.sampled:
+            nc = int(np.floor((tend - t0) / self.Tc + 1e-9))
+            ctrl_t = t0 + self.Tc * np.arange(nc + 1)
+            pts.append(ctrl_t)
+            if D > 0:
+                sh = ctrl_t + D
+                pts.append(sh[sh <= tend])
+        allp = np.sort(np.concatenate(pts))
+        allp = allp[(allp >= t0) & (allp <= tend)]
+        tol = 1e-6 * h
+        keep = np.concatenate([[True], np.diff(allp) > tol])
+        grid = allp[keep]
+        idx = np.clip(np.searchsorted(grid, t - tol), 0, len(grid) - 1)
+        self.h, self.grid, self.sample_idx = h, grid, idx
+        self.is_ctrl = np.zeros(len(grid), dtype=bool)
+        if ctrl_t is not None:
+            ci = np.clip(np.searchsorted(grid, ctrl_t - tol), 0, len(grid) - 1)
+            self.is_ctrl[ci] = True
+        self.is_ctrl[0] = self.sampled
+
+    # ----------------------------------------------------------------- noise
+    def _noise(self):
+        K1 = len(self.grid)
+        ss = np.random.SeedSequence(self.seed)
+        s_white, s_hum, s_rec = ss.spawn(3)
+        noise = np.zeros((K1, 4))
+        e = self.eff
+        if e.noise_rms > 0:
+            noise[:, 1:] += e.noise_rms * np.random.default_rng(s_white).standard_normal((K1, 3))
+        if e.hum_volts > 0:
+            ph = np.random.default_rng(s_hum).uniform(0, 2 * np.pi, 3)
+            noise[:, 1:] += e.hum_volts * np.sin(2 * np.pi * e.hum_hz * self.grid[:, None] - 0 + ph[None, :])
+        self.noise = noise
+        self.rec_rng = np.random.default_rng(s_rec)
+
+    # ----------------------------------------------------------------- run
+    def run(self) -> SimResult:
+        self._grid()
+        self._noise()
+        n, N, nv = self.n, self.N, self.nv
+        eff, law, p = self.eff, self.law, self.plant
+        grid, h = self.grid, self.h
+        K = len(grid) - 1
+        dts = np.diff(grid)
+        keys = np.round(dts / h, 6)
+        fric = eff.friction
+        f_k, f_s = eff.friction_lb_in, eff.stiction_lb_in
+        sat = eff.saturation_volts
+        off = eff.offset_volts
+        D = eff.delay_s
+        tol = 1e-6 * h
+        Kmat, Cmat, Bvec = np.asarray(p.K), np.asarray(p.C), np.asarray(p.B)
+        mass = p.beam.mass_per_length
+        beta = np.asarray(p.phi2, dtype=float) if p.phi2 is not None else np.zeros(n - 1)
+
+        z = np.zeros(N)
+        z[:2 * n] = self.x0
+        if self.ctrl_states:                 # w(0) = 0  =>  xi(0) = -g0 m(0)
+            m0 = self.Tm @ z[:n] + self.noise[0]
+            z[2 * n:] = -law.g0 * m0[law.rate]
+        xi_d = None
+        if self.sampled:
+            m0 = self.Tm @ z[:n] + self.noise[0]
+            xi_d = -law.g0 * m0[law.rate]
+            a_d = np.exp(-law.lam * self.Tc)
+        if self.open:
+            texp = np.asarray(self.exp.t, dtype=float)
+            va = np.asarray(self.exp.channels["Va"], dtype=float)
+            u_open = np.interp(grid - D, texp, va)
+            u_open = u_open + off
+            if sat is not None:
+                u_open = np.clip(u_open, -sat, sat)
+            va_log = np.interp(grid, texp, va)
+
+        ns = len(self.sample_idx)
+        rec_at = np.full(K + 1, -1)
+        # several samples could map to one grid point only if samples are closer than tol
+        rec_at[self.sample_idx] = np.arange(ns)
+        out_m = np.zeros((ns, 4))
+        out_va = np.zeros(ns)
+        out_x = np.zeros((ns, 2 * n))
+        out_u = np.zeros(ns)
+        out_f = np.zeros(ns)
+        out_stuck = np.zeros(ns, dtype=bool)
+
+        cmd_hist = np.zeros(K + 1)
+        dptr = 0
+        held = 0.0
+        v = np.zeros(nv)
+        v[IR] = law.r if law is not None else 0.0
+        v[IO] = off
+        lock = False
+        d = 0.0
+        thdd_prev = 0.0
+        events = {"stick": 0, "breakaway": 0, "reversal": 0}
+        stuck_steps = 0
+        theta_lock = 0.0
+
+        def tau_app(zz, u, F):
+            Q = -Kmat @ zz[:n] - Cmat @ zz[n:2 * n] + Bvec * u
+            if F is not None:
+                Q = Q + F
+            return float(self.wlock @ Q)
+
+        def amp_input_linear(zz, nk):
+            return float(law.Kq @ zz[:n] + law.Kxi @ zz[2 * n:] + law.Gs * law.r + law.Kn @ nk) + off
+
+        if fric:
+            if self.x0[n] != 0.0:
+                d = float(np.sign(self.x0[n]))
+            else:
+                lock = True
+                theta_lock = z[0]
+
+        for k in range(K + 1):
+            nk = self.noise[k]
+            # ---- the command at t_k
+            if self.mode in ("linear", "split"):
+                vcmd = float(law.Kq @ z[:n] + law.Kxi @ z[2 * n:] + law.Gs * law.r + law.Kn @ nk)
+            elif self.sampled:
+                if self.is_ctrl[k]:
+                    m = self.Tm @ z[:n] + nk
+                    wv = xi_d + law.g0 * m[law.rate]
+                    held = law.Gs * (law.r - law.GP @ m - law.GV @ wv)
+                    xi_d = a_d * xi_d - (1.0 - a_d) * law.g0 * m[law.rate]
+                vcmd = held
+            else:
+                vcmd = va_log[k]
+            cmd_hist[k] = vcmd
+            # ---- the amplifier input over [t_k, t_k+1)
+            if self.mode == "linear":
+                u = vcmd + off
+            elif self.open:
+                u = u_open[k]
+            else:
+                tk = grid[k] - D
+                while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
+                    dptr += 1
+                ud = cmd_hist[dptr] if grid[0] <= tk + tol else cmd_hist[0]
+                u = ud + off
+                if sat is not None:
+                    u = min(max(u, -sat), sat)
+            # ---- nonlinear generalized forces (App. A.2), explicit over the step
+            F = None
+            if self.nonlinear:
+                qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
+                F = np.zeros(n)
+                F[0] = -mass * np.sum(beta * qm * qm) * thdd_prev - 2 * mass * np.sum(beta * qm * qdm) * thd
+                F[1:] = mass * beta * qm * thd * thd
+                v[IF:IF + n] = F
+            # ---- friction state at t_k
+            tau_f = 0.0
+            if fric:
+                if lock:
+                    ta = tau_app(z, u, F)
+                    if abs(ta) > f_s:
+                        lock = False
+                        d = 1.0 if ta > 0 else -1.0
+                        events["breakaway"] += 1
+                        tau_f = -f_k * d
+                    else:
+                        tau_f = -ta
+                else:
+                    tau_f = -f_k * d
+            # ---- record
+            j = rec_at[k]
+            if j >= 0:
+                out_m[j] = self.Tm @ z[:n] + nk
+                out_va[j] = vcmd
+                out_x[j] = z[:2 * n]
+                out_u[j] = u
+                out_f[j] = tau_f
+                out_stuck[j] = lock
+            if k == K:
+                break
+            # ---- advance
+            v[IU] = u
+            v[IN:IN + 4] = nk
+            v[IT] = 0.0 if lock else tau_f
+            hk = dts[k]
+            kind = "lock" if lock else "slip"
+            Phi, G0, G1 = self._disc_cached(kind, keys[k], hk)
+            thd0 = z[n]
+            znew = Phi @ z + G0 @ v
+            du = 0.0
+            if G1 is not None:
+                du = u_open[k + 1] - u_open[k]
+                znew += G1[:, IU] * du
+            if lock:
+                znew[0] = theta_lock
+                znew[n] = 0.0
+                stuck_steps += 1
+            elif fric and d * znew[n] < 0.0:
+                znew, lock, d, ev = self._event(z, znew, v, hk, d, du, nk, u, F, tau_app,
+                                                amp_input_linear)
+                events[ev] += 1
+                if lock:
+                    theta_lock = znew[0]
+            if self.nonlinear:
+                thdd_prev = (znew[n] - thd0) / hk
+            z = znew
+
+        channels = {"Va": out_va}
+        for i, c in enumerate(CHANNELS):
+            y = out_m[:, i]
+            if self.rec_noise > 0:
+                y = y + self.rec_noise * self.rec_rng.standard_normal(ns)
+            channels[c] = y
+        info = {"law": "open_loop" if self.open else ("sampled" if self.sampled else "continuous"),
+                "integration": self.mode, "step_s": h, "steps": K,
+                "control_rate_hz": (1.0 / self.Tc) if self.sampled else None,
+                "true_plant": {"name": p.name, "integrals": p.integrals, "modes": p.n_modes},
+                "reference_volts": law.r if law is not None else 0.0,
+                "events": events, "stuck_time_s": stuck_steps * h,
+                "seed": self.seed, "recording_noise_volts_rms": self.rec_noise,
+                "nonlinear_beam": self.nonlinear,
+                "discretizations": len(self._cache)}
+        return SimResult(t=np.asarray(self.exp.t, dtype=float).copy(), channels=channels,
+                         states=out_x, torque=Bvec[0] * out_u, friction=out_f, stuck=out_stuck,
+                         plant=p, info=info)
+
+    # ----------------------------------------------------------------- stick-slip event
+    def _event(self, z, znew, v, hk, d, du, nk, u, F, tau_app, amp_input_linear):
+        """theta' changed sign inside a slip step: find where, stop the hub, stick or reverse."""
+        n = self.n
+
+        def partial(s, vv, kind, z_start, du_part):
+            Phi, G0, G1 = self._disc(kind, s)
+            zz = Phi @ z_start + G0 @ vv
+            if G1 is not None:
+                zz = zz + G1[:, IU] * du_part
+            return zz
+
+        lo, hi = 0.0, hk
+        flo, fhi = d * z[n], d * znew[n]
+        s = hk * flo / (flo - fhi) if flo - fhi > 0 else 0.5 * hk
+        zs = None
+        for _ in range(4):
+            s = min(max(s, 1e-12 * hk), hk * (1 - 1e-12))
+            zs = partial(s, v, "slip", z, du * s / hk)
+            fs = d * zs[n]
+            if abs(fs) <= 1e-13 * (abs(flo) + abs(fhi)):
+                break
+            if fs > 0:
+                lo, flo = s, fs
+            else:
+                hi, fhi = s, fs
+            s = lo + (hi - lo) * flo / (flo - fhi)
+        zs = zs.copy()
+        zs[n] = 0.0
+        us = u + du * s / hk if self.open else u
+        if self.mode == "linear":
+            us = amp_input_linear(zs, nk)
+        ta = tau_app(zs, us, F)
+        f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
+        rest = hk - s
+        vv = v.copy()
+        if self.open:
+            vv[IU] = us
+        if abs(ta) <= f_s:
+            vv[IT] = 0.0
+            out = partial(rest, vv, "lock", zs, du * rest / hk) if rest > 0 else zs
+            out[0] = zs[0]
+            out[n] = 0.0
+            return out, True, d, "stick"
+        dn = 1.0 if ta > 0 else -1.0
+        vv[IT] = -f_k * dn
+        out = partial(rest, vv, "slip", zs, du * rest / hk) if rest > 0 else zs
+        return out, False, dn, "reversal"
+
+
+def fit_percent(y, yhat) -> float:
+    """SPEC.md section 4: 100 (1 - ||y - yhat|| / ||y - mean(y)||)."""
+    y = np.asarray(y, dtype=float)
+    yhat = np.asarray(yhat, dtype=float)
+    den = np.linalg.norm(y - y.mean())
+    if den == 0:
+        return float("nan")
+    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den))
