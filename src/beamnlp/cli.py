@@ -13,6 +13,7 @@ import sys
 from .errors import InputError
 
 COMMANDS = {
+    "study": "the main job: every report on the default configs into results/",
     "model": "open-loop analysis of the plant in CONFIG",
     "design": "gain design (--solver ipopt | reference | scipy)",
     "compare": "solver comparison report into --out DIR",
