@@ -1,0 +1,109 @@
+"""The candidate unmodelled effects of SPEC.md section 4, with their parameters and bounds.
+
+Each candidate adds one effect (SPEC.md section 5 vocabulary) to the nominal model. Its
+free parameter is searched in a unit interval u in [0, 1] mapped onto the physical bounds
+(linear or logarithmic), so the same bracketing search serves every effect. Units are the
+SPEC's: lb in (torque), lb in s (damping), V (saturation, offset, noise), s (delay).
+
+Kinds:
+- ``scalar``: one continuous parameter; a coarse grid brackets the minimum, bounded Brent
+  refines it (works for the non-smooth ones: friction with stiction, delay, saturation).
+- ``discrete``: a list of values tried one by one (``unmodelled_modes`` counts).
+- ``stochastic``: ``sensor_noise``; its simulation is the noise-free response, and its
+  parameters are fitted to the residual energy it predicts (see ``noise.py``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..plant.model import CHANNELS
+
+EFFECTS = ("coulomb_friction", "hub_damping", "modal_damping", "actuator_saturation",
+           "time_delay", "sensor_noise", "unmodelled_modes", "sensor_gain", "input_offset")
+
+
+@dataclass(frozen=True)
+class Param:
+    """One bounded parameter: physical value = lo + u (hi - lo), or lo (hi/lo)^u if ``log``."""
+
+    name: str
+    lo: float
+    hi: float
+    log: bool = False
+    unit: str = ""
+
+    def value(self, u: float) -> float:
+        u = float(np.clip(u, 0.0, 1.0))
+        if self.log:
+            return float(self.lo * (self.hi / self.lo) ** u)
+        return float(self.lo + u * (self.hi - self.lo))
+
+    def unit_of(self, v: float) -> float:
+        if self.log:
+            return float(np.log(v / self.lo) / np.log(self.hi / self.lo))
+        return float((v - self.lo) / (self.hi - self.lo))
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One effect hypothesis; ``key`` is unique (``sensor_gain:ST1``), ``effect`` the SPEC name."""
+
+    key: str
+    effect: str
+    kind: str                       # scalar | discrete | stochastic
+    param: Param | None = None
+    values: tuple = ()              # discrete values
+    fixed: dict = field(default_factory=dict)   # extra fixed parameters (sensor_gain channel)
+    grid: int = 9
+
+    def effects(self, v) -> dict:
+        """SPEC.md section 5 ``effects`` entry for parameter value v."""
+        p = dict(self.fixed)
+        if self.kind == "discrete":
+            p["count"] = int(v)
+        elif self.param is not None:
+            p[self.param.name] = float(v)
+        return {self.effect: p}
+
+    def parameters(self, v) -> dict:
+        return self.effects(v)[self.effect]
+
+
+def catalogue(fit_exps, include=None) -> list:
+    """Candidates for these fit experiments (bounds scaled to the logged commands).
+
+    ``include``: optional iterable of effect names to restrict to.
+    """
+    va_max = 0.0
+    for e in fit_exps:
+        if "Va" in e.channels:
+            va_max = max(va_max, float(np.max(np.abs(e.channels["Va"]))))
+    va_max = va_max or 10.0
+    n_modes = max(e.plant.n_modes for e in fit_exps)
+    out = [
+        Candidate("coulomb_friction", "coulomb_friction", "scalar",
+                  Param("torque_lb_in", 0.0, 1.2, unit="lb in")),
+        Candidate("hub_damping", "hub_damping", "scalar",
+                  Param("c_lb_in_s", 0.02, 20.0, log=True, unit="lb in s")),
+        Candidate("modal_damping", "modal_damping", "scalar",
+                  Param("scale", 0.05, 200.0, log=True)),
+        Candidate("actuator_saturation", "actuator_saturation", "scalar",
+                  Param("volts", 0.03 * va_max, 1.02 * va_max, log=True, unit="V")),
+        Candidate("time_delay", "time_delay", "scalar",
+                  Param("seconds", 0.0, 0.08, unit="s"), grid=11),
+        Candidate("sensor_noise", "sensor_noise", "stochastic"),
+        Candidate("unmodelled_modes", "unmodelled_modes", "discrete",
+                  values=tuple(v for v in (3, 4, 5, 6, 8) if v >= n_modes)),
+        Candidate("input_offset", "input_offset", "scalar",
+                  Param("volts", -1.0, 1.0, unit="V")),
+    ]
+    chans = [c for c in CHANNELS if any(c in e.channels for e in fit_exps)]
+    for c in chans:
+        out.append(Candidate(f"sensor_gain:{c}", "sensor_gain", "scalar",
+                             Param("scale", 0.4, 2.5, log=True), fixed={"channel": c}))
+    if include is not None:
+        inc = set(include)
+        out = [c for c in out if c.effect in inc]
+    return out

@@ -1,0 +1,545 @@
+"""Sim-to-real gap diagnosis (SPEC.md section 4): where the gap lies, which effect causes it,
+how far it shrinks.
+
+Procedure
+1. Simulate every experiment with the nominal model (noise-free) and analyse the residual
+   (``residuals.where``); estimate the recording-noise floor (``noise.floor_sigma``).
+2. For every candidate (``candidates.catalogue``) fit its parameter on the fit experiments:
+   coarse grid in the unit interval, then bounded Brent on the bracket around the best grid
+   point; discrete candidates are enumerated; ``sensor_noise`` is fitted to residual energy.
+   A simulation that raises or returns non-finite values scores a fixed large penalty, so
+   bad parameter values steer the search away instead of stopping it.
+3. Score each fitted model on the fit and held-out experiments: SPEC gap (mean NRMSE) and
+   *excess* gap (recording-noise energy removed, ~0 when only recording noise is left).
+4. Parsimony: nothing is named when the nominal excess gap on the fit set is below
+   ``min_gap``. An effect is named when it removes at least ``min_reduction`` of the
+   excess gap on the fit set and at least ``min_holdout_reduction`` on the held-out set (or
+   does not worsen a held-out set that shows no gap). When the best single effect leaves an
+   excess gap above ``min_gap``, pairs of the leading candidates are fitted (coordinate
+   search from the single optima); a pair replaces the single when it removes at least
+   ``pair_reduction`` of what the single left, on both sets.
+5. Parameter uncertainty: Gauss-Newton standard errors from a central-difference Jacobian
+   of the normalised residuals, with the sample count reduced by the residual's lag-1
+   autocorrelation (AR(1) effective sample size). Coloured residuals make it approximate.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from ..experiment import gains_for_structure
+from . import metrics, noise, residuals
+from .candidates import EFFECTS, Candidate, catalogue
+
+PENALTY = 1e3
+
+
+@dataclass
+class Options:
+    """Diagnosis settings (defaults were tuned on the blind *dev* set only)."""
+
+    pairs: bool = True
+    top_pairs: int = 3
+    min_gap: float = 0.01               # excess gap (mean NRMSE) below which nothing is named
+    min_reduction: float = 0.5          # share of the fit excess gap an effect must remove
+    min_holdout_reduction: float = 0.3  # ... and of the held-out excess gap
+    pair_reduction: float = 0.5         # share of the single's remaining excess a pair must remove
+    recording_noise: float | None = None   # V rms; None: estimate from the data
+    include: tuple | None = None        # restrict the candidate effects
+    seed: int = 0
+    uncertainty: bool = True
+    progress: object = None             # callable(str) or None
+
+
+@dataclass
+class ModelScore:
+    """A model (set of effects with parameters) scored on every experiment."""
+
+    label: str
+    effects: dict
+    members: list
+    nrmse: list                          # per experiment: channel -> NRMSE (SPEC gap)
+    excess: list                         # per experiment: channel -> excess NRMSE
+    fit_gap: float
+    holdout_gap: float
+    fit_excess: float
+    holdout_excess: float
+    noise_energy: list | None = None     # per experiment: channel -> E_c (V^2)
+    sims: list | None = None             # per experiment: channel -> simulated V
+    uncertainty: dict = field(default_factory=dict)
+    u: dict = field(default_factory=dict)   # unit-interval parameter per member key
+    nfev: int = 0
+
+
+class DiagnosisError(Exception):
+    """The diagnosis could not run (e.g. the nominal simulation failed)."""
+
+
+def _key(effects):
+    return json.dumps(effects, sort_keys=True)
+
+
+class Evaluator:
+    """Runs (and caches) noise-free simulations and scores models on all experiments."""
+
+    def __init__(self, exps, roles, simulate, opts: Options):
+        self.exps, self.roles, self.simulate, self.opts = exps, roles, simulate, opts
+        self.cache = {}
+        self.nsim = 0
+        self.fit_idx = [i for i, r in enumerate(roles) if r == "fit"]
+        self.ho_idx = [i for i, r in enumerate(roles) if r == "holdout"]
+
+    def sim(self, i, effects):
+        k = (i, _key(effects))
+        if k in self.cache:
+            return self.cache[k]
+        exp = self.exps[i]
+        self.nsim += 1
+        try:
+            res = self.simulate(exp, effects or None, seed=self.opts.seed, noise=False)
+            out = {}
+            for c in list(exp.outputs) + ["Va"]:
+                if c in res.channels:
+                    v = np.asarray(res.channels[c], dtype=float)
+                    if v.shape != np.shape(exp.t) or not np.all(np.isfinite(v)) or np.max(np.abs(v)) > 1e6:
+                        raise FloatingPointError("diverged")
+                    out[c] = v
+            for c in exp.outputs:
+                if c not in out:
+                    raise KeyError(c)
+        except KeyboardInterrupt:
+            raise
+        except Exception:
+            out = None
+        self.cache[k] = out
+        return out
+
+    def score(self, label, effects, members, idx=None, noise_energy=None, floors=None) -> ModelScore:
+        idx = range(len(self.exps)) if idx is None else idx
+        nr, ex, sims = [None] * len(self.exps), [None] * len(self.exps), [None] * len(self.exps)
+        for i in idx:
+            exp = self.exps[i]
+            s = self.sim(i, effects)
+            sims[i] = s
+            ne = noise_energy[i] if noise_energy else None
+            if s is None:
+                nr[i] = {c: float("inf") for c in exp.outputs}
+                ex[i] = dict(nr[i])
+                continue
+            nr[i] = metrics.nrmse(exp, s, ne)
+            ex[i] = metrics.nrmse(exp, s, ne, floors[i] if floors else None)
+        g = lambda sel, d: metrics.mean_gap([metrics.gap(d[i]) for i in sel if d[i] is not None])  # noqa: E731
+        return ModelScore(label, effects, members, nr, ex,
+                          g(self.fit_idx, nr), g(self.ho_idx, nr), g(self.fit_idx, ex), g(self.ho_idx, ex),
+                          noise_energy=noise_energy, sims=sims)
+
+    def objective(self, effects) -> float:
+        """Mean SPEC gap over the fit experiments; a diverged simulation scores PENALTY."""
+        gaps = []
+        for i in self.fit_idx:
+            s = self.sim(i, effects)
+            if s is None:
+                return PENALTY
+            gaps.append(metrics.gap(metrics.nrmse(self.exps[i], s)))
+        v = float(np.mean(gaps))
+        return v if np.isfinite(v) else PENALTY
+
+
+def _fed_back(exp, channel) -> bool:
+    if exp.gains is None:
+        return False
+    pos, rate = gains_for_structure(exp.gains)
+    return channel in pos or channel in rate
+
+
+def _merge(*effs):
+    out = {}
+    for e in effs:
+        out.update(e)
+    return out
+
+
+class Diagnosis:
+    """Runs the procedure of the module docstring; ``result()`` gives the SPEC JSON dict."""
+
+    def __init__(self, fit_exps, holdout_exps=(), simulate=None, options: Options | None = None):
+        if simulate is None:
+            from ..sim import simulate_experiment as simulate
+        if not fit_exps:
+            raise ValueError("at least one fit experiment is needed")
+        self.opts = options or Options()
+        self.exps = list(fit_exps) + list(holdout_exps)
+        self.roles = ["fit"] * len(fit_exps) + ["holdout"] * len(holdout_exps)
+        self.ev = Evaluator(self.exps, self.roles, simulate, self.opts)
+        self.simulate = simulate
+        self.t0 = time.perf_counter()
+
+    def log(self, msg):
+        if self.opts.progress:
+            self.opts.progress(f"[{time.perf_counter() - self.t0:6.1f} s] {msg}")
+
+    # ------------------------------------------------------------------ stages
+    def run(self):
+        ev, o = self.ev, self.opts
+        self.nominal_sims = []
+        for i, e in enumerate(self.exps):
+            s = ev.sim(i, {})
+            if s is None:
+                raise DiagnosisError(f"{e.name}: the nominal simulation failed or diverged")
+            self.nominal_sims.append(s)
+        self.log(f"nominal simulations done ({len(self.exps)} experiments)")
+        self.analyses = [residuals.analyse_experiment(e, s) for e, s in zip(self.exps, self.nominal_sims)]
+        self.where = residuals.where([a for a, r in zip(self.analyses, self.roles) if r == "fit"])
+        self.sigmas = []
+        for e, s, a in zip(self.exps, self.nominal_sims, self.analyses):
+            if o.recording_noise is not None:
+                self.sigmas.append(float(o.recording_noise))
+            else:
+                r = {c: np.where(e.channel_mask(c), e.channels[c] - s[c], 0.0) for c in e.outputs}
+                top = max(a["modes_hz"]) if a["modes_hz"] else 0.0
+                self.sigmas.append(noise.floor_sigma(e, r, top))
+        self.floors = [{c: int(np.count_nonzero(e.channel_mask(c))) * sg ** 2 for c in e.outputs}
+                       for e, sg in zip(self.exps, self.sigmas)]
+        self.nominal = ev.score("nominal", {}, [], floors=self.floors)
+        self.log(f"nominal gap fit {self.nominal.fit_gap:.4f} (excess {self.nominal.fit_excess:.4f}), "
+                 f"holdout {self.nominal.holdout_gap:.4f}; recording noise "
+                 + ", ".join(f"{s * 1e3:.2f} mV" for s in self.sigmas))
+        self.cands = catalogue([self.exps[i] for i in ev.fit_idx], o.include)
+        self.singles = {}
+        self.noise_models = None
+        for cand in self.cands:
+            n0 = ev.nsim
+            sc = self.fit_single(cand)
+            if sc is None:
+                continue
+            sc.nfev = ev.nsim - n0
+            self.singles[cand.key] = sc
+            self.log(f"{cand.key:24s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
+                     f"holdout {sc.holdout_gap:.4f}  {json.dumps(sc.effects)}  [{sc.nfev} sims]")
+        self.pairs = {}
+        self.decide()
+        return self
+
+    # ------------------------------------------------------------------ fitting
+    def _score_u(self, cand: Candidate, u, label=None):
+        v = cand.param.value(u)
+        eff = cand.effects(v)
+        return eff, v
+
+    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None):
+        """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``."""
+        ev = self.ev
+        base = base or {}
+        f = lambda u: ev.objective(_merge(base, cand.effects(cand.param.value(u))))  # noqa: E731
+        n = grid or cand.grid
+        us = list(np.linspace(0.0, 1.0, n))
+        if u0 is not None:
+            us.append(float(u0))
+        vals = [f(u) for u in us]
+        order = np.argsort(us)
+        us = [us[k] for k in order]
+        vals = [vals[k] for k in order]
+        k = int(np.argmin(vals))
+        lo, hi = us[max(k - 1, 0)], us[min(k + 1, len(us) - 1)]
+        best_u, best_v = us[k], vals[k]
+        if hi > lo:
+            r = minimize_scalar(f, bounds=(lo, hi), method="bounded",
+                                options={"xatol": 2e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": 10})
+            if r.fun < best_v:
+                best_u, best_v = float(r.x), float(r.fun)
+        return best_u, cand.param.value(best_u), best_v
+
+    def fit_single(self, cand: Candidate):
+        ev = self.ev
+        if cand.kind == "stochastic":
+            return self.fit_noise({}, [cand.key])
+        if cand.kind == "discrete":
+            best = None
+            for v in cand.values:
+                eff = cand.effects(v)
+                j = ev.objective(eff)
+                if best is None or j < best[0]:
+                    best = (j, v, eff)
+            if best is None:
+                return None
+            sc = ev.score(cand.key, best[2], [cand.key], floors=self.floors)
+            sc.u = {cand.key: best[1]}
+            return sc
+        if cand.effect == "sensor_gain" and not any(_fed_back(self.exps[i], cand.fixed["channel"])
+                                                      for i in ev.fit_idx):
+            # the channel is only logged: the scale is linear least squares on the nominal run
+            c = cand.fixed["channel"]
+            num = den = 0.0
+            for i in ev.fit_idx:
+                e = self.exps[i]
+                if c not in e.outputs:
+                    continue
+                m = e.channel_mask(c)
+                yh = self.nominal_sims[i][c][m]
+                w = 1.0 / max(metrics.channel_energy(e, c), 1e-30)
+                num += w * float(np.dot(e.channels[c][m], yh))
+                den += w * float(np.dot(yh, yh))
+            s = float(np.clip(num / den if den > 0 else 1.0, cand.param.lo, cand.param.hi))
+            u = cand.param.unit_of(s)
+        else:
+            u, s, _ = self.fit_scalar(cand)
+        eff = cand.effects(s)
+        sc = ev.score(cand.key, eff, [cand.key], floors=self.floors)
+        sc.u = {cand.key: u}
+        return sc
+
+    def _noise_models(self):
+        if self.noise_models is None:
+            self.noise_models = [noise.NoiseModel(e, self.simulate, s, seed=self.opts.seed + 17 * i)
+                                 for i, (e, s) in enumerate(zip(self.exps, self.nominal_sims))]
+            self.log("sensor-noise Monte Carlo done")
+        return self.noise_models
+
+    def fit_noise(self, det_effects: dict, members: list, det_score: ModelScore | None = None):
+        """sensor_noise on top of the deterministic ``det_effects`` (fit to residual energy)."""
+        ev = self.ev
+        models = self._noise_models()
+        sims = [ev.sim(i, det_effects) for i in range(len(self.exps))]
+        if any(sims[i] is None for i in ev.fit_idx):
+            return None
+        fit_res = [{c: self.exps[i].channels[c] - sims[i][c] for c in self.exps[i].outputs} for i in ev.fit_idx]
+        vw, vh, ok = noise.fit_noise([models[i] for i in ev.fit_idx], fit_res,
+                                     [self.sigmas[i] for i in ev.fit_idx])
+        if not ok:
+            return None
+        sw, sh = (vw / noise.REF_WHITE) ** 2, (vh / noise.REF_HUM) ** 2
+        ne = [m.energy(sw, sh) for m in models]
+        eff = _merge(det_effects, {"sensor_noise": {"volts_rms": vw, "hum_60hz_volts": vh}})
+        label = "+".join(members)
+        sc = ev.score(label, det_effects, members, noise_energy=ne, floors=self.floors)
+        sc.effects = eff
+        return sc
+
+    # ------------------------------------------------------------------ pairs
+    def _cand(self, key):
+        return next(c for c in self.cands if c.key == key)
+
+    def fit_pair(self, ka, kb):
+        """Coordinate search from the single optima (a, then b, then a again)."""
+        ev = self.ev
+        ca, cb = self._cand(ka), self._cand(kb)
+        if "sensor_noise" in (ca.effect, cb.effect):
+            det = ka if cb.effect == "sensor_noise" else kb
+            return self.fit_noise(self.singles[det].effects, [det, "sensor_noise"])
+        cur = {ka: self.singles[ka].u[ka], kb: self.singles[kb].u[kb]}
+        c_of = {ka: ca, kb: cb}
+
+        def eff_of(key, val):
+            c = c_of[key]
+            return c.effects(val if c.kind == "discrete" else c.param.value(val))
+
+        for key in (kb, ka, kb):
+            other = ka if key == kb else kb
+            base = eff_of(other, cur[other])
+            c = c_of[key]
+            if c.kind == "discrete":
+                vals = [(ev.objective(_merge(base, c.effects(v))), v) for v in c.values]
+                cur[key] = min(vals)[1]
+            else:
+                cur[key], _, _ = self.fit_scalar(c, base=base, u0=cur[key], grid=5)
+        eff = _merge(eff_of(ka, cur[ka]), eff_of(kb, cur[kb]))
+        sc = ev.score(f"{ka}+{kb}", eff, [ka, kb], floors=self.floors)
+        sc.u = dict(cur)
+        return sc
+
+    # ------------------------------------------------------------------ verdict
+    def _improves(self, before, after, ratio, has_sets=True):
+        o = self.opts
+        if not has_sets or not np.isfinite(before):
+            return True
+        if before < o.min_gap:          # this set shows no gap: only require it not to get worse
+            return after <= before + 0.5 * o.min_gap
+        return after <= (1.0 - ratio) * before and before - after >= 0.5 * o.min_gap
+
+    def _passes(self, sc: ModelScore, ref: ModelScore, ratio_fit, ratio_ho):
+        has_ho = bool(self.ev.ho_idx)
+        return (self._improves(ref.fit_excess, sc.fit_excess, ratio_fit)
+                and ref.fit_excess >= self.opts.min_gap
+                and self._improves(ref.holdout_excess, sc.holdout_excess, ratio_ho, has_ho))
+
+    def decide(self):
+        o = self.opts
+        nom = self.nominal
+        ranked = sorted(self.singles.values(), key=lambda s: (s.fit_excess, s.fit_gap))
+        self.ranked = ranked
+        self.verdict_model = nom
+        self.reason = ""
+        if nom.fit_excess < o.min_gap:
+            self.reason = (f"the nominal excess gap {nom.fit_excess:.4f} is below {o.min_gap}: "
+                           "what is left is recording noise")
+            return
+        best = ranked[0] if ranked else None
+        single_ok = best is not None and self._passes(best, nom, o.min_reduction, o.min_holdout_reduction)
+        if single_ok:
+            self.verdict_model = best
+            self.reason = f"{best.label} removes {100 * (1 - best.fit_excess / nom.fit_excess):.0f} % of the fit excess gap"
+        left = (best.fit_excess if single_ok else nom.fit_excess)
+        if o.pairs and len(ranked) >= 2 and left >= o.min_gap:
+            lead = []
+            seen = set()
+            for s in ranked:
+                eff = self._cand(s.label).effect
+                if eff in seen or eff == "sensor_noise":
+                    continue
+                seen.add(eff)
+                lead.append(s.label)
+                if len(lead) >= o.top_pairs:
+                    break
+            trial = [(a, b) for i, a in enumerate(lead) for b in lead[i + 1:]]
+            trial += [(a, "sensor_noise") for a in lead if "sensor_noise" in self.singles]
+            for a, b in trial:
+                n0 = self.ev.nsim
+                sc = self.fit_pair(a, b)
+                if sc is None:
+                    continue
+                sc.nfev = self.ev.nsim - n0
+                self.pairs[sc.label] = sc
+                self.log(f"pair {sc.label:32s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
+                         f"holdout {sc.holdout_gap:.4f} [{sc.nfev} sims]")
+            if self.pairs:
+                bp = min(self.pairs.values(), key=lambda s: s.fit_excess)
+                ref = self.verdict_model
+                ok = (self._passes(bp, ref, o.pair_reduction, o.pair_reduction) if single_ok
+                      else self._passes(bp, nom, o.min_reduction, o.min_holdout_reduction))
+                if ok:
+                    # strongest first: the member whose single fit removes more
+                    bp.members = sorted(bp.members, key=lambda k: self.singles[k].fit_excess)
+                    self.verdict_model = bp
+                    self.reason = (f"{' + '.join(bp.members)} removes "
+                                   f"{100 * (1 - bp.fit_excess / nom.fit_excess):.0f} % of the fit excess gap")
+        if self.verdict_model is nom and not self.reason:
+            self.reason = "no candidate removes enough of the gap on both the fit and held-out sets"
+        if o.uncertainty and self.verdict_model is not nom:
+            self.verdict_model.uncertainty = self.uncertainty(self.verdict_model)
+
+    # ------------------------------------------------------------------ uncertainty
+    def uncertainty(self, sc: ModelScore) -> dict:
+        """Standard errors of the scalar parameters of ``sc`` (see the module docstring)."""
+        ev = self.ev
+        keys = [k for k in sc.members if self._cand(k).kind == "scalar"]
+        if not keys:
+            return {}
+
+        def resid(eff):
+            out = []
+            for i in ev.fit_idx:
+                e = self.exps[i]
+                s = ev.sim(i, eff)
+                if s is None:
+                    return None
+                for c in e.outputs:
+                    m = e.channel_mask(c)
+                    out.append((e.channels[c][m] - s[c][m]) / np.sqrt(max(metrics.channel_energy(e, c), 1e-30)))
+            return out
+
+        base_parts = resid(self._det_effects(sc))
+        if base_parts is None:
+            return {}
+        r0 = np.concatenate(base_parts)
+        J = []
+        for k in keys:
+            c = self._cand(k)
+            v = sc.effects[c.effect][c.param.name]
+            h = 0.01 * (c.param.hi - c.param.lo) if not c.param.log else 0.02 * v
+            cols = []
+            for sgn in (1, -1):
+                vv = float(np.clip(v + sgn * h, c.param.lo, c.param.hi))
+                eff = dict(self._det_effects(sc))
+                eff[c.effect] = dict(eff[c.effect], **{c.param.name: vv})
+                parts = resid(eff)
+                if parts is None:
+                    return {}
+                cols.append((np.concatenate(parts), vv))
+            (rp, vp), (rm, vm) = cols
+            if vp == vm:
+                return {}
+            J.append(-(rp - rm) / (vp - vm))
+        J = np.array(J).T
+        n, p = J.shape
+        rho = [np.corrcoef(x[:-1], x[1:])[0, 1] for x in base_parts if len(x) > 2 and np.std(x) > 0]
+        rho1 = float(np.clip(np.nanmean(rho), 0.0, 0.999)) if rho else 0.0
+        n_eff = max(p + 1.0, n * (1 - rho1) / (1 + rho1))
+        s2 = float(r0 @ r0) / max(n_eff - p, 1.0)
+        try:
+            cov = s2 * np.linalg.inv(J.T @ J) * (n / n_eff)
+        except np.linalg.LinAlgError:
+            return {}
+        out = {}
+        for j, k in enumerate(keys):
+            c = self._cand(k)
+            out[f"{c.effect}.{c.param.name}"] = float(np.sqrt(max(cov[j, j], 0.0)))
+        return out
+
+    @staticmethod
+    def _det_effects(sc):
+        return {k: v for k, v in sc.effects.items() if k != "sensor_noise"}
+
+    # ------------------------------------------------------------------ output
+    def result(self) -> dict:
+        """The JSON of SPEC.md section 4 (plus extra keys of the project's own)."""
+        vm, nom = self.verdict_model, self.nominal
+        verdict = [self._cand(k).effect for k in vm.members] if vm is not nom else []
+        exps = []
+        for i, e in enumerate(self.exps):
+            exps.append({"name": e.name, "role": self.roles[i],
+                         "source": str(e.source) if e.source else None,
+                         "fit_percent_before": metrics.fit_percent(nom.nrmse[i]),
+                         "fit_percent_after": metrics.fit_percent(vm.nrmse[i]),
+                         "gap_before": metrics.gap(nom.nrmse[i]), "gap_after": metrics.gap(vm.nrmse[i]),
+                         "recording_noise_volts_rms": self.sigmas[i]})
+
+        def entry(sc):
+            d = {"effect": "+".join(self._cand(k).effect for k in sc.members),
+                 "effects": [self._cand(k).effect for k in sc.members],
+                 "parameters": (sc.effects[self._cand(sc.members[0]).effect] if len(sc.members) == 1
+                                else {self._cand(k).effect: sc.effects[self._cand(k).effect] for k in sc.members}),
+                 "fit_gap_after": sc.fit_gap, "holdout_gap_after": sc.holdout_gap,
+                 "fit_excess_gap_after": sc.fit_excess, "holdout_excess_gap_after": sc.holdout_excess,
+                 "simulations": sc.nfev}
+            if sc.uncertainty:
+                d["uncertainty"] = sc.uncertainty
+            return d
+
+        ranking = [entry(s) for s in self.ranked]
+        pairs = [entry(s) for s in sorted(self.pairs.values(), key=lambda s: s.fit_excess)]
+        return {"format": "beamnlp-diagnosis/1",
+                "experiments": exps,
+                "gap": {"fit_before": nom.fit_gap, "fit_after": vm.fit_gap,
+                        "holdout_before": nom.holdout_gap if self.ev.ho_idx else None,
+                        "holdout_after": vm.holdout_gap if self.ev.ho_idx else None,
+                        "fit_excess_before": nom.fit_excess, "fit_excess_after": vm.fit_excess,
+                        "holdout_excess_before": nom.holdout_excess if self.ev.ho_idx else None,
+                        "holdout_excess_after": vm.holdout_excess if self.ev.ho_idx else None},
+                "where": self.where,
+                "ranking": ranking,
+                "pairs": pairs,
+                "verdict": verdict,
+                "verdict_parameters": ({self._cand(k).effect: vm.effects[self._cand(k).effect] for k in vm.members}
+                                       if vm is not nom else {}),
+                "uncertainty": vm.uncertainty if vm is not nom else {},
+                "reason": self.reason,
+                "criterion": {"min_gap": self.opts.min_gap, "min_reduction": self.opts.min_reduction,
+                              "min_holdout_reduction": self.opts.min_holdout_reduction,
+                              "pair_reduction": self.opts.pair_reduction},
+                "simulations": self.ev.nsim,
+                "wall_time_s": time.perf_counter() - self.t0,
+                "candidates": list(EFFECTS) if self.opts.include is None else list(self.opts.include)}
+
+
+def diagnose(fit_exps, holdout_exps=(), simulate=None, options: Options | None = None) -> Diagnosis:
+    """Run a diagnosis; returns the finished ``Diagnosis`` (``.result()`` is the JSON dict)."""
+    return Diagnosis(fit_exps, holdout_exps, simulate, options).run()
+
+
+def stderr_progress(msg):
+    print(msg, file=sys.stderr, flush=True)
