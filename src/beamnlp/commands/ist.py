@@ -1,0 +1,49 @@
+"""Calibrate and diagnose the IST flexible-joint rig: everything in results/ist/ (docs/ist.md).
+
+Reads configs/ist/rig.yaml (the data folder, start-up trim, clipping rule, plant, calibration
+and diagnosis runs), writes OUT/experiments/*.yaml + CSV (SPEC section 3), OUT/plant_calibrated.yaml,
+OUT/calibration.json, OUT/diagnosis.json (SPEC section 4, by ``beamnlp diagnose``), OUT/report.md
+and figures. Exit 0 when the calibration converged, 1 when it did not (or the diagnosis failed).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..jsonio import write_json
+
+DEFAULT_CONFIG = "configs/ist/rig.yaml"
+
+
+def add_arguments(p):
+    p.add_argument("--config", default=DEFAULT_CONFIG, help=f"study config (default {DEFAULT_CONFIG})")
+    p.add_argument("--out", default="results/ist", help="output folder (default results/ist)")
+    p.add_argument("--json", help="also write the summary JSON here")
+    p.add_argument("--no-diagnosis", action="store_true", help="calibrate and validate only")
+
+
+def run(args) -> int:
+    from ..reports.ist import load_config, run_study
+
+    cfg = load_config(args.config)
+    s = run_study(cfg, Path(args.out), diagnose=not args.no_diagnosis)
+    cal = s["calibration"]
+    print(f"calibration ({cfg.calib_run}): {cal['status']}")
+    for k in cal["free"]:
+        print(f"  {k:14s} {cal['values'][k]:.6g} +- {cal['std'][k]:.2g}")
+    for n, row in s["validation"].items():
+        fp = row["fit_percent"]
+        am = row["authors_metric"]
+        print(f"  {n:7s} ({row['role']}): fit% Thm {fp.get('Thm') if fp.get('Thm') is None else round(fp['Thm'], 1)}, "
+              f"ST1 {fp.get('ST1') if fp.get('ST1') is None else round(fp['ST1'], 1)}; "
+              f"tip RMSE {am['rmse_deg'] if am['rmse_deg'] is None else round(am['rmse_deg'], 2)} deg, "
+              f"theta RMSE {am['theta_rmse_deg']:.2f} deg")
+    d = s.get("diagnosis") or {}
+    if d.get("status") == "ran":
+        print(f"diagnosis verdict: {d['result'].get('verdict')}")
+    else:
+        print(f"diagnosis: {d.get('status', 'skipped')}")
+    print(f"report -> {Path(args.out) / 'report.md'}")
+    if args.json:
+        write_json(args.json, s)
+    ok = cal["success"] and d.get("status") in (None, "ran", "not_run")
+    return 0 if ok else 1

@@ -1,0 +1,451 @@
+"""The IST rig study: load, trim, calibrate, validate, diagnose, report (``beamnlp ist``).
+
+Everything in ``results/ist/`` comes from ``run_study(config, out)``: the experiment files
+(``experiments/*.yaml`` + CSV, SPEC section 3, with the calibrated plant as their nominal
+plant), ``plant_calibrated.yaml``, ``calibration.json``, ``diagnosis.json`` (SPEC section 4,
+written by ``beamnlp diagnose``), ``report.md`` and its figures.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..config import Ctx, as_float, as_int, as_str, check_keys, load_yaml
+from ..errors import InputError
+from ..experiment import load_experiment, write_experiment
+from ..jsonio import write_json
+from ..plant.config import plant_from_config
+from ..rigs import ist
+
+CONFIG_KEYS = {"format", "data_dir", "trim", "clip", "model", "calibration", "diagnosis"}
+
+
+@dataclass
+class StudyConfig:
+    """The validated ``configs/ist/rig.yaml``."""
+
+    path: Path
+    data_dir: Path
+    trim_rule: str
+    trim_tolerance: float
+    trim_seconds: float
+    clip_tol: float
+    clip_guard: int
+    clip_max_fraction: float
+    plant_path: Path
+    modes: int
+    calib_run: str
+    validate: list
+    diag_fit: list
+    diag_holdout: list
+
+
+def load_config(path) -> StudyConfig:
+    path = Path(path)
+    d = load_yaml(path)
+    ctx = Ctx(path)
+    check_keys(d, CONFIG_KEYS, ctx, required=("data_dir",))
+    if d.get("format", "beamnlp-ist/1") != "beamnlp-ist/1":
+        raise ctx.sub("format").error("must be beamnlp-ist/1")
+    base = path.parent
+    tr = check_keys(d.get("trim", {}) or {}, {"rule", "tolerance", "seconds"}, ctx.sub("trim"))
+    cl = check_keys(d.get("clip", {}) or {}, {"tolerance_v", "guard_samples", "max_fraction"},
+                    ctx.sub("clip"))
+    mo = check_keys(d.get("model", {}) or {}, {"plant", "modes"}, ctx.sub("model"))
+    ca = check_keys(d.get("calibration", {}) or {}, {"run", "validate"}, ctx.sub("calibration"))
+    di = check_keys(d.get("diagnosis", {}) or {}, {"fit", "holdout"}, ctx.sub("diagnosis"))
+
+    def runs(v, c):
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise c.error("must be a list of run names")
+        for x in v:
+            if x not in ist.RUNS:
+                raise c.error(f"unknown run {x!r} (runs: {', '.join(ist.RUNS)})")
+        return list(v)
+
+    rule = as_str(tr.get("rule", "speed_settled"), ctx.sub("trim").sub("rule"),
+                  ("speed_settled", "seconds"))
+    calib = as_str(ca.get("run", "prbs"), ctx.sub("calibration").sub("run"), tuple(ist.RUNS))
+    return StudyConfig(
+        path=path, data_dir=base / as_str(d["data_dir"], ctx.sub("data_dir")),
+        trim_rule=rule,
+        trim_tolerance=as_float(tr.get("tolerance", 0.03), ctx.sub("trim").sub("tolerance"), min=1e-6),
+        trim_seconds=as_float(tr.get("seconds", 10.0), ctx.sub("trim").sub("seconds"), min=0.0),
+        clip_tol=as_float(cl.get("tolerance_v", 2 * ist.LSB_V), ctx.sub("clip").sub("tolerance_v"), min=0.0),
+        clip_guard=as_int(cl.get("guard_samples", 2), ctx.sub("clip").sub("guard_samples"), min=0, max=1000),
+        clip_max_fraction=as_float(cl.get("max_fraction", 0.5), ctx.sub("clip").sub("max_fraction"),
+                                   min=0.0, max=1.0),
+        plant_path=base / as_str(mo.get("plant", "plant.yaml"), ctx.sub("model").sub("plant")),
+        modes=as_int(mo.get("modes", 2), ctx.sub("model").sub("modes"), min=1, max=8),
+        calib_run=calib,
+        validate=runs(ca.get("validate", [r for r in ist.RUNS if r != calib]),
+                      ctx.sub("calibration").sub("validate")),
+        diag_fit=runs(di.get("fit", ["prbs", "saw"]), ctx.sub("diagnosis").sub("fit")),
+        diag_holdout=runs(di.get("holdout", ["square"]), ctx.sub("diagnosis").sub("holdout")))
+
+
+def _progress(msg):
+    print(f"[ist] {msg}", file=sys.stderr, flush=True)
+
+
+def _optional(modname, attr):
+    try:
+        mod = importlib.import_module(modname)
+    except ImportError:
+        return None
+    return getattr(mod, attr, None)
+
+
+# ----------------------------------------------------------------------------- study
+
+def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_progress) -> dict:
+    """Run everything into ``out``; returns the summary (also in calibration.json)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = ist.load_runs(cfg.data_dir)
+    # -- start-up trim
+    trim_s, speed_rows = ist.startup_trim(runs["square"], cfg.trim_tolerance)
+    trim_rule_s = trim_s
+    if cfg.trim_rule == "seconds":
+        trim_s = cfg.trim_seconds
+    progress(f"start-up trim {trim_s:g} s (speed-settled rule: {trim_rule_s:g} s)")
+    # -- start plant
+    start_plant = plant_from_config(str(cfg.plant_path.name), Ctx(cfg.path, "model.plant"),
+                                    cfg.plant_path.parent)
+    if start_plant.n_modes != cfg.modes:
+        raise InputError(f"the plant has {start_plant.n_modes} modes, model.modes says {cfg.modes}",
+                         file=str(cfg.path), key="model.modes")
+    start = ist.params_from_plant(start_plant)
+    exps, load_info = {}, {}
+    for name, raw in runs.items():
+        e, info = ist.run_to_experiment(raw, "../plant_calibrated.yaml", start_plant, trim_s=trim_s,
+                                        guard=cfg.clip_guard)
+        gmask, ginfo = ist.clip_mask(raw.gauge[raw.t >= trim_s - 1e-9], tol=cfg.clip_tol,
+                                     guard=cfg.clip_guard, max_fraction=cfg.clip_max_fraction)
+        e.mask = {"ST1": gmask} if not gmask.all() else {}
+        _, full = ist.clip_mask(raw.gauge, tol=cfg.clip_tol, guard=cfg.clip_guard,
+                                max_fraction=cfg.clip_max_fraction)
+        info.update(ginfo)
+        info["raw_record"] = {"clipped_samples": full["clipped_samples"],
+                              "clipped_fraction": full["clipped_fraction"]}
+        exps[name], load_info[name] = e, info
+    # -- calibration
+    progress(f"calibrating on {cfg.calib_run} ({len(exps[cfg.calib_run].t)} samples)")
+    cal = ist.calibrate([exps[cfg.calib_run]], start, modes=cfg.modes)
+    progress(f"calibration {cal.status}: cost {cal.cost:.5g}, {cal.nfev} evaluations")
+    pcfg = ist.plant_config(cal.params, modes=cfg.modes)
+    (out / "plant_calibrated.yaml").write_text(
+        "# written by beamnlp ist: the linear rig model calibrated on the "
+        f"{cfg.calib_run} run\n" + yaml.safe_dump({"plant": pcfg}, sort_keys=False))
+    plant = plant_from_config("plant_calibrated.yaml", Ctx(out / "plant_calibrated.yaml"), out)
+    # -- experiment files (SPEC section 3), re-read to prove the round trip
+    paths = {}
+    for name, e in exps.items():
+        e = replace(e, plant=plant)
+        exps[name] = e
+        paths[name] = write_experiment(e, out / "experiments", name)
+    reread = {n: load_experiment(p) for n, p in paths.items()}
+    for n, e in reread.items():
+        for c in ("Va", "Thm", "ST1"):
+            if not np.allclose(e.channels[c], exps[n].channels[c], rtol=1e-9, atol=1e-9):
+                raise RuntimeError(f"experiment round trip changed channel {c} of {n}")
+        if not np.array_equal(e.channel_mask("ST1"), exps[n].channel_mask("ST1")):
+            raise RuntimeError(f"experiment round trip changed the ST1 mask of {n}")
+    exps = reread
+    # -- validation by simulation
+    sim_fn = _optional("beamnlp.sim", "simulate_experiment")
+    validation, sims = {}, {}
+    for name, e in exps.items():
+        mine = ist.simulate(plant, e)
+        row = {"role": "calibration" if name == cfg.calib_run else "validation",
+               "fit_percent": ist.channel_fits(e, mine), "authors_metric": ist.authors_rmse_deg(e, mine),
+               "simulator": "rigs.ist.simulate_linear"}
+        if sim_fn is not None:
+            try:
+                res = sim_fn(e, None, seed=0, noise=False)
+                ch = {c: np.asarray(v) for c, v in res.channels.items()}
+                dev = max(float(np.max(np.abs(ch[c] - mine[c]))) for c in ("Thm", "ST1"))
+                row["simulate_experiment_max_dev_v"] = dev
+                row["fit_percent_simulate_experiment"] = ist.channel_fits(e, ch)
+            except Exception as exc:  # report, never hide
+                row["simulate_experiment_error"] = f"{type(exc).__name__}: {exc}"
+        validation[name], sims[name] = row, mine
+        progress(f"{name}: fit% " + ", ".join(f"{c} {v:.1f}" if v is not None else f"{c} -"
+                                              for c, v in row["fit_percent"].items()))
+    summary = {
+        "format": "beamnlp-ist-calibration/1",
+        "data_dir": str(cfg.data_dir),
+        "trim_s": trim_s, "trim_rule_s": trim_rule_s, "trim_rule": cfg.trim_rule,
+        "trim_speeds": [{"t_s": r[0], "u_v": r[1], "speed_v_per_s": r[2], "deviation": r[3]}
+                        for r in speed_rows],
+        "loader": load_info,
+        "calibration": cal.to_json(),
+        "derived": derived(plant, cal),
+        "validation": validation,
+        "authors": AUTHORS,
+    }
+    # -- diagnosis
+    diag = None
+    if diagnose:
+        diag = run_diagnosis(cfg, out, paths, progress)
+        summary["diagnosis"] = diag
+    write_json(out / "calibration.json", summary)
+    all_figures(out, runs, exps, sims, summary)
+    write_report(out / "report.md", summary, cfg)
+    return summary
+
+
+#: what the rig's authors reported (README; their cross_validation.m: RMSE of y in deg,
+#: models estimated on the square run, data from t = 10 s, simulation from rest)
+AUTHORS = {"model": "ARMAX, 3 to 8 poles, estimated on the square (or PRBS) run",
+           "fit_percent_estimation_run": [92.8, 98.1],
+           "rmse_deg": {"prbs": 28.3, "saw": [10.3, 10.8]},
+           "note": "fit% is on their filtered, differenced estimation data, not a simulation fit "
+                   "of the pot or gauge channel; RMSE is of y = theta + alpha in degrees over "
+                   "t >= 10 s with the clipped gauge volts left in (sawtooth)."}
+
+
+def derived(plant, cal) -> dict:
+    """Physical quantities implied by the calibration (relative to the nominal mass per length)."""
+    ev = plant.open_loop_eigenvalues()
+    osc = [e for e in ev if e.imag > 1e-9]
+    osc.sort(key=lambda e: e.imag)
+    p = cal.params
+    return {
+        "frequencies_rad_s": [float(e.imag) for e in osc],
+        "frequencies_hz": [float(e.imag / 2 / math.pi) for e in osc],
+        "damping_ratios": [float(-e.real / abs(e)) for e in osc],
+        "real_poles": [float(e.real) for e in ev if abs(e.imag) <= 1e-9],
+        "EI_lb_in2": plant.beam.EI, "mass_per_length": plant.beam.mass_per_length,
+        "hub_inertia_lb_in_s2": plant.beam.hub_inertia, "total_inertia_lb_in_s2": float(plant.M[0, 0]),
+        "input_gain_lb_in_per_v": plant.motor.input_gain, "back_emf_lb_in_s": plant.motor.back_emf,
+        "velocity_gain_deg_s_per_v": math.degrees(p.velocity_gain),
+        "gauge_ke_deg_per_v": ist.KE_DEG_PER_V / p.gauge_scale,
+        "scale_note": "EI, inertias, input gain and back EMF scale with the nominal mass per "
+                      "length; only their ratios are identified",
+    }
+
+
+def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
+    """``beamnlp diagnose`` on the written experiments (fit and holdout runs from the config)."""
+    try:
+        importlib.import_module("beamnlp.commands.diagnose")
+    except ImportError as exc:
+        progress(f"beamnlp diagnose is not available ({exc}); no diagnosis")
+        return {"status": "not_run", "reason": f"beamnlp diagnose not available: {exc}"}
+    from ..cli import main as cli_main
+
+    argv = (["diagnose"] + [str(paths[n]) for n in cfg.diag_fit] + ["--holdout"]
+            + [str(paths[n]) for n in cfg.diag_holdout]
+            + ["--out", str(out / "diagnosis"), "--json", str(out / "diagnosis.json")])
+    progress("running " + " ".join(["beamnlp"] + argv))
+    rc = cli_main(argv)
+    if not (out / "diagnosis.json").is_file():
+        return {"status": "failed", "exit_code": rc}
+    import json
+
+    d = json.loads((out / "diagnosis.json").read_text())
+    return {"status": "ran", "exit_code": rc, "argv": ["beamnlp"] + argv, "result": d}
+
+
+# ----------------------------------------------------------------------------- report
+
+def _f(v, nd=1):
+    return "–" if v is None else f"{v:.{nd}f}"
+
+
+def write_report(path: Path, s: dict, cfg: StudyConfig):
+    cal = s["calibration"]
+    dv = s["derived"]
+    L = []
+    a = L.append
+    a("# The IST flexible-joint rig: calibration and diagnosis\n")
+    a("_Generated by `beamnlp ist --out results/ist` (configs/ist/rig.yaml); do not edit._\n")
+    v = s["validation"]
+    a("## Summary\n")
+    a(summary_paragraph(s))
+    a("")
+    a("## Data and loader\n")
+    a("| run | samples (raw) | kept from t = trim | ST1 clipped (raw record) | ST1 excluded after trim |")
+    a("|---|---|---|---|---|")
+    for n, info in s["loader"].items():
+        a(f"| {n} | {info['samples_raw']} | {info['samples']} | "
+          f"{info['raw_record']['clipped_samples']} ({100 * info['raw_record']['clipped_fraction']:.0f} %) | "
+          f"{info['excluded_samples']}" + (" (whole channel)" if info["whole_channel_excluded"] else "") + " |")
+    a("")
+    a(f"Start-up trim: **{s['trim_s']:g} s** (the rule gives {s['trim_rule_s']:g} s; the rig's authors "
+      f"dropped 10 s). In the square run the shaft speed of each half period (u = ±1 V) creeps up "
+      f"for the first seconds (warm-up of the gearbox friction); the trim is the first whole second "
+      f"after which every half period's speed stays within {100 * cfg.trim_tolerance:g} % of its sign's "
+      f"median over the second half of the run (figure `trim.png`). Every run is cut there, t is "
+      f"re-zeroed, and the simulation starts from the measured angle and speed.\n")
+    a("![start-up](trim.png)\n")
+    a("The gauge clips at the ±10 V converter range: a sample within 2 LSB of the rail is clipped, "
+      f"{cfg.clip_guard} samples around each clipped stretch are dropped too, and a channel clipped "
+      f"more than {100 * cfg.clip_max_fraction:g} % of the time is excluded whole (in the sawtooth run "
+      "the gauge sits at the rail; its few in-range samples are dips from an offset outside the "
+      "range). Excluded samples are written as the experiment's `excluded:` key and left out of "
+      "every fit and score.\n")
+    a("## Calibration (linear model, simulation error, "
+      f"{cfg.calib_run} run)\n")
+    a(f"Status **{cal['status']}** ({cal['message']}), {cal['nfev']} evaluations, cost "
+      f"{cal['cost']:.5g} (½ Σ NRMSE² over Thm and ST1). 1σ from the Jacobian (a lower bound: the "
+      "simulation residuals are correlated in time).\n")
+    a("| parameter | value | 1σ | meaning |")
+    a("|---|---|---|---|")
+    meaning = {"velocity_gain": "steady shaft speed per volt (rad/s/V)",
+               "time_constant": "J_total / back-EMF damping (s)",
+               "omega_clamped": "bar's first clamped-free frequency (rad/s) → EI",
+               "zeta_1": "bar mode 1 damping ratio", "zeta_2": "bar mode 2 damping ratio",
+               "gauge_scale": "gauge volts / README's Ke calibration (1 = Ke)",
+               "hub_ratio": "reflected motor + gearbox inertia / bar's m L³/3"}
+    for k in cal["free"]:
+        a(f"| {k} | {cal['values'][k]:.5g} | {cal['std'][k]:.2g} | {meaning.get(k, '')} |")
+    a("")
+    fr = ", ".join(f"{w:.2f} rad/s ({h:.2f} Hz, ζ {z:.3f})" for w, h, z in
+                   zip(dv["frequencies_rad_s"], dv["frequencies_hz"], dv["damping_ratios"]))
+    a(f"Calibrated model: oscillatory modes {fr}; real poles "
+      + ", ".join(f"{p:.3g}" for p in dv["real_poles"]) + " 1/s. "
+      f"The gauge's implied Ke is {dv['gauge_ke_deg_per_v']:.3f} deg/V against the README's "
+      f"{ist.KE_DEG_PER_V} deg/V. With the nominal mass per length {dv['mass_per_length']:g} "
+      f"lb s²/in²: EI = {dv['EI_lb_in2']:.4g} lb in², reflected hub inertia "
+      f"{dv['hub_inertia_lb_in_s2']:.4g} lb in s², input gain {dv['input_gain_lb_in_per_v']:.4g} "
+      f"lb in/V, back EMF {dv['back_emf_lb_in_s']:.4g} lb in s (these scale together; only their "
+      "ratios are identified).\n")
+    a("## Validation by simulation\n")
+    a("Open-loop simulation of each whole (trimmed) run from its measured initial angle and "
+      "speed, driven by the logged u; fit% = 100 (1 − NRMSE) per channel (SPEC §4) over usable "
+      "samples. Tip-angle RMSE is the authors' metric, y = θ + α in degrees (their script: "
+      "`Kp*pot + Ke*gauge`, deg), on the samples where the gauge is usable; θ RMSE uses the pot "
+      "alone and all samples.\n")
+    diag = (s.get("diagnosis") or {}).get("result")
+    after = {}
+    if diag:
+        for e in diag.get("experiments", []):
+            after[e["name"]] = e
+    a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | θ RMSE (deg) | authors' RMSE (deg) |")
+    a("|---|---|---|---|---|---|---|---|---|")
+    for n, row in v.items():
+        fa = after.get(n, {}).get("fit_percent_after", {})
+        au = s["authors"]["rmse_deg"].get(n)
+        aus = ("–" if au is None else (f"{au[0]}–{au[1]}" if isinstance(au, list) else f"{au}"))
+        a(f"| {n} | {row['role']} | {_f(row['fit_percent'].get('Thm'))} | {_f(row['fit_percent'].get('ST1'))} | "
+          f"{_f(fa.get('Thm'))} | {_f(fa.get('ST1'))} | {_f(row['authors_metric']['rmse_deg'])} | "
+          f"{_f(row['authors_metric']['theta_rmse_deg'])} | {aus} |")
+    a("")
+    a(f"The authors' ARMAX models fitted {s['authors']['fit_percent_estimation_run'][0]}–"
+      f"{s['authors']['fit_percent_estimation_run'][1]} % on their estimation run; "
+      + s["authors"]["note"] + "\n")
+    for n in v:
+        a(f"![{n}]({n}.png)\n")
+    a("## Diagnosis\n")
+    a(diagnosis_section(s, cfg))
+    path.write_text("\n".join(L) + "\n")
+
+
+def summary_paragraph(s: dict) -> str:
+    v = s["validation"]
+    cal = s["calibration"]
+    parts = [f"A linear beam-on-motor model (voltage-driven motor with back EMF, {cal['modes']} "
+             f"exact bar modes, pot and gauge with the README's constants) was calibrated on the "
+             f"{[n for n, r in v.items() if r['role'] == 'calibration'][0]} run by simulation-error "
+             f"minimisation (status {cal['status']})."]
+    fits = "; ".join(f"{n}: Thm {_f(r['fit_percent'].get('Thm'))} %, ST1 {_f(r['fit_percent'].get('ST1'))} %"
+                     for n, r in v.items())
+    parts.append(f"Simulation fit per run: {fits}.")
+    parts.append(f"The fitted gauge scale is {cal['values']['gauge_scale']:.3f} of the README's Ke, "
+                 "an independent check of the bar model (the deflection follows from the shaft's "
+                 "acceleration and the fitted frequency alone).")
+    d = s.get("diagnosis") or {}
+    if d.get("status") == "ran":
+        r = d["result"]
+        parts.append(f"`beamnlp diagnose` verdict: {r.get('verdict') or 'no effect earns its place'}; "
+                     f"gap on the fit runs {_f(r['gap'].get('fit_before'), 3)} → "
+                     f"{_f(r['gap'].get('fit_after'), 3)}, held out {_f(r['gap'].get('holdout_before'), 3)} → "
+                     f"{_f(r['gap'].get('holdout_after'), 3)}.")
+    else:
+        parts.append(f"Diagnosis: {d.get('status', 'not run')} ({d.get('reason', '')}).")
+    return " ".join(parts) + "\n"
+
+
+def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
+    d = s.get("diagnosis") or {}
+    L = [f"Fit runs: {', '.join(cfg.diag_fit)}; held out: {', '.join(cfg.diag_holdout)}. "
+         "The sawtooth is the only run whose input sweeps through small amplitudes, so only it "
+         "can separate a deadband from a gain; the square run's slow drift is the most sensitive "
+         "test of a sign asymmetry (offset, unequal friction) fitted on the others.\n"]
+    if d.get("status") != "ran":
+        L.append(f"Not run: {d.get('reason', d.get('status'))}.\n")
+        return "\n".join(L)
+    r = d["result"]
+    L.append("Command: `" + " ".join(d["argv"]) + f"` (exit {d['exit_code']}).\n")
+    L.append(f"Where: {r.get('where')}\n")
+    L.append("| effect | parameters | fit gap after | held-out gap after |")
+    L.append("|---|---|---|---|")
+    for e in r.get("ranking", []):
+        L.append(f"| {e['effect']} | {e.get('parameters')} | {_f(e.get('fit_gap_after'), 3)} | "
+                 f"{_f(e.get('holdout_gap_after'), 3)} |")
+    L.append("")
+    g = r.get("gap", {})
+    L.append(f"Gap (mean NRMSE): fit {_f(g.get('fit_before'), 3)} → {_f(g.get('fit_after'), 3)}, "
+             f"held out {_f(g.get('holdout_before'), 3)} → {_f(g.get('holdout_after'), 3)}. "
+             f"Verdict: {r.get('verdict') or '[] (no effect earns its place)'}.\n")
+    vi = s.get("input_volts")
+    if vi:
+        L.append("Input-side effects in amplifier-input volts: " + vi + "\n")
+    return "\n".join(L)
+
+
+# ----------------------------------------------------------------------------- figures
+
+def all_figures(out: Path, runs: dict, exps: dict, sims: dict, s: dict, after: dict | None = None):
+    """trim.png and one time-response figure per run (measured, linear model, with effects)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = np.array([[r["t_s"], r["u_v"], r["speed_v_per_s"], r["deviation"]] for r in s["trim_speeds"]])
+    fig, ax = plt.subplots(1, 1, figsize=(7, 3.2))
+    for sgn, lab in ((1, "u = +1 V"), (-1, "u = −1 V")):
+        sel = np.sign(rows[:, 1]) == sgn
+        ax.plot(rows[sel, 0], 100 * rows[sel, 3], "o-", ms=3, label=lab)
+    ax.axvline(s["trim_s"], color="k", ls="--", lw=1, label=f"trim {s['trim_s']:g} s")
+    ax.axhline(100 * (s.get("trim_tolerance") or 0.03), color="grey", lw=0.8)
+    ax.set_xlabel("start of half period (s)")
+    ax.set_ylabel("|speed / late median − 1| (%)")
+    ax.set_title("square run: shaft speed per half period (start-up transient)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "trim.png", dpi=110)
+    plt.close(fig)
+    for name, e in exps.items():
+        fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+        t = e.t
+        axs[0].plot(t, e.channels["Va"], lw=0.7)
+        axs[0].set_ylabel("u (V)")
+        for i, c in enumerate(("Thm", "ST1"), start=1):
+            m = e.channel_mask(c)
+            y = np.where(m, e.channels[c], np.nan)
+            axs[i].plot(t, y, lw=0.8, color="k", label="measured")
+            if not m.all():
+                axs[i].plot(t, np.where(~m, e.channels[c], np.nan), lw=0.6, color="0.7",
+                            label="excluded (clipped)")
+            axs[i].plot(t, sims[name][c], lw=0.8, color="C0", label="linear model")
+            if after and name in after and c in after[name]:
+                axs[i].plot(t, after[name][c], lw=0.8, color="C3", label="with diagnosed effects")
+            axs[i].set_ylabel(f"{c} (V)")
+            axs[i].legend(fontsize=7, loc="upper right")
+            axs[i].grid(alpha=0.3)
+        axs[-1].set_xlabel(f"t (s, from the trim at {s['trim_s']:g} s)")
+        axs[0].set_title(f"{name}: open-loop simulation against the measured run")
+        fig.tight_layout()
+        fig.savefig(out / f"{name}.png", dpi=100)
+        plt.close(fig)
