@@ -1,0 +1,10 @@
+# Thesis Ch. 7: example system, b = 2.5, full output feedback, objective gain_norm (reference iterator)
+format: beamnlp-design/1
+plant: example
+controller:
+  structure: full
+constraints:
+  max_real: -2.5
+  estimator_window: [-55, -35]
+objective: gain_norm
+solver: reference

@@ -1,0 +1,608 @@
+"""The reference solver: the thesis's Junkins–Bodden marching-epsilon iterator (seed Ch. 4).
+
+This is the algorithm as published, the baseline every other solver is measured against.
+
+Stage one (meet the eigenvalue constraints)
+    Constraint rows, on every plant of the problem (units: 1/s for real parts, rad/s for the
+    imaginary part):
+
+    * ``real``: Re(lambda_j) <= b for every distinct eigenvalue j (a conjugate pair counts once)
+      that is not an estimator eigenvalue, b = ``problem.max_real`` (eq. 4.1);
+    * ``est``: lo <= Re(lambda_e) <= min(hi, b) for the eigenvalue of each rate estimator (the
+      eigenvalue with the largest participation |left_k right_k| in that estimator state), the
+      window (lo, hi) being the problem's ``estimator_window`` or the solver option of that name;
+    * ``imag``: omega_ref / kappa <= Im(lambda_low) <= kappa omega_ref for the lowest-frequency
+      non-estimator pair, omega_ref its value at the stage's start (the bifurcation guard);
+    * ``stiff``: B1 G_sys G_th G_pot >= min_stiffness (lb in / rad) when the problem asks for it.
+
+    Only violated rows count (residual 0 when satisfied, eq. 4.7). The marching family
+    Y(eps) = eps Y_D + (1 - eps) Y(G0) (eq. 4.9) is followed re-based at the current point: a
+    step from eps to eps' asks every violated row to move the fraction f = (eps' - eps)/(1 - eps)
+    of its remaining distance to its bound, which is exactly eq. 4.9 when the previous targets
+    were met. The gain correction is the minimum weighted-norm solution of the linearised
+    constraints Q dG = dY (eq. 4.14),
+
+        dG = W^-1 Q^T (Q W^-1 Q^T)^-1 dY,     Q rows = d Re(lambda)/dG (or d Im, d stiffness),
+
+    computed as W^-1/2 pinv(Q W^-1/2) dY, which is eq. 4.14 whenever Q has full row rank. The
+    step is accepted when the total violation V (the sum of the violations of the final
+    constraints) decreases; the epsilon step h doubles when the decrease is at least
+    ``grow_ratio`` of the predicted f V, and a rejected step halves h. Once eps = 1, the same
+    corrections continue (with a damping factor under the same rule) until V = 0.
+    Starting from small gains this gives the approximate minimum-gain-norm solution; from a given
+    start, the local solution near it.
+
+Stage two (``objective: sensitivity``; eq. 4.16)
+    Q is augmented with the gradient of the normalised sensitivity PI (``sensitivity().grad``)
+    and the target vector with a marching PI target PI (1 - s); the active eigenvalue rows
+    (within ``active_tol`` of their bound, or violated) are held at their bounds ("hard"
+    constraints). After each step up to ``restore_iter`` constraint-only corrections bring back
+    any row that moved out. A step is accepted when all constraints hold and the PI decreased;
+    s doubles after an easy step (achieved >= ``grow_ratio`` of the asked decrease) and halves
+    after a failed one. The stage stops -- "when the algorithm can no longer iterate" -- when s
+    falls below ``pi_step_min`` or when ``pi_patience`` accepted steps in a row each lowered the
+    PI by less than ``pi_rtol`` (relative): status ``optimal``. The iteration cap gives
+    ``feasible``. If the free gains are not more than the constraints + 1 (the Ch. 8 partial
+    structure: one gain more than constraints; G_sys is redundant, so Q has a null direction),
+    the PI row cannot be added: the stage-one solution is returned as ``feasible`` with that reason.
+
+Statuses are checked independently by ``make_result``. A failed solve is a result, never a crash.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..spectral.eigen import derivatives, eigen, sensitivity
+from .problem import DesignProblem, DesignResult, make_result
+
+#: default estimator window when the problem gives none (the thesis's poles sit at -37 ... -50)
+DEFAULT_WINDOW = (-55.0, -35.0)
+
+
+@dataclass
+class Options:
+    """Settings of the iterator (``solver_options`` of the design config, or keywords)."""
+
+    #: maximum linearised steps (accepted + rejected) in stage one
+    max_iter: int = 400
+    #: first epsilon increment h, its bounds; a step below ``eps_step_min`` means "stalled"
+    eps_step: float = 0.1
+    eps_step_min: float = 1e-4
+    eps_step_max: float = 1.0
+    #: an accepted step with achieved/predicted decrease >= this doubles the step (stage two)
+    grow_ratio: float = 0.75
+    #: corrections allowed per epsilon level; a level met within ``easy_corrections`` doubles h
+    inner_iter: int = 8
+    #: a level fails at once when a correction leaves its violation above this multiple of
+    #: the level's starting violation and above the accepted point's whole violation (a row
+    #: may become violated on the way, so a small rise is allowed)
+    growth_limit: float = 3.0
+    easy_corrections: int = 2
+    #: an intermediate level counts as met when its violation fell below this fraction
+    level_tol: float = 0.05
+    #: targets sit this far inside their bounds (1/s), so the final point meets them exactly
+    margin: float = 1e-4
+    #: band factor kappa of the imaginary-part guard on the lowest-frequency pair:
+    #: omega_ref / kappa <= Im(lambda_low) <= kappa omega_ref, omega_ref its value at the start;
+    #: a value <= 1 switches the guard off
+    imag_band: float = 4.0
+    #: the guard's mode: ``hold`` (default) puts the row in every correction, aimed at omega_ref
+    #: (feasible within the relative ``imag_tol``); ``band`` counts it only when it leaves
+    #: [omega_ref / imag_band, imag_band omega_ref]; ``off``
+    imag_mode: str = "hold"
+    imag_tol: float = 0.02
+    #: estimator window (lo, hi) in 1/s when the problem has none; None uses DEFAULT_WINDOW
+    estimator_window: tuple | None = None
+    #: weights W of the correction norm dG^T W dG, by gain name (default 1)
+    weights: dict | None = None
+    #: reject a correction longer than this times (1 + ||G||_2)
+    max_rel_step: float = 2.0
+    #: gains beyond this norm mean the iteration diverged
+    diverge_norm: float = 1e6
+    #: stage two: first PI-target fraction s, its bounds, the stopping rule
+    pi_step: float = 0.1
+    pi_step_min: float = 1e-3
+    pi_step_max: float = 0.5
+    pi_rtol: float = 1e-4
+    pi_patience: int = 5
+    max_iter_pi: int = 400
+    restore_iter: int = 3
+    #: an eigenvalue row within this distance (1/s) of its bound is held in stage two
+    active_tol: float = 0.02
+    #: spread equal estimator gains of the start (x 1, 1.1, 1.2 ..) when the start has repeated
+    #: eigenvalues (there the derivatives do not exist)
+    spread_start: bool = True
+    #: progress lines on stderr
+    verbose: bool = False
+
+    @classmethod
+    def build(cls, problem: DesignProblem, options: dict) -> "Options":
+        merged = dict(problem.solver_options or {})
+        merged.update(options)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(merged) - known)
+        if unknown:
+            raise ValueError(f"unknown reference solver option(s): {', '.join(unknown)}")
+        return cls(**merged)
+
+
+# ---------------------------------------------------------------------- linear algebra
+def min_norm_correction(Q, dY, weights=None) -> np.ndarray:
+    """Minimum weighted-norm dG solving Q dG = dY (eq. 4.14): W^-1 Q^T (Q W^-1 Q^T)^-1 dY.
+
+    ``weights`` is the diagonal of W (default all 1). Computed through the pseudo-inverse of
+    Q W^-1/2, so that a rank-deficient Q gives the least-squares minimum-norm correction
+    instead of an exception.
+    """
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    dY = np.asarray(dY, dtype=float)
+    w = np.ones(Q.shape[1]) if weights is None else np.asarray(weights, dtype=float)
+    s = 1.0 / np.sqrt(w)
+    return s * (np.linalg.pinv(Q * s[None, :], rcond=1e-12) @ dY)
+
+
+def next_step(h: float, accepted: bool, ratio: float, opts: Options) -> float:
+    """The adaptive rule of the stage-two PI step (stage one's epsilon step follows the same
+    double/keep/halve pattern, with "easy" meaning few corrections).
+
+    Accepted with achieved/predicted >= ``grow_ratio``: double (capped by the caller); accepted
+    otherwise: keep; rejected: halve.
+    """
+    if not accepted:
+        return 0.5 * h
+    if ratio >= opts.grow_ratio:
+        return 2.0 * h
+    return h
+
+
+# ---------------------------------------------------------------------- points and rows
+@dataclass
+class Rows:
+    """Constraint rows at one gain point: value y, bounds [lo, hi], gradient (rows x gains)."""
+
+    kind: list
+    y: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    grad: np.ndarray
+    #: the eigenvalue of each row (NaN for the imag and stiffness rows), for matching
+    lam: np.ndarray
+    #: held rows (the imag guard in ``hold`` mode) are in every correction, aimed at this value;
+    #: NaN for the others (which count only when violated)
+    center: np.ndarray = None
+
+    @property
+    def held(self) -> np.ndarray:
+        return np.isfinite(self.center) if self.center is not None else np.zeros(len(self.y), bool)
+
+    def aim(self, margin, lo, hi) -> np.ndarray:
+        """Targets of a correction: the violated (or nearest) bound, or the held value."""
+        t = self.bound_target(margin, lo, hi)
+        return np.where(self.held, self.center, t) if self.center is not None else t
+
+    def violation(self, lo=None, hi=None) -> np.ndarray:
+        lo = self.lo if lo is None else lo
+        hi = self.hi if hi is None else hi
+        return np.maximum(0.0, self.y - hi) + np.maximum(0.0, lo - self.y)
+
+    def bound_target(self, margin: float = 0.0, lo=None, hi=None) -> np.ndarray:
+        """The bound each row is pushed to (the one it violates or is nearest to), moved
+        ``margin`` inside so that a converged step meets the bound itself."""
+        lo = self.lo if lo is None else lo
+        hi = self.hi if hi is None else hi
+        up = np.abs(self.y - hi) <= np.abs(self.y - lo)
+        return np.where(self.y > hi, hi - margin, np.where(self.y < lo, lo + margin,
+                                                           np.where(up, hi - margin, lo + margin)))
+
+
+@dataclass
+class Point:
+    G: np.ndarray
+    rows: Rows | None
+    V: float
+    pi: float
+    pi_grad: np.ndarray | None
+    ok: bool
+    why: str = ""
+
+
+def estimator_indices(loop, spec) -> list:
+    """Distinct-eigenvalue indices of the estimator eigenvalues.
+
+    Participation of state k in eigenvalue j: p_kj = |left_jk right_kj|, normalised over k for
+    each eigenvalue (so the shares of one eigenvalue sum to 1). The estimator eigenvalues are
+    the ``n_est`` distinct eigenvalues with the largest share in the estimator states (the SPEC
+    section 2 rule asks for more than half; on the thesis's designs the shares are near 1).
+    Normalising matters: unnormalised, a strongly non-normal plant pole can out-weigh the
+    estimator pole in an estimator state.
+    """
+    sl = loop.estimator_state_slice()
+    n_est = sl.stop - sl.start
+    if n_est <= 0:
+        return []
+    part = np.abs(spec.left.T * spec.right)            # (states, eigenvalues)
+    share = part[sl].sum(axis=0) / np.maximum(part.sum(axis=0), 1e-300)
+    dist = spec.distinct
+    order = dist[np.argsort(-share[dist], kind="stable")]
+    return [int(j) for j in order[:n_est]]
+
+
+class _Evaluator:
+    """Spectra, constraint rows, PI and its gradient at a gain vector."""
+
+    def __init__(self, problem: DesignProblem, opts: Options):
+        self.p = problem
+        self.o = opts
+        win = problem.estimator_window or opts.estimator_window or DEFAULT_WINDOW
+        self.window = (float(win[0]), float(win[1]))
+        self.omega_ref = None
+        self.nfev = 0
+
+    def _low_pair(self, spec, est):
+        lam = spec.values
+        cand = [j for j in spec.distinct if j not in est and lam[j].imag > 1e-9]
+        if not cand:
+            return None
+        return min(cand, key=lambda j: lam[j].imag)
+
+    def point(self, G, second: bool = False) -> Point:
+        self.nfev += 1
+        G = np.asarray(G, dtype=float)
+        if not np.all(np.isfinite(G)):
+            return Point(G, None, np.inf, np.nan, None, False, "non-finite gains")
+        if np.linalg.norm(G) > self.o.diverge_norm:
+            return Point(G, None, np.inf, np.nan, None, False,
+                         f"gains diverged (||G|| > {self.o.diverge_norm:g})")
+        b = self.p.max_real
+        kinds, ys, los, his, grads, lams, cens = [], [], [], [], [], [], []
+        pi, pi_grad = np.nan, None
+        for li, loop in enumerate(self.p.loops):
+            A = loop.A(G)
+            if not np.all(np.isfinite(A)):
+                return Point(G, None, np.inf, np.nan, None, False, "non-finite closed-loop matrix")
+            spec = eigen(A)
+            if spec.repeated:
+                return Point(G, None, np.inf, np.nan, None, False,
+                             "repeated eigenvalues (their derivatives do not exist): "
+                             + ", ".join(f"{spec.values[i]:.4g}" for i, _ in spec.repeated[:3]))
+            der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=(second and li == 0))
+            if li == 0:
+                sens = sensitivity(G, spec, der, gradient=second)
+                pi, pi_grad = sens.pi, sens.grad
+            lam = spec.values
+            est = estimator_indices(loop, spec)
+            for j in spec.distinct:
+                if j in est:
+                    kinds.append(f"est[{li}]")
+                    los.append(self.window[0])
+                    his.append(min(self.window[1], b))
+                else:
+                    kinds.append(f"real[{li}]")
+                    los.append(-np.inf)
+                    his.append(b)
+                ys.append(lam[j].real)
+                lams.append(lam[j] + 1e6 * li)      # offset keeps plants apart when matching
+                grads.append(der.d1[j].real)
+            if li == 0 and self.o.imag_mode != "off":
+                # the bifurcation guard: Im(lambda_low) in [omega_ref / kappa, kappa omega_ref],
+                # omega_ref its value where the stage started
+                jl = self._low_pair(spec, est)
+                if self.omega_ref is None and jl is not None:
+                    self.omega_ref = float(lam[jl].imag)
+                if self.omega_ref is not None:
+                    kinds.append("imag")
+                    if self.o.imag_mode == "hold":
+                        los.append(self.omega_ref * (1.0 - self.o.imag_tol))
+                        his.append(self.omega_ref * (1.0 + self.o.imag_tol))
+                        cens.append((len(kinds) - 1, self.omega_ref))
+                    else:
+                        los.append(self.omega_ref / self.o.imag_band)
+                        his.append(self.omega_ref * self.o.imag_band)
+                    lams.append(np.nan)
+                    if jl is None:        # the pair fell onto the real axis: violated
+                        ys.append(0.0)
+                        grads.append(np.zeros_like(G))
+                    else:
+                        ys.append(lam[jl].imag)
+                        grads.append(der.d1[jl].imag)
+        if self.p.min_stiffness is not None:
+            loop = self.p.loop
+            if "Thm" in loop.structure.position:
+                jt = loop.i_pos[loop.structure.position.index("Thm")]
+                c = float(loop.plant.B[0] * loop.plant.T[0, 0])
+                g = np.zeros_like(G)
+                g[0], g[jt] = c * G[jt], c * G[0]
+                kinds.append("stiff")
+                ys.append(loop.position_stiffness(G))
+                los.append(self.p.min_stiffness)
+                his.append(np.inf)
+                grads.append(g)
+                lams.append(np.nan)
+        center = np.full(len(kinds), np.nan)
+        for i, c in cens:
+            center[i] = c
+        rows = Rows(kinds, np.array(ys), np.array(los), np.array(his), np.array(grads),
+                    np.array(lams, dtype=complex), center)
+        if not (np.all(np.isfinite(rows.y)) and np.all(np.isfinite(rows.grad))):
+            return Point(G, None, np.inf, np.nan, None, False, "non-finite eigenvalue derivatives")
+        return Point(G, rows, float(np.sum(rows.violation())), float(pi), pi_grad, True)
+
+
+# ---------------------------------------------------------------------- the solver
+def _progress(opts, msg):
+    if opts.verbose:
+        print(f"  reference: {msg}", file=sys.stderr)
+
+
+def _free_and_weights(problem, opts):
+    names = problem.names
+    lo, hi = problem.bounds_arrays()
+    free = np.array([not (lo[i] == hi[i]) for i in range(len(names))])
+    w = np.ones(len(names))
+    for k, v in (opts.weights or {}).items():
+        w[names.index(k)] = float(v)
+    return free, w, lo, hi
+
+
+def _step(G, Q, dY, free, w, lo, hi):
+    dG = np.zeros_like(G)
+    dG[free] = min_norm_correction(Q[:, free], dY, w[free])
+    return np.clip(G + dG, lo, hi), dG
+
+
+def match_rows(ref: Rows, new: Rows) -> np.ndarray:
+    """For each row of ``new``, the index of the row of ``ref`` it continues, or -1.
+
+    Eigenvalue rows are paired by the assignment that minimises sum |lambda_new - lambda_ref|
+    (eigenvalues move continuously over one small step); when a complex pair split into two
+    real eigenvalues (or two merged), the rows left over get -1 and use their final bounds.
+    The imag and stiffness rows keep their kind.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    ea = np.flatnonzero(np.isfinite(ref.lam))
+    eb = np.flatnonzero(np.isfinite(new.lam))
+    out = np.full(len(new.kind), -1)
+    cost = np.abs(new.lam[eb][:, None] - ref.lam[ea][None, :])
+    r, c = linear_sum_assignment(cost)
+    out[eb[r]] = ea[c]
+    for i in np.flatnonzero(~np.isfinite(new.lam)):
+        if new.kind[i] in ref.kind:
+            out[i] = ref.kind.index(new.kind[i])
+    return out
+
+
+def _carry(mp, lo_a, hi_a, rows: Rows):
+    """The level's bounds carried to a new point's rows (final bounds for unmatched rows)."""
+    ok = mp >= 0
+    lo = np.where(ok, lo_a[np.maximum(mp, 0)], rows.lo)
+    hi = np.where(ok, hi_a[np.maximum(mp, 0)], rows.hi)
+    return lo, hi
+
+
+def _level_targets(R: Rows, f: float):
+    """Intermediate bounds of one epsilon level: violated rows move the fraction f of their
+    distance to the final bound (eq. 4.9 re-based at the current point); satisfied rows keep
+    the final bound (only violated constraints count)."""
+    lo_t, hi_t = R.lo.copy(), R.hi.copy()
+    up = R.y > R.hi
+    dn = R.y < R.lo
+    hi_t[up] = R.y[up] + f * (R.hi[up] - R.y[up])
+    lo_t[dn] = R.y[dn] + f * (R.lo[dn] - R.y[dn])
+    return lo_t, hi_t
+
+
+def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
+    """Meet one epsilon level by repeated min-norm corrections from the accepted point.
+
+    Returns (point, corrections, reason); point is None when the level failed (the linearised
+    corrections stopped reducing the level's violation, a correction was too long, a trial point
+    had repeated eigenvalues or non-finite gains, or the eigenvalue set bifurcated).
+    """
+    lo_a, hi_a = _level_targets(acc.rows, f)
+    exact = f >= 1.0
+    cur = acc
+    lo_c, hi_c = lo_a, hi_a
+    v0 = float(np.sum(cur.rows.violation(lo_c, hi_c)))
+    vcur = v0
+    for k in range(1, opts.inner_iter + 1):
+        R = cur.rows
+        viol = (R.violation(lo_c, hi_c) > 0) | R.held
+        dY = R.aim(opts.margin, lo_c, hi_c)[viol] - R.y[viol]
+        Gt, dG = _step(cur.G, R.grad[viol], dY, free, w, lo, hi)
+        if not np.all(np.isfinite(dG)) or \
+                np.linalg.norm(dG) > opts.max_rel_step * (1.0 + np.linalg.norm(cur.G)):
+            return None, k, "linearised correction too long"
+        tp = ev.point(Gt)
+        if not tp.ok:
+            return None, k, tp.why
+        lo_c, hi_c = _carry(match_rows(acc.rows, tp.rows), lo_a, hi_a, tp.rows)
+        vt = float(np.sum(tp.rows.violation(lo_c, hi_c)))
+        if vt > max(opts.growth_limit * v0, acc.V):
+            return None, k, "linearised corrections increased the violation"
+        cur, vcur = tp, vt
+        if vt <= 0.0 or (not exact and vt <= opts.level_tol * v0):
+            return cur, k, ""
+    return None, opts.inner_iter, f"linearised corrections did not meet the level in {opts.inner_iter}"
+
+
+def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
+    """March the constraints from Y(G0) to Y_D. Returns (point, status, message, iterations).
+
+    ``iterations`` counts linearised corrections (accepted or not).
+    """
+    pt = ev.point(G0)
+    if not pt.ok:
+        return pt, "failed", f"start point: {pt.why}", 0
+    eps, h = 0.0, opts.eps_step
+    it, levels = 0, 0
+    while it < opts.max_iter:
+        if pt.V <= 0.0:
+            return pt, "optimal", "constraints met", it
+        eps_new = min(1.0, eps + h)
+        f = (eps_new - eps) / (1.0 - eps) if eps < 1.0 else 1.0
+        tp, k, why = _level(ev, pt, f, opts, free, w, lo, hi)
+        it += k
+        accepted = tp is not None
+        history.append({"stage": 1, "iteration": it, "eps": eps_new if accepted else eps, "f": f,
+                        "corrections": k, "accepted": accepted,
+                        "violation": tp.V if accepted else pt.V, "reason": why})
+        if accepted:
+            pt, eps = tp, eps_new
+            levels += 1
+            if k <= opts.easy_corrections:
+                h = min(opts.eps_step_max, 2.0 * h)
+        else:
+            h = 0.5 * h
+            if h < opts.eps_step_min:
+                return pt, "infeasible", (f"stalled at eps = {eps:.4g}: the epsilon step was halved "
+                                          f"below {opts.eps_step_min:g} ({why}); violation {pt.V:.4g}"), it
+        if levels and levels % 10 == 0 and accepted:
+            _progress(opts, f"stage 1: eps {eps:.3f}, violation {pt.V:.4g}, {it} corrections")
+    if pt.V <= 0.0:
+        return pt, "optimal", "constraints met", it
+    return pt, "infeasible", f"iteration cap {opts.max_iter} reached at eps = {eps:.4g}; violation {pt.V:.4g}", it
+
+
+def count_constraints(pt: Point) -> int:
+    """Constraints of the thesis's count: one per distinct eigenvalue, plus imag and stiffness rows."""
+    return len(pt.rows.kind)
+
+
+def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history):
+    """Lower the PI with the hard constraints held. Returns (point, status, message, iterations)."""
+    n_free = int(np.sum(free))
+    n_con = count_constraints(pt)
+    if n_free <= n_con + 1:
+        return pt, "feasible", (f"stage two cannot add the PI row: {n_free} free gains and {n_con} "
+                                f"constraints (needs more than constraints + 1; G_sys is redundant)"), 0
+    pt = ev.point(pt.G, second=True)
+    if not pt.ok or pt.pi_grad is None:
+        return pt, "failed", f"stage two start: {pt.why or 'no PI gradient'}", 0
+    s = opts.pi_step
+    it, slow = 0, 0
+    last_why = ""
+    while it < opts.max_iter_pi:
+        it += 1
+        R = pt.rows
+        blo, bhi = R.lo, R.hi
+        viol = R.violation(blo, bhi)
+        bt = R.aim(opts.margin, blo, bhi)
+        act = (viol > 0) | (np.abs(R.y - bt) <= opts.active_tol) | R.held
+        pi_t = pt.pi * (1.0 - s)
+        Q = np.vstack([R.grad[act], pt.pi_grad[None, :]])
+        dY = np.concatenate([bt[act] - R.y[act], [pi_t - pt.pi]])
+        Gt, dG = _step(pt.G, Q, dY, free, w, lo, hi)
+        accepted, ratio = False, 0.0
+        if np.linalg.norm(dG) > opts.max_rel_step * (1.0 + np.linalg.norm(pt.G)):
+            last_why = "linearised correction too long"
+        else:
+            tp = ev.point(Gt, second=True)
+            for _ in range(opts.restore_iter):
+                if not tp.ok:
+                    break
+                tlo, thi = tp.rows.lo, tp.rows.hi
+                v = tp.rows.violation(tlo, thi) > 0
+                if not np.any(v):
+                    break
+                v |= tp.rows.held
+                Gr, _ = _step(tp.G, tp.rows.grad[v],
+                              tp.rows.aim(opts.margin, tlo, thi)[v] - tp.rows.y[v],
+                              free, w, lo, hi)
+                tp = ev.point(Gr, second=True)
+            if not tp.ok:
+                last_why = tp.why
+            elif tp.V > 0:
+                last_why = f"constraints not restored (violation {tp.V:.3g})"
+            elif not tp.pi < pt.pi:
+                last_why = "PI did not decrease"
+            else:
+                accepted = True
+                ratio = (pt.pi - tp.pi) / (pt.pi - pi_t)
+        history.append({"stage": 2, "iteration": it, "pi_target": pi_t, "s": s,
+                        "pi": tp.pi if accepted else pt.pi, "accepted": accepted})
+        if accepted:
+            rel = (pt.pi - tp.pi) / pt.pi
+            pt = tp
+            slow = slow + 1 if rel < opts.pi_rtol else 0
+            if slow >= opts.pi_patience:
+                return pt, "optimal", (f"PI stopped decreasing: {opts.pi_patience} steps in a row "
+                                       f"below {opts.pi_rtol:g} relative"), it
+        s = min(opts.pi_step_max, next_step(s, accepted, ratio, opts))
+        if s < opts.pi_step_min:
+            return pt, "optimal", (f"can no longer iterate: PI target step halved below "
+                                   f"{opts.pi_step_min:g} ({last_why})"), it
+        if it % 25 == 0:
+            _progress(opts, f"stage 2 it {it}: PI {pt.pi:.5g}, step {s:.3g}")
+    return pt, "feasible", f"stage two iteration cap {opts.max_iter_pi} reached", it
+
+
+def _spread(problem, G):
+    """Spread equal estimator gains (x 1, 1.1, 1.2, ...) to split repeated estimator poles."""
+    G = G.copy()
+    ie = problem.loop.i_est
+    fixed = {problem.names.index(k) for k in problem.fixed}
+    for r, i in enumerate(ie):
+        if i not in fixed:
+            G[i] *= 1.0 + 0.1 * r
+    return G
+
+
+def solve(problem: DesignProblem, **options) -> DesignResult:
+    """Design gains for ``problem`` with the reference iterator (see the module docstring).
+
+    Keywords override ``problem.solver_options`` (fields of ``Options``). ``objective``
+    ``gain_norm`` runs stage one only, ``sensitivity`` both stages.
+    """
+    t0 = time.perf_counter()
+    history: list = []
+    try:
+        opts = Options.build(problem, options)
+    except (TypeError, ValueError) as exc:
+        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0, message=str(exc))
+    if problem.objective not in ("gain_norm", "sensitivity"):
+        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0,
+                           message=f"objective '{problem.objective}' is not supported by the reference "
+                                   "iterator (gain_norm | sensitivity)")
+    if problem.max_noise_gain is not None:
+        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0,
+                           message="max_noise_gain is not supported by the reference iterator")
+    free, w, lo, hi = _free_and_weights(problem, opts)
+    ev = _Evaluator(problem, opts)
+    G0 = np.clip(problem.start_vector(), lo, hi)
+    extra = {"estimator_window_used": list(ev.window), "options": {f.name: getattr(opts, f.name)
+                                                                  for f in fields(opts)}}
+    start_pt = ev.point(G0)
+    if not start_pt.ok and "repeated" in start_pt.why and opts.spread_start:
+        G1 = _spread(problem, G0)
+        if ev.point(G1).ok:
+            extra["start_spread"] = f"start had {start_pt.why}; estimator gains spread to " + \
+                ", ".join(f"{G1[i]:.4g}" for i in problem.loop.i_est)
+            G0 = G1
+    extra["start_gains"] = problem.loop.gains_dict(G0)
+    try:
+        pt, status, msg, it1 = stage_one(ev, G0, opts, free, w, lo, hi, history)
+        extra["stage_one"] = {"status": status, "message": msg, "iterations": it1,
+                              "pi": pt.pi, "gain_norm": float(np.sum(np.abs(pt.G))),
+                              "gains": problem.loop.gains_dict(pt.G) if pt.ok else None}
+        it2 = 0
+        _progress(opts, f"stage 1 {status}: {msg} ({it1} iterations)")
+        if status == "optimal" and problem.objective == "sensitivity":
+            pt, status, msg2, it2 = stage_two(ev, pt, opts, free, w, lo, hi, history)
+            msg = f"stage one: {msg}; stage two: {msg2}"
+            _progress(opts, f"stage 2 {status}: {msg2} ({it2} iterations)")
+        elif status != "optimal" and problem.objective == "sensitivity":
+            msg = f"stage one: {msg}; stage two not run"
+        G = pt.G
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:  # never crash
+        G, status, msg, it1, it2 = G0, "failed", f"numerical failure: {exc}", 0, 0
+    return make_result(problem, G, solver="reference", status_hint=status,
+                       wall=time.perf_counter() - t0, iterations=it1 + it2, message=msg,
+                       nfev=ev.nfev, history=history, extra=extra)
