@@ -139,6 +139,12 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
     progress(f"calibrating on {cfg.calib_run} ({len(exps[cfg.calib_run].t)} samples)")
     cal = ist.calibrate([exps[cfg.calib_run]], start, modes=cfg.modes)
     progress(f"calibration {cal.status}: cost {cal.cost:.5g}, {cal.nfev} evaluations")
+    # systematic check: the rig's D/A holds u over each sample (ZOH); the project's simulator
+    # interpolates the logged Va linearly (FOH). The nominal model follows the simulator (the
+    # diagnosis uses it); the ZOH calibration shows what the input reconstruction moves.
+    cal_zoh = ist.calibrate([exps[cfg.calib_run]], start, modes=cfg.modes, hold="zoh")
+    zplant = ist.build(cal_zoh.params, cfg.modes)
+    zoh_fits = {n: ist.channel_fits(e, ist.simulate(zplant, e, "zoh")) for n, e in exps.items()}
     pcfg = ist.plant_config(cal.params, modes=cfg.modes)
     (out / "plant_calibrated.yaml").write_text(
         "# written by beamnlp ist: the linear rig model calibrated on the "
@@ -186,6 +192,7 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
                         for r in speed_rows],
         "loader": load_info,
         "calibration": cal.to_json(),
+        "calibration_zoh": dict(cal_zoh.to_json(), fit_percent=zoh_fits),
         "derived": derived(plant, cal),
         "validation": validation,
         "authors": AUTHORS,
@@ -297,8 +304,9 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
     a(f"Status **{cal['status']}** ({cal['message']}), {cal['nfev']} evaluations, cost "
       f"{cal['cost']:.5g} (½ Σ NRMSE² over Thm and ST1). 1σ from the Jacobian (a lower bound: the "
       "simulation residuals are correlated in time).\n")
-    a("| parameter | value | 1σ | meaning |")
-    a("|---|---|---|---|")
+    z = s["calibration_zoh"]
+    a("| parameter | value | 1σ | with a ZOH input | meaning |")
+    a("|---|---|---|---|---|")
     meaning = {"velocity_gain": "steady shaft speed per volt (rad/s/V)",
                "time_constant": "J_total / back-EMF damping (s)",
                "omega_clamped": "bar's first clamped-free frequency (rad/s) → EI",
@@ -306,8 +314,17 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
                "gauge_scale": "gauge volts / README's Ke calibration (1 = Ke)",
                "hub_ratio": "reflected motor + gearbox inertia / bar's m L³/3"}
     for k in cal["free"]:
-        a(f"| {k} | {cal['values'][k]:.5g} | {cal['std'][k]:.2g} | {meaning.get(k, '')} |")
+        a(f"| {k} | {cal['values'][k]:.5g} | {cal['std'][k]:.2g} | {z['values'][k]:.5g} | "
+          f"{meaning.get(k, '')} |")
     a("")
+    a("The nominal model is calibrated with the logged u interpolated linearly between samples, "
+      "as the project's simulator (`beamnlp.sim.simulate_experiment`, used by the diagnosis) "
+      "drives an open-loop experiment; the rig's D/A converter holds u over each sample. The "
+      "column 'with a ZOH input' is the same calibration with that hold (status "
+      f"{z['status']}; fit% " + ", ".join(
+          f"{n} Thm {_f(fp.get('Thm'))} / ST1 {_f(fp.get('ST1'))}" for n, fp in z["fit_percent"].items())
+      + "). The difference between the two columns is a systematic uncertainty of the input "
+      "reconstruction (half a sample, 10 ms, of timing) and is far larger than the Jacobian's 1σ.\n")
     fr = ", ".join(f"{w:.2f} rad/s ({h:.2f} Hz, ζ {z:.3f})" for w, h, z in
                    zip(dv["frequencies_rad_s"], dv["frequencies_hz"], dv["damping_ratios"]))
     a(f"Calibrated model: oscillatory modes {fr}; real poles "

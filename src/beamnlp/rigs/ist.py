@@ -299,22 +299,33 @@ def params_from_plant(plant) -> RigParams:
                      hub_ratio=bp.hub_inertia / j_bar)
 
 
-def simulate_linear(plant, t: np.ndarray, u: np.ndarray, q0=None, qdot0=None) -> dict:
-    """Open-loop response to u held constant over each sample (exact ZOH discretisation).
+def simulate_linear(plant, t: np.ndarray, u: np.ndarray, q0=None, qdot0=None, *,
+                    hold: str = "foh") -> dict:
+    """Open-loop response of the linear plant to the sampled input u (exact discretisation).
 
-    Needs uniform sampling. Returns {"Thm": ..., "ST1": ..., "ST2": ..., "ST3": ...} in volts.
+    hold: ``foh`` (u linear between samples, as ``beamnlp.sim.simulate_experiment`` drives an
+    open-loop experiment) or ``zoh`` (u held over each sample, as the rig's D/A converter
+    does). Needs uniform sampling. Returns {"Thm", "ST1", "ST2", "ST3"} in volts.
     """
+    if hold not in ("foh", "zoh"):
+        raise ValueError(f"hold must be 'foh' or 'zoh', not {hold!r}")
     A, b, Cy = plant.state_matrices
     n = plant.n
     dt = float(np.median(np.diff(t)))
     if np.max(np.abs(np.diff(t) - dt)) > 1e-6 * max(dt, 1.0):
         raise InputError("simulate_linear needs uniformly sampled data")
     ns = A.shape[0]
-    big = np.zeros((ns + 1, ns + 1))
+    # augmented exponential: [x, u, du] with u' = du / dt over the step (du = 0 for a ZOH)
+    big = np.zeros((ns + 2, ns + 2))
     big[:ns, :ns] = A * dt
     big[:ns, ns] = b * dt
+    big[ns, ns + 1] = 1.0
     e = scipy.linalg.expm(big)
-    Ad, bd = e[:ns, :ns], e[:ns, ns]
+    Ad, g0, g1 = e[:ns, :ns], e[:ns, ns], e[:ns, ns + 1]
+    u = np.asarray(u, dtype=float)
+    du = np.zeros_like(u)
+    if hold == "foh":
+        du[:-1] = np.diff(u)
     x = np.zeros(ns)
     if q0 is not None:
         x[:len(q0)] = q0
@@ -323,15 +334,15 @@ def simulate_linear(plant, t: np.ndarray, u: np.ndarray, q0=None, qdot0=None) ->
     X = np.empty((len(t), ns))
     for k in range(len(t)):
         X[k] = x
-        x = Ad @ x + bd * u[k]
+        x = Ad @ x + g0 * u[k] + g1 * du[k]
     Y = X @ Cy.T
     return {c: Y[:, i] for i, c in enumerate(("Thm", "ST1", "ST2", "ST3"))}
 
 
-def simulate(plant, exp: Experiment) -> dict:
+def simulate(plant, exp: Experiment, hold: str = "foh") -> dict:
     """``simulate_linear`` of an open-loop experiment (its Va and initial state)."""
     q0, qd0 = exp.initial_state()
-    return simulate_linear(plant, exp.t, exp.channels["Va"], q0, qd0)
+    return simulate_linear(plant, exp.t, exp.channels["Va"], q0, qd0, hold=hold)
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -412,9 +423,10 @@ class CalibrationResult:
     nfev: int
     modes: int
     fit_percent: dict = field(default_factory=dict)
+    hold: str = "foh"
 
     def to_json(self) -> dict:
-        return {"success": self.success, "status": self.status, "message": self.message,
+        return {"success": self.success, "hold": self.hold, "status": self.status, "message": self.message,
                 "cost": self.cost, "nfev": self.nfev, "modes": self.modes,
                 "free": list(self.free), "values": self.values, "std": self.std,
                 "correlation": self.correlation, "fit_percent": self.fit_percent,
@@ -435,14 +447,14 @@ def _from_params(p: RigParams) -> dict:
             "gauge_scale": p.gauge_scale, "hub_ratio": p.hub_ratio}
 
 
-def residuals(plant, exps) -> np.ndarray:
+def residuals(plant, exps, hold: str = "foh") -> np.ndarray:
     """Stacked simulation errors, each channel scaled by 1/||y_c - mean|| over usable samples.
 
     The sum of squares is then the sum over runs and channels of NRMSE_c^2.
     """
     out = []
     for exp in exps:
-        sim = simulate(plant, exp)
+        sim = simulate(plant, exp, hold)
         for c in exp.outputs:
             m = exp.channel_mask(c)
             if m.sum() < 2:
@@ -454,7 +466,7 @@ def residuals(plant, exps) -> np.ndarray:
 
 
 def calibrate(exps, start: RigParams | None = None, *, free=FIT_NAMES, modes: int = 2,
-              max_nfev: int = 400) -> CalibrationResult:
+              max_nfev: int = 400, hold: str = "foh") -> CalibrationResult:
     """Fit ``free`` parameters by simulation-error minimisation on ``exps`` (bounded, TRF).
 
     Log-transformed where positive; 1-sigma uncertainties from the Jacobian at the optimum,
@@ -481,7 +493,7 @@ def calibrate(exps, start: RigParams | None = None, *, free=FIT_NAMES, modes: in
         return d
 
     def fun(z):
-        return residuals(build(_to_params(unpack(z)), modes), exps)
+        return residuals(build(_to_params(unpack(z)), modes), exps, hold)
 
     lo = np.array([tr(k, BOUNDS[k][0]) for k in free])
     hi = np.array([tr(k, BOUNDS[k][1]) for k in free])
@@ -508,7 +520,7 @@ def calibrate(exps, start: RigParams | None = None, *, free=FIT_NAMES, modes: in
     return CalibrationResult(params=_to_params(d), values={k: float(v) for k, v in d.items()},
                              std=std, correlation=np.round(corr, 4).tolist(), free=free,
                              success=ok, status=status, message=str(sol.message),
-                             cost=float(sol.cost), nfev=int(sol.nfev), modes=modes)
+                             cost=float(sol.cost), nfev=int(sol.nfev), modes=modes, hold=hold)
 
 
 def load_runs(data_dir: str | Path) -> dict:
