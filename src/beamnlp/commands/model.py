@@ -19,7 +19,8 @@ from ..plant.config import PLANT_KEYS, plant_from_config
 OTHER_KEYS = {"format", "name", "plants", "controller", "constraints", "objective", "solver",
               "gains", "multistart", "solver_options", "initial", "reference", "data", "notes",
               "duration_s", "sample_rate_hz", "control_rate_hz", "effects", "manoeuvre", "seed",
-              "recording_noise", "excluded", "outputs", "impulse"}
+              "recording_noise", "excluded", "outputs", "impulse",
+              "gain_rounding", "nonlinear_beam", "integrator"}
 
 
 def add_arguments(p):

@@ -39,6 +39,8 @@ from .effects import Effects, parse_effects
 from .truth import map_coordinates, measurement_matrix, true_plant
 
 DEFAULT_STEP_S = 1e-3
+#: |theta'| (rad/s) below which a slipping hub under a sub-breakaway torque is at rest
+STICK_VELOCITY = 1e-6
 
 
 @dataclass
@@ -307,11 +309,14 @@ class _Sim:
         if self.ctrl_states:                 # w(0) = 0  =>  xi(0) = -g0 m(0)
             m0 = self.Tm @ z[:n] + self.noise[0]
             z[2 * n:] = -law.g0 * m0[law.rate]
-        xi_d = None
+        xi_d = m_prev = None
         if self.sampled:
-            m0 = self.Tm @ z[:n] + self.noise[0]
-            xi_d = -law.g0 * m0[law.rate]
-            a_d = np.exp(-law.lam * self.Tc)
+            # the analog estimator discretized ramp-invariantly (exact for m linear between
+            # control instants): xi_k = a xi_k-1 + c0 m_k-1 + c1 (m_k - m_k-1)
+            lt = law.lam * self.Tc
+            a_d = np.exp(-lt)
+            c0 = -(1.0 - a_d) * law.g0
+            c1 = -law.g0 * (1.0 - (1.0 - a_d) / np.where(lt > 0, lt, 1.0))
         if self.open:
             texp = np.asarray(self.exp.t, dtype=float)
             va = np.asarray(self.exp.channels["Va"], dtype=float)
@@ -369,9 +374,14 @@ class _Sim:
             elif self.sampled:
                 if self.is_ctrl[k]:
                     m = self.Tm @ z[:n] + nk
-                    wv = xi_d + law.g0 * m[law.rate]
+                    mr = m[law.rate]
+                    if xi_d is None:            # w(0) = 0
+                        xi_d = -law.g0 * mr
+                    else:
+                        xi_d = a_d * xi_d + c0 * m_prev + c1 * (mr - m_prev)
+                    m_prev = mr
+                    wv = xi_d + law.g0 * mr
                     held = law.Gs * (law.r - law.GP @ m - law.GV @ wv)
-                    xi_d = a_d * xi_d - (1.0 - a_d) * law.g0 * m[law.rate]
                 vcmd = held
             else:
                 vcmd = va_log[k]
@@ -409,6 +419,14 @@ class _Sim:
                         tau_f = -f_k * d
                     else:
                         tau_f = -ta
+                elif abs(z[n]) < STICK_VELOCITY and abs(tau_app(z, u, F)) <= f_s:
+                    # Karnopp: a hub that has come to rest (an overdamped approach never changes
+                    # sign) under a torque below breakaway sticks instead of creeping forever
+                    lock = True
+                    z[n] = 0.0
+                    theta_lock = z[0]
+                    events["stick"] += 1
+                    tau_f = -tau_app(z, u, F)
                 else:
                     tau_f = -f_k * d
             # ---- record

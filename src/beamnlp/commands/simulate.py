@@ -1,0 +1,136 @@
+"""Time response of a simulation config (SPEC.md section 5) into --out DIR.
+
+Writes DIR/response.csv (t, Va, Thm, ST1, ST2, ST3, theta_deg, torque_lb_in, friction_lb_in,
+stuck), DIR/response.png (angle, strain outputs, motor torque, like the seed's Figs.
+7.3-7.22), DIR/summary.json; with ``--experiment NAME`` also NAME.yaml + NAME.csv in the
+experiment format (SPEC.md section 3). When the config names a ``data`` file the recorded
+channels are drawn too and the fit% of every channel is reported (SPEC.md section 4).
+Exit code 1 if the response diverged (non-finite or beyond 1e6).
+"""
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..experiment import write_experiment
+from ..jsonio import write_json
+from ..plant.model import CHANNELS
+from ..sim.config import load_sim_config, result_experiment
+from ..sim.effects import effects_to_config
+from ..sim.engine import fit_percent
+
+
+def add_arguments(p):
+    p.add_argument("config", help="simulation config (SPEC.md section 5) or an experiment YAML")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (SPEC.md section 3)")
+    p.add_argument("--json", help="write the summary JSON here too")
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def summary(setup, res) -> dict:
+    exp = setup.experiment
+    th = np.degrees(res.theta)
+    out = {"format": "beamnlp-simulation/1", "name": exp.name, "manoeuvre": setup.manoeuvre,
+           "source": str(setup.source) if setup.source else None,
+           "effects": effects_to_config(setup.effects), "seed": setup.seed,
+           "gains": exp.gains, "reference_deg": exp.reference_deg,
+           "duration_s": float(res.t[-1] - res.t[0]), "samples": int(len(res.t)),
+           "peak_torque_lb_in": res.peak_torque, "rms_torque_lb_in": res.rms_torque,
+           "peak_Va": float(np.max(np.abs(res.channels["Va"]))),
+           "final_theta_deg": float(th[-1]),
+           "final_error_deg": float(th[-1] - exp.reference_deg),
+           "stuck_at_end": bool(res.stuck[-1]) if len(res.stuck) else False,
+           "info": res.info}
+    if setup.recorded:
+        out["fit_percent"] = {c: fit_percent(exp.channels[c], res.channels[c])
+                              for c in ("Va",) + CHANNELS if c in exp.channels}
+    return out
+
+
+def write_csv(path: Path, res):
+    cols = ["t", "Va"] + list(CHANNELS)
+    data = [res.t, res.channels["Va"]] + [res.channels[c] for c in CHANNELS]
+    data += [np.degrees(res.theta), res.torque, res.friction, res.stuck.astype(int)]
+    cols += ["theta_deg", "torque_lb_in", "friction_lb_in", "stuck"]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for row in zip(*data):
+            w.writerow([f"{v:.10g}" for v in row])
+
+
+def plot_response(path: Path, setup, res):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    exp = setup.experiment
+    fig, ax = plt.subplots(3, 1, figsize=(7.5, 8), sharex=True)
+    ax[0].plot(res.t, np.degrees(res.theta), label="theta (sim)")
+    if setup.recorded and "Thm" in exp.channels:
+        ax[0].plot(exp.t, np.degrees(exp.channels["Thm"] / exp.plant.T[0, 0]), "k:", lw=1,
+                   label="theta from recorded Thm")
+    if exp.reference_deg:
+        ax[0].axhline(exp.reference_deg, color="grey", lw=0.8, ls="--", label="reference")
+    ax[0].set_ylabel("hub angle (deg)")
+    ax[0].legend(loc="best", fontsize=8)
+    for c in ("ST1", "ST2", "ST3"):
+        line, = ax[1].plot(res.t, res.channels[c], lw=1, label=c)
+        if setup.recorded and c in exp.channels:
+            ax[1].plot(exp.t, exp.channels[c], ":", color=line.get_color(), lw=1)
+    ax[1].set_ylabel("strain outputs (V)")
+    ax[1].legend(loc="best", fontsize=8)
+    ax[2].plot(res.t, res.torque, label="motor torque")
+    if np.any(res.friction):
+        ax[2].plot(res.t, res.friction, lw=0.8, label="hub friction")
+    ax[2].set_ylabel("torque (lb in)")
+    ax[2].set_xlabel("time (s)")
+    ax[2].legend(loc="best", fontsize=8)
+    ax[0].set_title(f"{exp.name}: {setup.manoeuvre}, peak torque {res.peak_torque:.3g} lb in, "
+                    f"rms {res.rms_torque:.3g} lb in", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    setup = load_sim_config(args.config, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"simulating {setup.experiment.name} ({setup.manoeuvre}, "
+          f"{len(setup.experiment.t)} samples)", file=sys.stderr)
+    res = setup.run()
+    finite = all(np.all(np.isfinite(v)) for v in res.channels.values()) and np.all(np.isfinite(res.states))
+    diverged = (not finite) or float(np.max(np.abs(res.states))) > 1e6
+    s = summary(setup, res)
+    s["diverged"] = bool(diverged)
+    write_csv(out / "response.csv", res)
+    if not args.no_figures and finite:
+        plot_response(out / "response.png", setup, res)
+    if args.experiment:
+        exp = result_experiment(setup, res)
+        spec = exp.plant_spec
+        if isinstance(spec, str) and spec.endswith((".yaml", ".yml")) and setup.source is not None:
+            exp.plant_spec = str((setup.source.parent / spec).resolve())
+        # 17 significant digits: the file reloads to the same floats, so re-simulating it
+        # with the same config reproduces it exactly
+        ypath = write_experiment(exp, out, args.experiment, digits=17)
+        s["experiment"] = str(ypath)
+        print(f"experiment -> {ypath}", file=sys.stderr)
+    write_json(out / "summary.json", s)
+    if args.json:
+        write_json(args.json, s)
+    print(f"peak torque {res.peak_torque:.4g} lb in, rms torque {res.rms_torque:.4g} lb in, "
+          f"final theta {s['final_theta_deg']:.4g} deg (reference {setup.experiment.reference_deg:g})")
+    if "fit_percent" in s:
+        print("fit %: " + ", ".join(f"{c} {v:.2f}" for c, v in s["fit_percent"].items()))
+    if diverged:
+        print("the response diverged", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,220 @@
+"""Simulation configs (SPEC.md section 5): an experiment's keys plus the simulation's own.
+
+```yaml
+plant: experimental                 # preset, plant YAML path or mapping (SPEC.md section 5)
+controller:                         # as in an experiment file, or open_loop
+  gains: {G_sys: 1.0, G_th: 1.8}
+  g2: 10.0
+initial: {theta_deg: 45.0}          # optional q: [...], qdot: [...] (the plant's coordinates)
+reference: {theta_deg: 0.0}
+duration_s: 10.0
+sample_rate_hz: 200.0
+control_rate_hz: null               # null = continuous law; a rate = sampled law with ZOH
+effects: {coulomb_friction: {torque_lb_in: 0.28125}}
+# the project's own keys, all optional:
+manoeuvre: initial                  # initial (as given) | slew (from rest, reference 45 deg
+                                    # unless given) | impulse (tip impulse, see below)
+impulse: {tip_lb_s: 0.002, x_over_L: 1.0}   # impulse manoeuvre: a transverse impulse (lb s) at x
+seed: 0                             # sensor and recording noise
+recording_noise: {volts_rms: 0.002} # added to the logged Thm..ST3, not fed back
+gain_rounding: 3                    # round every gain to 3 significant digits (analog pots)
+nonlinear_beam: false               # App. A.2's q_i^2 and q_i theta' terms
+integrator: {step_s: 0.001}         # largest internal step
+data: p45.csv                       # an experiment's record: simulate on its sample times
+                                    # (and drive an open-loop run with its Va); fit% reported
+```
+Unknown keys are a ConfigError naming the file and the key.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str, check_keys, load_yaml
+from ..experiment import FORMAT, Experiment, _read_csv
+from ..loop.closedloop import all_gain_names
+from ..plant import beam
+from ..plant.config import plant_from_config
+from ..plant.model import THESIS_B, Plant
+from .effects import Effects, parse_effects
+from .engine import DEFAULT_STEP_S, SimResult, simulate_experiment
+
+SIM_FORMAT = "beamnlp-sim/1"
+SIM_KEYS = {"format", "name", "plant", "controller", "initial", "reference", "data", "notes",
+            "duration_s", "sample_rate_hz", "control_rate_hz", "effects", "manoeuvre", "seed",
+            "recording_noise", "impulse", "gain_rounding", "nonlinear_beam", "integrator"}
+MANOEUVRES = ("initial", "slew", "impulse")
+DEFAULT_IMPULSE_LB_S = 0.002
+
+
+@dataclass
+class SimSetup:
+    """Everything a simulation config says: the experiment to run and how to run it."""
+
+    experiment: Experiment
+    effects: Effects = field(default_factory=Effects)
+    seed: int = 0
+    recording_noise: float = 0.0
+    nonlinear: bool = False
+    control_rate_hz: float | None = None
+    step_s: float = DEFAULT_STEP_S
+    manoeuvre: str = "initial"
+    recorded: bool = False              # the config names a data file (exp.channels are measured)
+    source: Path | None = None
+    gain_rounding: int | None = None
+
+    def run(self, **over) -> SimResult:
+        kw = dict(seed=self.seed, recording_noise=self.recording_noise, nonlinear=self.nonlinear,
+                  step_s=self.step_s, control_rate_hz=self.control_rate_hz)
+        kw.update(over)
+        return simulate_experiment(self.experiment, self.effects, **kw)
+
+
+def round_sig(x: float, digits: int) -> float:
+    """x rounded to ``digits`` significant digits (as a pot set by hand)."""
+    return float(f"{x:.{digits}g}") if x != 0 else 0.0
+
+
+def impulse_velocity(plant: Plant, impulse_lb_s: float, x_over_L: float = 1.0) -> np.ndarray:
+    """Initial q' after a transverse impulse P (lb s) at x on a beam at rest: M q' = P dy(x)/dq.
+
+    The deflection is y(x) = x theta - sum_i phi_i(x) q_i (the sign that makes the coupling
+    m alpha_i with alpha_i = -int x phi_i dx of the plant), phi_i = sqrt(b_i) psi_i for the
+    tabulated modes and psi_i for exact integrals. Every mode is excited.
+    """
+    L = plant.beam.length
+    x = x_over_L * L
+    scale = np.sqrt(np.array(THESIS_B)) if plant.integrals == "thesis" else np.ones(plant.n_modes)
+    Q = np.zeros(plant.n)
+    Q[0] = x
+    for i, bl in enumerate(plant.beta_l):
+        Q[1 + i] = -scale[i] * beam.mode_shape(np.array([x]), bl, L)[0]
+    return np.linalg.solve(np.asarray(plant.M), impulse_lb_s * Q)
+
+
+def _controller(ctl, cc: Ctx, rounding):
+    if ctl == "open_loop":
+        return None, 10.0
+    check_keys(ctl, {"gains", "g2"}, cc)
+    g2 = as_float(ctl.get("g2", 10.0), cc.sub("g2"), min=1e-9)
+    raw = ctl.get("gains", {}) or {}
+    if not isinstance(raw, dict):
+        raise cc.sub("gains").error("must be a mapping of gain names to numbers")
+    known = all_gain_names()
+    gains = {}
+    for k, v in raw.items():
+        if k not in known:
+            raise cc.sub("gains").sub(k).error(f"unknown gain name (known: {', '.join(known)})")
+        gains[k] = as_float(v, cc.sub("gains").sub(k))
+    gains.setdefault("G_sys", 1.0)
+    if rounding:
+        gains = {k: round_sig(v, rounding) for k, v in gains.items()}
+    return gains, g2
+
+
+def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
+    """Read a simulation config into a SimSetup (errors name the file and the key)."""
+    path = Path(path)
+    ctx = Ctx(path)
+    data = load_yaml(path)
+    check_keys(data, SIM_KEYS, ctx)
+    if data.get("format", FORMAT) not in (FORMAT, SIM_FORMAT):
+        raise ctx.sub("format").error(f"must be {FORMAT} or {SIM_FORMAT}")
+    name = as_str(data.get("name", path.stem), ctx.sub("name"))
+    plant_spec = data.get("plant", "experimental")
+    plant = plant_from_config(plant_spec, ctx.sub("plant"), path.parent)
+    rounding = None
+    if data.get("gain_rounding") is not None:
+        rounding = as_int(data["gain_rounding"], ctx.sub("gain_rounding"), min=1, max=17)
+    gains, g2 = _controller(data.get("controller", "open_loop"), ctx.sub("controller"), rounding)
+    man = as_str(data.get("manoeuvre", "initial"), ctx.sub("manoeuvre"), MANOEUVRES)
+
+    init = data.get("initial", {}) or {}
+    ic = ctx.sub("initial")
+    check_keys(init, {"theta_deg", "q", "qdot"}, ic)
+    initial = {}
+    if "theta_deg" in init:
+        initial["theta_deg"] = as_float(init["theta_deg"], ic.sub("theta_deg"))
+    for k in ("q", "qdot"):
+        if k in init:
+            initial[k] = as_float_list(init[k], ic.sub(k))
+            if len(initial[k]) > plant.n:
+                raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
+    imp = data.get("impulse")
+    if imp is not None and man != "impulse":
+        raise ctx.sub("impulse").error("only used with manoeuvre: impulse")
+    if man == "impulse":
+        imc = ctx.sub("impulse")
+        imp = check_keys(imp or {}, {"tip_lb_s", "x_over_L"}, imc)
+        P = as_float(imp.get("tip_lb_s", DEFAULT_IMPULSE_LB_S), imc.sub("tip_lb_s"))
+        xl = as_float(imp.get("x_over_L", 1.0), imc.sub("x_over_L"), min=0.0, max=1.0)
+        if "qdot" in initial:
+            raise ic.sub("qdot").error("manoeuvre: impulse sets the initial velocities; drop qdot")
+        initial["qdot"] = [float(v) for v in impulse_velocity(plant, P, xl)]
+    ref = data.get("reference", {}) or {}
+    rc = ctx.sub("reference")
+    check_keys(ref, {"theta_deg"}, rc)
+    ref_default = 45.0 if man == "slew" else 0.0
+    ref_deg = as_float(ref.get("theta_deg", ref_default), rc.sub("theta_deg"))
+    if man == "slew" and any(initial.get("qdot", [])) :
+        raise ic.sub("qdot").error("a slew starts from rest")
+
+    crate = data.get("control_rate_hz")
+    if crate is not None:
+        crate = as_float(crate, ctx.sub("control_rate_hz"), min=1e-6)
+    eff = parse_effects(data.get("effects"), ctx.sub("effects"))
+    sd = 0 if data.get("seed") is None else as_int(data["seed"], ctx.sub("seed"), min=0)
+    if seed is not None:
+        sd = int(seed)
+    rn = data.get("recording_noise") or {}
+    rnc = ctx.sub("recording_noise")
+    check_keys(rn, {"volts_rms"}, rnc)
+    rec = as_float(rn.get("volts_rms", 0.0), rnc.sub("volts_rms"), min=0.0)
+    nl = as_bool(data.get("nonlinear_beam", False), ctx.sub("nonlinear_beam"))
+    integ = data.get("integrator") or {}
+    itc = ctx.sub("integrator")
+    check_keys(integ, {"step_s"}, itc)
+    step = as_float(integ.get("step_s", DEFAULT_STEP_S), itc.sub("step_s"), min=1e-7, max=0.1)
+
+    recorded = "data" in data
+    if recorded:
+        for k in ("duration_s", "sample_rate_hz"):
+            if k in data:
+                raise ctx.sub(k).error("the data file fixes the sample times; drop this key")
+        cols = _read_csv(path.parent / as_str(data["data"], ctx.sub("data")))
+        t = cols.pop("t")
+        channels = cols
+        if gains is None and "Va" not in channels:
+            raise ctx.sub("data").error("open_loop needs the logged 'Va' column")
+    else:
+        dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
+        rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
+        ns = int(math.floor(dur * rate + 1e-9)) + 1
+        if ns > 5_000_000:
+            raise ctx.sub("sample_rate_hz").error(f"{ns} samples is too many")
+        t = np.arange(ns) / rate
+        channels = {} if gains is not None else {"Va": np.zeros(ns)}
+    exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
+                     channels=channels, initial=initial, reference_deg=ref_deg, source=path,
+                     notes=str(data.get("notes", "")))
+    return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
+                    control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
+                    source=path, gain_rounding=rounding)
+
+
+def simulate_config(path, *, seed: int | None = None):
+    """(SimSetup, SimResult) of the simulation config at ``path``."""
+    setup = load_sim_config(path, seed=seed)
+    return setup, setup.run()
+
+
+def result_experiment(setup: SimSetup, res: SimResult) -> Experiment:
+    """The simulated record as an Experiment (what ``simulate --experiment`` writes)."""
+    src = setup.experiment
+    chans = {c: np.asarray(v, dtype=float) for c, v in res.channels.items()}
+    return Experiment(name=src.name, plant=src.plant, plant_spec=src.plant_spec, gains=src.gains,
+                      g2=src.g2, t=res.t.copy(), channels=chans, initial=dict(src.initial),
+                      reference_deg=src.reference_deg)
