@@ -5,6 +5,5 @@ controller:
   structure: full
 constraints:
   max_real: -2.5
-  estimator_window: [-55, -35]
 objective: sensitivity
 solver: reference

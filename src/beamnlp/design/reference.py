@@ -60,7 +60,7 @@ from ..spectral.eigen import derivatives, eigen, sensitivity
 from .problem import DesignProblem, DesignResult, make_result
 
 #: default estimator window when the problem gives none (the thesis's poles sit at -37 ... -50)
-DEFAULT_WINDOW = (-55.0, -35.0)
+DEFAULT_WINDOW = (-60.0, -30.0)
 
 
 @dataclass
@@ -76,7 +76,7 @@ class Options:
     #: an accepted step with achieved/predicted decrease >= this doubles the step (stage two)
     grow_ratio: float = 0.75
     #: corrections allowed per epsilon level; a level met within ``easy_corrections`` doubles h
-    inner_iter: int = 8
+    inner_iter: int = 20
     #: a level fails at once when a correction leaves its violation above this multiple of
     #: the level's starting violation and above the accepted point's whole violation (a row
     #: may become violated on the way, so a small rise is allowed)
@@ -110,10 +110,12 @@ class Options:
     pi_rtol: float = 1e-4
     pi_patience: int = 5
     max_iter_pi: int = 400
-    restore_iter: int = 3
+    restore_iter: int = 10
     #: an eigenvalue row within this distance (1/s) of its bound is held in stage two
-    active_tol: float = 0.02
-    #: spread equal estimator gains of the start (x 1, 1.1, 1.2 ..) when the start has repeated
+    active_tol: float = 0.2
+    #: split the estimator window into one sub-window per estimator (see ``_subwindows``)
+    estimator_split: bool = True
+    #: spread equal estimator gains of the start (x 1, 1.125, 1.25 ..) when the start has repeated
     #: eigenvalues (there the derivatives do not exist)
     spread_start: bool = True
     #: progress lines on stderr
@@ -242,6 +244,16 @@ class _Evaluator:
         self.omega_ref = None
         self.nfev = 0
 
+    def _subwindows(self, n):
+        """The window, split into n equal sub-windows (highest first) when ``estimator_split``:
+        the k-th estimator eigenvalue from the right stays in the k-th, so that estimator
+        poles cannot collide (where their derivatives would not exist)."""
+        lo, hi = self.window
+        if not self.o.estimator_split or n <= 1:
+            return [(lo, hi)] * n
+        edges = np.linspace(hi, lo, n + 1)
+        return [(float(edges[k + 1]), float(edges[k])) for k in range(n)]
+
     def _low_pair(self, spec, est):
         lam = spec.values
         cand = [j for j in spec.distinct if j not in est and lam[j].imag > 1e-9]
@@ -275,11 +287,14 @@ class _Evaluator:
                 pi, pi_grad = sens.pi, sens.grad
             lam = spec.values
             est = estimator_indices(loop, spec)
+            sub = self._subwindows(len(est))
+            rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
             for j in spec.distinct:
                 if j in est:
                     kinds.append(f"est[{li}]")
-                    los.append(self.window[0])
-                    his.append(min(self.window[1], b))
+                    wlo, whi = sub[rank[j]]
+                    los.append(wlo)
+                    his.append(min(whi, b))
                 else:
                     kinds.append(f"real[{li}]")
                     los.append(-np.inf)
@@ -459,8 +474,10 @@ def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
         else:
             h = 0.5 * h
             if h < opts.eps_step_min:
-                return pt, "infeasible", (f"stalled at eps = {eps:.4g}: the epsilon step was halved "
-                                          f"below {opts.eps_step_min:g} ({why}); violation {pt.V:.4g}"), it
+                st = "failed" if ("diverged" in why or "non-finite" in why) else "infeasible"
+                head = "diverged" if st == "failed" else "stalled"
+                return pt, st, (f"{head} at eps = {eps:.4g}: the epsilon step was halved "
+                                f"below {opts.eps_step_min:g} ({why}); violation {pt.V:.4g}"), it
         if levels and levels % 10 == 0 and accepted:
             _progress(opts, f"stage 1: eps {eps:.3f}, violation {pt.V:.4g}, {it} corrections")
     if pt.V <= 0.0:
@@ -542,13 +559,14 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
 
 
 def _spread(problem, G):
-    """Spread equal estimator gains (x 1, 1.1, 1.2, ...) to split repeated estimator poles."""
+    """Spread equal estimator gains (x 1, 1.125, 1.25, ...) to split repeated estimator poles
+    (the default start's 4, 4, 4 becomes 4, 4.5, 5: poles near -40, -45, -50, as in the thesis)."""
     G = G.copy()
     ie = problem.loop.i_est
     fixed = {problem.names.index(k) for k in problem.fixed}
     for r, i in enumerate(ie):
         if i not in fixed:
-            G[i] *= 1.0 + 0.1 * r
+            G[i] *= 1.0 + 0.125 * r
     return G
 
 

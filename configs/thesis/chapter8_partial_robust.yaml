@@ -1,0 +1,12 @@
+# Thesis Ch. 8: partial output feedback (7 gains, no strain-rate estimators), started from the
+# "robust" gains of Table 8.1 restricted to those 7 gains; objective sensitivity (both stages).
+format: beamnlp-design/1
+plant: experimental
+controller:
+  structure: partial
+constraints:
+  max_real: -2.5
+objective: sensitivity
+solver: reference
+gains:
+  start: {G_sys: 2.496, G_th: 0.7308, G_ST1: 2.556, G_ST2: 3.529, G_ST3: 1.740, G_thdot: 5.684, G_est_th: 2.232}

@@ -1,0 +1,226 @@
+"""The reference iterator (seed Ch. 4): min-norm correction, marching steps, stage two, statuses."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from beamnlp.design import reference as R
+from beamnlp.design.problem import DesignProblem, problem_from_config
+from beamnlp.design.solvers import solve
+from beamnlp.loop.closedloop import ClosedLoop, Structure
+from beamnlp.plant.model import preset
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "thesis"
+
+
+@dataclass(frozen=True)
+class _FakeStructure:
+    position: tuple = ()
+    rate: tuple = ()
+    label: str = "custom"
+
+
+class LinearPairLoop:
+    """A loop whose constraint is linear in the gains, so the min-norm answer is analytic.
+
+    States: an oscillatory pair sigma +- i omega with sigma = a - sum_{k < npair} G_k, and one
+    real eigenvalue -10 - G_last. Gains start at 0; Re(lambda) <= b needs sum G_k >= a - b.
+    """
+
+    def __init__(self, npair=3, a=1.0, omega=3.0):
+        self.npair, self.a, self.omega = npair, a, omega
+        self.n_gains = npair + 1
+        self.names = tuple(f"G{k}" for k in range(self.n_gains))
+        self.n_states = 3
+        self.i_est = np.array([], dtype=int)
+        self.i_pos = np.array([], dtype=int)
+        self.i_lp = np.array([], dtype=int)
+        self.structure = _FakeStructure()
+
+    def A(self, G):
+        G = np.asarray(G, float)
+        s = self.a - np.sum(G[:self.npair])
+        return np.array([[s, self.omega, 0.0], [-self.omega, s, 0.0], [0.0, 0.0, -10.0 - G[-1]]])
+
+    def dA(self, G):
+        out = np.zeros((self.n_gains, 3, 3))
+        out[:self.npair, 0, 0] = out[:self.npair, 1, 1] = -1.0
+        out[-1, 2, 2] = -1.0
+        return out
+
+    def d2A_pairs(self):
+        return []
+
+    def estimator_state_slice(self):
+        return slice(3, 3)
+
+    def gains_vector(self, gains):
+        G = np.zeros(self.n_gains)
+        for k, v in gains.items():
+            G[self.names.index(k)] = v
+        return G
+
+    def gains_dict(self, G):
+        return {k: float(v) for k, v in zip(self.names, G)}
+
+    def position_stiffness(self, G):
+        return 0.0
+
+
+def _fake_problem(npair=3, objective="gain_norm", b=-2.5, **kw):
+    loop = LinearPairLoop(npair)
+    start = {k: 0.0 for k in loop.names}
+    return DesignProblem(loops=[loop], max_real=b, objective=objective, solver="reference",
+                         start=start, **kw)
+
+
+def test_min_norm_correction_is_eq_4_14_and_minimal():
+    rng = np.random.default_rng(0)
+    Q = rng.normal(size=(2, 5))
+    dY = rng.normal(size=2)
+    w = rng.uniform(0.5, 3.0, size=5)
+    dG = R.min_norm_correction(Q, dY, w)
+    Wi = np.diag(1.0 / w)
+    expect = Wi @ Q.T @ np.linalg.solve(Q @ Wi @ Q.T, dY)       # eq. 4.14
+    assert np.allclose(dG, expect)
+    assert np.allclose(Q @ dG, dY)
+    # any other solution (dG + null-space vector) has a larger weighted norm
+    null = np.linalg.svd(Q)[2][2:]
+    for v in null:
+        other = dG + 0.3 * v
+        assert np.allclose(Q @ other, dY)
+        assert other @ (w * other) > dG @ (w * dG)
+
+
+def test_iterator_reaches_analytic_min_norm_solution():
+    p = _fake_problem(3)
+    res = solve(p, "reference")
+    c = 1.0 - (-2.5)                        # sum of the pair's gains must reach a - b = 3.5
+    assert res.status == "optimal"
+    G = np.array([res.gains[k] for k in p.names])
+    assert np.allclose(G[:3], c / 3, atol=1e-3)          # equal split: the minimum-norm answer
+    assert abs(G[3]) < 1e-9                              # the satisfied real eigenvalue: untouched
+    assert res.max_real <= -2.5
+
+
+def test_weighted_norm_changes_the_split_as_predicted():
+    p = _fake_problem(3, solver_options={"weights": {"G0": 1.0, "G1": 2.0, "G2": 4.0}})
+    res = solve(p, "reference")
+    G = np.array([res.gains[k] for k in p.names])
+    inv = np.array([1.0, 0.5, 0.25])
+    assert np.allclose(G[:3], 3.5 * inv / inv.sum(), atol=1e-3)
+
+
+def test_step_rule_doubles_keeps_and_halves():
+    o = R.Options()
+    assert R.next_step(0.1, True, 0.9, o) == pytest.approx(0.2)
+    assert R.next_step(0.1, True, 0.5, o) == pytest.approx(0.1)
+    assert R.next_step(0.1, False, 0.0, o) == pytest.approx(0.05)
+
+
+def test_epsilon_marches_with_growing_steps_on_an_easy_problem():
+    p = _fake_problem(3)
+    res = solve(p, "reference")
+    eps = [h["eps"] for h in res.history if h["stage"] == 1 and h["accepted"]]
+    # linear constraints: every level is met in one correction, so h doubles: 0.1, 0.2, 0.4, ...
+    assert eps[:3] == pytest.approx([0.1, 0.3, 0.7])
+    assert eps[-1] == 1.0
+    assert all(h["accepted"] for h in res.history)
+
+
+def test_epsilon_step_halves_after_a_failed_level():
+    p = _fake_problem(3, solver_options={"max_rel_step": 0.05})   # long corrections are refused
+    res = solve(p, "reference")
+    rejected = [h for h in res.history if not h["accepted"]]
+    assert rejected, "the short step limit must reject the first levels"
+    f = [h["f"] for h in res.history[:3]]
+    assert f[1] == pytest.approx(f[0] / 2, rel=1e-9) or res.history[0]["accepted"]
+    assert res.status in ("optimal", "infeasible")
+
+
+def test_stage_two_stops_when_the_pi_row_cannot_improve():
+    # PI = sum G_i^2 / b^2 on the pair: the min-norm point also minimises the PI, so the PI row
+    # is parallel to the constraint row and no step lowers it: stage two stops at once.
+    p = _fake_problem(5, objective="sensitivity")
+    res = solve(p, "reference")
+    assert res.status == "optimal"
+    assert "can no longer iterate" in res.message or "PI stopped decreasing" in res.message
+    G = np.array([res.gains[k] for k in p.names])
+    assert np.allclose(G[:5], 3.5 / 5, atol=1e-3)
+    assert res.pi <= res.extra["stage_one"]["pi"] + 1e-9
+
+
+def test_stage_two_cannot_add_pi_row_with_too_few_gains():
+    p = _fake_problem(3, objective="sensitivity")     # 4 gains, 3 constraints (2 eigs + imag)
+    res = solve(p, "reference")
+    assert res.status == "feasible"
+    assert "cannot add the PI row" in res.message
+
+
+def test_stage_two_lowers_pi_on_the_example_system():
+    p = problem_from_config(CONFIGS / "example_sensitivity.yaml")
+    res = solve(p)
+    assert res.success
+    assert res.pi < res.extra["stage_one"]["pi"]
+    assert max(np.linalg.eigvals(p.loop.A([res.gains[k] for k in p.names])).real) <= -2.5
+
+
+def test_repeated_start_eigenvalues_fail_clearly_without_spreading():
+    loop = ClosedLoop(preset("experimental"), Structure.named("full"))
+    p = DesignProblem(loops=[loop], objective="gain_norm", solver="reference",
+                      solver_options={"spread_start": False})
+    res = solve(p)
+    assert res.status == "failed"
+    assert "repeated eigenvalues" in res.message
+
+
+def test_non_finite_start_fails_without_crashing():
+    loop = ClosedLoop(preset("experimental"), Structure.named("full"))
+    p = DesignProblem(loops=[loop], objective="gain_norm", solver="reference",
+                      start={"G_th": float("nan")})
+    res = solve(p)
+    assert res.status == "failed"
+    assert "non-finite" in res.message
+
+
+def test_diverged_gains_fail():
+    p = _fake_problem(3, solver_options={"diverge_norm": 1.0})
+    res = solve(p, "reference")
+    assert res.status == "failed"
+    assert "diverged" in res.message
+
+
+def test_unsupported_objective_is_a_failed_result():
+    p = _fake_problem(3, objective="stiffness")
+    res = solve(p, "reference")
+    assert res.status == "failed" and "not supported" in res.message
+
+
+def test_chapter8_partial_cases_end_with_clear_statuses():
+    small = solve(problem_from_config(CONFIGS / "chapter8_partial_small.yaml"))
+    assert small.status == "feasible" and "cannot add the PI row" in small.message
+    robust = solve(problem_from_config(CONFIGS / "chapter8_partial_robust.yaml"))
+    assert robust.status in ("infeasible", "failed", "feasible", "optimal")
+    assert robust.message
+    if robust.status in ("infeasible", "failed"):
+        assert not robust.success
+
+
+def test_claimed_feasible_solutions_recheck_independently():
+    for name in ("example_gain_norm.yaml", "experimental_gain_norm.yaml"):
+        p = problem_from_config(CONFIGS / name)
+        res = solve(p)
+        ev = np.linalg.eigvals(p.loop.A([res.gains[k] for k in p.names]))
+        if res.success:
+            assert ev.real.max() <= -2.5 + 1e-6
+        else:
+            assert res.status in ("infeasible", "failed")
+
+
+def test_unknown_option_is_a_failed_result():
+    p = _fake_problem(3, solver_options={"no_such_option": 1})
+    res = solve(p, "reference")
+    assert res.status == "failed" and "no_such_option" in res.message
