@@ -1,7 +1,7 @@
 # beamnlp ist: calibration and diagnosis of the IST flexible-joint rig (docs/ist.md).
 # Paths are relative to this file.
 format: beamnlp-ist/1
-data_dir: ../../../shared/data/ist-flexible-joint
+data_dir: data                 # the three runs and their MIT licence, copied from ../shared/data/ist-flexible-joint
 trim:                       # start-up transient: drop the first seconds of every run
   rule: speed_settled       # speed_settled: from the square run's half-period shaft speeds | seconds
   tolerance: 0.03           # relative; each sign's speed stays within this of its late median
