@@ -113,6 +113,13 @@ class Options:
     restore_iter: int = 10
     #: an eigenvalue row within this distance (1/s) of its bound is held in stage two
     active_tol: float = 0.2
+    #: reject a correction that changes the number of complex pairs (a pair falling onto the
+    #: real axis and splitting there: the bifurcation the thesis's Ch. 4 guards against)
+    forbid_bifurcation: bool = True
+    #: every other non-estimator pair keeps Im >= pair_floor times its Im where it was first
+    #: seen (tracked by matching), counted only when violated, so that no pair is driven onto
+    #: the real axis; 0 switches it off
+    pair_floor: float = 0.1
     #: split the estimator window into one sub-window per estimator (see ``_subwindows``)
     estimator_split: bool = True
     #: spread equal estimator gains of the start (x 1, 1.125, 1.25 ..) when the start has repeated
@@ -302,6 +309,19 @@ class _Evaluator:
                 ys.append(lam[j].real)
                 lams.append(lam[j] + 1e6 * li)      # offset keeps plants apart when matching
                 grads.append(der.d1[j].real)
+            if self.o.pair_floor > 0:
+                # every other oscillatory pair keeps Im >= floor (only counted when violated)
+                jl0 = self._low_pair(spec, est)
+                for j in spec.distinct:
+                    if j in est or j == jl0 or lam[j].imag <= 1e-9:
+                        continue
+                    kinds.append(f"pairim[{li}]")
+                    # its own start frequency sets the floor; carried along by ``_level``
+                    los.append(self.o.pair_floor * lam[j].imag)
+                    his.append(np.inf)
+                    ys.append(lam[j].imag)
+                    lams.append(np.conj(lam[j]) + 1e6 * li)   # its own slot in the matching
+                    grads.append(der.d1[j].imag)
             if li == 0 and self.o.imag_mode != "off":
                 # the bifurcation guard: Im(lambda_low) in [omega_ref / kappa, kappa omega_ref],
                 # omega_ref its value where the stage started
@@ -391,6 +411,27 @@ def match_rows(ref: Rows, new: Rows) -> np.ndarray:
     return out
 
 
+def _n_pairs(rows: Rows) -> int:
+    """Number of complex pairs among the eigenvalue rows."""
+    lam = rows.lam[np.isfinite(rows.lam)]
+    return int(np.sum(np.abs(lam.imag) > 1e-9))
+
+
+def _follow(ref: Point, tp: Point) -> Point:
+    """Carry the pair floors of ``ref`` to the trial point and recompute its violation."""
+    if tp.ok:
+        _carry_floors(match_rows(ref.rows, tp.rows), ref.rows, tp.rows)
+        tp.V = float(np.sum(tp.rows.violation()))
+    return tp
+
+
+def _carry_floors(mp, ref: Rows, rows: Rows):
+    """Pair floors follow their pair: a matched pair keeps the floor set at its first sight."""
+    for i, k in enumerate(rows.kind):
+        if k.startswith("pairim") and mp[i] >= 0 and ref.kind[mp[i]].startswith("pairim"):
+            rows.lo[i] = ref.lo[mp[i]]
+
+
 def _carry(mp, lo_a, hi_a, rows: Rows):
     """The level's bounds carried to a new point's rows (final bounds for unmatched rows)."""
     ok = mp >= 0
@@ -435,7 +476,12 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
         tp = ev.point(Gt)
         if not tp.ok:
             return None, k, tp.why
-        lo_c, hi_c = _carry(match_rows(acc.rows, tp.rows), lo_a, hi_a, tp.rows)
+        if opts.forbid_bifurcation and _n_pairs(tp.rows) != _n_pairs(acc.rows):
+            return None, k, "a complex pair split onto the real axis (or two real eigenvalues merged)"
+        mp = match_rows(acc.rows, tp.rows)
+        _carry_floors(mp, acc.rows, tp.rows)
+        tp.V = float(np.sum(tp.rows.violation()))
+        lo_c, hi_c = _carry(mp, lo_a, hi_a, tp.rows)
         vt = float(np.sum(tp.rows.violation(lo_c, hi_c)))
         if vt > max(opts.growth_limit * v0, acc.V):
             return None, k, "linearised corrections increased the violation"
@@ -486,8 +532,9 @@ def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
 
 
 def count_constraints(pt: Point) -> int:
-    """Constraints of the thesis's count: one per distinct eigenvalue, plus imag and stiffness rows."""
-    return len(pt.rows.kind)
+    """Constraints of the thesis's count: one per distinct eigenvalue, plus imag and stiffness rows
+    (the pair floors of ``pair_floor`` are a guard of this implementation, not counted)."""
+    return sum(1 for k in pt.rows.kind if not k.startswith("pairim"))
 
 
 def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history):
@@ -518,7 +565,7 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
         if np.linalg.norm(dG) > opts.max_rel_step * (1.0 + np.linalg.norm(pt.G)):
             last_why = "linearised correction too long"
         else:
-            tp = ev.point(Gt, second=True)
+            tp = _follow(pt, ev.point(Gt, second=True))
             for _ in range(opts.restore_iter):
                 if not tp.ok:
                     break
@@ -530,7 +577,7 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
                 Gr, _ = _step(tp.G, tp.rows.grad[v],
                               tp.rows.aim(opts.margin, tlo, thi)[v] - tp.rows.y[v],
                               free, w, lo, hi)
-                tp = ev.point(Gr, second=True)
+                tp = _follow(pt, ev.point(Gr, second=True))
             if not tp.ok:
                 last_why = tp.why
             elif tp.V > 0:
