@@ -7,7 +7,9 @@ SPEC's: lb in (torque), lb in s (damping), V (saturation, offset, noise), s (del
 
 Kinds:
 - ``scalar``: one continuous parameter; a coarse grid brackets the minimum, bounded Brent
-  refines it (works for the non-smooth ones: friction with stiction, delay, saturation).
+  refines it (works for the non-smooth ones: friction with stiction, saturation). A
+  quantised parameter (the delay, on the simulator's 1 ms internal step, which keeps its
+  integration grid regular and fast) is refined by an integer pattern search instead.
 - ``discrete``: a list of values tried one by one (``unmodelled_modes`` counts).
 - ``stochastic``: ``sensor_noise``; its simulation is the noise-free response, and its
   parameters are fitted to the residual energy it predicts (see ``noise.py``).
@@ -33,12 +35,18 @@ class Param:
     hi: float
     log: bool = False
     unit: str = ""
+    #: values are multiples of this (e.g. delays on the simulator's 1 ms step), 0 = continuous
+    quantum: float = 0.0
 
     def value(self, u: float) -> float:
         u = float(np.clip(u, 0.0, 1.0))
         if self.log:
-            return float(self.lo * (self.hi / self.lo) ** u)
-        return float(self.lo + u * (self.hi - self.lo))
+            v = float(self.lo * (self.hi / self.lo) ** u)
+        else:
+            v = float(self.lo + u * (self.hi - self.lo))
+        if self.quantum:
+            v = float(np.clip(round(v / self.quantum) * self.quantum, self.lo, self.hi))
+        return v
 
     def unit_of(self, v: float) -> float:
         if self.log:
@@ -92,7 +100,7 @@ def catalogue(fit_exps, include=None) -> list:
         Candidate("actuator_saturation", "actuator_saturation", "scalar",
                   Param("volts", 0.03 * va_max, 1.02 * va_max, log=True, unit="V")),
         Candidate("time_delay", "time_delay", "scalar",
-                  Param("seconds", 0.0, 0.08, unit="s"), grid=11),
+                  Param("seconds", 0.0, 0.08, unit="s", quantum=0.001), grid=9),
         Candidate("sensor_noise", "sensor_noise", "stochastic"),
         Candidate("unmodelled_modes", "unmodelled_modes", "discrete",
                   values=tuple(v for v in (3, 4, 5, 6, 8) if v >= n_modes)),

@@ -201,8 +201,7 @@ class Diagnosis:
                 self.sigmas.append(float(o.recording_noise))
             else:
                 r = {c: np.where(e.channel_mask(c), e.channels[c] - s[c], 0.0) for c in e.outputs}
-                top = max(a["modes_hz"]) if a["modes_hz"] else 0.0
-                self.sigmas.append(noise.floor_sigma(e, r, top))
+                self.sigmas.append(noise.floor_sigma(e, r, self._top(len(self.sigmas))))
         self.floors = [{c: int(np.count_nonzero(e.channel_mask(c))) * sg ** 2 for c in e.outputs}
                        for e, sg in zip(self.exps, self.sigmas)]
         self.nominal = ev.score("nominal", {}, [], floors=self.floors)
@@ -231,7 +230,7 @@ class Diagnosis:
         eff = cand.effects(v)
         return eff, v
 
-    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None):
+    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10):
         """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``."""
         ev = self.ev
         base = base or {}
@@ -247,9 +246,25 @@ class Diagnosis:
         k = int(np.argmin(vals))
         lo, hi = us[max(k - 1, 0)], us[min(k + 1, len(us) - 1)]
         best_u, best_v = us[k], vals[k]
-        if hi > lo:
+        P = cand.param
+        if P.quantum and not P.log:
+            # integer pattern search on the quantised values around the best grid point
+            nq = int(round((P.hi - P.lo) / P.quantum))
+            qb = int(round((P.value(best_u) - P.lo) / P.quantum))
+            step = max(1, int(round((hi - lo) * nq / 4)))
+            while step >= 1:
+                moved = False
+                for q in (qb - step, qb + step):
+                    if 0 <= q <= nq:
+                        uq = q / nq
+                        j = f(uq)
+                        if j < best_v:
+                            best_u, best_v, qb, moved = uq, j, q, True
+                if not moved:
+                    step //= 2
+        elif hi > lo:
             r = minimize_scalar(f, bounds=(lo, hi), method="bounded",
-                                options={"xatol": 2e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": 10})
+                                options={"xatol": 2e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": maxiter})
             if r.fun < best_v:
                 best_u, best_v = float(r.x), float(r.fun)
         return best_u, cand.param.value(best_u), best_v
@@ -295,10 +310,14 @@ class Diagnosis:
 
     def _noise_models(self):
         if self.noise_models is None:
-            self.noise_models = [noise.NoiseModel(e, self.simulate, s, seed=self.opts.seed + 17 * i)
+            self.noise_models = [noise.NoiseModel(e, self.simulate, s, self._top(i), seed=self.opts.seed + 17 * i)
                                  for i, (e, s) in enumerate(zip(self.exps, self.nominal_sims))]
             self.log("sensor-noise Monte Carlo done")
         return self.noise_models
+
+    def _top(self, i):
+        m = self.analyses[i]["modes_hz"]
+        return max(m) if m else 0.0
 
     def fit_noise(self, det_effects: dict, members: list, det_score: ModelScore | None = None):
         """sensor_noise on top of the deterministic ``det_effects`` (fit to residual energy)."""
@@ -338,7 +357,7 @@ class Diagnosis:
             c = c_of[key]
             return c.effects(val if c.kind == "discrete" else c.param.value(val))
 
-        for key in (kb, ka, kb):
+        for key in (kb, ka):
             other = ka if key == kb else kb
             base = eff_of(other, cur[other])
             c = c_of[key]
@@ -346,7 +365,7 @@ class Diagnosis:
                 vals = [(ev.objective(_merge(base, c.effects(v))), v) for v in c.values]
                 cur[key] = min(vals)[1]
             else:
-                cur[key], _, _ = self.fit_scalar(c, base=base, u0=cur[key], grid=5)
+                cur[key], _, _ = self.fit_scalar(c, base=base, u0=cur[key], grid=5, maxiter=6)
         eff = _merge(eff_of(ka, cur[ka]), eff_of(kb, cur[kb]))
         sc = ev.score(f"{ka}+{kb}", eff, [ka, kb], floors=self.floors)
         sc.u = dict(cur)

@@ -28,107 +28,147 @@ MAINS_EXCLUDE = (55.0, 65.0)
 REF_WHITE = 0.01
 REF_HUM = 0.01
 MC_RUNS = 2
+TRIM = 0.95
 
 
-def _features(exp, r_by_channel: dict) -> np.ndarray:
-    """[hum-band energy, other energy] per output channel (V^2), flattened."""
+def _features(exp, r_by_channel: dict, top_mode_hz: float) -> np.ndarray:
+    """[hum-band energy, high-band white level x bins, total energy] per output channel (V^2).
+
+    Only the first two are fitted: a deterministic residual lives mostly below the high band
+    and away from the mains line, so it cannot pass for sensor noise.
+    """
     out = []
     for c in exp.outputs:
         r = r_by_channel[c]
         f, e = spectrum(exp.t, r)
+        _, ew = spectrum(exp.t, r, window=True)
         hb = (f >= HUM_BAND[0]) & (f <= HUM_BAND[1])
-        out += [float(np.sum(e[hb])), float(np.sum(e[~hb]))]
+        sel = _high_band(f, top_mode_hz)
+        out += [float(np.sum(ew[hb])), 2.0 * white_level(ew[sel]) * np.count_nonzero(sel),
+                float(np.sum(e))]
     return np.array(out)
+
+
+def _high_band(f, top_mode_hz):
+    nyq = f[-1]
+    lo = max(1.5 * top_mode_hz, 0.3 * nyq)
+    sel = (f >= lo) & (f < nyq) & ~((f >= MAINS_EXCLUDE[0]) & (f <= MAINS_EXCLUDE[1]))
+    if np.count_nonzero(sel) < 8:
+        sel = (f >= 0.5 * nyq) & (f < nyq)
+    return sel
+
+
+def white_level(e: np.ndarray) -> float:
+    """Variance (V^2) of white noise from one-sided spectrum bins ``e`` (mean 2 s^2 each).
+
+    Trimmed mean: the top 5 % of bins (stray peaks) are dropped and the exponential
+    distribution's trimmed mean (0.8423 of the mean) is corrected for.
+    """
+    if e.size == 0:
+        return 0.0
+    q = np.quantile(e, TRIM)
+    kept = e[e <= q]
+    corr = 1.0 - (-np.log(1 - TRIM)) * (1 - TRIM) / TRIM
+    return float(np.mean(kept)) / (2.0 * corr)
 
 
 def floor_sigma(exp, r_by_channel: dict, top_mode_hz: float) -> float:
-    """Recording-noise rms (V) from the quietest channel's high-frequency residual."""
-    best = np.inf
+    """Recording-noise rms (V): the pot channel's high-frequency residual level (the
+    quietest channel's when Thm is not recorded)."""
+    levels = {}
     for c in exp.outputs:
-        f, e = spectrum(exp.t, r_by_channel[c])
-        nyq = f[-1]
-        lo = max(1.5 * top_mode_hz, 0.5 * nyq)
-        sel = (f >= lo) & (f < nyq) & ~((f >= MAINS_EXCLUDE[0]) & (f <= MAINS_EXCLUDE[1]))
-        if np.count_nonzero(sel) < 8:
-            sel = (f >= 0.5 * nyq) & (f < nyq)
+        f, e = spectrum(exp.t, r_by_channel[c], window=True)
+        sel = _high_band(f, top_mode_hz)
         if np.count_nonzero(sel) < 2:
             continue
-        s2 = float(np.median(e[sel])) / (2 * np.log(2))
-        best = min(best, np.sqrt(s2))
-    return float(best) if np.isfinite(best) else 0.0
+        levels[c] = np.sqrt(white_level(e[sel]))
+    if not levels:
+        return 0.0
+    return float(levels["Thm"] if "Thm" in levels else min(levels.values()))
 
 
-def floor_features(exp, sigma: float) -> np.ndarray:
-    """Expected [hum-band, other] recording-noise energies per channel for white noise sigma."""
+def floor_features(exp, sigma: float, top_mode_hz: float) -> np.ndarray:
+    """Expected features (see ``_features``) of white recording noise of rms ``sigma``."""
+    t = np.asarray(exp.t)
+    dt = float(np.median(np.diff(t)))
+    n = len(t)
+    f = np.fft.rfftfreq(n, dt)
+    hb = np.count_nonzero((f >= HUM_BAND[0]) & (f <= HUM_BAND[1]))
+    hi = np.count_nonzero(_high_band(f, top_mode_hz))
     out = []
-    _, _, dt = _dt(exp)
-    nyq = 0.5 / dt
-    frac = (HUM_BAND[1] - HUM_BAND[0]) / nyq if nyq > HUM_BAND[1] else 0.0
     for c in exp.outputs:
-        n = int(np.count_nonzero(exp.channel_mask(c)))
-        tot = n * sigma ** 2
-        out += [tot * frac, tot * (1 - frac)]
+        m = int(np.count_nonzero(exp.channel_mask(c)))
+        per_bin = 2.0 * sigma ** 2 * m / n
+        out += [per_bin * hb, per_bin * hi, m * sigma ** 2]
     return np.array(out)
 
 
-def _dt(exp):
-    t = np.asarray(exp.t)
-    return t, None, float(np.median(np.diff(t)))
-
-
 class NoiseModel:
-    """Monte Carlo response of one experiment to unit sensor-noise settings (see module doc)."""
+    """Monte Carlo response of one experiment to reference sensor-noise settings (module doc).
 
-    def __init__(self, exp, simulate, clean: dict, base_effects: dict | None = None, seed: int = 0):
+    ``top_mode_hz``: highest nominal modal frequency, which sets the high band.
+    """
+
+    def __init__(self, exp, simulate, clean: dict, top_mode_hz: float, seed: int = 0):
         self.exp = exp
+        self.top = top_mode_hz
+        nf = 3 * len(exp.outputs)
         feats = []
         for k, eff in enumerate(({"volts_rms": REF_WHITE, "hum_60hz_volts": 0.0},
                                  {"volts_rms": 0.0, "hum_60hz_volts": REF_HUM})):
-            acc = None
-            effects = dict(base_effects or {})
-            effects["sensor_noise"] = eff
+            acc = np.zeros(nf)
             ok = True
             for run in range(MC_RUNS):
                 try:
-                    res = simulate(exp, effects, seed=seed + 1000 * k + run, noise=True)
+                    res = simulate(exp, {"sensor_noise": eff}, seed=seed + 1000 * k + run, noise=True)
                     d = {c: np.where(exp.channel_mask(c), np.asarray(res.channels[c]) - np.asarray(clean[c]), 0.0)
                          for c in exp.outputs}
-                    f = _features(exp, d)
+                    f = _features(exp, d, top_mode_hz)
                 except Exception:  # a diverging noisy run: this setting predicts nothing usable
                     ok = False
                     break
                 if not np.all(np.isfinite(f)):
                     ok = False
                     break
-                acc = f if acc is None else acc + f
-            feats.append(acc / MC_RUNS if ok else np.full(2 * len(exp.outputs), np.inf))
+                acc += f
+            feats.append(acc / MC_RUNS if ok else np.full(nf, np.nan))
         self.A, self.B = feats
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.all(np.isfinite(self.A)) and np.all(np.isfinite(self.B)))
 
     def energy(self, s_white: float, s_hum: float) -> dict:
         """E_c (V^2) per channel for squared setting ratios s = (setting/reference)^2."""
-        e = s_white * np.nan_to_num(self.A, posinf=0.0) + s_hum * np.nan_to_num(self.B, posinf=0.0)
-        return {c: float(e[2 * i] + e[2 * i + 1]) for i, c in enumerate(self.exp.outputs)}
+        if not self.ok:
+            return {c: 0.0 for c in self.exp.outputs}
+        e = s_white * self.A + s_hum * self.B
+        return {c: float(e[3 * i + 2]) for i, c in enumerate(self.exp.outputs)}
 
 
 def fit_noise(models: list, residuals: list, sigmas: list, max_volts: float = 0.3):
-    """Fit (volts_rms, hum_60hz_volts) to the residual energies above the recording floor.
+    """Fit (volts_rms, hum_60hz_volts) to the residual's mains-band and high-band energy
+    above the recording floor; returns (volts_rms, hum_volts, ok).
 
     ``models``: NoiseModel per fit experiment; ``residuals``: channel -> residual (V) of the
     deterministic model; ``sigmas``: recording-noise rms per experiment. Rows are weighted
     by each channel's signal energy so that every channel counts like its NRMSE^2.
     """
+    from .metrics import channel_energy
+
     rows, rhs = [], []
     for m, r, s in zip(models, residuals, sigmas):
         exp = m.exp
-        F = _features(exp, {c: np.where(exp.channel_mask(c), r[c], 0.0) for c in exp.outputs}) \
-            - floor_features(exp, s)
-        from .metrics import channel_energy
-
-        w = np.repeat([1.0 / max(channel_energy(exp, c), 1e-30) for c in exp.outputs], 2)
-        if not (np.all(np.isfinite(m.A)) and np.all(np.isfinite(m.B)) and np.all(np.isfinite(F))):
+        if not m.ok:
             continue
-        rows.append(np.column_stack([m.A * w, m.B * w]))
-        rhs.append(F * w)
+        F = _features(exp, {c: np.where(exp.channel_mask(c), r[c], 0.0) for c in exp.outputs}, m.top) \
+            - floor_features(exp, s, m.top)
+        if not np.all(np.isfinite(F)):
+            continue
+        sel = np.array([k % 3 != 2 for k in range(len(F))])
+        w = np.repeat([1.0 / max(channel_energy(exp, c), 1e-30) for c in exp.outputs], 3)
+        rows.append(np.column_stack([m.A * w, m.B * w])[sel])
+        rhs.append((F * w)[sel])
     if not rows:
         return 0.0, 0.0, False
     x, _ = nnls(np.vstack(rows), np.concatenate(rhs))

@@ -79,10 +79,17 @@ def bands(freqs_hz: np.ndarray, nyquist: float) -> list:
     return out
 
 
-def spectrum(t, r):
-    """One-sided energy spectrum of r: (f_hz, e) with sum(e) = sum(r^2) on the uniform grid."""
+def spectrum(t, r, window: bool = False):
+    """One-sided energy spectrum of r: (f_hz, e) with sum(e) = sum(r^2) on the uniform grid.
+
+    ``window``: Hann taper (renormalised so white noise keeps its level), which keeps the
+    leakage of a large low-frequency residual out of the high band.
+    """
     tu, ru, dt = uniform(t, r)
     n = len(ru)
+    if window:
+        w = np.hanning(n)
+        ru = ru * w / np.sqrt(np.mean(w ** 2))
     X = np.fft.rfft(ru)
     e = np.abs(X) ** 2 / n
     if n % 2 == 0:
