@@ -1,0 +1,69 @@
+"""Sim-to-real gap diagnosis of experiment files (SPEC.md sections 1 and 4).
+
+``beamnlp diagnose EXP.yaml... [--holdout EXP.yaml...] --out DIR [--json F]``: simulates each
+experiment with its nominal model, locates the residual (channel, band, window), fits every
+candidate unmodelled effect on the fit experiments, scores it on the held-out ones, and
+writes DIR/report.md, DIR/diagnosis.json and figures. The input files are only read.
+Exit 0 when the diagnosis ran (whatever the verdict), 1 when it could not (the nominal
+simulation failed), 2 for bad input.
+"""
+from __future__ import annotations
+
+import sys
+
+from ..errors import InputError
+
+
+def add_arguments(p):
+    p.add_argument("experiments", nargs="+", metavar="EXP.yaml", help="fit experiments")
+    p.add_argument("--holdout", nargs="+", default=[], metavar="EXP.yaml",
+                   help="held-out experiments (scored, never fitted)")
+    p.add_argument("--out", required=True, help="report directory")
+    p.add_argument("--json", help="also write the result JSON here")
+    p.add_argument("--effects", help="comma-separated candidate effects (default: all)")
+    p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
+    p.add_argument("--recording-noise", type=float, default=None, metavar="V",
+                   help="recording-noise rms (V) instead of estimating it from the data")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor-noise Monte Carlo")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args) -> int:
+    from ..diagnosis.candidates import EFFECTS
+    from ..diagnosis.core import DiagnosisError, Options, diagnose, stderr_progress
+    from ..experiment import load_experiment
+    from ..reports.diagnosis import check_outputs, input_files, write_report
+
+    fit = [load_experiment(p) for p in args.experiments]
+    hold = [load_experiment(p) for p in args.holdout]
+    include = None
+    if args.effects:
+        include = tuple(s.strip() for s in args.effects.split(",") if s.strip())
+        bad = [s for s in include if s not in EFFECTS]
+        if bad:
+            raise InputError(f"unknown effect {bad[0]!r} (known: {', '.join(EFFECTS)})", key="--effects")
+    if args.recording_noise is not None and args.recording_noise < 0:
+        raise InputError("must be >= 0", key="--recording-noise")
+    from pathlib import Path
+
+    outs = [Path(args.out) / "report.md", Path(args.out) / "diagnosis.json"]
+    if args.json:
+        outs.append(Path(args.json))
+    check_outputs(outs, input_files(fit + hold))
+    opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
+                   seed=args.seed, progress=None if args.quiet else stderr_progress)
+    try:
+        d = diagnose(fit, hold, options=opts)
+    except DiagnosisError as exc:
+        print(f"beamnlp diagnose: {exc}", file=sys.stderr)
+        return 1
+    res = write_report(d, args.out, args.json)
+    g = res["gap"]
+    print(f"verdict: {res['verdict']}  ({res['reason']})")
+    for eff, p in res["verdict_parameters"].items():
+        print(f"  {eff}: " + ", ".join(f"{k}={v}" for k, v in p.items()))
+    print(f"gap fit {g['fit_before']:.4f} -> {g['fit_after']:.4f}"
+          + (f", holdout {g['holdout_before']:.4f} -> {g['holdout_after']:.4f}" if g["holdout_before"] is not None else ""))
+    print(f"where: channel {res['where']['channel']}, band {res['where']['band']}, window {res['where']['window']}")
+    print(f"report -> {Path(args.out) / 'report.md'}")
+    return 0
