@@ -1,0 +1,44 @@
+"""Reproduce the thesis's design study (Ch. 7 and 8) with the reference iterator into --out.
+
+Writes OUT/report.md, OUT/results.json (every number in the report) and the figures. Progress
+on stderr. Exit 0 when every check of the study holds (each solution called feasible passes
+the independent eigenvalue recheck; stage two halves the PI on both presets; the Ch. 8 runs end
+with a status and a reason), 1 when the study ran but a check failed (the report says which).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..jsonio import write_json
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="results/thesis", help="output folder (default results/thesis)")
+    p.add_argument("--quick", action="store_true", help="reduced sweep of b (3 values), no SLSQP cross-check")
+    p.add_argument("--json", help="also write results.json here")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args) -> int:
+    from ..reports.thesis import run_study
+
+    out = Path(getattr(args, "out", None) or "results/thesis")
+    S = run_study(out, quick=bool(getattr(args, "quick", False)), quiet=bool(getattr(args, "quiet", False)))
+    for name, P in S["presets"].items():
+        ms = P["min_sens"]
+        line = f"{name}: min gain norm {P['min_norm']['status']}, min sensitivity {ms['status']}"
+        if "pi_reduction_percent" in P:
+            line += (f"; PI {ms['stage_one']['pi']:.4g} -> {ms['pi']:.4g} (-{P['pi_reduction_percent']:.0f} %), "
+                     f"gain norm {P['gain_norm_change_percent']:+.0f} %")
+        print(line)
+    for key, d in S["chapter8"].items():
+        print(f"chapter 8 {key}: {d['status']} ({d['reason']})")
+    for k, v in S["checks"].items():
+        print(f"check {k}: {v}")
+    print(f"report -> {out / 'report.md'}")
+    if getattr(args, "json", None):
+        write_json(args.json, S)
+    ck = S["checks"]
+    ok = ck["every_feasible_claim_rechecked"] and ck["chapter8_clear_status"] and \
+        ck["example_pi_halved"] and ck["experimental_pi_halved"]
+    return 0 if ok else 1
