@@ -1,0 +1,525 @@
+"""Gain design as a nonlinear program solved by IPOPT through CasADi (``nlpsol``).
+
+Decision variables: the free gains x (design gains minus ``gains.fixed``; G_sys is fixed at
+its start value, 1 by default, unless the config bounds it or the objective is the gain
+norm, see below). Bounds: ``gains.bounds`` and G_est_* >= 1e-3 (a stable estimator).
+
+    minimise   PI(G)              (objective: sensitivity; the nominal = first plant)
+           or  sum_i |G_i|        (gain_norm; epigraph t_i >= +-G_i, so it is smooth)
+           or  -B1 G_sys G_th G_pot   (stiffness: maximise the position-loop stiffness)
+    subject to Re lambda_i(A_p(G)) <= max_real     every eigenvalue i of every plant p
+               lo <= Re lambda_est,k <= hi         estimator window (SPEC.md section 2)
+               B1 G_sys G_th G_pot >= min_stiffness
+               H2(strain noise -> V_a) <= max_noise_gain      on every plant
+
+Formulations (``solver_options: {formulation: ...}``; docs/nlp.md has the measurements):
+
+* ``eig`` (default): the eigenvalue rows, the PI, the window and the noise gain are
+  ``casadi.Callback`` objects with exact analytic first derivatives (``nlp_model``); IPOPT
+  uses limited-memory Hessians. The sorted real parts of all eigenvalues are continuous in
+  the gains and blind to ordering, swaps, coalescence and pairs turning real.
+* ``lyapunov``: for each plant, P = L L^T and R R^T as extra variables with the equality
+  (A - max_real I)^T P + P (A - max_real I) + R R^T + eps I = 0, written symbolically in
+  CasADi (A(G) is polynomial in the gains). It certifies Re lambda < max_real without any
+  eigenvalue; exact Hessians when the objective is symbolic too (gain_norm, stiffness).
+
+Redundant G_sys: only the products G_sys G_j enter A(G), and the PI and the stiffness are
+invariant under G_sys -> s G_sys, G_j -> G_j / s. We *fix* G_sys (at its start value) for
+those objectives, which removes the flat direction without changing the optimum; the
+gain-norm objective is not invariant, so G_sys stays free there (the norm resolves it).
+
+Sensitivity designs run in two phases, as the thesis did: minimum gain norm first (a
+feasible point from any start), then minimum PI from there.
+
+Status: ``optimal`` only when IPOPT reports Solve_Succeeded and the independent recheck of
+``make_result`` passes; ``feasible`` for a feasible point IPOPT did not certify (acceptable
+level, iteration limit); ``infeasible`` for Infeasible_Problem_Detected or a failed
+restoration with a constraint still violated, from every start; then the result's
+``extra['best_max_real']`` is the smallest max Re lambda the NLP itself could reach
+(``best_max_real``).
+"""
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from .nlp_callbacks import NumpyCallback
+from .nlp_model import NLPModel
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
+from .problem import DesignProblem, make_result
+
+__all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+
+#: options this module understands; anything else in solver_options goes to IPOPT
+OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
+               "verbose", "gain_bound", "hessian", "phase1_hessian")
+#: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
+#: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
+#: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
+DEFAULT_GAIN_BOUND = 100.0
+FEAS_TOL = 1e-6
+#: phase 1 pushes every eigenvalue this far (1/s) left of max_real, so phase 2 starts inside
+PHASE1_MARGIN = 0.2
+
+
+def free_gains(problem: DesignProblem, objective: str | None = None):
+    """(indices of the free gains, full gain vector holding the fixed values, fixed G_sys?)."""
+    objective = objective or problem.objective
+    G0 = problem.start_vector()
+    fixed = set(problem.names.index(k) for k in problem.fixed)
+    sys_fixed = False
+    if objective != "gain_norm" and "G_sys" not in problem.bounds and 0 not in fixed:
+        fixed.add(0)
+        sys_fixed = True
+    free = [i for i in range(len(G0)) if i not in fixed]
+    return np.array(free, dtype=int), G0, sys_fixed
+
+
+def random_starts(problem: DesignProblem, count: int, seed: int) -> list:
+    """``count`` seeded random gain vectors around the start (within the bounds).
+
+    Position and rate gains: start x 10^U(-1, 1) (U(-1, 1) where the start is 0); estimator
+    gains 10^U(0, 1) (estimator poles near -10 ... -100); fixed gains and G_sys keep their
+    start values. The same (count, seed) always gives the same starts.
+    """
+    rng = np.random.default_rng(seed)
+    base = problem.start_vector()
+    lo, hi = problem.bounds_arrays()
+    lp = problem.loop
+    out = []
+    for _ in range(count):
+        G = base.copy()
+        for i in range(1, len(G)):
+            if i in lp.i_est:
+                G[i] = 10 ** rng.uniform(0.0, 1.0)
+            elif base[i] != 0:
+                G[i] = base[i] * 10 ** rng.uniform(-1.0, 1.0)
+            else:
+                G[i] = rng.uniform(-1.0, 1.0)
+            if np.isfinite(lo[i]) and np.isfinite(hi[i]) and hi[i] > lo[i] and problem.names[i] in problem.bounds:
+                G[i] = rng.uniform(lo[i], hi[i])
+        G = np.clip(G, lo, hi)
+        for k, v in problem.fixed.items():
+            G[problem.names.index(k)] = v
+        out.append(G)
+    return out
+
+
+def _undegenerate(model, x):
+    """Nudge x (deterministically) off coincident eigenvalues, where the eigenvalues have no
+    derivatives (the default start has all estimator poles at -40)."""
+    from ..spectral.eigen import eigen
+    x = np.array(x, dtype=float)
+    for k in range(8):
+        G = model.embed(x)
+        if not any(eigen(lp.A(G), tol=1e-3).repeated for lp in model.loops):
+            return x
+        x = x * (1.0 + 0.05 * (np.arange(len(x)) + 1) / len(x))
+    return x
+
+
+class _Builder:
+    """One NLP (objective, formulation) for one problem, reusable from many starts."""
+
+    def __init__(self, problem: DesignProblem, objective: str, formulation: str, ipopt_opts: dict,
+                 omega_n: float, eps: float, minimise_max_real: bool = False,
+                 gain_bound: float | None = DEFAULT_GAIN_BOUND, hessian: str = "exact",
+                 s_floor: float = -np.inf, reg: float = 0.0):
+        self.problem = problem
+        self.objective = objective
+        self.formulation = formulation
+        self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
+        self.model = NLPModel(problem, self.free, G0, omega_n)
+        m = self.model
+        nx = m.nx
+        lo, hi = _bounds(problem, gain_bound)
+        self.keep = []
+        x = ca.MX.sym("x", nx)
+        G = self._G_symbolic(x, G0)
+        parts, lbg, ubg = [], [], []
+        extra_x, extra_lb, extra_ub = [], [], []
+        callbacks = False
+        # exact: second derivatives through the callbacks (Gauss-Newton for the PI); the
+        # noise gain has none, so it switches the whole NLP to limited-memory Hessians
+        exact = hessian == "exact" and problem.max_noise_gain is None
+        s_var = None
+        if minimise_max_real:
+            s_var = ca.MX.sym("s")
+            extra_x.append(s_var)
+            extra_lb.append(s_floor)
+            extra_ub.append(np.inf)
+        # --- eigenvalue constraints
+        self.lyap_sizes = []
+        self.eig_slice = None
+        if objective == "penalty":
+            pass                        # phase 1: the eigenvalues are in the objective
+        elif formulation == "eig" or minimise_max_real:
+            cb = NumpyCallback("eig_rows", nx, m.n_eig, lambda v: m.eig_rows(v)[0], m.eig_jac,
+                               m.eig_hess if exact else None)
+            self.keep.append(cb)
+            callbacks = True
+            rows = cb(x)
+            if minimise_max_real:
+                parts.append(rows - s_var)
+                lbg += [-np.inf] * m.n_eig
+                ubg += [0.0] * m.n_eig
+            else:
+                self.eig_slice = slice(len(lbg), len(lbg) + m.n_eig)
+                parts.append(rows)
+                lbg += [-np.inf] * m.n_eig
+                ubg += [problem.max_real] * m.n_eig
+        elif formulation == "lyapunov":
+            for lp in problem.loops:
+                N = lp.n_states
+                nt = N * (N + 1) // 2
+                Lv, Rv = ca.MX.sym("L", nt), ca.MX.sym("R", nt)
+                extra_x += [Lv, Rv]
+                extra_lb += [-np.inf] * (2 * nt)
+                extra_ub += [np.inf] * (2 * nt)
+                Lm, Rm = self._tril(Lv, N), self._tril(Rv, N)
+                Ab = self._A_symbolic(lp, G) - problem.max_real * ca.DM.eye(N)
+                P = Lm @ Lm.T
+                F = Ab.T @ P + P @ Ab + Rm @ Rm.T + eps * ca.DM.eye(N)
+                parts.append(self._tril_vec(F, N))
+                lbg += [0.0] * nt
+                ubg += [0.0] * nt
+                self.lyap_sizes.append(N)
+        else:
+            raise ValueError(f"unknown formulation {formulation!r} (eig | lyapunov)")
+        # --- estimator window
+        if problem.estimator_window is not None and not minimise_max_real and objective != "penalty":
+            nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
+            cb = NumpyCallback("window", nx, nw, lambda v: m.window_rows(v)[0], lambda v: m.window_rows(v)[1],
+                               m.window_hess if exact else None)
+            self.keep.append(cb)
+            callbacks = True
+            parts.append(cb(x))
+            lbg += [problem.estimator_window[0]] * nw
+            ubg += [problem.estimator_window[1]] * nw
+        # --- stiffness
+        stiff = self._stiffness_symbolic(G)
+        if problem.min_stiffness is not None and stiff is not None and not minimise_max_real \
+                and objective != "penalty":
+            parts.append(stiff)
+            lbg.append(problem.min_stiffness)
+            ubg.append(np.inf)
+        # --- noise
+        if problem.max_noise_gain is not None and not minimise_max_real and objective != "penalty":
+            npl = len(problem.loops)
+            cb = NumpyCallback("noise", nx, npl, lambda v: m.noise(v)[0], lambda v: m.noise(v)[1])
+            self.keep.append(cb)
+            callbacks = True
+            exact = False
+            parts.append(cb(x))
+            lbg += [-np.inf] * npl
+            ubg += [problem.max_noise_gain] * npl
+        # --- objective
+        if minimise_max_real:
+            # a small quadratic gain penalty keeps the search away from huge gains, where
+            # the eigenvalue rows are badly conditioned; s_floor stops it once far enough
+            f = s_var + reg * ca.sumsqr(x)
+        elif objective == "penalty":
+            # phase 1: sum_i max(0, Re lambda_i - beta)^2 with beta a margin below max_real
+            beta = problem.max_real - PHASE1_MARGIN
+            cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty(v, beta)[0],
+                               lambda v: m.penalty(v, beta)[1].reshape(1, -1),
+                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if exact else None)
+            self.keep.append(cb)
+            callbacks = True
+            f = cb(x)
+        elif objective == "sensitivity":
+            # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
+            # log PI's gradient and Hessian are far better scaled for IPOPT
+            cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi(v)[0]),
+                               lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
+                               m.log_pi_hess if exact else None)
+            self.keep.append(cb)
+            callbacks = True
+            f = cb(x)
+        elif objective == "gain_norm":
+            t = ca.MX.sym("t", nx)
+            extra_x.append(t)
+            extra_lb += [0.0] * nx
+            extra_ub += [np.inf] * nx
+            parts += [t - x, t + x]
+            lbg += [0.0] * (2 * nx)
+            ubg += [np.inf] * (2 * nx)
+            f = ca.sum1(t)
+        elif objective == "stiffness":
+            if stiff is None:
+                raise ValueError("objective stiffness needs a position gain on Thm")
+            f = -stiff
+        else:
+            raise ValueError(objective)
+        self.n_extra = sum(int(v.numel()) for v in extra_x)
+        X = ca.vertcat(x, *extra_x)
+        self.lbx = np.concatenate([lo[self.free], extra_lb]) if extra_lb else lo[self.free]
+        self.ubx = np.concatenate([hi[self.free], extra_ub]) if extra_ub else hi[self.free]
+        self.lbg, self.ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
+        opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
+                "ipopt.max_iter": 500, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-2,
+                "ipopt.acceptable_iter": 5, "ipopt.acceptable_obj_change_tol": 1e-4}
+        if callbacks and not exact:
+            opts["ipopt.hessian_approximation"] = "limited-memory"
+        self.hessian = "exact" if exact or not callbacks else "limited-memory"
+        for k, v in ipopt_opts.items():
+            opts[k if "." in k else f"ipopt.{k}"] = v
+        self.callbacks = callbacks
+        self.minimise_max_real = minimise_max_real
+        self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": ca.vertcat(*parts)}, opts)
+        self._g_fun = None
+
+    # ------------------------------------------------------------ symbolic pieces
+    def _G_symbolic(self, x, G0):
+        comps, free = [], list(self.free)
+        for k in range(len(G0)):
+            comps.append(x[free.index(k)] if k in free else ca.MX(float(G0[k])))
+        return comps
+
+    @staticmethod
+    def _A_symbolic(lp, G):
+        A = ca.DM(lp.A0)
+        for j in range(len(lp.P)):
+            A = A + G[0] * G[1 + j] * ca.DM(lp.P[j])
+        for j, k in enumerate(lp.i_est):
+            A = A + G[int(k)] * ca.DM(lp.E[j])
+        return A
+
+    def _stiffness_symbolic(self, G):
+        lp = self.problem.loop
+        if "Thm" not in lp.structure.position:
+            return None
+        j = lp.structure.position.index("Thm")
+        return float(lp.plant.B[0] * lp.plant.T[0, 0]) * G[0] * G[int(lp.i_pos[j])]
+
+    @staticmethod
+    def _tril(v, N):
+        M = ca.MX(N, N)
+        k = 0
+        for i in range(N):
+            for j in range(i + 1):
+                M[i, j] = v[k]
+                k += 1
+        return M
+
+    @staticmethod
+    def _tril_vec(F, N):
+        return ca.vertcat(*[F[i, j] for i in range(N) for j in range(i + 1)])
+
+    # ------------------------------------------------------------ starting values
+    def x0(self, G_start, s0=None):
+        x = np.asarray(G_start, dtype=float)[self.free]
+        x = np.clip(x, self.lbx[:len(x)], self.ubx[:len(x)])
+        extra = []
+        if self.minimise_max_real:
+            extra.append([self.model.max_real(x) + 1.0])
+        if self.formulation == "lyapunov" and not self.minimise_max_real:
+            G = self.model.embed(x)
+            for lp in self.problem.loops:
+                extra += self._lyap_start(lp, G)
+        if self.objective == "gain_norm" and not self.minimise_max_real:
+            extra.append(np.abs(x) + 1e-3)
+        return np.concatenate([x] + [np.ravel(e) for e in extra]) if extra else x
+
+    def _lyap_start(self, lp, G):
+        from scipy.linalg import solve_continuous_lyapunov
+        N = lp.n_states
+        Ab = lp.A(G) - self.problem.max_real * np.eye(N)
+        c = max(0.0, float(np.max(np.linalg.eigvals(Ab).real))) + 1.0
+        P = solve_continuous_lyapunov((Ab - c * np.eye(N)).T, -np.eye(N))
+        P = 0.5 * (P + P.T)
+        w, U = np.linalg.eigh(P)
+        P = (U * np.maximum(w, 1e-9)) @ U.T
+        Q = -(Ab.T @ P + P @ Ab)
+        w, U = np.linalg.eigh(0.5 * (Q + Q.T))
+        Q = (U * np.maximum(w, 1e-9)) @ U.T
+        Lm, Rm = np.linalg.cholesky(P), np.linalg.cholesky(Q)
+        il = np.tril_indices(N)
+        # row-major lower triangle, as in _tril
+        idx = [(i, j) for i in range(N) for j in range(i + 1)]
+        return [np.array([Lm[i, j] for i, j in idx]), np.array([Rm[i, j] for i, j in idx])]
+
+    # ------------------------------------------------------------ run
+    def run(self, G_start, max_real=None):
+        """One IPOPT run from G_start: dict with x (free gains), G, ret, iterations, time.
+
+        ``max_real`` replaces the problem's bound on the eigenvalue rows (continuation)."""
+        ubg = self.ubg.copy()
+        if max_real is not None and self.eig_slice is not None:
+            ubg[self.eig_slice] = max_real
+        x0 = self.x0(G_start)
+        nxg = self.model.nx
+        x0[:nxg] = np.clip(_undegenerate(self.model, x0[:nxg]), self.lbx[:nxg], self.ubx[:nxg])
+        self.model.reset_tracking()
+        t0 = time.perf_counter()
+        ev0 = self.model.evals
+        try:
+            sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=ubg)
+            stats = self.solver.stats()
+            X = np.asarray(sol["x"]).ravel()
+            f = float(sol["f"])
+            g = np.asarray(sol["g"]).ravel()
+            ret = stats.get("return_status", "unknown")
+            iters = int(stats.get("iter_count", 0))
+        except RuntimeError as exc:          # a callback raised or IPOPT gave up hard
+            X, f, g, ret, iters = x0, np.nan, np.full(len(self.lbg), np.nan), f"error: {exc}", 0
+        wall = time.perf_counter() - t0
+        xg = X[:self.model.nx]
+        viol = self._violation(g, ubg)
+        return {"x": xg, "G": self.model.embed(xg), "f": f, "ret": ret, "iterations": iters,
+                "time": wall, "violation": viol, "nfev": self.model.evals - ev0,
+                "s": float(X[self.model.nx]) if self.minimise_max_real else None}
+
+    def _violation(self, g, ubg=None):
+        if not np.all(np.isfinite(g)):
+            return np.inf
+        ubg = self.ubg if ubg is None else ubg
+        v = np.maximum(self.lbg - g, 0.0) + np.maximum(g - ubg, 0.0)
+        return float(np.max(v)) if len(v) else 0.0
+
+
+def _bounds(problem: DesignProblem, gain_bound):
+    """Gain bounds of the NLP: the configured ones, else +-gain_bound (estimators (1e-3, bound])."""
+    lo, hi = problem.bounds_arrays()
+    if gain_bound is not None:
+        for i, k in enumerate(problem.names):
+            if k in problem.bounds or k in problem.fixed:
+                continue
+            lo[i] = max(lo[i], -gain_bound)
+            hi[i] = min(hi[i], gain_bound)
+    return lo, hi
+
+
+def _max_real(problem, G) -> float:
+    return max(float(np.max(np.linalg.eigvals(lp.A(G)).real)) for lp in problem.loops)
+
+
+def _hint(ret: str, feasible: bool) -> str:
+    if ret == "Solve_Succeeded" and feasible:
+        return "optimal"
+    if ret in ("Infeasible_Problem_Detected", "Restoration_Failed") and not feasible:
+        return "infeasible"
+    return "feasible" if feasible else "failed"
+
+
+def _split_options(problem: DesignProblem, options: dict):
+    opts = dict(problem.solver_options or {})
+    opts.update(options)
+    own = {k: opts.pop(k) for k in list(opts) if k in OWN_OPTIONS}
+    return own, opts
+
+
+def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
+    """Own feasibility check of a gain vector, on every plant, with every configured constraint."""
+    from .problem import evaluate
+    ok = evaluate(problem, G, tol=tol)[0]
+    if ok and problem.max_noise_gain is not None:
+        om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
+        ok = all(noise_gain(lp, G, om) <= problem.max_noise_gain * (1 + 1e-6) + tol for lp in problem.loops)
+    return ok
+
+
+def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_BOUND, hessian="exact",
+                  **ipopt_opts):
+    """Smallest max Re(lambda) over all plants the NLP reaches within the gain bounds.
+
+    minimise s subject to Re lambda_i(G) <= s (all i, all plants), gains within bounds and
+    fixed values. Returns (max_real, G, ipopt return status) of the best of ``starts``
+    (default: the problem's start). A local answer: it shows what the NLP can reach.
+    """
+    b = _Builder(problem, problem.objective, "eig", ipopt_opts, NOISE_BANDWIDTH_RAD_S, 1e-3,
+                 minimise_max_real=True, gain_bound=gain_bound, hessian=hessian)
+    best = None
+    for G0 in (starts or [problem.start_vector()]):
+        r = b.run(G0)
+        mr = max(float(np.max(np.linalg.eigvals(lp.A(r["G"])).real)) for lp in problem.loops)
+        if best is None or mr < best[0]:
+            best = (mr, r["G"], r["ret"])
+    return best
+
+
+def solve(problem: DesignProblem, **options):
+    """Design gains for ``problem`` with IPOPT; returns a ``DesignResult`` (never raises for a
+    failed solve). ``options`` (and ``problem.solver_options``): formulation (eig |
+    lyapunov), phase1 (bool, sensitivity only), multistart / seed (override the config),
+    lyapunov_eps, noise_bandwidth (rad/s), verbose; other keys are IPOPT options."""
+    t0 = time.perf_counter()
+    own, ipopt_opts = _split_options(problem, options)
+    formulation = own.get("formulation", "eig")
+    phase1 = bool(own.get("phase1", True))
+    count = int(own.get("multistart", problem.multistart))
+    seed = int(own.get("seed", problem.seed))
+    omega_n = float(own.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))
+    eps = float(own.get("lyapunov_eps", 1e-3))
+    verbose = bool(own.get("verbose", False))
+    gb = own.get("gain_bound", DEFAULT_GAIN_BOUND)
+    gb = None if gb is None else float(gb)
+    hessian = own.get("hessian", "exact")
+    obj = problem.objective
+    try:
+        main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian)
+        pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
+                       hessian=own.get("phase1_hessian", "limited-memory")) if phase1 else None
+    except (ValueError, RuntimeError) as exc:
+        return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
+    starts = [problem.start_vector()] + random_starts(problem, count, seed)
+    runs = []
+    total_iter = total_nfev = 0
+    for si, G0 in enumerate(starts):
+        phases = []
+        Gs = G0
+        if pre is not None and _max_real(problem, Gs) > problem.max_real - PHASE1_MARGIN / 2:
+            r1 = pre.run(Gs)
+            phases.append(r1)
+            total_iter += r1["iterations"]
+            total_nfev += r1["nfev"]
+            if np.all(np.isfinite(r1["G"])):
+                Gs = r1["G"]          # even if not yet feasible: the closest point phase 1 found
+        r = main.run(Gs)
+        phases.append(r)
+        total_iter += r["iterations"]
+        total_nfev += r["nfev"]
+        feas = r["violation"] <= FEAS_TOL and _feasible(problem, r["G"], main.model)
+        r["feasible"] = feas
+        r["hint"] = _hint(r["ret"], feas)
+        r["start_index"] = si
+        r["phases"] = [(p["ret"], p["iterations"]) for p in phases]
+        r["iterations_all"] = sum(p["iterations"] for p in phases)
+        r["time_all"] = sum(p["time"] for p in phases)
+        runs.append(r)
+        if verbose:
+            import sys
+            print(f"  start {si}: {r['ret']} f={r['f']:.6g} viol={r['violation']:.2e} "
+                  f"it={r['iterations']}", file=sys.stderr)
+    good = [r for r in runs if r["feasible"]]
+    if good:
+        best = min(good, key=lambda r: (r["hint"] != "optimal", r["f"]))
+    else:
+        best = min(runs, key=lambda r: r["violation"])
+    hint = best["hint"]
+    message = f"IPOPT: {best['ret']}"
+    extra = {"formulation": formulation, "hessian": main.hessian, "ipopt_status": best["ret"], "objective_value": best["f"],
+             "starts": len(runs), "feasible_starts": len(good),
+             "optimal_starts": sum(r["hint"] == "optimal" for r in runs),
+             "best_start": best["start_index"], "phases": best["phases"],
+             "G_sys_fixed": main.sys_fixed, "total_iterations": total_iter, "gain_bound": gb}
+    if not good:
+        claimed = [r["hint"] for r in runs]
+        hint = "infeasible" if all(h == "infeasible" for h in claimed) else "failed"
+        try:
+            mr, Gb, ret = best_max_real(problem, [starts[0]] + [r["G"] for r in runs][:3],
+                                        gain_bound=gb, **ipopt_opts)
+            extra["best_max_real"] = mr
+            extra["best_max_real_gains"] = problem.loop.gains_dict(Gb)
+            message += f"; smallest max Re(lambda) the NLP reaches: {mr:.6g} (needed {problem.max_real})"
+        except RuntimeError:
+            pass
+    if problem.max_noise_gain is not None:
+        extra["noise_gain"] = [noise_gain(lp, best["G"], omega_n) for lp in problem.loops]
+    wall = time.perf_counter() - t0
+    return make_result(problem, best["G"], solver="ipopt", status_hint=hint, wall=wall,
+                       iterations=best["iterations_all"], message=message, nfev=total_nfev,
+                       extra=extra)

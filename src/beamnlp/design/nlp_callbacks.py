@@ -1,0 +1,115 @@
+"""CasADi callbacks around numpy functions with exact (analytic) first derivatives.
+
+Eigenvalues of a nonsymmetric matrix are not a CasADi operation, so the eigenvalue
+constraints, the sensitivity PI, the estimator-window eigenvalues and the noise H2 gain are
+evaluated in numpy (``beamnlp.spectral.eigen``) and handed to CasADi as ``Callback`` objects
+that also provide their Jacobian as a second ``Callback``. They have no second derivatives,
+so IPOPT runs with ``hessian_approximation: limited-memory`` when one of them is in the NLP,
+and they cannot be ``expand``-ed (CasADi docs).
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+class _Hessian(ca.Callback):
+    """Jacobian of :class:`_Jacobian`: d vec(J) / dx (column-major vec) and d vec(J) / d y = 0."""
+
+    def __init__(self, name, nx, ny, hess, opts=None):
+        ca.Callback.__init__(self)
+        self.nx, self.ny, self.hess = nx, ny, hess
+        self.construct(name, dict(opts or {}))
+
+    def get_n_in(self):
+        return 3
+
+    def get_n_out(self):
+        return 2
+
+    def get_sparsity_in(self, i):
+        return [ca.Sparsity.dense(self.nx, 1), ca.Sparsity.dense(self.ny, 1),
+                ca.Sparsity.dense(self.ny, self.nx)][i]
+
+    def get_sparsity_out(self, i):
+        if i == 0:
+            return ca.Sparsity.dense(self.ny * self.nx, self.nx)
+        return ca.Sparsity(self.ny * self.nx, self.ny)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0], dtype=float).ravel()
+        H = np.asarray(self.hess(x), dtype=float).reshape(self.ny, self.nx, self.nx)
+        # row i + ny * k of vec(J) is dy_i/dx_k
+        out = H.transpose(1, 0, 2).reshape(self.ny * self.nx, self.nx)
+        return [ca.DM(out), ca.DM(ca.Sparsity(self.ny * self.nx, self.ny), 0)]
+
+
+class _Jacobian(ca.Callback):
+    """d out / d x of a :class:`NumpyCallback` (inputs: x and the nominal output)."""
+
+    def __init__(self, name, nx, ny, jac, opts=None, hess=None):
+        ca.Callback.__init__(self)
+        self.nx, self.ny, self.jac, self.hessfun = nx, ny, jac, hess
+        self._hess = None
+        self.construct(name, dict(opts or {}))
+
+    def has_jacobian(self):
+        return self.hessfun is not None
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._hess = _Hessian(name, self.nx, self.ny, self.hessfun, opts)
+        return self._hess
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.nx, 1) if i == 0 else ca.Sparsity.dense(self.ny, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.ny, self.nx)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0], dtype=float).ravel()
+        return [ca.DM(np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx))]
+
+
+class NumpyCallback(ca.Callback):
+    """y = fun(x) (x in R^nx, y in R^ny) with Jacobian jac(x) of shape (ny, nx) and, optionally,
+    second derivatives hess(x) of shape (ny, nx, nx) (then IPOPT can use exact Hessians).
+
+    Keep a Python reference to the instance for as long as the NLP lives (CasADi holds only
+    a weak one); the Jacobian callback is kept on the instance for the same reason.
+    """
+
+    def __init__(self, name, nx, ny, fun, jac, hess=None):
+        ca.Callback.__init__(self)
+        self.nx, self.ny, self.fun, self.jacfun, self.hessfun = nx, ny, fun, jac, hess
+        self._jac = None
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.nx, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.ny, 1)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0], dtype=float).ravel()
+        return [ca.DM(np.asarray(self.fun(x), dtype=float).reshape(self.ny, 1))]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Jacobian(name, self.nx, self.ny, self.jacfun, opts, self.hessfun)
+        return self._jac

@@ -1,0 +1,282 @@
+"""The numpy side of the gain-design NLP: every nonlinear function with its exact gradient.
+
+Decision vector x = the free gains (those not in ``gains.fixed``, see ``nlp.free_gains``);
+G = embed(x) puts them into the full gain vector of the ``ClosedLoop``. Every function of
+this module returns its value and d/dx and is cached by x, because IPOPT asks for f, g,
+grad f and jac g at the same point one after another.
+
+Eigenvalue constraint rows (per plant): the real parts of ALL closed-loop eigenvalues,
+sorted descending. "Every Re lambda <= max_real" is invariant to the order of the
+eigenvalues; the sorted vector is a continuous function of the gains even where eigenvalues
+swap, coalesce or a complex pair turns into two real ones (that is why the Im < 0 member of
+a pair keeps its row instead of being dropped: dropping it makes the vector jump when the
+pair splits). A conjugate pair gives two identical rows; IPOPT turns every inequality into
+g(x) - s = 0 with a slack s, so the Jacobian [J, -I] keeps full row rank anyway and only the
+multipliers of the pair are non-unique. Where eigenvalues coincide, the single derivatives
+do not exist but the derivative of their mean does (the trace of A on their invariant
+subspace): each member of such a cluster gets the cluster's mean derivative.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..spectral.eigen import derivatives, eigen, sensitivity
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
+
+
+def _clusters(lam, tol=1e-6):
+    """Groups of indices of (nearly) coincident eigenvalues, singletons included."""
+    groups, used = [], np.zeros(len(lam), dtype=bool)
+    scale = np.maximum(1.0, np.abs(lam))
+    for i in range(len(lam)):
+        if used[i]:
+            continue
+        close = np.flatnonzero((np.abs(lam - lam[i]) <= tol * np.maximum(scale, scale[i])) & ~used)
+        used[close] = True
+        groups.append(close)
+    return groups
+
+
+class NLPModel:
+    """Values and exact x-gradients of the design functions, cached per point."""
+
+    def __init__(self, problem, free, G_fixed, omega_n=NOISE_BANDWIDTH_RAD_S):
+        self.problem = problem
+        self.loops = problem.loops
+        self.free = np.asarray(free, dtype=int)
+        self.G_fixed = np.asarray(G_fixed, dtype=float)
+        self.nx = len(self.free)
+        self.omega_n = omega_n
+        self.n_eig = sum(lp.n_states for lp in self.loops)
+        self._key = None
+        self._cache = {}
+        self._ref = {}
+        self.evals = 0            # numbers of distinct points analysed (function evaluations)
+
+    # ----------------------------------------------------------------- helpers
+    def embed(self, x) -> np.ndarray:
+        G = self.G_fixed.copy()
+        G[self.free] = np.asarray(x, dtype=float).ravel()
+        return G
+
+    def _point(self, x):
+        x = np.asarray(x, dtype=float).ravel()
+        self._x = x
+        key = x.tobytes()
+        if key != self._key:
+            self._key = key
+            self._cache = {}
+            self.evals += 1
+        return self.embed(x)
+
+    def _spectra(self, x):
+        G = self._point(x)
+        if "spec" not in self._cache:
+            out = []
+            for lp in self.loops:
+                spec = eigen(lp.A(G))
+                out.append(spec)
+            self._cache["spec"] = out
+        return G, self._cache["spec"]
+
+    # ----------------------------------------------------------------- eigenvalues
+    def eig_rows(self, x):
+        """(values, jac): sorted real parts of all eigenvalues of every plant, d/dx."""
+        G, specs = self._spectra(x)
+        if "eig" in self._cache:
+            return self._cache["eig"]
+        vals, jacs = [], []
+        for lp, spec in zip(self.loops, specs):
+            lam, V, W = spec.values, spec.right, spec.left
+            dA = lp.dA(G)[self.free]                                   # (nx, N, N)
+            if np.all(np.isfinite(W)):
+                d1 = np.einsum("in,knm,mi->ik", W, dA, V, optimize=True).real   # (N, nx)
+            else:
+                d1 = np.full((len(lam), self.nx), np.nan)
+            for grp in _clusters(lam):
+                if len(grp) > 1:
+                    d1[grp] = np.mean(d1[grp], axis=0)
+            order = self._track(len(vals), lam)
+            rows = d1[order]
+            if not np.all(np.isfinite(rows)):
+                rows = self._fd_rows(lp, G)
+            vals.append(lam.real[order])
+            jacs.append(rows)
+            self._cache.setdefault("order", []).append(order)
+        res = (np.concatenate(vals), np.vstack(jacs))
+        self._cache["eig"] = res
+        return res
+
+    def _d2(self, p):
+        """Exact second derivatives (N, p_all, p_all) of plant p's eigenvalues (complex)."""
+        G, specs = self._spectra(self._x)
+        key = ("d2", p)
+        if key not in self._cache:
+            lp = self.loops[p]
+            der = derivatives(specs[p], lp.dA(G), lp.d2A_pairs(), second=True)
+            self._cache[key] = der
+        return self._cache[key]
+
+    def eig_hess(self, x):
+        """(rows, nx, nx): exact Hessians of the tracked eigenvalue rows (0 where undefined)."""
+        self.eig_rows(x)
+        if "eig_h" in self._cache:
+            return self._cache["eig_h"]
+        out = []
+        f = self.free
+        for p, order in enumerate(self._cache["order"]):
+            d2 = self._d2(p).d2.real[order][:, f][:, :, f]
+            out.append(np.nan_to_num(d2, nan=0.0, posinf=0.0, neginf=0.0))
+        H = np.concatenate(out)
+        self._cache["eig_h"] = H
+        return H
+
+    def reset_tracking(self):
+        """Forget the eigenvalue identities (at the start of every solver run)."""
+        self._ref = {}
+
+    def _track(self, p, lam):
+        """Row order of the eigenvalues of plant p, matched to the reference point's.
+
+        The reference is the last point where IPOPT asked for the Jacobian, i.e. its last
+        accepted iterate (trial points of a line search only get values). Each eigenvalue
+        keeps its row by a minimum-distance assignment to the reference eigenvalues, so a
+        row is a smooth function of the gains even when two different eigenvalues' real
+        parts cross (a plain sort makes a kink there, and exactly at the optimum several
+        eigenvalues sit on max_real). Values depend only on (x, reference), so IPOPT's
+        stored constraint values and multipliers keep meaning the same eigenvalues.
+        """
+        ref = self._ref.get(p)
+        if ref is None or len(ref) != len(lam):
+            return np.argsort(-lam.real, kind="stable")
+        from scipy.optimize import linear_sum_assignment
+        cost = np.abs(ref[:, None] - lam[None, :])
+        _, order = linear_sum_assignment(cost)
+        return order
+
+    def commit(self, x):
+        """Make x the tracking reference (called with every Jacobian evaluation)."""
+        self.eig_rows(x)
+        G, specs = self._spectra(x)
+        for p, (spec, order) in enumerate(zip(specs, self._cache["order"])):
+            self._ref[p] = spec.values[order]
+
+    def eig_jac(self, x):
+        J = self.eig_rows(x)[1]
+        self.commit(x)
+        return J
+
+    def _fd_rows(self, lp, G, h=1e-7):
+        """Fallback for a defective eigenvector basis: central differences of the sorted real parts
+        (rows in descending order, like ``eig_rows``)."""
+        cols = []
+        for k in self.free:
+            e = np.zeros_like(G)
+            e[k] = h * max(1.0, abs(G[k]))
+            rp = np.sort(np.linalg.eigvals(lp.A(G + e)).real)[::-1]
+            rm = np.sort(np.linalg.eigvals(lp.A(G - e)).real)[::-1]
+            cols.append((rp - rm) / (2 * e[k]))
+        return np.array(cols).T
+
+    def penalty(self, x, beta):
+        """(P, dP/dx, d2P/dx2) of P = sum_i max(0, Re lambda_i - beta)^2 over every eigenvalue of
+        every plant: a symmetric function of the eigenvalues, so blind to their order; C1 where
+        pairs turn real. The Hessian is 2 sum_active (J_i J_i^T + e_i H_i)."""
+        v, J = self.eig_rows(x)
+        e = np.maximum(v - beta, 0.0)
+        val = float(np.sum(e ** 2))
+        grad = 2.0 * e @ J
+        act = e > 0
+        if np.any(act):
+            Ha = self.eig_hess(x)[act]
+            H = 2.0 * (J[act].T @ J[act] + np.einsum("i,ikl->kl", e[act], Ha))
+        else:
+            H = np.zeros((self.nx, self.nx))
+        return val, grad, H
+
+    def max_real(self, x) -> float:
+        return float(np.max(self.eig_rows(x)[0]))
+
+    # ----------------------------------------------------------------- PI
+    def pi(self, x):
+        """(PI, dPI/dx) of the nominal (first) plant; NaN where eigenvalues coincide."""
+        G, specs = self._spectra(x)
+        if "pi" not in self._cache:
+            spec = specs[0]
+            der = self._d2(0)
+            sens = sensitivity(G, spec, der, gradient=True)
+            g = sens.grad[self.free] if sens.grad is not None else np.full(self.nx, np.nan)
+            self._cache["pi"] = (sens.pi, g)
+            self._cache["pi_parts"] = (spec, der, sens)
+        return self._cache["pi"]
+
+    def pi_hess(self, x):
+        """Gauss-Newton Hessian 2 sum_ij dS_ij/dx dS_ij/dx^T of PI = sum S_ij^2 (PSD, (1, nx, nx)).
+
+        The exact Hessian would need third eigenvalue derivatives; dS/dG is exact (the same
+        terms as ``spectral.eigen.sensitivity``'s gradient)."""
+        G = self._point(x)
+        self.pi(x)
+        if "pi_h" not in self._cache:
+            spec, der, sens = self._cache["pi_parts"]
+            idx = spec.distinct
+            r = spec.values.real[idx]
+            d = der.d1.real[idx].T
+            D = der.d2.real[idx]
+            term = np.einsum("i,jik->ijk", G, D) / r[None, :, None]
+            term -= (G[:, None] * d / r[None, :] ** 2)[:, :, None] * d.T[None, :, :]
+            ii = np.arange(len(G))
+            term[ii, :, ii] += (d / r[None, :])
+            Jf = term[:, :, self.free].reshape(-1, self.nx)
+            H = 2.0 * Jf.T @ Jf
+            self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
+        return self._cache["pi_h"]
+
+    def log_pi_hess(self, x):
+        """Hessian of log PI from the Gauss-Newton PI Hessian: H/PI - g g^T / PI^2."""
+        v, g = self.pi(x)
+        H = self.pi_hess(x)[0]
+        return (H / v - np.outer(g, g) / v ** 2).reshape(1, self.nx, self.nx)
+
+    # ----------------------------------------------------------------- estimator window
+    def window_rows(self, x):
+        """(values, jac): Re of the eigenvalue most in each estimator state (SPEC.md section 2)."""
+        G, specs = self._spectra(x)
+        if "win" in self._cache:
+            return self._cache["win"]
+        lp, spec = self.loops[0], specs[0]
+        vals, jac = self._window(lp, spec, G)
+        self._cache["win"] = (vals, jac)
+        return vals, jac
+
+    def _window(self, lp, spec, G):
+        sl = lp.estimator_state_slice()
+        part = np.abs(spec.left.T * spec.right)
+        dA = lp.dA(G)[self.free]
+        vals, jac, sel = [], [], []
+        for k in range(sl.start, sl.stop):
+            j = int(np.argmax(part[k]))
+            sel.append(j)
+            vals.append(spec.values[j].real)
+            jac.append((spec.left[j] @ dA @ spec.right[:, j]).real)
+        self._cache["win_sel"] = sel
+        return np.array(vals), np.array(jac).reshape(len(vals), self.nx)
+
+    def window_hess(self, x):
+        self.window_rows(x)
+        f = self.free
+        d2 = self._d2(0).d2.real[self._cache["win_sel"]][:, f][:, :, f]
+        return np.nan_to_num(d2)
+
+    # ----------------------------------------------------------------- noise
+    def noise(self, x):
+        """(H2 gain, d/dx) from strain noise to V_a on every plant (one row per plant)."""
+        G = self._point(x)
+        if "noise" not in self._cache:
+            vals, jac = [], []
+            for lp in self.loops:
+                v, g = noise_gain(lp, G, self.omega_n, gradient=True)
+                vals.append(v)
+                jac.append(g[self.free])
+            self._cache["noise"] = (np.array(vals), np.array(jac))
+        return self._cache["noise"]
