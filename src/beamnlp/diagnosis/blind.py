@@ -1,0 +1,247 @@
+"""Blind benchmark of the diagnosis: seeded cases from the project's simulator, answers kept apart.
+
+``generate(config)`` draws cases: no effect, one effect, or two, each with a random size in
+the ranges of ``SIZES`` and random test manoeuvres from ``MANOEUVRES`` (random amplitudes,
+gains, set-points), simulated with ``beamnlp.sim.simulate_experiment`` and white recording
+noise on the logged channels (0.002 V rms like the shared examples; Va is the logged command,
+not noised). Each case directory holds only experiment files and ``case.yaml`` (which files
+are fit and which held-out); the true effects go to a separate answers file that
+``score`` reads only after the diagnosis has run.
+
+Two sets are fixed by configs in ``configs/blind/``: ``dev`` (for tuning) and ``eval`` (the
+held-out evaluation set, never used for tuning). Same config, same cases, bit for bit.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..config import Ctx, as_float, as_int, check_keys, load_yaml
+from ..experiment import Experiment, load_experiment, write_experiment
+from ..jsonio import write_json
+from ..plant.model import CHANNELS, preset
+from .candidates import EFFECTS
+
+CONFIG_KEYS = {"name", "seed", "cases", "none", "pairs", "recording_noise", "duration_s",
+               "sample_rate_hz", "three_experiment_fraction"}
+
+#: the slew law of the shared friction example (partial output feedback)
+SLEW_GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 2.407560088031861,
+              "G_ST2": -8.799649424807656, "G_ST3": 3.898837758204557, "G_thdot": 4.07624507834364,
+              "G_est_th": 19.93130816400773}
+
+MANOEUVRES = ("position", "pd", "slew", "doublet")
+
+
+def _manoeuvre(kind, rng, t):
+    """(name, gains or None, initial theta deg, reference deg, logged Va or None)."""
+    if kind == "position":
+        k = rng.uniform(1.2, 2.5)
+        return "p", {"G_sys": 1.0, "G_th": round(k, 3)}, round(rng.uniform(20, 50), 1), 0.0, None
+    if kind == "pd":
+        return "pd", {"G_sys": 1.0, "G_th": round(rng.uniform(1.2, 2.5), 3),
+                      "G_thdot": round(rng.uniform(8, 16), 2), "G_est_th": 4.0}, \
+            round(rng.uniform(15, 40), 1), 0.0, None
+    if kind == "slew":
+        return "slew", dict(SLEW_GAINS), 0.0, round(rng.uniform(15, 40), 1), None
+    if kind == "doublet":
+        a = rng.uniform(0.5, 1.5)
+        w = rng.uniform(0.3, 0.8)
+        t0 = 0.2
+        va = np.where((t >= t0) & (t < t0 + w), a, 0.0) + np.where((t >= t0 + w) & (t < t0 + 2 * w), -a, 0.0)
+        return "ol", None, 0.0, 0.0, va
+    raise KeyError(kind)
+
+
+def _size(effect, rng, va_max):
+    """A random size of ``effect`` (SPEC.md section 5 vocabulary) that a record can show."""
+    if effect == "coulomb_friction":
+        tq = rng.uniform(0.08, 0.4)
+        return {"torque_lb_in": round(tq, 4), "stiction_lb_in": round(tq * rng.uniform(1.0, 1.3), 4)}
+    if effect == "hub_damping":
+        f = rng.uniform(1.6, 5.0)
+        return {"c_lb_in_s": round(0.72 * (f if rng.random() < 0.5 else 1.0 / f), 4)}
+    if effect == "modal_damping":
+        return {"scale": round(float(np.exp(rng.uniform(np.log(3.0), np.log(30.0)))), 3)}
+    if effect == "actuator_saturation":
+        return {"volts": round(va_max * rng.uniform(0.3, 0.7), 4)}
+    if effect == "time_delay":
+        return {"seconds": int(rng.integers(10, 51)) / 1000.0}
+    if effect == "sensor_noise":
+        return {"volts_rms": round(rng.uniform(0.005, 0.03), 4),
+                "hum_60hz_volts": round(rng.uniform(0.0, 0.04) if rng.random() < 0.7 else 0.0, 4)}
+    if effect == "unmodelled_modes":
+        return {"count": int(rng.choice([4, 5, 6]))}
+    if effect == "sensor_gain":
+        s = rng.uniform(1.15, 1.4)
+        return {"channel": str(rng.choice(CHANNELS)), "scale": round(s if rng.random() < 0.5 else 1.0 / s, 4)}
+    if effect == "input_offset":
+        return {"volts": round(rng.uniform(0.06, 0.25) * (1 if rng.random() < 0.5 else -1), 4)}
+    raise KeyError(effect)
+
+
+def load_config(path):
+    path = Path(path)
+    d = load_yaml(path)
+    ctx = Ctx(path)
+    check_keys(d, CONFIG_KEYS, ctx, required=("seed", "cases"))
+    cfg = {"name": str(d.get("name", path.stem)),
+           "seed": as_int(d["seed"], ctx.sub("seed"), min=0),
+           "cases": as_int(d["cases"], ctx.sub("cases"), min=1),
+           "none": as_int(d.get("none", 4), ctx.sub("none"), min=0),
+           "pairs": as_int(d.get("pairs", 5), ctx.sub("pairs"), min=0),
+           "recording_noise": as_float(d.get("recording_noise", 0.002), ctx.sub("recording_noise"), min=0),
+           "duration_s": as_float(d.get("duration_s", 8.0), ctx.sub("duration_s"), min=0.5),
+           "sample_rate_hz": as_float(d.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1.0),
+           "three_experiment_fraction": as_float(d.get("three_experiment_fraction", 0.3),
+                                                 ctx.sub("three_experiment_fraction"), min=0, max=1)}
+    if cfg["none"] + cfg["pairs"] > cfg["cases"]:
+        raise ctx.sub("cases").error("must be at least none + pairs")
+    return cfg
+
+
+def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
+    """Write the cases of ``cfg`` into ``cases_dir`` and their answers into ``answers_path``."""
+    if simulate is None:
+        from ..sim import simulate_experiment as simulate
+    rng = np.random.default_rng(cfg["seed"])
+    n, nn, npair = cfg["cases"], cfg["none"], cfg["pairs"]
+    kinds = ["none"] * nn + ["pair"] * npair + ["single"] * (n - nn - npair)
+    rng.shuffle(kinds)
+    singles = list(EFFECTS) * (1 + n // len(EFFECTS))
+    singles = [singles[k] for k in rng.permutation(len(singles))]
+    cases_dir, answers_path = Path(cases_dir), Path(answers_path)
+    if cases_dir.resolve() in answers_path.resolve().parents:
+        raise ValueError("the answers must not live inside the cases directory")
+    dt = 1.0 / cfg["sample_rate_hz"]
+    t = np.round(dt * np.arange(int(round(cfg["duration_s"] / dt)) + 1), 9)
+    plant = preset("experimental")
+    answers = {}
+    for ci, kind in enumerate(kinds):
+        name = f"case_{ci:02d}"
+        nexp = 3 if rng.random() < cfg["three_experiment_fraction"] else 2
+        kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
+        exps = []
+        for j, mk in enumerate(kinds_m):
+            label, gains, th0, ref, va = _manoeuvre(mk, rng, t)
+            exps.append(Experiment(name=f"{label}{j}", plant=plant, plant_spec="experimental", gains=gains,
+                                   g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
+                                   initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
+        va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
+        if kind == "none":
+            effects = {}
+        elif kind == "single":
+            eff = singles.pop()
+            effects = {eff: _size(eff, rng, va_max)}
+        else:
+            a, b = rng.choice(len(EFFECTS), size=2, replace=False)
+            effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max), EFFECTS[b]: _size(EFFECTS[b], rng, va_max)}
+        cdir = cases_dir / name
+        files = []
+        for j, e in enumerate(exps):
+            res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
+                           recording_noise=cfg["recording_noise"])
+            e.channels = {c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS}
+            files.append(write_experiment(e, cdir, e.name).name)
+        (cdir / "case.yaml").write_text(yaml.safe_dump({"fit": files[:-1], "holdout": files[-1:]}, sort_keys=False))
+        answers[name] = {"effects": effects, "verdict": sorted(effects), "kind": kind,
+                         "manoeuvres": kinds_m}
+    write_json(answers_path, {"config": cfg, "cases": answers})
+    return list(answers)
+
+
+def run_case(cdir, options=None):
+    """Diagnose one case directory (reads only its experiment files and case.yaml)."""
+    from .core import diagnose
+
+    cdir = Path(cdir)
+    spec = yaml.safe_load((cdir / "case.yaml").read_text())
+    fit = [load_experiment(cdir / f) for f in spec["fit"]]
+    hold = [load_experiment(cdir / f) for f in spec["holdout"]]
+    return diagnose(fit, hold, options=options).result()
+
+
+def diagnose_all(cases_dir, results_dir, options=None, progress=print) -> dict:
+    """Run the diagnosis on every case (answers unseen); writes results_dir/<case>.json."""
+    cases_dir, results_dir = Path(cases_dir), Path(results_dir)
+    out = {}
+    for cdir in sorted(p for p in cases_dir.iterdir() if (p / "case.yaml").is_file()):
+        t0 = time.perf_counter()
+        res = run_case(cdir, options)
+        res["case"] = cdir.name
+        write_json(results_dir / f"{cdir.name}.json", res)
+        out[cdir.name] = res
+        if progress:
+            progress(f"{cdir.name}: verdict {res['verdict']} ({time.perf_counter() - t0:.1f} s)")
+    return out
+
+
+def score(results: dict, answers_path) -> dict:
+    """Compare verdicts with the answers: accuracy, top-1, confusion matrix, held-out shrink."""
+    answers = json.loads(Path(answers_path).read_text())["cases"]
+    rows = []
+    for name, ans in sorted(answers.items()):
+        if name not in results:
+            continue
+        r = results[name]
+        truth = sorted(ans["verdict"])
+        pred = list(r["verdict"])
+        g = r["gap"]
+        shrink = (g["holdout_after"] / g["holdout_before"]
+                  if g.get("holdout_before") not in (None, 0) and g.get("holdout_after") is not None else None)
+        rows.append({"case": name, "kind": ans["kind"], "truth": truth, "verdict": pred,
+                     "right": sorted(pred) == truth,
+                     "top1": (pred[0] in truth) if pred else (not truth),
+                     "holdout_before": g.get("holdout_before"), "holdout_after": g.get("holdout_after"),
+                     "holdout_ratio": shrink, "effects": ans["effects"],
+                     "fitted": r.get("verdict_parameters", {})})
+    labels = ["none"] + list(EFFECTS)
+    conf = {a: {b: 0 for b in labels + ["other"]} for a in labels}
+    for row in rows:
+        if row["kind"] == "pair":
+            continue
+        tr = row["truth"][0] if row["truth"] else "none"
+        pr = "none" if not row["verdict"] else (row["verdict"][0] if len(row["verdict"]) == 1 else "other")
+        conf[tr][pr] += 1
+    singles = [r for r in rows if r["kind"] == "single"]
+    ratios = [r["holdout_ratio"] for r in singles if r["holdout_ratio"] is not None]
+    return {"cases": len(rows),
+            "right": sum(r["right"] for r in rows),
+            "accuracy": float(np.mean([r["right"] for r in rows])) if rows else float("nan"),
+            "top1_accuracy": float(np.mean([r["top1"] for r in rows])) if rows else float("nan"),
+            "by_kind": {k: [sum(r["right"] for r in rows if r["kind"] == k),
+                            sum(1 for r in rows if r["kind"] == k)] for k in ("none", "single", "pair")},
+            "single_holdout_ratio_max": max(ratios) if ratios else None,
+            "single_holdout_ratio_median": float(np.median(ratios)) if ratios else None,
+            "singles_halved": sum(1 for x in ratios if x <= 0.5), "singles": len(singles),
+            "confusion": conf, "rows": rows}
+
+
+def format_score(s: dict) -> str:
+    """Plain-text summary: accuracy, top-1, confusion matrix, pairs, held-out gap shrink."""
+    L = [f"cases: {s['cases']}   verdict right: {s['right']}/{s['cases']} = {100 * s['accuracy']:.1f} %   "
+         f"top-1: {100 * s['top1_accuracy']:.1f} %"]
+    L.append("by kind (right/total): " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in s["by_kind"].items()))
+    L.append(f"single-effect cases with the held-out gap at least halved: {s['singles_halved']}/{s['singles']}"
+             f"   (after/before: median {_f(s['single_holdout_ratio_median'])}, worst {_f(s['single_holdout_ratio_max'])})")
+    labels = list(s["confusion"])
+    short = {k: k[:8] for k in labels + ["other"]}
+    L += ["", "confusion matrix, none and single-effect cases (rows truth, columns verdict; 'other' = several named):"]
+    L.append(" " * 20 + " ".join(f"{short[c]:>8s}" for c in labels + ["other"]))
+    for a in labels:
+        L.append(f"{a:20s}" + " ".join(f"{s['confusion'][a][c]:8d}" for c in labels + ["other"]))
+    L += ["", "all cases:", f"{'case':8s} {'kind':6s} {'ok':3s} {'truth':40s} {'verdict':40s} held-out gap"]
+    for r in s["rows"]:
+        L.append(f"{r['case']:8s} {r['kind']:6s} {'yes' if r['right'] else 'NO':3s} "
+                 f"{'+'.join(r['truth']) or '-':40s} {'+'.join(r['verdict']) or '-':40s} "
+                 f"{_f(r['holdout_before'])} -> {_f(r['holdout_after'])}")
+    return "\n".join(L)
+
+
+def _f(v):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4f}"
