@@ -192,3 +192,21 @@ def test_extended_structure_integral_and_lowpass():
         e = np.zeros(loop.n_gains)
         e[k] = 1e-3
         np.testing.assert_allclose((loop.dA(G + e) - loop.dA(G - e)) / 2e-3, d2[k], atol=1e-9)
+
+
+def test_lowpass_law_equals_thesis_law_equivalent():
+    """The low-pass law and its thesis-law rewrite have the same closed-loop eigenvalues."""
+    from beamnlp.loop.closedloop import thesis_law_equivalent
+
+    s = Structure(("Thm", "ST1", "ST2", "ST3"), ("Thm",), lowpass=("ST1", "ST2", "ST3"))
+    p = preset("experimental", integrals="exact", count=6)
+    loop = ClosedLoop(p, s)
+    rng = np.random.default_rng(5)
+    G = rng.uniform(0.5, 3, loop.n_gains)
+    G[loop.i_lp] = [20.0, 35.0, 50.0]
+    s2, gains = thesis_law_equivalent(s, G)
+    loop2 = ClosedLoop(p, s2)
+    G2 = loop2.gains_vector(gains)
+    e1 = np.sort_complex(np.linalg.eigvals(loop.A(G)))
+    e2 = np.sort_complex(np.linalg.eigvals(loop2.A(G2)))
+    np.testing.assert_allclose(e1, e2, rtol=1e-8, atol=1e-8)

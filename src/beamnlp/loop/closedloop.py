@@ -258,3 +258,37 @@ class ClosedLoop:
         D = np.zeros((5, 1))
         D[4, 0] = d
         return control.ss(A, b, Cy, D, inputs=["r"], outputs=list(CHANNELS) + ["Va"])
+
+
+def thesis_law_equivalent(structure: Structure, G) -> tuple:
+    """Rewrite a low-pass law as the thesis's law (position gains + rate estimators).
+
+    A low-pass x' = G_lp (m - x) fed back with gain G_c is exactly the thesis's position gain
+    G_c on m plus a rate estimator on m with g0 = G_lp / g2 and rate gain G_cdot = -G_c / g0,
+    since m - w/g0 = G_lp/(s + G_lp) m for w = (s/g2)/(s/(g0 g2) + 1) m. So any simulator or
+    analog computer that implements the thesis's law implements the low-pass law too.
+    Integral action has no such equivalent (returns None for it).
+
+    Returns (Structure, gains mapping) of the equivalent thesis law, or None.
+    """
+    if structure.integral:
+        return None
+    G = np.asarray(G, dtype=float)
+    names = structure.gain_names
+    val = dict(zip(names, G))
+    gains = {"G_sys": val["G_sys"]}
+    rate = list(structure.rate)
+    for c in structure.position:
+        gains[f"G_{SHORT[c]}"] = val[f"G_{SHORT[c]}"]
+    for c in structure.rate:
+        gains[f"G_{SHORT[c]}dot"] = val[f"G_{SHORT[c]}dot"]
+        gains[f"G_est_{SHORT[c]}"] = val[f"G_est_{SHORT[c]}"]
+    for c in structure.lowpass:
+        if c in structure.rate:
+            return None                       # one estimator per channel in the thesis's law
+        g0 = val[f"G_lp_{SHORT[c]}"] / structure.g2
+        gains[f"G_est_{SHORT[c]}"] = g0
+        gains[f"G_{SHORT[c]}dot"] = -val[f"G_{SHORT[c]}"] / g0
+        rate.append(c)
+    order = tuple(c for c in CHANNELS if c in rate)
+    return Structure(structure.position, order, structure.g2), gains
