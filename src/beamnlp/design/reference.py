@@ -68,7 +68,7 @@ class Options:
     """Settings of the iterator (``solver_options`` of the design config, or keywords)."""
 
     #: maximum linearised steps (accepted + rejected) in stage one
-    max_iter: int = 400
+    max_iter: int = 1000
     #: first epsilon increment h, its bounds; a step below ``eps_step_min`` means "stalled"
     eps_step: float = 0.1
     eps_step_min: float = 1e-4
@@ -81,6 +81,8 @@ class Options:
     #: the level's starting violation and above the accepted point's whole violation (a row
     #: may become violated on the way, so a small rise is allowed)
     growth_limit: float = 3.0
+    #: ... and above this absolute violation (1/s)
+    growth_floor: float = 0.05
     easy_corrections: int = 2
     #: an intermediate level counts as met when its violation fell below this fraction
     level_tol: float = 0.05
@@ -483,7 +485,7 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
         tp.V = float(np.sum(tp.rows.violation()))
         lo_c, hi_c = _carry(mp, lo_a, hi_a, tp.rows)
         vt = float(np.sum(tp.rows.violation(lo_c, hi_c)))
-        if vt > max(opts.growth_limit * v0, acc.V):
+        if vt > max(opts.growth_limit * v0, acc.V, opts.growth_floor):
             return None, k, "linearised corrections increased the violation"
         cur, vcur = tp, vt
         if vt <= 0.0 or (not exact and vt <= opts.level_tol * v0):
