@@ -61,6 +61,8 @@ class DesignProblem:
     seed: int = 0
     solver_options: dict = field(default_factory=dict)
     source: str | None = None           # the config file, for reports
+    #: reference shaper outside the loop (``controller.prefilter``), see loop/prefilter.py
+    prefilter: dict | None = None
 
     @property
     def loop(self) -> ClosedLoop:
@@ -196,6 +198,11 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
         status = "feasible"
         message = (message + "; " if message else "") + "solver reported infeasible but the recheck passes"
     ex = dict(extra or {})
+    st = problem.loop.structure
+    ex["law"] = {"position": list(st.position), "rate": list(st.rate), "g2": st.g2,
+                 "lowpass": list(st.lowpass), "integral": st.integral}
+    if problem.prefilter:
+        ex["prefilter"] = dict(problem.prefilter)
     ex.update({"recheck": details, "structure": problem.loop.structure.label,
                "stiffness_lb_in_per_rad": problem.loop.position_stiffness(G) if finite else None})
     return DesignResult(
@@ -215,7 +222,8 @@ DESIGN_KEYS = {"format", "plant", "plants", "controller", "constraints", "object
 def structure_from_config(spec, ctx: Ctx) -> Structure:
     if spec is None:
         return Structure.named("full")
-    check_keys(spec, {"structure", "g2", "position", "rate", "integral", "lowpass"}, ctx)
+    check_keys(spec, {"structure", "g2", "position", "rate", "integral", "lowpass", "prefilter"}, ctx)
+    spec = {k: v for k, v in spec.items() if k != "prefilter"}
     g2 = as_float(spec.get("g2", 10.0), ctx.sub("g2"), min=1e-9)
     name = spec.get("structure", "full")
     integral = as_bool(spec.get("integral", False), ctx.sub("integral"))
@@ -249,6 +257,13 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     if "format" in data and data["format"] != "beamnlp-design/1":
         raise ctx.sub("format").error("must be beamnlp-design/1")
     structure = structure_from_config(data.get("controller"), ctx.sub("controller"))
+    prefilter = None
+    ctl = data.get("controller") or {}
+    if isinstance(ctl, dict) and ctl.get("prefilter") is not None:
+        pc = ctx.sub("controller").sub("prefilter")
+        check_keys(ctl["prefilter"], {"omega_rad_s"}, pc, required=("omega_rad_s",))
+        prefilter = {"omega_rad_s": as_float(ctl["prefilter"]["omega_rad_s"], pc.sub("omega_rad_s"), min=1e-6),
+                     "order": 3}
     plants = [plant_from_config(data.get("plant", "experimental"), ctx.sub("plant"), path.parent)]
     extra = data.get("plants", [])
     if not isinstance(extra, list):
@@ -309,4 +324,4 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
                                 allow_none=True),
         multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0),
         seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0),
-        solver_options=opts, source=str(path))
+        solver_options=opts, source=str(path), prefilter=prefilter)
