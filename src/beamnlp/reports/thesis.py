@@ -168,7 +168,7 @@ def evaluate_published(plant_name: str, gains: dict, structure: str, b: float = 
             "gain_norm": float(np.sum(np.abs(G))), "eigenvalues": eig_list(ev)}
 
 
-def local_pi_check(problem, gains: dict, maxiter: int = 200) -> dict:
+def local_pi_check(problem, gains: dict, maxiter: int = 1000) -> dict:
     """Cross-check of stage two: a local SLSQP minimum of the PI from the same min-norm point,
     subject to every Re(lambda) <= -b (estimators kept in the solver's window). Diagnostic only:
     it says whether the PI can be lowered much further near this point, whatever the method."""
@@ -394,7 +394,8 @@ def _report(S) -> str:
                 f"{_g(P['min_sens']['pi'])} (−{P['pi_reduction_percent']:.0f} %), gain norm "
                 f"{_g(P['min_sens']['stage_one']['gain_norm'])} → {_g(P['min_sens']['gain_norm'])} "
                 f"({P['gain_norm_change_percent']:+.0f} %). Thesis: PI {th['pi_min_norm']:.0f} → "
-                f"{th['pi_min_sens']:.0f} (−{th['pi_reduction_percent']:.0f} %), gain norm "
+                f"{th['pi_min_sens']:.0f} (−{th['pi_reduction_percent']:.0f} % by these numbers; the text "
+                f"says 72 %), gain norm "
                 f"+{th['gain_norm_change_percent']:.0f} % (the OCR'd tables give "
                 f"{_g(th['gain_norm_min_norm'])} → {_g(th['gain_norm_min_sens'])}, "
                 f"{100 * (th['gain_norm_min_sens'] / th['gain_norm_min_norm'] - 1):+.0f} %).")
@@ -415,8 +416,11 @@ def _report(S) -> str:
                   f"{_g(ex['min_sens']['stage_one']['pi'])} (the thesis's had 280). A local SLSQP "
                   f"minimisation of the PI from the same point with the same Re λ ≤ −{S['b']} "
                   f"constraints (no estimator window) stops at PI {_g(lc['pi'])} (max Re λ "
-                  f"{_g(lc['max_real'], 6)}): near this solution the PI cannot be halved by any method, "
-                  f"so the shortfall is this model's, not the iterator's stopping rule.", ""]
+                  f"{_g(lc['max_real'], 6)}, gain norm {_g(lc['gain_norm'])}, SLSQP: {lc['message']}), "
+                  f"a reduction of {100 * (1 - lc['pi'] / ex['min_sens']['stage_one']['pi']):.0f} %: even a "
+                  f"general local NLP, free of the estimator window and of the gain norm, does not halve "
+                  f"the PI near this solution. The shortfall is this model's local landscape rather than "
+                  f"the iterator's stopping rule (a global search, e.g. multistart IPOPT, may do better).", ""]
     L += ["The numbers differ from the thesis's because the model differs where the thesis is silent: the "
           "strain-bridge gains are unknown (pinned at 0.01 V/µε, SEED-FACTS.md), so every strain gain and "
           "every strain sensitivity is on a different scale; the gain tables' OCR is uncertain; and the "
