@@ -21,6 +21,9 @@ class _FakeStructure:
     position: tuple = ()
     rate: tuple = ()
     label: str = "custom"
+    g2: float = 10.0
+    lowpass: tuple = ()
+    integral: bool = False
 
 
 class LinearPairLoop:
@@ -220,7 +223,21 @@ def test_claimed_feasible_solutions_recheck_independently():
             assert res.status in ("infeasible", "failed")
 
 
-def test_unknown_option_is_a_failed_result():
-    p = _fake_problem(3, solver_options={"no_such_option": 1})
-    res = solve(p, "reference")
+def test_unknown_keyword_option_is_a_failed_result():
+    p = _fake_problem(3)
+    res = solve(p, "reference", no_such_option=1)
     assert res.status == "failed" and "no_such_option" in res.message
+
+
+def test_solver_options_of_other_solvers_are_ignored_and_reported():
+    p = _fake_problem(3, solver_options={"tol": 1e-8, "max_iter": 50})
+    res = solve(p, "reference")
+    assert res.success
+    assert res.extra["ignored_solver_options"] == ["tol"]
+    assert res.extra["options"]["max_iter"] == 50
+    q = _fake_problem(3, solver_options={"reference": {"eps_step": 0.5}, "max_iter": 3})
+    res = solve(q, "reference")
+    assert res.extra["options"]["eps_step"] == 0.5
+    assert res.extra["options"]["max_iter"] == R.Options().max_iter
+    bad = _fake_problem(3, solver_options={"reference": {"imag_mode": "sideways"}})
+    assert solve(bad, "reference").status == "failed"

@@ -1,52 +1,61 @@
 """The reference solver: the thesis's Junkins–Bodden marching-epsilon iterator (seed Ch. 4).
 
-This is the algorithm as published, the baseline every other solver is measured against.
+This is the algorithm as published, the baseline every other solver is measured against; the
+choices the seed leaves open are fixed here and in docs/reference_solver.md.
 
-Stage one (meet the eigenvalue constraints)
-    Constraint rows, on every plant of the problem (units: 1/s for real parts, rad/s for the
-    imaginary part):
+Constraint rows (units: 1/s for real parts, rad/s for imaginary parts), on every plant:
 
-    * ``real``: Re(lambda_j) <= b for every distinct eigenvalue j (a conjugate pair counts once)
-      that is not an estimator eigenvalue, b = ``problem.max_real`` (eq. 4.1);
-    * ``est``: lo <= Re(lambda_e) <= min(hi, b) for the eigenvalue of each rate estimator (the
-      eigenvalue with the largest participation |left_k right_k| in that estimator state), the
-      window (lo, hi) being the problem's ``estimator_window`` or the solver option of that name;
-    * ``imag``: omega_ref / kappa <= Im(lambda_low) <= kappa omega_ref for the lowest-frequency
-      non-estimator pair, omega_ref its value at the stage's start (the bifurcation guard);
-    * ``stiff``: B1 G_sys G_th G_pot >= min_stiffness (lb in / rad) when the problem asks for it.
+* ``real``: Re(lambda_j) <= -b for every distinct eigenvalue j (a conjugate pair counts once)
+  that is not an estimator eigenvalue, -b = ``problem.max_real`` (eq. 4.1);
+* ``est``: the estimator eigenvalues (largest normalised participation in the estimator
+  states) stay in the estimator window -- the problem's ``estimator_window`` or the solver's
+  (default -60 ... -30) -- split into one sub-window per estimator so that two estimator poles
+  cannot meet (where the derivatives would not exist);
+* ``imag``: the imaginary part of the lowest-frequency non-estimator pair is held at its value
+  at the start (an equality row in every correction, met within 2 %), the thesis's guard
+  against bifurcation;
+* ``pairim``: every other pair keeps Im >= 0.1 x its Im where it was first seen (tracked by
+  matching eigenvalues from step to step); a correction that changes the number of complex
+  pairs is refused. These two keep pairs off the real axis, the failure the thesis's imaginary
+  constraint is for (an implementation guard: not counted as a thesis constraint);
+* ``stiff``: B1 G_sys G_th G_pot >= min_stiffness (lb in / rad) when the problem asks for it.
 
-    Only violated rows count (residual 0 when satisfied, eq. 4.7). The marching family
-    Y(eps) = eps Y_D + (1 - eps) Y(G0) (eq. 4.9) is followed re-based at the current point: a
-    step from eps to eps' asks every violated row to move the fraction f = (eps' - eps)/(1 - eps)
-    of its remaining distance to its bound, which is exactly eq. 4.9 when the previous targets
-    were met. The gain correction is the minimum weighted-norm solution of the linearised
-    constraints Q dG = dY (eq. 4.14),
+Only violated rows count (residual 0 when satisfied, eq. 4.7), except the held ``imag`` row.
 
-        dG = W^-1 Q^T (Q W^-1 Q^T)^-1 dY,     Q rows = d Re(lambda)/dG (or d Im, d stiffness),
+Stage one (meet the constraints). The marching family Y(eps) = eps Y_D + (1 - eps) Y(G0)
+(eq. 4.9) is followed re-based at the current point: going from eps to eps' = eps + h asks
+every violated row to move the fraction f = (eps' - eps)/(1 - eps) of its remaining distance to
+its bound (exactly eq. 4.9 when the previous level was met). A level is met by repeated
+minimum weighted-norm corrections (eq. 4.14)
 
-    computed as W^-1/2 pinv(Q W^-1/2) dY, which is eq. 4.14 whenever Q has full row rank. The
-    step is accepted when the total violation V (the sum of the violations of the final
-    constraints) decreases; the epsilon step h doubles when the decrease is at least
-    ``grow_ratio`` of the predicted f V, and a rejected step halves h. Once eps = 1, the same
-    corrections continue (with a damping factor under the same rule) until V = 0.
-    Starting from small gains this gives the approximate minimum-gain-norm solution; from a given
-    start, the local solution near it.
+    dG = W^-1 Q^T (Q W^-1 Q^T)^-1 dY,      Q rows = d Re(lambda)/dG (d Im, d stiffness),
 
-Stage two (``objective: sensitivity``; eq. 4.16)
-    Q is augmented with the gradient of the normalised sensitivity PI (``sensitivity().grad``)
-    and the target vector with a marching PI target PI (1 - s); the active eigenvalue rows
-    (within ``active_tol`` of their bound, or violated) are held at their bounds ("hard"
-    constraints). After each step up to ``restore_iter`` constraint-only corrections bring back
-    any row that moved out. A step is accepted when all constraints hold and the PI decreased;
-    s doubles after an easy step (achieved >= ``grow_ratio`` of the asked decrease) and halves
-    after a failed one. The stage stops -- "when the algorithm can no longer iterate" -- when s
-    falls below ``pi_step_min`` or when ``pi_patience`` accepted steps in a row each lowered the
-    PI by less than ``pi_rtol`` (relative): status ``optimal``. The iteration cap gives
-    ``feasible``. If the free gains are not more than the constraints + 1 (the Ch. 8 partial
-    structure: one gain more than constraints; G_sys is redundant, so Q has a null direction),
-    the PI row cannot be added: the stage-one solution is returned as ``feasible`` with that reason.
+on the rows violated at the current iterate (eigenvalues matched to the level's start by a
+minimum-distance assignment, so each keeps its own intermediate target), computed as
+W^-1/2 pinv(Q W^-1/2) dY (eq. 4.14 whenever Q has full row rank). Step rule: a level met within
+``easy_corrections`` (2) corrections doubles h; a level that fails (violation more than 3x its
+start and above the point's whole violation, a correction longer than 2 (1 + ||G||), a trial
+point with repeated eigenvalues, non-finite gains, a bifurcation, or not met in 20 corrections)
+is discarded and h is halved. h below 1e-4: "stalled" (status infeasible; "diverged", status
+failed, when the gains ran away). From small gains this gives the approximate
+minimum-gain-norm solution; from a given start, the local solution near it.
 
-Statuses are checked independently by ``make_result``. A failed solve is a result, never a crash.
+Stage two (``objective: sensitivity``; eq. 4.16). Q is augmented with the gradient of the
+normalised sensitivity PI (``sensitivity().grad``) and the targets with a marching PI target
+PI (1 - s); the eigenvalue rows within ``active_tol`` (0.2 1/s) of their bound, the violated
+rows and the held imag row are held at their bounds ("hard" constraints). After the step up to
+``restore_iter`` (10) constraint-only corrections bring back any row that moved out. The step is
+accepted when all constraints hold and the PI decreased; s doubles after an easy step (achieved
+>= 75 % of the asked decrease), halves after a failed one. The stage stops -- "when the
+algorithm can no longer iterate" -- when s falls below ``pi_step_min`` (1e-3) or when
+``pi_patience`` (5) accepted steps in a row each lowered the PI by less than ``pi_rtol`` (1e-4,
+relative): status ``optimal``; the iteration cap gives ``feasible``. If the free gains are not
+more than the constraints + 1 (constraints = distinct eigenvalues + imag + stiffness rows: the
+Ch. 8 partial structure has 7 gains and 6), the PI row cannot be added (G_sys is redundant, so
+Q has a null direction and the augmented system has no freedom left): the stage-one solution
+is returned as ``feasible`` with that reason.
+
+Statuses are rechecked independently by ``make_result``. A failed solve is a result, never a crash.
 """
 from __future__ import annotations
 
@@ -131,14 +140,29 @@ class Options:
     verbose: bool = False
 
     @classmethod
-    def build(cls, problem: DesignProblem, options: dict) -> "Options":
-        merged = dict(problem.solver_options or {})
-        merged.update(options)
+    def build(cls, problem: DesignProblem, options: dict):
+        """Options from the config's ``solver_options`` and the keywords of ``solve``.
+
+        ``solver_options`` is shared by every solver: a ``reference:`` sub-mapping is used
+        when present, else the top-level keys that name fields here; the others belong to
+        other solvers and are returned as ignored. Keywords must all be fields.
+        Returns (options, ignored key names).
+        """
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(merged) - known)
+        so = dict(problem.solver_options or {})
+        if isinstance(so.get("reference"), dict):
+            mine, ignored = dict(so["reference"]), sorted(k for k in so if k != "reference")
+        else:
+            mine = {k: v for k, v in so.items() if k in known}
+            ignored = sorted(k for k in so if k not in known)
+        unknown = sorted((set(mine) | set(options)) - known)
         if unknown:
             raise ValueError(f"unknown reference solver option(s): {', '.join(unknown)}")
-        return cls(**merged)
+        mine.update(options)
+        o = cls(**mine)
+        if o.imag_mode not in ("hold", "band", "floor", "off"):
+            raise ValueError(f"imag_mode must be hold | band | floor | off, not {o.imag_mode!r}")
+        return o, ignored
 
 
 # ---------------------------------------------------------------------- linear algebra
@@ -332,7 +356,10 @@ class _Evaluator:
                     self.omega_ref = float(lam[jl].imag)
                 if self.omega_ref is not None:
                     kinds.append("imag")
-                    if self.o.imag_mode == "hold":
+                    if self.o.imag_mode == "floor":
+                        los.append(self.omega_ref * (1.0 - self.o.imag_tol))
+                        his.append(np.inf)
+                    elif self.o.imag_mode == "hold":
                         los.append(self.omega_ref * (1.0 - self.o.imag_tol))
                         his.append(self.omega_ref * (1.0 + self.o.imag_tol))
                         cens.append((len(kinds) - 1, self.omega_ref))
@@ -628,7 +655,7 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
     t0 = time.perf_counter()
     history: list = []
     try:
-        opts = Options.build(problem, options)
+        opts, ignored = Options.build(problem, options)
     except (TypeError, ValueError) as exc:
         return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=str(exc))
@@ -646,6 +673,8 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
     G0 = np.clip(problem.start_vector(), lo, hi)
     extra = {"estimator_window_used": list(ev.window), "options": {f.name: getattr(opts, f.name)
                                                                   for f in fields(opts)}}
+    if ignored:
+        extra["ignored_solver_options"] = ignored
     start_pt = ev.point(G0)
     if not start_pt.ok and "repeated" in start_pt.why and opts.spread_start:
         G1 = _spread(problem, G0)
