@@ -64,7 +64,7 @@ class Candidate:
     param: Param | None = None
     values: tuple = ()              # discrete values
     fixed: dict = field(default_factory=dict)   # extra fixed parameters (sensor_gain channel)
-    grid: int = 9
+    grid: int = 7
 
     def effects(self, v) -> dict:
         """SPEC.md section 5 ``effects`` entry for parameter value v."""

@@ -230,7 +230,7 @@ class Diagnosis:
         eff = cand.effects(v)
         return eff, v
 
-    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10):
+    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=8):
         """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``."""
         ev = self.ev
         base = base or {}
@@ -264,7 +264,7 @@ class Diagnosis:
                     step //= 2
         elif hi > lo:
             r = minimize_scalar(f, bounds=(lo, hi), method="bounded",
-                                options={"xatol": 2e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": maxiter})
+                                options={"xatol": 1e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": maxiter})
             if r.fun < best_v:
                 best_u, best_v = float(r.x), float(r.fun)
         return best_u, cand.param.value(best_u), best_v

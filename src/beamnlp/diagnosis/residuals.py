@@ -141,7 +141,11 @@ def whiteness(t, r) -> dict:
 
 
 def cross_correlation(t, r, u) -> dict:
-    """Cross-correlation of the residual with the input u at lags -L..L (u leads for k > 0)."""
+    """Cross-correlation of the residual with the input u at lags -L..L (u leads for k > 0).
+
+    ``bound`` is the per-lag 95 % bound 1.96/sqrt(N); ``correlated`` uses the family-wise
+    (Bonferroni) bound over all 2L+1 lags.
+    """
     _, ru, _ = uniform(t, r)
     _, uu, _ = uniform(t, u)
     n = len(ru)
@@ -155,9 +159,11 @@ def cross_correlation(t, r, u) -> dict:
         rho = np.array([np.dot(a[k:], b[:n - k]) if k >= 0 else np.dot(a[:n + k], b[-k:])
                         for k in range(-L, L + 1)]) / den
     bound = 1.96 / np.sqrt(n)
-    return {"lags": L, "bound": float(bound), "ccf": rho.tolist(),
+    # family-wise 5 % over the 2L+1 lags (Bonferroni), so white residuals pass
+    fw = float(stats.norm.isf(0.025 / (2 * L + 1)) / np.sqrt(n))
+    return {"lags": L, "bound": float(bound), "familywise_bound": fw, "ccf": rho.tolist(),
             "fraction_outside": float(np.mean(np.abs(rho) > bound)),
-            "max_abs": float(np.max(np.abs(rho))), "correlated": bool(np.max(np.abs(rho)) > bound)}
+            "max_abs": float(np.max(np.abs(rho))), "correlated": bool(np.max(np.abs(rho)) > fw)}
 
 
 def _resid_masked(exp, sim, c):
