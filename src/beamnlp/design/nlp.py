@@ -259,6 +259,7 @@ class _Builder:
         self.ubx = np.concatenate([hi[self.free], extra_ub]) if extra_ub else hi[self.free]
         self.lbg, self.ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
         opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
+                "show_eval_warnings": False,
                 "ipopt.max_iter": 500, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-2,
                 "ipopt.acceptable_iter": 5, "ipopt.acceptable_obj_change_tol": 1e-4}
         if callbacks and not exact:
@@ -429,12 +430,18 @@ def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_B
     fixed values. Returns (max_real, G, ipopt return status) of the best of ``starts``
     (default: the problem's start). A local answer: it shows what the NLP can reach.
     """
+    ipopt_opts = {"max_iter": 200, **ipopt_opts}
     b = _Builder(problem, problem.objective, "eig", ipopt_opts, NOISE_BANDWIDTH_RAD_S, 1e-3,
                  minimise_max_real=True, gain_bound=gain_bound, hessian=hessian)
     best = None
     for G0 in (starts or [problem.start_vector()]):
+        G0 = np.asarray(G0, dtype=float)
+        if np.all(np.isfinite(G0)):
+            mr0 = _max_real(problem, G0)
+            if best is None or mr0 < best[0]:
+                best = (mr0, G0, "start")
         r = b.run(G0)
-        mr = max(float(np.max(np.linalg.eigvals(lp.A(r["G"])).real)) for lp in problem.loops)
+        mr = _max_real(problem, r["G"]) if np.all(np.isfinite(r["G"])) else np.inf
         if best is None or mr < best[0]:
             best = (mr, r["G"], r["ret"])
     return best
@@ -507,16 +514,24 @@ def solve(problem: DesignProblem, **options):
              "best_start": best["start_index"], "phases": best["phases"],
              "G_sys_fixed": main.sys_fixed, "total_iterations": total_iter, "gain_bound": gb}
     if not good:
+        # no start gave a feasible point: ask the NLP how far left it can push the spectrum
+        # (minimise s s.t. Re lambda_i <= s) from the starts and the runs' end points. When
+        # even that stays right of max_real, or IPOPT itself said infeasible from every
+        # start, the answer is ``infeasible`` (a local statement: from these starts, within
+        # these bounds); otherwise ``failed``.
         claimed = [r["hint"] for r in runs]
-        hint = "infeasible" if all(h == "infeasible" for h in claimed) else "failed"
+        hint = "failed"
         try:
-            mr, Gb, ret = best_max_real(problem, [starts[0]] + [r["G"] for r in runs][:3],
-                                        gain_bound=gb, **ipopt_opts)
+            cand = [starts[0]] + [r["G"] for r in runs][:3]
+            mr, Gb, ret = best_max_real(problem, cand, gain_bound=gb, **ipopt_opts)
             extra["best_max_real"] = mr
             extra["best_max_real_gains"] = problem.loop.gains_dict(Gb)
             message += f"; smallest max Re(lambda) the NLP reaches: {mr:.6g} (needed {problem.max_real})"
+            if mr > problem.max_real + FEAS_TOL or all(h == "infeasible" for h in claimed):
+                hint = "infeasible"
         except RuntimeError:
-            pass
+            if all(h == "infeasible" for h in claimed):
+                hint = "infeasible"
     if problem.max_noise_gain is not None:
         extra["noise_gain"] = [noise_gain(lp, best["G"], omega_n) for lp in problem.loops]
     wall = time.perf_counter() - t0

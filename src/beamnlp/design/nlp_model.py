@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, sensitivity
+from ..spectral.eigen import Derivatives, eigen, sensitivity
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 
 
@@ -35,6 +35,33 @@ def _clusters(lam, tol=1e-6):
         used[close] = True
         groups.append(close)
     return groups
+
+
+def _derivatives(spec, dA, d2A_pairs):
+    """``spectral.eigen.derivatives`` (same formulas, same NaN rule for repeated eigenvalues)
+    with plain matrix products instead of optimised einsum paths: the NLP calls this
+    thousands of times and einsum's path search dominated the run time."""
+    lam, V, W = spec.values, spec.right, spec.left
+    At = W[None] @ dA @ V[None]                                   # (p, N, N)
+    d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()               # (N, p)
+    diff = lam[:, None] - lam[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(np.eye(len(lam), dtype=bool), 0.0, 1.0 / diff)
+    B = At * inv[None]                                            # B_k[i, m] = At_k[i, m] inv[i, m]
+    # T[i, k, l] = sum_m At_k[i, m] inv[i, m] At_l[m, i]
+    Ct = np.transpose(At, (2, 1, 0))                              # Ct[i, m, l] = At_l[m, i]
+    T = np.einsum("kim,iml->ikl", B, Ct)
+    d2 = T + T.transpose(0, 2, 1)
+    for k, l, Akl in d2A_pairs:
+        diag = np.einsum("in,ni->i", W, Akl @ V)
+        d2[:, k, l] += diag
+        if k != l:
+            d2[:, l, k] += diag
+    if spec.repeated:
+        bad = sorted({i for pair in spec.repeated for i in pair})
+        d1[bad] = np.nan
+        d2[bad] = np.nan
+    return Derivatives(spec, d1, d2)
 
 
 class NLPModel:
@@ -90,7 +117,7 @@ class NLPModel:
             lam, V, W = spec.values, spec.right, spec.left
             dA = lp.dA(G)[self.free]                                   # (nx, N, N)
             if np.all(np.isfinite(W)):
-                d1 = np.einsum("in,knm,mi->ik", W, dA, V, optimize=True).real   # (N, nx)
+                d1 = np.einsum("in,kni->ik", W, dA @ V).real                   # (N, nx)
             else:
                 d1 = np.full((len(lam), self.nx), np.nan)
             for grp in _clusters(lam):
@@ -113,8 +140,7 @@ class NLPModel:
         key = ("d2", p)
         if key not in self._cache:
             lp = self.loops[p]
-            der = derivatives(specs[p], lp.dA(G), lp.d2A_pairs(), second=True)
-            self._cache[key] = der
+            self._cache[key] = _derivatives(specs[p], lp.dA(G), lp.d2A_pairs())
         return self._cache[key]
 
     def eig_hess(self, x):

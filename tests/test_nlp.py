@@ -1,0 +1,217 @@
+"""The IPOPT design NLP: derivatives against finite differences, statuses, the thesis cases."""
+import json
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from beamnlp.cli import main
+from beamnlp.design import nlp
+from beamnlp.design.nlp_callbacks import NumpyCallback
+from beamnlp.design.nlp_model import NLPModel
+from beamnlp.design.nlp_noise import noise_gain, noise_system
+from beamnlp.design.problem import evaluate, problem_from_config
+from beamnlp.design.solvers import solve
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+#: Table 7.6 minimum-sensitivity gains (experimental system): a point with distinct eigenvalues
+TABLE_7_6 = np.array([5.064, 0.1036, 5.846, 1.379, -1.735, 0.3819, 1.598, 1.136, 4.517, 4.521, 5.325])
+
+
+def _cfg(tmp_path, text, name="c.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def exp_problem():
+    return problem_from_config(str(CONFIGS / "experimental.yaml"))
+
+
+def _model(problem, window=False):
+    if window:
+        problem.estimator_window = (-60.0, -30.0)
+    free, G0, _ = nlp.free_gains(problem)
+    m = NLPModel(problem, free, G0)
+    x = TABLE_7_6[free]
+    m.commit(x)              # tracking reference = x, so FD points keep the same rows
+    return m, x
+
+
+def _fd(f, x, h=1e-6):
+    cols = []
+    for k in range(len(x)):
+        e = np.zeros_like(x)
+        e[k] = h
+        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _close(a, b, rel=1e-5, abs_=1e-6):
+    a, b = np.asarray(a), np.asarray(b)
+    return np.max(np.abs(a - b)) <= abs_ + rel * np.max(np.abs(b))
+
+
+# --------------------------------------------------------------------------- derivatives
+def test_eigenvalue_rows_jacobian_and_hessian_match_fd(exp_problem):
+    m, x = _model(exp_problem)
+    v, J = m.eig_rows(x)
+    assert _close(J, _fd(lambda y: m.eig_rows(y)[0], x))
+    assert _close(m.eig_hess(x), _fd(lambda y: m.eig_rows(y)[1], x, 1e-5), rel=1e-4)
+
+
+def test_pi_gradient_and_penalty_gradient_match_fd(exp_problem):
+    m, x = _model(exp_problem)
+    assert _close(m.pi(x)[1], _fd(lambda y: m.pi(y)[0], x), rel=1e-5)
+    beta = -2.5
+    assert m.penalty(x, beta)[0] > 0
+    assert _close(m.penalty(x, beta)[1], _fd(lambda y: m.penalty(y, beta)[0], x), rel=1e-5)
+    # the Gauss-Newton PI Hessian is symmetric positive semidefinite
+    H = m.pi_hess(x)[0]
+    assert np.allclose(H, H.T) and np.min(np.linalg.eigvalsh(H)) > -1e-8 * np.max(np.abs(H))
+
+
+def test_window_rows_match_fd(exp_problem):
+    m, x = _model(exp_problem, window=True)
+    v, J = m.window_rows(x)
+    assert len(v) == 3
+    assert _close(J, _fd(lambda y: m.window_rows(y)[0], x))
+    assert _close(m.window_hess(x), _fd(lambda y: m.window_rows(y)[1], x, 1e-5), rel=1e-4)
+    exp_problem.estimator_window = None
+
+
+def test_noise_gain_gradient_matches_fd_and_frequency_integral(exp_problem):
+    lp = exp_problem.loop
+    v, g = noise_gain(lp, TABLE_7_6, gradient=True)
+    assert _close(g, _fd(lambda G: noise_gain(lp, G), TABLE_7_6), rel=1e-5)
+    # independent check of the H2 norm: (1/pi) int_0^inf |H(jw)|^2 dw on a fine log grid
+    A, B, C = noise_system(lp, TABLE_7_6)
+    w = np.logspace(-3, 5, 40001)
+    I = np.eye(len(A))
+    H2 = np.array([np.sum(np.abs(C @ np.linalg.solve(1j * wk * I - A, B)) ** 2) for wk in w[::20]])
+    val = np.sqrt(np.trapezoid(H2, w[::20]) / np.pi)
+    assert val == pytest.approx(v, rel=2e-2)
+
+
+def test_casadi_callbacks_match_fd_in_every_mode(exp_problem):
+    m, x = _model(exp_problem)
+    n = m.n_eig
+    cb = NumpyCallback("rows", len(x), n, lambda y: m.eig_rows(y)[0], lambda y: m.eig_rows(y)[1], m.eig_hess)
+    X = ca.MX.sym("x", len(x))
+    lam = ca.MX.sym("l", n)
+    U = ca.MX.sym("u", len(x))
+    y = cb(X)
+    jac = ca.Function("j", [X], [ca.jacobian(y, X)])
+    fwd = ca.Function("f", [X, U], [ca.jtimes(y, X, U)])
+    rev = ca.Function("r", [X, lam], [ca.jtimes(y, X, lam, True)])
+    hess = ca.Function("h", [X, lam], [ca.hessian(ca.dot(lam, y), X)[0]])
+    Jfd = _fd(lambda z: m.eig_rows(z)[0], x)
+    rng = np.random.default_rng(0)
+    u, l = rng.normal(size=len(x)), rng.normal(size=n)
+    assert _close(np.array(jac(x)), Jfd)
+    assert _close(np.array(fwd(x, u)).ravel(), Jfd @ u)
+    assert _close(np.array(rev(x, l)).ravel(), l @ Jfd)
+    Hfd = np.einsum("i,ikl->kl", l, _fd(lambda z: m.eig_rows(z)[1], x, 1e-5))
+    assert _close(np.array(hess(x, l)), Hfd, rel=1e-4)
+
+
+def test_tracked_rows_follow_eigenvalues_across_a_crossing():
+    """Two real parts that cross: sorted rows would kink, tracked rows stay smooth."""
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    free, G0, _ = nlp.free_gains(p)
+    m = NLPModel(p, free, G0)
+    x = TABLE_7_6[free]
+    m.commit(x)
+    v0, J0 = m.eig_rows(x)
+    d = J0[0] / np.linalg.norm(J0[0])
+    # a small step: rows move by J d h to first order, whatever their real-part order
+    h = 1e-4
+    v1 = m.eig_rows(x + h * d)[0]
+    assert np.max(np.abs(v1 - (v0 + h * J0 @ d))) < 1e-5
+
+
+# --------------------------------------------------------------------------- statuses
+def test_status_mapping_is_honest():
+    assert nlp._hint("Solve_Succeeded", True) == "optimal"
+    assert nlp._hint("Solve_Succeeded", False) == "failed"
+    assert nlp._hint("Solved_To_Acceptable_Level", True) == "feasible"
+    assert nlp._hint("Infeasible_Problem_Detected", False) == "infeasible"
+    assert nlp._hint("Restoration_Failed", False) == "infeasible"
+    assert nlp._hint("Maximum_Iterations_Exceeded", False) == "failed"
+
+
+def test_infeasible_problem_is_infeasible_with_exit_code_1(tmp_path):
+    out = tmp_path / "r.json"
+    rc = main(["design", str(CONFIGS / "infeasible.yaml"), "--json", str(out), "--quiet"])
+    d = json.loads(out.read_text())
+    assert rc == 1
+    assert d["status"] == "infeasible"
+    assert d["max_real"] > -200.0
+    assert d["extra"]["best_max_real"] > -200.0
+
+
+# --------------------------------------------------------------------------- solutions
+def test_ipopt_agrees_with_reference_on_a_unique_solution(tmp_path):
+    """Position feedback only, min |G_sys| + |G_th| s.t. Re lambda <= -0.08: only the product
+    G_sys G_th moves the slow pole, so the unique optimum has G_sys = G_th = sqrt(product)."""
+    cfg = _cfg(tmp_path, "plant: example\ncontroller: {structure: position}\n"
+                         "constraints: {max_real: -0.08}\nobjective: gain_norm\n")
+    p = problem_from_config(cfg)
+    r = solve(p, "ipopt")
+    assert r.status == "optimal"
+    assert r.gains["G_sys"] == pytest.approx(r.gains["G_th"], rel=1e-5)
+    ref = pytest.importorskip("beamnlp.design.reference")
+    rr = ref.solve(p)
+    assert rr.success
+    assert r.gain_norm <= rr.gain_norm + 1e-6
+    assert r.gain_norm == pytest.approx(rr.gain_norm, rel=0.03)
+    assert r.gains["G_sys"] * r.gains["G_th"] == pytest.approx(rr.gains["G_sys"] * rr.gains["G_th"], rel=0.03)
+
+
+@pytest.mark.parametrize("cfg", [str(CONFIGS / "experimental.yaml"), str(CONFIGS / "example.yaml")])
+def test_thesis_cases_feasible_and_no_worse_than_reference(cfg):
+    p = problem_from_config(cfg)
+    r = solve(p, "ipopt")
+    G = p.loop.gains_vector(r.gains)
+    ok, mr, _, pi, _ = evaluate(p, G)
+    assert r.success and ok and mr <= -2.5 + 1e-6
+    assert pi == pytest.approx(r.pi)
+    ref = pytest.importorskip("beamnlp.design.reference")
+    rr = ref.solve(p)
+    print(f"{cfg}: IPOPT PI {r.pi:.4g} ({r.status}), reference PI {rr.pi:.4g} ({rr.status})")
+    assert r.pi <= rr.pi
+
+
+def test_fixed_bounds_stiffness_and_multimodel_are_respected(tmp_path):
+    cfg = _cfg(tmp_path, """
+plant: experimental
+plants: [{preset: experimental, hub_damping: 1.5}]
+controller: {structure: full}
+constraints: {max_real: -1.0, min_stiffness: 3.0}
+objective: gain_norm
+gains:
+  fixed: {G_ST1: 0.0}
+  bounds: {G_th: [0.5, 3.0]}
+""")
+    p = problem_from_config(cfg)
+    r = solve(p, "ipopt")
+    assert r.success
+    assert r.gains["G_ST1"] == 0.0
+    assert 0.5 - 1e-8 <= r.gains["G_th"] <= 3.0 + 1e-8
+    G = p.loop.gains_vector(r.gains)
+    assert p.loop.position_stiffness(G) >= 3.0 - 1e-6
+    for lp in p.loops:                       # every plant meets the eigenvalue bound
+        assert np.max(np.linalg.eigvals(lp.A(G)).real) <= -1.0 + 1e-6
+
+
+def test_multistart_is_deterministic():
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    a = nlp.random_starts(p, 3, seed=7)
+    b = nlp.random_starts(p, 3, seed=7)
+    c = nlp.random_starts(p, 3, seed=8)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[0], c[0])
