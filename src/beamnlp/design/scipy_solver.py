@@ -1,0 +1,181 @@
+"""Gain design with scipy.optimize (SLSQP), on the same functions and exact gradients as IPOPT.
+
+The baseline of the solver comparison: the problem, the decision variables (free gains,
+G_sys fixed as in ``nlp``), the gain bounds, the tracked eigenvalue rows, the log-PI objective,
+the estimator window, the stiffness and noise constraints are those of ``nlp`` (built from
+``nlp_model.NLPModel``); only the optimiser differs. Phase 1 minimises the same eigenvalue
+penalty with L-BFGS-B, phase 2 runs SLSQP (a quasi-Newton SQP: it uses first derivatives only).
+
+Status: ``optimal`` when SLSQP reports success (its KKT test, ``ftol``) and the recheck of
+``make_result`` passes; ``feasible`` for a feasible point at the iteration limit; ``infeasible``
+when SLSQP stops on "Positive directional derivative for linesearch" / "Inequality
+constraints incompatible" with a constraint violated by more than 1e-3 max(1, |max_real|)
+from every start (a local statement); else ``failed``.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .nlp import (DEFAULT_GAIN_BOUND, FEAS_TOL, PHASE1_MARGIN, _bounds, _feasible, _max_real,
+                  _undegenerate, free_gains, random_starts)
+from .nlp_model import NLPModel
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S
+from .problem import DesignProblem, make_result
+
+INFEASIBLE_MESSAGES = ("Inequality constraints incompatible", "Positive directional derivative",
+                       "Singular matrix C in LSQ subproblem")
+
+
+def _constraints(problem, m):
+    """SLSQP inequality constraints c(x) >= 0 with Jacobians (on the gains part of z)."""
+    nx = m.nx
+    cons = []
+
+    def pad(J, nz):
+        out = np.zeros((J.shape[0], nz))
+        out[:, :nx] = J
+        return out
+
+    def add(fun, jac):
+        cons.append({"type": "ineq", "fun": fun, "jac": jac})
+
+    return cons, add, pad
+
+
+def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
+    nx = m.nx
+    gn = objective == "gain_norm"
+    nz = 2 * nx if gn else nx
+    x0 = np.clip(_undegenerate(m, G_start[m.free]), lo, hi)
+    z0 = np.concatenate([x0, np.abs(x0) + 1e-3]) if gn else x0
+    cons, add, pad = _constraints(problem, m)
+    mr = problem.max_real
+    add(lambda z: mr - m.eig_rows(z[:nx])[0], lambda z: -pad(m.eig_jac(z[:nx]), nz))
+    if problem.estimator_window is not None:
+        lo_w, hi_w = problem.estimator_window
+        add(lambda z: m.window_rows(z[:nx])[0] - lo_w, lambda z: pad(m.window_rows(z[:nx])[1], nz))
+        add(lambda z: hi_w - m.window_rows(z[:nx])[0], lambda z: -pad(m.window_rows(z[:nx])[1], nz))
+    lp = problem.loop
+    kfac = None
+    if "Thm" in lp.structure.position:
+        j = int(lp.i_pos[lp.structure.position.index("Thm")])
+        kfac = float(lp.plant.B[0] * lp.plant.T[0, 0])
+
+        def stiff(z):
+            return kfac * m.embed(z[:nx])[0] * m.embed(z[:nx])[j]
+
+        def stiff_grad(z):
+            G = m.embed(z[:nx])
+            g = np.zeros(len(G))
+            g[0], g[j] = kfac * G[j], kfac * G[0]
+            out = np.zeros(nz)
+            out[:nx] = g[m.free]
+            return out
+    if problem.min_stiffness is not None and kfac is not None:
+        add(lambda z: np.array([stiff(z) - problem.min_stiffness]), lambda z: stiff_grad(z).reshape(1, -1))
+    if problem.max_noise_gain is not None:
+        add(lambda z: problem.max_noise_gain - m.noise(z[:nx])[0], lambda z: -pad(m.noise(z[:nx])[1], nz))
+    if gn:
+        E = np.hstack([-np.eye(nx), np.eye(nx)])
+        F = np.hstack([np.eye(nx), np.eye(nx)])
+        add(lambda z: E @ z, lambda z: E)
+        add(lambda z: F @ z, lambda z: F)
+        fun = (lambda z: float(np.sum(z[nx:])), lambda z: np.concatenate([np.zeros(nx), np.ones(nx)]))
+        bounds = list(zip(lo, hi)) + [(0.0, None)] * nx
+    elif objective == "sensitivity":
+        fun = (lambda z: float(np.log(m.pi(z)[0])), lambda z: m.pi(z)[1] / m.pi(z)[0])
+        bounds = list(zip(lo, hi))
+    elif objective == "stiffness":
+        fun = (lambda z: -stiff(z), lambda z: -stiff_grad(z))
+        bounds = list(zip(lo, hi))
+    else:
+        raise ValueError(objective)
+    m.reset_tracking()
+    ev0 = m.evals
+    t0 = time.perf_counter()
+    res = minimize(fun[0], z0, jac=fun[1], method="SLSQP", bounds=bounds, constraints=cons,
+                   options={"maxiter": maxiter, "ftol": ftol})
+    wall = time.perf_counter() - t0
+    x = res.x[:nx]
+    viol = 0.0
+    for c in cons:
+        v = np.atleast_1d(c["fun"](res.x))
+        viol = max(viol, float(np.max(np.maximum(-v, 0.0))) if len(v) else 0.0)
+    return {"G": m.embed(x), "x": x, "f": float(res.fun), "ok": bool(res.success),
+            "message": str(res.message), "iterations": int(res.nit), "time": wall,
+            "violation": viol, "nfev": m.evals - ev0}
+
+
+def _phase1(problem, m, G_start, lo, hi, maxiter):
+    beta = problem.max_real - PHASE1_MARGIN
+    x0 = np.clip(_undegenerate(m, G_start[m.free]), lo, hi)
+
+    def f(x):
+        m.reset_tracking()
+        v, g, _ = m.penalty(x, beta)
+        return v, g
+    ev0 = m.evals
+    res = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                   options={"maxiter": maxiter})
+    return m.embed(res.x), int(res.nit), m.evals - ev0
+
+
+def solve(problem: DesignProblem, **options):
+    """SLSQP design of ``problem``; options: maxiter (200), ftol (1e-8), phase1 (True),
+    multistart / seed (override the config), gain_bound (see ``nlp``)."""
+    t0 = time.perf_counter()
+    opts = dict(problem.solver_options or {})
+    opts.update(options)
+    maxiter = int(opts.get("maxiter", 200))
+    ftol = float(opts.get("ftol", 1e-8))
+    count = int(opts.get("multistart", problem.multistart))
+    seed = int(opts.get("seed", problem.seed))
+    gb = opts.get("gain_bound", DEFAULT_GAIN_BOUND)
+    gb = None if gb is None else float(gb)
+    phase1 = bool(opts.get("phase1", True))
+    obj = problem.objective
+    free, G0, sys_fixed = free_gains(problem, obj)
+    m = NLPModel(problem, free, G0, float(opts.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S)))
+    lo, hi = _bounds(problem, gb)
+    lo, hi = lo[free], hi[free]
+    starts = [problem.start_vector()] + random_starts(problem, count, seed)
+    runs, it_all, nfev_all = [], 0, 0
+    for si, Gs in enumerate(starts):
+        it1 = 0
+        if phase1 and _max_real(problem, Gs) > problem.max_real - PHASE1_MARGIN / 2:
+            Gs, it1, nf1 = _phase1(problem, m, Gs, lo, hi, maxiter)
+            nfev_all += nf1
+        try:
+            r = _run(problem, m, obj, Gs, lo, hi, maxiter, ftol)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            r = {"G": Gs, "f": np.inf, "ok": False, "message": f"error: {exc}", "iterations": 0,
+                 "time": 0.0, "violation": np.inf, "nfev": 0}
+        r["iterations_all"] = r["iterations"] + it1
+        it_all += r["iterations_all"]
+        nfev_all += r["nfev"]
+        r["feasible"] = r["violation"] <= FEAS_TOL and np.all(np.isfinite(r["G"])) and _feasible(problem, r["G"], m)
+        if r["feasible"]:
+            r["hint"] = "optimal" if r["ok"] else "feasible"
+        elif any(s in r["message"] for s in INFEASIBLE_MESSAGES) and \
+                r["violation"] > 1e-3 * max(1.0, abs(problem.max_real)):
+            r["hint"] = "infeasible"
+        else:
+            r["hint"] = "failed"
+        r["start_index"] = si
+        runs.append(r)
+    good = [r for r in runs if r["feasible"]]
+    best = min(good, key=lambda r: (r["hint"] != "optimal", r["f"])) if good else \
+        min(runs, key=lambda r: r["violation"])
+    hint = best["hint"]
+    if not good:
+        hint = "infeasible" if all(r["hint"] == "infeasible" for r in runs) else "failed"
+    extra = {"method": "SLSQP", "scipy_message": best["message"], "starts": len(runs),
+             "feasible_starts": len(good), "optimal_starts": sum(r["hint"] == "optimal" for r in runs),
+             "best_start": best["start_index"], "G_sys_fixed": sys_fixed, "gain_bound": gb,
+             "total_iterations": it_all, "objective_value": best["f"]}
+    return make_result(problem, best["G"], solver="scipy", status_hint=hint,
+                       wall=time.perf_counter() - t0, iterations=best["iterations_all"],
+                       message=f"SLSQP: {best['message']}", nfev=nfev_all, extra=extra)
