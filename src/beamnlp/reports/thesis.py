@@ -59,6 +59,12 @@ THESIS = {
         "gsys_plus1_re_change_percent": "0.2, -0.33, -5.2, 6.4, -0.26, 0.0, 0.0 -> "
                                         "0.0, -0.8, -0.8, 3.2, -0.27, 0.0, 0.0",
     },
+    "eig_tables": {
+        "example": {"min_norm": [-2.5 + 55.4j, -2.5 + 14.3j, -2.5 + 3.34j, -2.5, -3723, -40.1, -45.1, -49.7],
+                    "min_sens": [-2.5 + 55.1j, -2.51 + 15.5j, -2.5 + 3.37j, -2.49, -3722, -38.5, -46.3, -50.1]},
+        "experimental": {"min_norm": [-4.16 + 65.3j, -6.10 + 28.5j, -2.5 + 5.14j, -2.5 + 0.94j, -37.3, -45.23, -49.8],
+                         "min_sens": [-4.16 + 63.3j, -6.28 + 18.8j, -2.5 + 9.03j, -2.49 + 1.12j, -37.45, -45.47, -49.58]},
+    },
     "table_8_1": dict(zip(FULL_NAMES, (2.496, 0.7308, 2.556, 3.529, 1.740, 5.684, 12.46, 3.809,
                                        2.232, 2.123, 2.508))),
     "table_8_2": dict(zip(PARTIAL_NAMES, (0.651, 0.4813, 7.979, 30.12, 21.20, 1.798, 3.389))),
@@ -168,6 +174,100 @@ def evaluate_published(plant_name: str, gains: dict, structure: str, b: float = 
             "gain_norm": float(np.sum(np.abs(G))), "eigenvalues": eig_list(ev)}
 
 
+def scale_strain_gains(gains: dict, beta) -> dict:
+    """Gains acting on strain channels k = 1..3 multiplied by beta_k (G_STk and G_STkdot)."""
+    g = dict(gains)
+    for k, b in zip((1, 2, 3), beta):
+        for name in (f"G_ST{k}", f"G_ST{k}dot"):
+            if name in g:
+                g[name] = g[name] * float(b)
+    return g
+
+
+def _eig_mismatch(ev, table):
+    """Assignment of computed to published eigenvalues (conjugates included, |lambda| < 1000):
+    relative differences (d / max(1, |lambda_published|))."""
+    from scipy.optimize import linear_sum_assignment
+
+    tgt = np.array(table, dtype=complex)
+    tgt = np.concatenate([tgt, np.conj(tgt[np.abs(tgt.imag) > 0])])
+    tgt = tgt[np.abs(tgt) < 1000]
+    ev = np.asarray(ev)[np.abs(ev) < 1000]
+    C = np.abs(tgt[:, None] - ev[None, :]) / np.maximum(1.0, np.abs(tgt[:, None]))
+    a, b = linear_sum_assignment(C)
+    return (ev[b] - tgt[a]) / np.maximum(1.0, np.abs(tgt[a])), tgt[a], ev[b]
+
+
+def bridge_scale_fit(plant_name: str) -> dict:
+    """Which strain-channel scale factors beta_k make the published gains give the published
+    eigenvalues? Least squares over beta (one factor per gauge, acting on G_STk and G_STkdot,
+    the same for both gain sets of the table), from the 8 sign patterns of |beta| = 0.1 and 1.
+
+    A factor beta_k means the thesis's gauge k delivers beta_k times our pinned signal
+    (0.01 V/microstrain), so its gains are ours / beta_k. The PI is invariant to such rescaling.
+    """
+    import itertools
+
+    from scipy.optimize import least_squares
+
+    loop = ClosedLoop(preset(plant_name), Structure.named("full"))
+    tabs = THESIS["eig_tables"][plant_name]
+
+    def resid(beta):
+        out = []
+        for key in ("min_norm", "min_sens"):
+            G = loop.gains_vector(scale_strain_gains(THESIS[plant_name][key], beta))
+            d, _, _ = _eig_mismatch(np.linalg.eigvals(loop.A(G)), tabs[key])
+            out += list(d.real) + list(d.imag)
+        return np.array(out)
+
+    best = None
+    for mag in (0.1, 1.0):
+        for s in itertools.product((1.0, -1.0), repeat=3):
+            try:
+                r = least_squares(resid, mag * np.array(s), max_nfev=200)
+            except ValueError:
+                continue
+            if best is None or r.cost < best.cost:
+                best = r
+    out = {"beta": best.x.tolist(), "rms_relative_error": float(np.sqrt(np.mean(best.fun ** 2))),
+           "sets": {}}
+    for key in ("min_norm", "min_sens"):
+        G = loop.gains_vector(scale_strain_gains(THESIS[plant_name][key], best.x))
+        ev = np.linalg.eigvals(loop.A(G))
+        d, tgt, got = _eig_mismatch(ev, tabs[key])
+        pi = analyse(loop, G, second=False)[2].pi
+        out["sets"][key] = {"eigenvalues": eig_list(ev), "pi": float(pi),
+                            "max_relative_error": float(np.max(np.abs(d))),
+                            "max_real": float(np.max(ev.real))}
+    return out
+
+
+def scaled_plant_study(beta, quiet=True) -> dict:
+    """The b = 2.5 designs again, on plants whose strain bridges are scaled by ``beta``."""
+    from dataclasses import replace
+
+    out = {}
+    for name in ("example", "experimental"):
+        base = preset(name)
+        inst = replace(base.instruments,
+                       bridge_gain=tuple(float(g * b) for g, b in zip(base.instruments.bridge_gain, beta)))
+        loop = ClosedLoop(preset(name, instruments=inst), Structure.named("full"))
+        p = DesignProblem(loops=[loop], max_real=-B_MAIN, objective="sensitivity", solver="reference",
+                          source=f"{name}/scaled bridges")
+        r = solve(p)
+        rc = recheck(p, r.gains)
+        s1 = r.extra.get("stage_one") or {}
+        out[name] = {"status": r.status, "reason": r.message, "gains": r.gains, "pi": r.pi,
+                     "gain_norm": r.gain_norm, "max_real_recheck": rc["max_real"],
+                     "meets_constraint": rc["meets_constraint"],
+                     "stage_one": {"status": s1.get("status"), "pi": s1.get("pi"),
+                                   "gain_norm": s1.get("gain_norm"), "gains": s1.get("gains")},
+                     "eigenvalues": r.eigenvalues, "wall_time_s": r.wall_time_s}
+        _log(f"scaled bridges, {name}: {r.status}, PI {s1.get('pi')} -> {r.pi}", quiet)
+    return out
+
+
 def local_pi_check(problem, gains: dict, maxiter: int = 1000) -> dict:
     """Cross-check of stage two: a local SLSQP minimum of the PI from the same min-norm point,
     subject to every Re(lambda) <= -b (estimators kept in the solver's window). Diagnostic only:
@@ -254,6 +354,13 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     S["published"]["table_8_1_partial"] = evaluate_published(
         "experimental", {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES}, "partial")
     S["published"]["table_8_2_partial"] = evaluate_published("experimental", THESIS["table_8_2"], "partial")
+    # where the published gains differ, and why: strain-channel scale factors
+    _log("fitting strain-channel scale factors to the published eigenvalue tables", quiet)
+    S["bridge_fit"] = {name: bridge_scale_fit(name) for name in ("example", "experimental")}
+    if not quick:
+        _log("the b = 2.5 designs with the example's fitted scale factors", quiet)
+        S["scaled_bridges"] = {"beta": S["bridge_fit"]["example"]["beta"],
+                               "results": scaled_plant_study(S["bridge_fit"]["example"]["beta"], quiet)}
     # Chapter 8: partial output feedback
     _log("chapter 8: partial output feedback from the robust gains and from small gains", quiet)
     robust_start = {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES}
@@ -275,6 +382,9 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     for key, d in S["chapter8"].items():
         if d["status"] in ("optimal", "feasible"):
             feas_claims.append(d["recheck"]["meets_constraint"])
+    for d in (S.get("scaled_bridges") or {}).get("results", {}).values():
+        if d["status"] in ("optimal", "feasible"):
+            feas_claims.append(d["meets_constraint"])
     S["checks"]["every_feasible_claim_rechecked"] = bool(all(feas_claims))
     S["checks"]["feasible_claims"] = len(feas_claims)
     for name, P in S["presets"].items():
@@ -421,12 +531,14 @@ def _report(S) -> str:
                   f"general local NLP, free of the estimator window and of the gain norm, does not halve "
                   f"the PI near this solution. The shortfall is this model's local landscape rather than "
                   f"the iterator's stopping rule (a global search, e.g. multistart IPOPT, may do better).", ""]
-    L += ["The numbers differ from the thesis's because the model differs where the thesis is silent: the "
-          "strain-bridge gains are unknown (pinned at 0.01 V/µε, SEED-FACTS.md), so every strain gain and "
-          "every strain sensitivity is on a different scale; the gain tables' OCR is uncertain; and the "
-          "starting gains of the thesis's runs are not given (the iterator's answer depends on the start). "
-          "The thesis's own gain sets, evaluated on our model, do not give its eigenvalues (section "
-          "'Published gains on our model').", ""]
+    L += ["The numbers differ from the thesis's where the thesis is silent: the strain-bridge gains are "
+          "unknown (pinned at 0.01 V/µε, SEED-FACTS.md), so every strain gain is on a different scale — and "
+          "since the iterator minimises Σ|G_i|, a different scale is a different minimum-norm problem and a "
+          "different solution, even though the PI of a given physical controller is scale-invariant; the "
+          "starting gains of the thesis's runs are not given (the iterator's answer depends on the start); "
+          "the gain tables' OCR is uncertain. The thesis's own gain sets do not give its eigenvalues on our "
+          "model; on the example system they do, to within 5 %, once the strain channels are rescaled by "
+          "fitted factors (section 'Published gains on our model').", ""]
     for name, P in (("example", ex), ("experimental", xp)):
         th = P["thesis"]
         L += [f"## {name.capitalize()} system at b = {S['b']} (Tables {th['table_gains']}/{th['table_eigs']} analogues)", ""]
@@ -521,6 +633,53 @@ def _report(S) -> str:
     L += ["", "Thesis eigenvalues for comparison: Table 7.2 (example, min gain norm) "
           f"{THESIS['example']['eig_min_norm']}; Table 7.7 (experimental, min gain norm) "
           f"{THESIS['experimental']['eig_min_norm']}.", ""]
+    bf = S["bridge_fit"]
+    L += ["### Where they differ, and why: the strain-channel scale", "",
+          "If the thesis's gauge k delivered β_k times our pinned signal, its strain gains equal ours / β_k "
+          "(G_STk and G_STkdot; the estimator and angle gains are unaffected). Fitting β to the published "
+          "eigenvalue tables (both gain sets of a table at once, least squares on the relative eigenvalue "
+          "error):", "",
+          "| plant | β_ST1 | β_ST2 | β_ST3 | rms rel. error | set | max rel. error | PI of the published gains (ours, rescaled) | thesis PI | eigenvalues |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, d in bf.items():
+        b = d["beta"]
+        for key in ("min_norm", "min_sens"):
+            st = d["sets"][key]
+            L.append(f"| {name} | {b[0]:.4g} | {b[1]:.4g} | {b[2]:.4g} | {d['rms_relative_error']:.3g} | "
+                     f"{key.replace('_', ' ')} | {st['max_relative_error']:.3g} | {_g(st['pi'])} | "
+                     f"{_g(THESIS[name]['pi_' + key])} | {_eigs_str(st['eigenvalues'])} |")
+    e = bf["example"]
+    L += ["", f"On the **example system** the published gains reproduce Table 7.2 to within "
+          f"{100 * max(s['max_relative_error'] for s in e['sets'].values()):.1f} % (relative) once the strain "
+          f"channels are scaled by β ≈ ({', '.join(f'{x:.3g}' for x in e['beta'])}): the thesis's strain signals "
+          f"were about 1/11–1/16 of ours **with the opposite sign** (a bridge gain near −0.0006 … −0.0009 "
+          f"V/µε, or the opposite strain sign convention). The PI of the published gains on the rescaled model "
+          f"is then {_g(e['sets']['min_norm']['pi'])} against the stated 280 and "
+          f"{_g(e['sets']['min_sens']['pi'])} against 110 (the PI itself is invariant to the rescaling; what "
+          f"changes is which physical controller the printed gains are). On the **experimental system** no β fits well "
+          f"(rms {bf['experimental']['rms_relative_error']:.2g}), and the example's β does not fit either: "
+          f"since the two systems share their instruments, Tables 7.6/7.7 are inconsistent with our "
+          f"experimental preset beyond the bridge gains (the table's OCR is doubtful: two rows are both "
+          f"labelled G_esth; the experimental model may also differ, e.g. in the tuned damping).", ""]
+    sb = S.get("scaled_bridges")
+    if sb:
+        L += ["### The b = 2.5 designs again, with the example's fitted strain scale", "",
+              "Same iterator and defaults, plants with bridge gains 0.01 × β V/µε. Gain norms depend on the "
+              "gains' scale, so this is the comparison with the thesis's gain norms:", "",
+              "| plant | status | min gain norm: PI | min sens.: PI | PI change | gain norm | thesis |",
+              "|---|---|---|---|---|---|---|"]
+        for name, d in sb["results"].items():
+            s1 = d["stage_one"]
+            th = S["presets"][name]["thesis"]
+            if s1.get("pi") and d["status"] in ("optimal", "feasible"):
+                ch = f"{100 * (d['pi'] / s1['pi'] - 1):+.0f} %"
+                gn = f"{_g(s1['gain_norm'])} → {_g(d['gain_norm'])} ({100 * (d['gain_norm'] / s1['gain_norm'] - 1):+.0f} %)"
+            else:
+                ch, gn = "–", _g(d["gain_norm"])
+            L.append(f"| {name} | {d['status']} ({d['reason']}) | {_g(s1.get('pi'))} | {_g(d['pi'])} | {ch} | {gn} | "
+                     f"PI {th['pi_min_norm']:.0f} → {th['pi_min_sens']:.0f}, gain norm {_g(th['gain_norm_min_norm'])} → "
+                     f"{_g(th['gain_norm_min_sens'])} |")
+        L += [""]
     L += ["## Chapter 8: partial output feedback (no strain-rate estimators)", "",
           "7 gains (G_sys, G_th, G_ST1, G_ST2, G_ST3, G_thdot, G_est_th), 9 states: 5 distinct "
           "eigenvalues + the imaginary-part constraint = 6 constraints, one gain more than constraints. "
