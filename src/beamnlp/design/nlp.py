@@ -354,6 +354,9 @@ class _Builder:
         nxg = self.model.nx
         x0[:nxg] = np.clip(_undegenerate(self.model, x0[:nxg]), self.lbx[:nxg], self.ubx[:nxg])
         self.model.reset_tracking()
+        self._cands = []
+        self.model.on_iterate = self._record if self.eig_slice is not None else None
+        self._ubg_run = ubg
         t0 = time.perf_counter()
         ev0 = self.model.evals
         try:
@@ -367,11 +370,43 @@ class _Builder:
         except RuntimeError as exc:          # a callback raised or IPOPT gave up hard
             X, f, g, ret, iters = x0, np.nan, np.full(len(self.lbg), np.nan), f"error: {exc}", 0
         wall = time.perf_counter() - t0
+        self.model.on_iterate = None
+        self._best = self._best_checked()
         xg = X[:self.model.nx]
         viol = self._violation(g, ubg)
         return {"x": xg, "G": self.model.embed(xg), "f": f, "ret": ret, "iterations": iters,
                 "time": wall, "violation": viol, "nfev": self.model.evals - ev0,
-                "s": float(X[self.model.nx]) if self.minimise_max_real else None}
+                "s": float(X[self.model.nx]) if self.minimise_max_real else None,
+                "best_iterate": self._best}
+
+    def objective_value(self, x) -> float:
+        """The NLP's objective at gains x (log PI, gain norm or -stiffness), in numpy."""
+        if self.objective == "sensitivity":
+            v = self.model.pi(x)[0]
+            return float(np.log(v)) if v > 0 else np.inf
+        G = self.model.embed(x)
+        if self.objective == "gain_norm":
+            return float(np.sum(np.abs(x)))
+        if self.objective == "stiffness":
+            return -self.problem.loop.position_stiffness(G)
+        return np.inf
+
+    def _record(self, x):
+        """Keep the best feasible accepted iterate: an interior-point run may pass through
+        feasible points and end outside (iteration limit, restoration); the best feasible
+        iterate it visited is still a valid (``feasible``) answer."""
+        rows = self.model.eig_rows(x)[0]
+        if np.max(rows) > self._ubg_run[self.eig_slice][0] + FEAS_TOL:
+            return
+        f = self.objective_value(x)
+        if np.isfinite(f):
+            self._cands.append((f, self.model.embed(x)))    # fully checked after the run
+
+    def _best_checked(self):
+        for f, G in sorted(self._cands, key=lambda c: c[0]):
+            if _feasible(self.problem, G, self.model):
+                return (f, G)
+        return None
 
     def _violation(self, g, ubg=None):
         if not np.all(np.isfinite(g)):
@@ -492,6 +527,12 @@ def solve(problem: DesignProblem, **options):
         feas = r["violation"] <= FEAS_TOL and _feasible(problem, r["G"], main.model)
         r["feasible"] = feas
         r["hint"] = _hint(r["ret"], feas)
+        bi = r.get("best_iterate")
+        if bi is not None and (not feas or bi[0] < r["f"] - 1e-9 * max(1.0, abs(r["f"]))):
+            # the run ended outside the feasible set (or worse than a point it visited):
+            # return the best feasible iterate, never claiming optimality for it
+            r.update({"G": bi[1], "f": bi[0], "feasible": True, "violation": 0.0,
+                      "hint": "feasible", "ret": r["ret"] + " (best feasible iterate returned)"})
         r["start_index"] = si
         r["phases"] = [(p["ret"], p["iterations"]) for p in phases]
         r["iterations_all"] = sum(p["iterations"] for p in phases)

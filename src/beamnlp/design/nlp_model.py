@@ -78,6 +78,8 @@ class NLPModel:
         self._key = None
         self._cache = {}
         self._ref = {}
+        #: called with x at every Jacobian evaluation (IPOPT's accepted iterates)
+        self.on_iterate = None
         self.evals = 0            # numbers of distinct points analysed (function evaluations)
 
     # ----------------------------------------------------------------- helpers
@@ -190,6 +192,8 @@ class NLPModel:
     def eig_jac(self, x):
         J = self.eig_rows(x)[1]
         self.commit(x)
+        if self.on_iterate is not None:
+            self.on_iterate(np.array(x, dtype=float))
         return J
 
     def _fd_rows(self, lp, G, h=1e-7):
