@@ -41,6 +41,8 @@ from .truth import map_coordinates, measurement_matrix, true_plant
 DEFAULT_STEP_S = 1e-3
 #: |theta'| (rad/s) below which a slipping hub under a sub-breakaway torque is at rest
 STICK_VELOCITY = 1e-6
+#: events inside a step are located to h / 2**EVENT_BITS
+EVENT_BITS = 14
 
 
 @dataclass
@@ -232,6 +234,30 @@ class _Sim:
             self._cache[k] = self._disc(kind, h)
         return self._cache[k]
 
+    def _generator(self, kind: str, h: float) -> np.ndarray:
+        """G with y(t) = expm(G t) y(0), y = [z, v, ramp]: inputs v + ramp t / h over a step h."""
+        A, Bm = self.cont[kind]
+        N, nv = self.N, self.nv
+        foh = self.mode == "open"
+        size = N + nv * (2 if foh else 1)
+        G = np.zeros((size, size))
+        G[:N, :N] = A
+        G[:N, N:N + nv] = Bm
+        if foh:
+            G[N:N + nv, N + nv:] = np.eye(nv) / h
+        return G
+
+    def _table(self, kind: str):
+        """X[j] = expm(G h / 2^j), j = 0..EVENT_BITS, for the standard step h (by squaring)."""
+        key = ("table", kind)
+        if key not in self._cache:
+            G = self._generator(kind, self.h)
+            X = [expm(G * (self.h / 2 ** EVENT_BITS))]
+            for _ in range(EVENT_BITS):
+                X.append(X[-1] @ X[-1])
+            self._cache[key] = X[::-1]
+        return self._cache[key]
+
     # ----------------------------------------------------------------- grid
     def _grid(self):
         t = np.asarray(self.exp.t, dtype=float)
@@ -350,14 +376,27 @@ class _Sim:
         stuck_steps = 0
         theta_lock = 0.0
 
-        def tau_app(zz, u, F):
-            Q = -Kmat @ zz[:n] - Cmat @ zz[n:2 * n] + Bvec * u
-            if F is not None:
-                Q = Q + F
-            return float(self.wlock @ Q)
+        # tau_app = tz . z + tb u + wlock . F  (the torque the locked hub must resist)
+        tz = np.zeros(N)
+        tz[:n] = -self.wlock @ Kmat
+        tz[n:2 * n] = -self.wlock @ Cmat
+        tb = float(self.wlock @ Bvec)
 
-        def amp_input_linear(zz, nk):
-            return float(law.Kq @ zz[:n] + law.Kxi @ zz[2 * n:] + law.Gs * law.r + law.Kn @ nk) + off
+        def tau_app(zz, u, F):
+            ta = float(tz @ zz) + tb * u
+            if F is not None:
+                ta += float(self.wlock @ F)
+            return ta
+
+        cmd_state = self.mode in ("linear", "split")
+        if cmd_state:          # V_cmd = kz . z + cmd_const[k]
+            kz = np.zeros(N)
+            kz[:n] = law.Kq
+            kz[2 * n:] = law.Kxi
+            cmd_const = law.Gs * law.r + self.noise @ law.Kn
+
+        def amp_input_linear(zz, nk_index):
+            return float(kz @ zz) + cmd_const[nk_index] + off
 
         if fric:
             if self.x0[n] != 0.0:
@@ -366,12 +405,18 @@ class _Sim:
                 lock = True
                 theta_lock = z[0]
 
+        linear, openl, sampled, nonlin = self.mode == "linear", self.open, self.sampled, self.nonlinear
+        std = keys == 1.0
+        P_slip, G_slip, G1_slip = self._disc_cached("slip", 1.0, h)
+        P_lock, G_lock, G1_lock = self._disc_cached("lock", 1.0, h) if fric else (None, None, None)
+        noise = self.noise
+        Tm = self.Tm
         for k in range(K + 1):
-            nk = self.noise[k]
+            nk = noise[k]
             # ---- the command at t_k
-            if self.mode in ("linear", "split"):
-                vcmd = float(law.Kq @ z[:n] + law.Kxi @ z[2 * n:] + law.Gs * law.r + law.Kn @ nk)
-            elif self.sampled:
+            if cmd_state:
+                vcmd = float(kz @ z) + cmd_const[k]
+            elif sampled:
                 if self.is_ctrl[k]:
                     m = self.Tm @ z[:n] + nk
                     mr = m[law.rate]
@@ -387,9 +432,9 @@ class _Sim:
                 vcmd = va_log[k]
             cmd_hist[k] = vcmd
             # ---- the amplifier input over [t_k, t_k+1)
-            if self.mode == "linear":
+            if linear:
                 u = vcmd + off
-            elif self.open:
+            elif openl:
                 u = u_open[k]
             else:
                 tk = grid[k] - D
@@ -401,7 +446,7 @@ class _Sim:
                     u = min(max(u, -sat), sat)
             # ---- nonlinear generalized forces (App. A.2), explicit over the step
             F = None
-            if self.nonlinear:
+            if nonlin:
                 qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
                 F = np.zeros(n)
                 F[0] = -mass * np.sum(beta * qm * qm) * thdd_prev - 2 * mass * np.sum(beta * qm * qdm) * thd
@@ -432,7 +477,7 @@ class _Sim:
             # ---- record
             j = rec_at[k]
             if j >= 0:
-                out_m[j] = self.Tm @ z[:n] + nk
+                out_m[j] = Tm @ z[:n] + nk
                 out_va[j] = vcmd
                 out_x[j] = z[:2 * n]
                 out_u[j] = u
@@ -445,8 +490,10 @@ class _Sim:
             v[IN:IN + 4] = nk
             v[IT] = 0.0 if lock else tau_f
             hk = dts[k]
-            kind = "lock" if lock else "slip"
-            Phi, G0, G1 = self._disc_cached(kind, keys[k], hk)
+            if std[k]:
+                Phi, G0, G1 = (P_lock, G_lock, G1_lock) if lock else (P_slip, G_slip, G1_slip)
+            else:
+                Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", keys[k], hk)
             thd0 = z[n]
             znew = Phi @ z + G0 @ v
             du = 0.0
@@ -458,12 +505,12 @@ class _Sim:
                 znew[n] = 0.0
                 stuck_steps += 1
             elif fric and d * znew[n] < 0.0:
-                znew, lock, d, ev = self._event(z, znew, v, hk, d, du, nk, u, F, tau_app,
+                znew, lock, d, ev = self._event(z, znew, v, hk, d, du, k, u, F, tau_app,
                                                 amp_input_linear)
                 events[ev] += 1
                 if lock:
                     theta_lock = znew[0]
-            if self.nonlinear:
+            if nonlin:
                 thdd_prev = (znew[n] - thd0) / hk
             z = znew
 
@@ -487,9 +534,11 @@ class _Sim:
                          plant=p, info=info)
 
     # ----------------------------------------------------------------- stick-slip event
-    def _event(self, z, znew, v, hk, d, du, nk, u, F, tau_app, amp_input_linear):
+    def _event(self, z, znew, v, hk, d, du, kidx, u, F, tau_app, amp_input_linear):
         """theta' changed sign inside a slip step: find where, stop the hub, stick or reverse."""
         n = self.n
+        if abs(hk - self.h) <= 1e-9 * self.h:
+            return self._event_table(z, v, d, du, kidx, u, F, tau_app, amp_input_linear)
 
         def partial(s, vv, kind, z_start, du_part):
             Phi, G0, G1 = self._disc(kind, s)
@@ -517,7 +566,7 @@ class _Sim:
         zs[n] = 0.0
         us = u + du * s / hk if self.open else u
         if self.mode == "linear":
-            us = amp_input_linear(zs, nk)
+            us = amp_input_linear(zs, kidx)
         ta = tau_app(zs, us, F)
         f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
         rest = hk - s
@@ -534,6 +583,56 @@ class _Sim:
         vv[IT] = -f_k * dn
         out = partial(rest, vv, "slip", zs, du * rest / hk) if rest > 0 else zs
         return out, False, dn, "reversal"
+
+    def _event_table(self, z, v, d, du, kidx, u, F, tau_app, amp_input_linear):
+        """The standard-step event by binary descent on exact sub-step exponentials.
+
+        The state at lo = (sum of bits) h / 2^J is advanced by the products of X[j] (powers
+        of one matrix exponential commute), so every state here is exact to rounding; only the
+        instant of the stop is quantized to h / 2^J. No matrix exponential is evaluated.
+        """
+        n, N, nv = self.n, self.N, self.nv
+        J = EVENT_BITS
+        foh = self.mode == "open"
+        X = self._table("slip")
+        y = np.concatenate([z, v, np.zeros(nv)]) if foh else np.concatenate([z, v])
+        if foh:
+            y[N + nv + IU] = du
+        L = 0
+        for j in range(1, J + 1):
+            yt = X[j] @ y
+            if d * yt[n] > 0.0:
+                y = yt
+                L += 2 ** (J - j)
+        y[n] = 0.0
+        s_frac = L / 2 ** J
+        us = float(y[N + IU]) if foh else u
+        if self.mode == "linear":
+            us = amp_input_linear(y[:N], kidx)
+        ta = tau_app(y[:N], us, F)
+        f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
+        if abs(ta) <= f_s:
+            kind, lock, dn, ev = "lock", True, d, "stick"
+            y[N + IT] = 0.0
+        else:
+            dn = 1.0 if ta > 0 else -1.0
+            kind, lock, ev = "slip", False, "reversal"
+            y[N + IT] = -f_k * dn
+        theta_s = y[0]
+        R = 2 ** J - L                       # remaining sub-steps
+        Xn = self._table(kind)
+        if R == 2 ** J:
+            y = Xn[0] @ y
+        else:
+            for j in range(1, J + 1):
+                if R & (1 << (J - j)):
+                    y = Xn[j] @ y
+        out = y[:N].copy()
+        if lock:
+            out[0] = theta_s
+            out[n] = 0.0
+        _ = s_frac
+        return out, lock, dn, ev
 
 
 def fit_percent(y, yhat) -> float:
