@@ -268,6 +268,30 @@ def scaled_plant_study(beta, quiet=True) -> dict:
     return out
 
 
+START_GTH = (0.05, 0.1, 0.2, 0.3, 0.5)
+
+
+def start_sensitivity(gth_values=START_GTH) -> dict:
+    """Both stages at b = 2.5 from small starts differing in G_th only (others 0.1, G_sys 1,
+    estimators 4, 4.5, 5 -- the default start after its spread)."""
+    out = {}
+    for name in ("example", "experimental"):
+        rows = []
+        for gth in gth_values:
+            start = {k: 0.1 for k in FULL_NAMES}
+            start.update({"G_sys": 1.0, "G_th": float(gth), "G_est_th": 4.0, "G_est_ST2": 4.5, "G_est_ST3": 5.0})
+            p = make_problem(name, B_MAIN, "sensitivity", start=start)
+            r = solve(p)
+            s1 = r.extra.get("stage_one") or {}
+            rc = recheck(p, r.gains)
+            rows.append({"G_th_start": float(gth), "status": r.status, "reason": r.message,
+                         "pi_min_norm": s1.get("pi"), "gain_norm_min_norm": s1.get("gain_norm"),
+                         "pi_min_sens": r.pi, "gain_norm_min_sens": r.gain_norm,
+                         "meets_constraint": rc["meets_constraint"]})
+        out[name] = rows
+    return out
+
+
 def local_pi_check(problem, gains: dict, maxiter: int = 1000) -> dict:
     """Cross-check of stage two: a local SLSQP minimum of the PI from the same min-norm point,
     subject to every Re(lambda) <= -b (estimators kept in the solver's window). Diagnostic only:
@@ -354,6 +378,10 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     S["published"]["table_8_1_partial"] = evaluate_published(
         "experimental", {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES}, "partial")
     S["published"]["table_8_2_partial"] = evaluate_published("experimental", THESIS["table_8_2"], "partial")
+    # how much the answer depends on the (small) start: vary G_th of the default start
+    if not quick:
+        _log("start sensitivity: the b = 2.5 designs from other small starts", quiet)
+        S["start_sensitivity"] = start_sensitivity()
     # where the published gains differ, and why: strain-channel scale factors
     _log("fitting strain-channel scale factors to the published eigenvalue tables", quiet)
     S["bridge_fit"] = {name: bridge_scale_fit(name) for name in ("example", "experimental")}
@@ -382,6 +410,10 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     for key, d in S["chapter8"].items():
         if d["status"] in ("optimal", "feasible"):
             feas_claims.append(d["recheck"]["meets_constraint"])
+    for rows in (S.get("start_sensitivity") or {}).values():
+        for d in rows:
+            if d["status"] in ("optimal", "feasible"):
+                feas_claims.append(d["meets_constraint"])
     for d in (S.get("scaled_bridges") or {}).get("results", {}).values():
         if d["status"] in ("optimal", "feasible"):
             feas_claims.append(d["meets_constraint"])
@@ -531,6 +563,19 @@ def _report(S) -> str:
                   f"general local NLP, free of the estimator window and of the gain norm, does not halve "
                   f"the PI near this solution. The shortfall is this model's local landscape rather than "
                   f"the iterator's stopping rule (a global search, e.g. multistart IPOPT, may do better).", ""]
+    ss = S.get("start_sensitivity")
+    if ss:
+        for name, rows in ss.items():
+            okr = [d for d in rows if d["status"] in ("optimal", "feasible") and d["pi_min_norm"]]
+            if not okr:
+                continue
+            halved = sum(1 for d in okr if d["pi_min_sens"] <= 0.5 * d["pi_min_norm"])
+            L.append(f"- Start sensitivity, {name}: from {len(rows)} small starts the minimum-sensitivity PI is "
+                     f"{_g(min(d['pi_min_sens'] for d in okr))}–{_g(max(d['pi_min_sens'] for d in okr))} while the "
+                     f"minimum-gain-norm PI is {_g(min(d['pi_min_norm'] for d in okr))}–"
+                     f"{_g(max(d['pi_min_norm'] for d in okr))}; the PI is at least halved from {halved} of "
+                     f"{len(okr)} starts (section 'How much the answer depends on the start').")
+        L.append("")
     L += ["The numbers differ from the thesis's where the thesis is silent: the strain-bridge gains are "
           "unknown (pinned at 0.01 V/µε, SEED-FACTS.md), so every strain gain is on a different scale — and "
           "since the iterator minimises Σ|G_i|, a different scale is a different minimum-norm problem and a "
@@ -591,6 +636,21 @@ def _report(S) -> str:
                 L.append(f"| {key.replace('_', ' ')} | {_eigs_str([r['before']])} | {_eigs_str([r['after']])} | "
                          f"{r['re_change_percent']:.3g} | {r['predicted_percent']:.3g} |")
         L += ["", f"Thesis (% change of Re λ, min gain norm -> min sensitivity): {th['gsys_plus1_re_change_percent']}.", ""]
+    ss = S.get("start_sensitivity")
+    if ss:
+        L += ["## How much the answer depends on the start", "",
+              "Both stages at b = 2.5 from small starts that differ only in G_th (others 0.1, G_sys 1, "
+              "estimator gains 4, 4.5, 5). The thesis notes that the iterator returns the local solution of its "
+              "start; these are all 'small' starts.", "",
+              "| plant | G_th start | status | min gain norm: PI | gain norm | min sens.: PI | gain norm | PI change |",
+              "|---|---|---|---|---|---|---|---|"]
+        for name, rows in ss.items():
+            for d in rows:
+                ch = (f"{100 * (d['pi_min_sens'] / d['pi_min_norm'] - 1):+.0f} %"
+                      if d["pi_min_norm"] and d["status"] in ("optimal", "feasible") else "–")
+                L.append(f"| {name} | {d['G_th_start']:g} | {d['status']} | {_g(d['pi_min_norm'])} | "
+                         f"{_g(d['gain_norm_min_norm'])} | {_g(d['pi_min_sens'])} | {_g(d['gain_norm_min_sens'])} | {ch} |")
+        L += [""]
     L += ["## Sweep of b (Figs. 7.1, 7.2, 7.12, 7.13 analogues)", "",
           "Minimum-gain-norm solutions from small gains for each b. 'met' = status optimal/feasible "
           "and the independent recheck max Re λ ≤ −b.", ""]
