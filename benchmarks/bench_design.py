@@ -1,0 +1,88 @@
+"""Benchmarks of the IPOPT design (not tests: nothing here asserts on time).
+
+1. The experimental min-PI design at b = 2.5 (configs/experimental.yaml): IPOPT against the
+   reference iterator in the same process, median of repeated runs, and the ratio.
+   Targets of issue 4: IPOPT < 0.5 s median, >= 20x faster than the reference.
+2. One IPOPT design (min PI, b = 2.5, full structure, experimental motor) as the exact-integral
+   model grows from 3 to 20 modes: state dimension, time per design, status, and the fitted
+   growth exponent of time against state dimension (log-log least squares).
+
+Usage: python benchmarks/bench_design.py [--repeats 5] [--modes 3,4,6,8,10,14,20]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from beamnlp.design.problem import problem_from_config
+from beamnlp.design.solvers import solve
+from beamnlp.loop.closedloop import ClosedLoop
+from beamnlp.plant.model import preset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _median_time(problem, solver, repeats):
+    times, res = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = solve(problem, solver)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), res
+
+
+def bench_thesis(repeats: int):
+    p = problem_from_config(ROOT / "configs" / "experimental.yaml")
+    t_ip, r_ip = _median_time(p, "ipopt", repeats)
+    print(f"experimental min-PI, b = 2.5, median of {repeats}:")
+    print(f"  ipopt     {t_ip:8.3f} s  status {r_ip.status:9s} PI {r_ip.pi:9.4g}  max Re {r_ip.max_real:.5g}")
+    try:
+        t_ref, r_ref = _median_time(p, "reference", repeats)
+    except ImportError:
+        print("  reference not available")
+        return
+    print(f"  reference {t_ref:8.3f} s  status {r_ref.status:9s} PI {r_ref.pi:9.4g}  max Re {r_ref.max_real:.5g}")
+    print(f"  ratio reference / ipopt = {t_ref / t_ip:.2f}x   (target >= 20x; ipopt target < 0.5 s)")
+
+
+def bench_modes(modes, repeats: int):
+    base = problem_from_config(ROOT / "configs" / "experimental.yaml")
+    st = base.loop.structure
+    rows = []
+    print("IPOPT min-PI design, exact integrals, b = 2.5:")
+    print("  modes  states  time/design (s)  status     PI        iterations  ms/iteration")
+    for n in modes:
+        plant = preset("experimental", integrals="exact", count=n)
+        p = replace(base, loops=[ClosedLoop(plant, st)])
+        t, r = _median_time(p, "ipopt", repeats)
+        N = p.loop.n_states
+        per = t / max(1, r.iterations)
+        rows.append((N, t, per))
+        print(f"  {n:5d}  {N:6d}  {t:15.3f}  {r.status:9s} {r.pi:9.4g}  {r.iterations:10d}  {1e3 * per:11.2f}",
+              flush=True)
+    N, t, per = np.array(rows).T
+    k = np.polyfit(np.log(N), np.log(t), 1)[0]
+    k1 = np.polyfit(np.log(N), np.log(per), 1)[0]
+    print(f"  fitted growth: time per design ~ N^{k:.2f}, time per iteration ~ N^{k1:.2f} "
+          f"(N = closed-loop state dimension)")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--modes", default="3,4,6,8,10,14,20")
+    ap.add_argument("--skip-modes", action="store_true")
+    a = ap.parse_args(argv)
+    bench_thesis(a.repeats)
+    if not a.skip_modes:
+        bench_modes([int(m) for m in a.modes.split(",")], max(1, a.repeats // 2))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
