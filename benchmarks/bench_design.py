@@ -73,13 +73,40 @@ def bench_modes(modes, repeats: int):
           f"(N = closed-loop state dimension)")
 
 
+VARIANTS = [
+    ("eig rows, tracked, exact Hessians, log PI (default)", {}),
+    ("eig rows, tracked, limited-memory Hessians", {"hessian": "limited-memory"}),
+    ("eig rows sorted by real part (no tracking)", {"tracking": False}),
+    ("PI instead of log PI", {"log_pi": False}),
+    ("no phase 1 (IPOPT from the start directly)", {"phase1": False}),
+    ("Lyapunov formulation (P = L L^T)", {"formulation": "lyapunov"}),
+]
+
+
+def bench_formulations():
+    """The formulation choices of docs/nlp.md, measured on both thesis cases (one run each)."""
+    from beamnlp.design import nlp
+    print("formulations, min PI at b = 2.5 (one run each; PI of the returned gains):")
+    for cfg in ("experimental", "example"):
+        p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
+        for label, opts in VARIANTS:
+            t0 = time.perf_counter()
+            r = nlp.solve(p, **opts)
+            t = time.perf_counter() - t0
+            print(f"  {cfg:12s} {label:52s} {r.status:9s} PI {r.pi:10.4g}  max Re {r.max_real:9.4g}  "
+                  f"{r.iterations:4d} it  {t:6.2f} s", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--modes", default="3,4,6,8,10,14,20")
     ap.add_argument("--skip-modes", action="store_true")
+    ap.add_argument("--formulations", action="store_true", help="also compare the formulation variants")
     a = ap.parse_args(argv)
     bench_thesis(a.repeats)
+    if a.formulations:
+        bench_formulations()
     if not a.skip_modes:
         bench_modes([int(m) for m in a.modes.split(",")], max(1, a.repeats // 2))
 

@@ -54,7 +54,7 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 
 #: options this module understands; anything else in solver_options goes to IPOPT
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
-               "verbose", "gain_bound", "hessian", "phase1_hessian")
+               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
@@ -126,12 +126,15 @@ class _Builder:
     def __init__(self, problem: DesignProblem, objective: str, formulation: str, ipopt_opts: dict,
                  omega_n: float, eps: float, minimise_max_real: bool = False,
                  gain_bound: float | None = DEFAULT_GAIN_BOUND, hessian: str = "exact",
-                 s_floor: float = -np.inf, reg: float = 0.0):
+                 s_floor: float = -np.inf, reg: float = 0.0, tracking: bool = True,
+                 log_pi: bool = True):
         self.problem = problem
         self.objective = objective
         self.formulation = formulation
         self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
         self.model = NLPModel(problem, self.free, G0, omega_n)
+        self.model.tracking = tracking
+        self.log_pi = log_pi
         m = self.model
         nx = m.nx
         lo, hi = _bounds(problem, gain_bound)
@@ -232,9 +235,13 @@ class _Builder:
         elif objective == "sensitivity":
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
             # log PI's gradient and Hessian are far better scaled for IPOPT
-            cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi(v)[0]),
-                               lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
-                               m.log_pi_hess if exact else None)
+            if log_pi:
+                cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi(v)[0]),
+                                   lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
+                                   m.log_pi_hess if exact else None)
+            else:
+                cb = NumpyCallback("pi", nx, 1, lambda v: m.pi(v)[0], lambda v: m.pi(v)[1].reshape(1, -1),
+                                   m.pi_hess if exact else None)
             self.keep.append(cb)
             callbacks = True
             f = cb(x)
@@ -383,6 +390,8 @@ class _Builder:
         """The NLP's objective at gains x (log PI, gain norm or -stiffness), in numpy."""
         if self.objective == "sensitivity":
             v = self.model.pi(x)[0]
+            if not self.log_pi:
+                return float(v) if np.isfinite(v) else np.inf
             return float(np.log(v)) if v > 0 else np.inf
         G = self.model.embed(x)
         if self.objective == "gain_norm":
@@ -499,11 +508,13 @@ def solve(problem: DesignProblem, **options):
     gb = own.get("gain_bound", DEFAULT_GAIN_BOUND)
     gb = None if gb is None else float(gb)
     hessian = own.get("hessian", "exact")
+    variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True))}
     obj = problem.objective
     try:
-        main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian)
+        main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
+                        **variant)
         pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                       hessian=own.get("phase1_hessian", "limited-memory")) if phase1 else None
+                       hessian=own.get("phase1_hessian", "limited-memory"), **variant) if phase1 else None
     except (ValueError, RuntimeError) as exc:
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")

@@ -78,6 +78,8 @@ class NLPModel:
         self._key = None
         self._cache = {}
         self._ref = {}
+        #: False: rows sorted by real part at every point (no tracking; for comparison only)
+        self.tracking = True
         #: called with x at every Jacobian evaluation (IPOPT's accepted iterates)
         self.on_iterate = None
         self.evals = 0            # numbers of distinct points analysed (function evaluations)
@@ -175,7 +177,7 @@ class NLPModel:
         stored constraint values and multipliers keep meaning the same eigenvalues.
         """
         ref = self._ref.get(p)
-        if ref is None or len(ref) != len(lam):
+        if ref is None or len(ref) != len(lam) or not self.tracking:
             return np.argsort(-lam.real, kind="stable")
         from scipy.optimize import linear_sum_assignment
         cost = np.abs(ref[:, None] - lam[None, :])
