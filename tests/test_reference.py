@@ -241,3 +241,12 @@ def test_solver_options_of_other_solvers_are_ignored_and_reported():
     assert res.extra["options"]["max_iter"] == R.Options().max_iter
     bad = _fake_problem(3, solver_options={"reference": {"imag_mode": "sideways"}})
     assert solve(bad, "reference").status == "failed"
+
+
+def test_min_stiffness_row_is_met():
+    loop = ClosedLoop(preset("experimental"), Structure.named("full"))
+    p = DesignProblem(loops=[loop], objective="gain_norm", solver="reference", min_stiffness=2.0)
+    res = solve(p)
+    assert res.success
+    assert res.extra["stiffness_lb_in_per_rad"] >= 2.0
+    assert res.extra["options"]["rcond"] == 1e-6

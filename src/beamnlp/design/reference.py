@@ -110,6 +110,10 @@ class Options:
     estimator_window: tuple | None = None
     #: weights W of the correction norm dG^T W dG, by gain name (default 1)
     weights: dict | None = None
+    #: relative singular-value cut-off of the pseudo-inverse in eq. 4.14. None: 1e-12 (eq. 4.14
+    #: itself), or 1e-6 when the problem has ``min_stiffness``, whose row is nearly parallel to
+    #: the hub eigenvalue's on the example system (the cut merges them instead of a huge step)
+    rcond: float | None = None
     #: reject a correction longer than this times (1 + ||G||_2)
     max_rel_step: float = 2.0
     #: gains beyond this norm mean the iteration diverged
@@ -160,13 +164,15 @@ class Options:
             raise ValueError(f"unknown reference solver option(s): {', '.join(unknown)}")
         mine.update(options)
         o = cls(**mine)
+        if o.rcond is None:
+            o.rcond = 1e-6 if problem.min_stiffness is not None else 1e-12
         if o.imag_mode not in ("hold", "band", "floor", "off"):
             raise ValueError(f"imag_mode must be hold | band | floor | off, not {o.imag_mode!r}")
         return o, ignored
 
 
 # ---------------------------------------------------------------------- linear algebra
-def min_norm_correction(Q, dY, weights=None) -> np.ndarray:
+def min_norm_correction(Q, dY, weights=None, rcond: float = 1e-12) -> np.ndarray:
     """Minimum weighted-norm dG solving Q dG = dY (eq. 4.14): W^-1 Q^T (Q W^-1 Q^T)^-1 dY.
 
     ``weights`` is the diagonal of W (default all 1). Computed through the pseudo-inverse of
@@ -177,7 +183,7 @@ def min_norm_correction(Q, dY, weights=None) -> np.ndarray:
     dY = np.asarray(dY, dtype=float)
     w = np.ones(Q.shape[1]) if weights is None else np.asarray(weights, dtype=float)
     s = 1.0 / np.sqrt(w)
-    return s * (np.linalg.pinv(Q * s[None, :], rcond=1e-12) @ dY)
+    return s * (np.linalg.pinv(Q * s[None, :], rcond=rcond) @ dY)
 
 
 def next_step(h: float, accepted: bool, ratio: float, opts: Options) -> float:
@@ -412,9 +418,9 @@ def _free_and_weights(problem, opts):
     return free, w, lo, hi
 
 
-def _step(G, Q, dY, free, w, lo, hi):
+def _step(G, Q, dY, free, w, lo, hi, rcond=1e-12):
     dG = np.zeros_like(G)
-    dG[free] = min_norm_correction(Q[:, free], dY, w[free])
+    dG[free] = min_norm_correction(Q[:, free], dY, w[free], rcond)
     return np.clip(G + dG, lo, hi), dG
 
 
@@ -498,7 +504,7 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
         R = cur.rows
         viol = (R.violation(lo_c, hi_c) > 0) | R.held
         dY = R.aim(opts.margin, lo_c, hi_c)[viol] - R.y[viol]
-        Gt, dG = _step(cur.G, R.grad[viol], dY, free, w, lo, hi)
+        Gt, dG = _step(cur.G, R.grad[viol], dY, free, w, lo, hi, opts.rcond)
         if not np.all(np.isfinite(dG)) or \
                 np.linalg.norm(dG) > opts.max_rel_step * (1.0 + np.linalg.norm(cur.G)):
             return None, k, "linearised correction too long"
@@ -589,7 +595,7 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
         pi_t = pt.pi * (1.0 - s)
         Q = np.vstack([R.grad[act], pt.pi_grad[None, :]])
         dY = np.concatenate([bt[act] - R.y[act], [pi_t - pt.pi]])
-        Gt, dG = _step(pt.G, Q, dY, free, w, lo, hi)
+        Gt, dG = _step(pt.G, Q, dY, free, w, lo, hi, opts.rcond)
         accepted, ratio = False, 0.0
         if np.linalg.norm(dG) > opts.max_rel_step * (1.0 + np.linalg.norm(pt.G)):
             last_why = "linearised correction too long"
@@ -605,7 +611,7 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
                 v |= tp.rows.held
                 Gr, _ = _step(tp.G, tp.rows.grad[v],
                               tp.rows.aim(opts.margin, tlo, thi)[v] - tp.rows.y[v],
-                              free, w, lo, hi)
+                              free, w, lo, hi, opts.rcond)
                 tp = _follow(pt, ev.point(Gr, second=True))
             if not tp.ok:
                 last_why = tp.why
