@@ -210,3 +210,20 @@ def test_lowpass_law_equals_thesis_law_equivalent():
     e1 = np.sort_complex(np.linalg.eigvals(loop.A(G)))
     e2 = np.sort_complex(np.linalg.eigvals(loop2.A(G2)))
     np.testing.assert_allclose(e1, e2, rtol=1e-8, atol=1e-8)
+
+
+def test_noise_gain_lowpass_structure_gradient():
+    """H2 noise gain for a low-pass law: finite, below the thesis law's, gradient matches FD."""
+    from beamnlp.design.nlp_noise import noise_gain
+
+    full = ClosedLoop(preset("experimental"), Structure.named("full"))
+    g_thesis = noise_gain(full, np.array(TABLE_7_6_MIN_SENS))
+    s = Structure(("Thm", "ST1", "ST2", "ST3"), ("Thm",), lowpass=("ST1", "ST2", "ST3"))
+    loop = ClosedLoop(preset("experimental"), s)
+    G = np.array([1, 16.48, 13.43, -9.27, -8.09, 99.98, 0.546, 5.0, 55.4, 60.0])
+    v, g = noise_gain(loop, G, gradient=True)
+    assert np.isfinite(v) and v < g_thesis
+    for k in range(G.size):
+        h = 1e-4 * max(1, abs(G[k]))
+        fd = _fd4(lambda x: noise_gain(loop, x), G, k, h)
+        assert abs(g[k] - fd) <= max(1e-7, 1e-6 * abs(fd))

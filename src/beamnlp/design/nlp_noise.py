@@ -51,10 +51,16 @@ def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S):
     B[N:, :] = omega_n * np.eye(ns)
     C = np.zeros((1, Na))
     gs = G[0]
-    C[0, :n] = -gs * G[loop.i_pos] @ loop.Tp
-    C[0, 2 * n:N] = -gs * G[loop.i_rate]
+    C[0, :N] = loop.va_row(G)[0]           # V_a = G_sys (r - GP m - GV w [+ G_int x_I]) on the state
+    lowpass = getattr(s, "lowpass", ())
     for j, ch in enumerate(s.position):
-        if ch in STRAIN:
+        if ch in STRAIN and ch in lowpass:
+            # low-passed channel: the noise enters the filter x' = G_lp (m + n - x), not V_a
+            c = STRAIN.index(ch)
+            k = lowpass.index(ch)
+            row = 2 * n + len(s.rate) + (1 if getattr(s, "integral", False) else 0) + k
+            A[row, N + c] += G[loop.i_lp[k]]
+        elif ch in STRAIN:
             c = STRAIN.index(ch)
             gj = G[loop.i_pos[j]]
             A[n:2 * n, N + c] += -gs * gj * Minv_b
