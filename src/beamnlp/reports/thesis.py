@@ -475,7 +475,10 @@ def _figures(S, out: Path) -> list:
             a.set_xlabel("Re λ (1/s)")
             a.set_ylabel("Im λ (rad/s)")
             a.grid(True, alpha=0.3)
-        ax[0].set_title(f"{name}: closed-loop eigenvalues")
+        far = [e for key in ("min_norm", "min_sens") for e in P[key]["eigenvalues"] if e[0] < -70]
+        ax[0].set_xlim(-70, 1)
+        ax[0].set_title(f"{name}: closed-loop eigenvalues"
+                        + (f"\n(off scale: {min(e[0] for e in far):.4g} 1/s)" if far else ""))
         ax[1].set_xlim(-12, 0.5)
         ax[1].set_title("zoom near the constraint line")
         ax[0].legend()
