@@ -237,6 +237,26 @@ def test_nonlinear_terms_small_for_small_motion():
     assert np.max(np.abs(lin.channels["ST1"] - nl.channels["ST1"])) > 0
 
 
+def test_nonlinear_energy_conserved_second_order():
+    """App. A.2 terms on, damping off: the energy with the m sum(beta q^2) theta'^2 / 2 term is
+    conserved, to second order in the step (a sign error in a term would break this)."""
+    p = preset("experimental", damping="none", integrals="exact", count=3)
+    qd = impulse_velocity(p, 0.002)
+    qd[0] += 0.5                                   # a spinning hub: the q theta' terms matter
+    n, m, beta = p.n, p.beam.mass_per_length, p.phi2
+    drift = []
+    for st in (1e-3, 2.5e-4):
+        res = simulate_experiment(make_exp(None, plant=p, qdot=qd, duration=1.0), nonlinear=True,
+                                  step_s=st)
+        q, v = res.states[:, :n], res.states[:, n:]
+        E = 0.5 * np.einsum("ti,ij,tj->t", v, p.M, v) + 0.5 * np.einsum("ti,ij,tj->t", q, p.K, q)
+        Enl = E + 0.5 * m * np.sum(beta * q[:, 1:] ** 2, axis=1) * v[:, 0] ** 2
+        drift.append(np.ptp(Enl) / Enl[0])
+        assert np.ptp(E) / E[0] > 10 * drift[-1]     # the linear energy is not the invariant
+    assert drift[0] < 2e-4
+    assert drift[1] < drift[0] / 8                 # O(h^2)
+
+
 def test_effect_errors_name_the_key():
     with pytest.raises(ConfigError, match="effects.coulomb_friction.stiction_lb_in"):
         parse_effects({"coulomb_friction": {"torque_lb_in": 0.3, "stiction_lb_in": 0.1}})

@@ -15,7 +15,9 @@ Integration: the state is advanced over an internal grid (step <= ``step_s``, de
 refined so that it divides the sample interval, the control period and the delay) with the
 exact zero-order-hold discretization expm([[A, B], [0, 0]] h) of the linear part; inputs that
 are not part of the linear system (friction torque, noise, delayed/saturated command, the
-nonlinear terms) are held over each step. With a continuous law and no delay or saturation
+nonlinear terms) are held over each step; the nonlinear forces are extrapolated linearly
+over the step (second-order exponential integrator), with the hub-inertia term m sum(beta q^2)
+theta'' taken at the current instant ((M + dJ e0 e0') q'' = Q, Sherman-Morrison). With a continuous law and no delay or saturation
 the controller is inside the linear system, so a linear run is exact to rounding. In the open
 loop the logged Va is interpolated linearly between samples (first-order hold, also exact).
 
@@ -130,7 +132,7 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     seed : seeds the sensor noise and the recording noise (independent streams).
     noise : False switches ``sensor_noise`` off (the noise-free prediction).
     recording_noise : white noise (V rms) added to the logged Thm..ST3, not fed back.
-    nonlinear : add App. A.2's q_i^2 and q_i theta' terms (explicit, held over each step).
+    nonlinear : add App. A.2's q_i^2 and q_i theta' terms (signs from Lagrange's equations).
     step_s : largest internal step (s).
     control_rate_hz : None = continuous-time law; a rate = the law sampled with a ZOH.
     """
@@ -182,6 +184,10 @@ class _Sim:
         w[1:] = -M[0, 1:] @ L[1:, 1:]
         self.wlock = w
         self.cont = {"slip": self._continuous(self.Minv), "lock": self._continuous(L)}
+        # inputs that ramp over a step: the open-loop Va (linear interpolation) and the
+        # nonlinear forces (linear extrapolation from the last step: a 2nd-order exponential
+        # integrator for them)
+        self.foh = self.open or self.nonlinear
         self._cache = {}
 
     # ----------------------------------------------------------------- matrices
@@ -218,7 +224,7 @@ class _Sim:
         """(Phi, Gamma0, Gamma1) of the exact ZOH (and FOH ramp) discretization over h."""
         A, Bm = self.cont[kind]
         N, nv = self.N, self.nv
-        foh = self.mode == "open"
+        foh = self.foh
         size = N + nv * (2 if foh else 1)
         E = np.zeros((size, size))
         E[:N, :N] = A * h
@@ -238,7 +244,7 @@ class _Sim:
         """G with y(t) = expm(G t) y(0), y = [z, v, ramp]: inputs v + ramp t / h over a step h."""
         A, Bm = self.cont[kind]
         N, nv = self.N, self.nv
-        foh = self.mode == "open"
+        foh = self.foh
         size = N + nv * (2 if foh else 1)
         G = np.zeros((size, size))
         G[:N, :N] = A
@@ -371,7 +377,6 @@ class _Sim:
         v[IO] = off
         lock = False
         d = 0.0
-        thdd_prev = 0.0
         events = {"stick": 0, "breakaway": 0, "reversal": 0}
         stuck_steps = 0
         theta_lock = 0.0
@@ -411,6 +416,8 @@ class _Sim:
         P_lock, G_lock, G1_lock = self._disc_cached("lock", 1.0, h) if fric else (None, None, None)
         noise = self.noise
         Tm = self.Tm
+        ramp = np.zeros(nv)
+        F_prev = None
         for k in range(K + 1):
             nk = noise[k]
             # ---- the command at t_k
@@ -446,12 +453,11 @@ class _Sim:
                     u = min(max(u, -sat), sat)
             # ---- nonlinear generalized forces (App. A.2), explicit over the step
             F = None
-            if nonlin:
+            if nonlin:            # Coriolis and centrifugal parts (zero while the hub is locked)
                 qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
                 F = np.zeros(n)
-                F[0] = -mass * np.sum(beta * qm * qm) * thdd_prev - 2 * mass * np.sum(beta * qm * qdm) * thd
+                F[0] = -2 * mass * np.sum(beta * qm * qdm) * thd
                 F[1:] = mass * beta * qm * thd * thd
-                v[IF:IF + n] = F
             # ---- friction state at t_k
             tau_f = 0.0
             if fric:
@@ -474,6 +480,16 @@ class _Sim:
                     tau_f = -tau_app(z, u, F)
                 else:
                     tau_f = -f_k * d
+            if nonlin:
+                if not lock:
+                    # the hub inertia m sum(beta q^2) theta'' with the theta'' of this instant:
+                    # (M + dJ e0 e0') q'' = Q  =>  theta'' = theta''_M / (1 + dJ Minv_00)
+                    dJ = mass * np.sum(beta * z[1:n] ** 2)
+                    Q = -Kmat @ z[:n] - Cmat @ z[n:2 * n] + Bvec * u + F
+                    Q[0] += tau_f
+                    thdd = float(self.Minv[0] @ Q) / (1.0 + dJ * self.Minv[0, 0])
+                    F[0] -= dJ * thdd
+                v[IF:IF + n] = F
             # ---- record
             j = rec_at[k]
             if j >= 0:
@@ -496,22 +512,25 @@ class _Sim:
                 Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", keys[k], hk)
             thd0 = z[n]
             znew = Phi @ z + G0 @ v
-            du = 0.0
             if G1 is not None:
-                du = u_open[k + 1] - u_open[k]
-                znew += G1[:, IU] * du
+                ramp[:] = 0.0
+                if openl:
+                    ramp[IU] = u_open[k + 1] - u_open[k]
+                if nonlin and F_prev is not None and not lock:
+                    ramp[IF:IF + n] = F - F_prev
+                znew += G1 @ ramp
+            if nonlin:
+                F_prev = None if lock else F.copy()
             if lock:
                 znew[0] = theta_lock
                 znew[n] = 0.0
                 stuck_steps += 1
             elif fric and d * znew[n] < 0.0:
-                znew, lock, d, ev = self._event(z, znew, v, hk, d, du, k, u, F, tau_app,
+                znew, lock, d, ev = self._event(z, znew, v, hk, d, ramp, k, u, F, tau_app,
                                                 amp_input_linear)
                 events[ev] += 1
                 if lock:
                     theta_lock = znew[0]
-            if nonlin:
-                thdd_prev = (znew[n] - thd0) / hk
             z = znew
 
         channels = {"Va": out_va}
@@ -534,17 +553,17 @@ class _Sim:
                          plant=p, info=info)
 
     # ----------------------------------------------------------------- stick-slip event
-    def _event(self, z, znew, v, hk, d, du, kidx, u, F, tau_app, amp_input_linear):
+    def _event(self, z, znew, v, hk, d, ramp, kidx, u, F, tau_app, amp_input_linear):
         """theta' changed sign inside a slip step: find where, stop the hub, stick or reverse."""
         n = self.n
         if abs(hk - self.h) <= 1e-9 * self.h:
-            return self._event_table(z, v, d, du, kidx, u, F, tau_app, amp_input_linear)
+            return self._event_table(z, v, d, ramp, kidx, u, F, tau_app, amp_input_linear)
 
-        def partial(s, vv, kind, z_start, du_part):
+        def partial(s, vv, kind, z_start, ramp_part):
             Phi, G0, G1 = self._disc(kind, s)
             zz = Phi @ z_start + G0 @ vv
             if G1 is not None:
-                zz = zz + G1[:, IU] * du_part
+                zz = zz + G1 @ ramp_part
             return zz
 
         lo, hi = 0.0, hk
@@ -553,7 +572,7 @@ class _Sim:
         zs = None
         for _ in range(4):
             s = min(max(s, 1e-12 * hk), hk * (1 - 1e-12))
-            zs = partial(s, v, "slip", z, du * s / hk)
+            zs = partial(s, v, "slip", z, ramp * (s / hk))
             fs = d * zs[n]
             if abs(fs) <= 1e-13 * (abs(flo) + abs(fhi)):
                 break
@@ -564,27 +583,25 @@ class _Sim:
             s = lo + (hi - lo) * flo / (flo - fhi)
         zs = zs.copy()
         zs[n] = 0.0
-        us = u + du * s / hk if self.open else u
+        us = u + ramp[IU] * s / hk if self.open else u
         if self.mode == "linear":
             us = amp_input_linear(zs, kidx)
         ta = tau_app(zs, us, F)
         f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
         rest = hk - s
-        vv = v.copy()
-        if self.open:
-            vv[IU] = us
+        vv = v + ramp * (s / hk) if self.foh else v.copy()
         if abs(ta) <= f_s:
             vv[IT] = 0.0
-            out = partial(rest, vv, "lock", zs, du * rest / hk) if rest > 0 else zs
+            out = partial(rest, vv, "lock", zs, ramp * (rest / hk)) if rest > 0 else zs
             out[0] = zs[0]
             out[n] = 0.0
             return out, True, d, "stick"
         dn = 1.0 if ta > 0 else -1.0
         vv[IT] = -f_k * dn
-        out = partial(rest, vv, "slip", zs, du * rest / hk) if rest > 0 else zs
+        out = partial(rest, vv, "slip", zs, ramp * (rest / hk)) if rest > 0 else zs
         return out, False, dn, "reversal"
 
-    def _event_table(self, z, v, d, du, kidx, u, F, tau_app, amp_input_linear):
+    def _event_table(self, z, v, d, ramp, kidx, u, F, tau_app, amp_input_linear):
         """The standard-step event by binary descent on exact sub-step exponentials.
 
         The state at lo = (sum of bits) h / 2^J is advanced by the products of X[j] (powers
@@ -593,11 +610,9 @@ class _Sim:
         """
         n, N, nv = self.n, self.N, self.nv
         J = EVENT_BITS
-        foh = self.mode == "open"
+        foh = self.foh
         X = self._table("slip")
-        y = np.concatenate([z, v, np.zeros(nv)]) if foh else np.concatenate([z, v])
-        if foh:
-            y[N + nv + IU] = du
+        y = np.concatenate([z, v, ramp]) if foh else np.concatenate([z, v])
         L = 0
         for j in range(1, J + 1):
             yt = X[j] @ y
@@ -606,7 +621,7 @@ class _Sim:
                 L += 2 ** (J - j)
         y[n] = 0.0
         s_frac = L / 2 ** J
-        us = float(y[N + IU]) if foh else u
+        us = float(y[N + IU]) if self.open else u
         if self.mode == "linear":
             us = amp_input_linear(y[:N], kidx)
         ta = tau_app(y[:N], us, F)
