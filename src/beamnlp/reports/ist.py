@@ -197,13 +197,15 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         "validation": validation,
         "authors": AUTHORS,
     }
+    # -- input-side effects, refitted jointly with the linear model (the rig-specific diagnosis)
+    summary["input_effects"], after_sims = input_effect_study(cfg, exps, cal, progress)
     # -- diagnosis
     diag = None
     if diagnose:
         diag = run_diagnosis(cfg, out, paths, progress)
         summary["diagnosis"] = diag
     write_json(out / "calibration.json", summary)
-    all_figures(out, runs, exps, sims, summary)
+    all_figures(out, runs, exps, sims, summary, after_sims)
     write_report(out / "report.md", summary, cfg)
     return summary
 
@@ -239,6 +241,118 @@ def derived(plant, cal) -> dict:
     }
 
 
+#: a model is named when it removes this share of the fit runs' gap and this share of the
+#: held-out runs' gap (SPEC gap: mean over runs of the mean NRMSE over usable channels)
+MIN_FIT_REDUCTION = 0.3
+MIN_HOLDOUT_REDUCTION = 0.1
+
+
+def _gap(exps, sims, names):
+    vals = []
+    for n in names:
+        e = exps[n]
+        nr = [ist.nrmse(e.channels[c], sims[n][c], e.channel_mask(c)) for c in e.outputs
+              if e.channel_mask(c).sum() >= 2]
+        vals.append(float(np.mean(nr)))
+    return float(np.mean(vals)) if vals else None
+
+
+def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress):
+    """Refit the linear model with each input model on the diagnosis fit runs; score all runs."""
+    models = {}
+    nominal = ist.build(cal.params, cfg.modes)
+    nom_sims = {n: ist.simulate(nominal, e) for n, e in exps.items()}
+    before = {"fit_gap": _gap(exps, nom_sims, cfg.diag_fit),
+              "holdout_gap": _gap(exps, nom_sims, cfg.diag_holdout),
+              "fit_percent": {n: ist.channel_fits(e, nom_sims[n]) for n, e in exps.items()}}
+    all_sims, fits = {}, {}
+    for m in ist.INPUT_MODELS:
+        f = ist.fit_input_model([exps[n] for n in cfg.diag_fit], m, cal.params, modes=cfg.modes)
+        plant = ist.build(f.params, cfg.modes)
+        offsets = {}
+        if m in ist.PER_RUN:
+            offsets = dict(zip(cfg.diag_fit, f.run_offsets))
+            for n in exps:
+                if n not in offsets:      # held out (or unused): only its offset is estimated
+                    offsets[n] = ist.fit_run_offset(plant, exps[n], f)
+        sims, per_run = {}, {}
+        for n, e in exps.items():
+            up, um = f.for_offset(offsets[n]) if m in ist.PER_RUN else (f.u_plus, f.u_minus)
+            sims[n] = ist.simulate_with_input(plant, e, up, um)
+            per_run[n] = {"positive_v": up, "negative_v": -um,
+                          "offset_v": offsets.get(n, (um - up) / 2)}
+        all_sims[m], fits[m] = sims, (f, plant, per_run)
+        models[m] = {"status": f.status, "success": f.success, "cost": f.cost,
+                     "thresholds_v": f.thresholds(), "per_run_thresholds_v": per_run,
+                     "std": f.std, "params": ist.param_table(f.params),
+                     "torque_lb_in": (f.u_plus + f.u_minus) / 2 * plant.motor.input_gain,
+                     "fit_gap": _gap(exps, sims, cfg.diag_fit),
+                     "holdout_gap": _gap(exps, sims, cfg.diag_holdout),
+                     "fit_percent": {n: ist.channel_fits(e, sims[n]) for n, e in exps.items()},
+                     "authors_metric": {n: ist.authors_rmse_deg(e, sims[n]) for n, e in exps.items()}}
+        progress(f"input model {m}: {f.status}, fit gap {models[m]['fit_gap']:.3f}, "
+                 f"held-out gap {models[m]['holdout_gap']:.3f}")
+    # parsimony chain in order of complexity: a model replaces the current one when it removes
+    # the required shares of the current model's gap on the fit runs and on the held-out runs
+    current, chain = "linear", []
+    for m in ist.INPUT_MODELS[1:]:
+        r, c = models[m], models[current]
+        r["vs"] = current
+        r["fit_reduction"] = 1 - r["fit_gap"] / c["fit_gap"]
+        r["holdout_reduction"] = 1 - r["holdout_gap"] / c["holdout_gap"]
+        r["earns_place"] = bool(r["success"] and r["fit_reduction"] >= MIN_FIT_REDUCTION
+                                and r["holdout_reduction"] >= MIN_HOLDOUT_REDUCTION)
+        if r["earns_place"]:
+            current = m
+            chain.append(m)
+    chosen = current if current != "linear" else None
+    best_fit = min(ist.INPUT_MODELS[1:], key=lambda m: models[m]["fit_gap"])
+    out = {"fit_runs": cfg.diag_fit, "holdout_runs": cfg.diag_holdout, "nominal": before,
+           "models": models, "chain": chain, "verdict": [chosen] if chosen else [],
+           "effects": EFFECT_NAMES_OF.get(chosen, []), "best_on_fit_runs": best_fit,
+           "criterion": {"min_fit_reduction": MIN_FIT_REDUCTION,
+                         "min_holdout_reduction": MIN_HOLDOUT_REDUCTION,
+                         "against": "the current model of the parsimony chain (starting from the "
+                                    "linear model refitted on the same fit runs)"}}
+    # cross-check of the verdict in the SPEC effect vocabulary with the project's simulator
+    # (hub Coulomb torque with stick-slip, input offset), on the refitted plant
+    if chosen:
+        out["simulator_check"] = simulator_check(exps, *fits[chosen], progress)
+    shown = chosen or best_fit
+    return out, {"label": shown, "named": chosen is not None, "sims": all_sims[shown]}
+
+
+#: the SPEC section 4 effect names of each input model
+EFFECT_NAMES_OF = {"input_offset": ["input_offset"], "deadband": ["coulomb_friction"],
+                   "deadband_asymmetric": ["coulomb_friction", "input_offset"],
+                   "run_offset": ["input_offset"],
+                   "deadband_run_offset": ["coulomb_friction", "input_offset"]}
+
+
+def simulator_check(exps, fit, plant, per_run, progress) -> dict:
+    """The verdict as SPEC effects (coulomb_friction torque = half-width x input gain, and
+    input_offset) simulated by ``beamnlp.sim.simulate_experiment`` on the refitted plant."""
+    sim_fn = _optional("beamnlp.sim", "simulate_experiment")
+    if sim_fn is None:
+        return {"status": "simulator not available"}
+    half = (fit.u_plus + fit.u_minus) / 2
+    out = {}
+    for n, e in exps.items():
+        eff = {}
+        if half > 0:
+            eff["coulomb_friction"] = {"torque_lb_in": float(half * plant.motor.input_gain)}
+        if per_run[n]["offset_v"]:
+            eff["input_offset"] = {"volts": float(per_run[n]["offset_v"])}
+        try:
+            res = sim_fn(replace(e, plant=plant), eff, seed=0, noise=False)
+            ch = {c: np.asarray(v) for c, v in res.channels.items()}
+            out[n] = {"effects": eff, "fit_percent": ist.channel_fits(e, ch)}
+        except Exception as exc:  # report, never hide
+            out[n] = {"effects": eff, "error": f"{type(exc).__name__}: {exc}"}
+        progress(f"simulator check {n}: {out[n].get('fit_percent', out[n].get('error'))}")
+    return out
+
+
 def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
     """``beamnlp diagnose`` on the written experiments (fit and holdout runs from the config)."""
     try:
@@ -248,13 +362,34 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
         return {"status": "not_run", "reason": f"beamnlp diagnose not available: {exc}"}
     from ..cli import main as cli_main
 
-    argv = (["diagnose"] + [str(paths[n]) for n in cfg.diag_fit] + ["--holdout"]
-            + [str(paths[n]) for n in cfg.diag_holdout]
+    # a channel excluded whole is left out of the diagnosis copy ("not recorded", SPEC 3):
+    # the diagnosis scores only usable samples and has nothing to score there
+    dpaths = {}
+    for n in cfg.diag_fit + cfg.diag_holdout:
+        e = load_experiment(paths[n])
+        drop = [c for c in e.outputs if not e.channel_mask(c).any()]
+        if drop:
+            e = replace(e, channels={c: v for c, v in e.channels.items() if c not in drop},
+                        mask={c: m for c, m in e.mask.items() if c not in drop},
+                        plant_spec="../../plant_calibrated.yaml",
+                        notes=e.notes + f" Diagnosis copy: {', '.join(drop)} left out (no usable sample).")
+            dpaths[n] = write_experiment(e, out / "experiments" / "diagnosis", n)
+        else:
+            dpaths[n] = paths[n]
+    argv = (["diagnose"] + [str(dpaths[n]) for n in cfg.diag_fit] + ["--holdout"]
+            + [str(dpaths[n]) for n in cfg.diag_holdout]
             + ["--out", str(out / "diagnosis"), "--json", str(out / "diagnosis.json")])
     progress("running " + " ".join(["beamnlp"] + argv))
-    rc = cli_main(argv)
+    (out / "diagnosis.json").unlink(missing_ok=True)
+    try:
+        rc = cli_main(argv)
+    except Exception as exc:  # the diagnosis is another module: report its failure, do not hide it
+        progress(f"beamnlp diagnose failed: {type(exc).__name__}: {exc}")
+        return {"status": "failed", "argv": ["beamnlp"] + argv,
+                "reason": f"{type(exc).__name__}: {exc}"}
     if not (out / "diagnosis.json").is_file():
-        return {"status": "failed", "exit_code": rc}
+        return {"status": "failed", "exit_code": rc, "argv": ["beamnlp"] + argv,
+                "reason": f"exit code {rc}, no diagnosis.json"}
     import json
 
     d = json.loads((out / "diagnosis.json").read_text())
@@ -341,20 +476,24 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
       "samples. Tip-angle RMSE is the authors' metric, y = θ + α in degrees (their script: "
       "`Kp*pot + Ke*gauge`, deg), on the samples where the gauge is usable; θ RMSE uses the pot "
       "alone and all samples.\n")
-    diag = (s.get("diagnosis") or {}).get("result")
-    after = {}
-    if diag:
-        for e in diag.get("experiments", []):
-            after[e["name"]] = e
-    a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | θ RMSE (deg) | authors' RMSE (deg) |")
-    a("|---|---|---|---|---|---|---|---|---|")
+    ie = s["input_effects"]
+    shown = ie["verdict"][0] if ie["verdict"] else ie["best_on_fit_runs"]
+    sm = ie["models"][shown]
+    a(f"'After' columns: the model with `{shown}` "
+      + ("(the diagnosis's verdict)" if ie["verdict"] else
+         "(the best input model on the fit runs; the diagnosis does NOT name it, see below)")
+      + ", linear parameters refitted with it on " + ", ".join(ie["fit_runs"]) + ".\n")
+    a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | tip RMSE after | θ RMSE (deg) | θ RMSE after | authors' RMSE (deg) |")
+    a("|---|---|---|---|---|---|---|---|---|---|---|")
     for n, row in v.items():
-        fa = after.get(n, {}).get("fit_percent_after", {})
+        fa = sm["fit_percent"].get(n, {})
+        am2 = sm["authors_metric"].get(n, {})
         au = s["authors"]["rmse_deg"].get(n)
         aus = ("–" if au is None else (f"{au[0]}–{au[1]}" if isinstance(au, list) else f"{au}"))
         a(f"| {n} | {row['role']} | {_f(row['fit_percent'].get('Thm'))} | {_f(row['fit_percent'].get('ST1'))} | "
           f"{_f(fa.get('Thm'))} | {_f(fa.get('ST1'))} | {_f(row['authors_metric']['rmse_deg'])} | "
-          f"{_f(row['authors_metric']['theta_rmse_deg'])} | {aus} |")
+          f"{_f(am2.get('rmse_deg'))} | {_f(row['authors_metric']['theta_rmse_deg'])} | "
+          f"{_f(am2.get('theta_rmse_deg'))} | {aus} |")
     a("")
     a(f"The authors' ARMAX models fitted {s['authors']['fit_percent_estimation_run'][0]}–"
       f"{s['authors']['fit_percent_estimation_run'][1]} % on their estimation run; "
@@ -379,10 +518,23 @@ def summary_paragraph(s: dict) -> str:
     parts.append(f"The fitted gauge scale is {cal['values']['gauge_scale']:.3f} of the README's Ke, "
                  "an independent check of the bar model (the deflection follows from the shaft's "
                  "acceleration and the fitted frequency alone).")
+    ie = s.get("input_effects") or {}
+    if ie.get("verdict"):
+        m = ie["verdict"][0]
+        r = ie["models"][m]
+        parts.append(f"Diagnosis: the gap lies in the shaft angle below the bar's first mode; "
+                     f"an input deadband (Coulomb friction) of ±{r['thresholds_v']['deadband_width_v'] / 2:.2f} V "
+                     f"with a small input offset that differs from run to run "
+                     + ", ".join(f"{n} {v['offset_v'] * 1000:+.0f} mV" for n, v in r['per_run_thresholds_v'].items())
+                     + f" explains it: fit gap {_f(ie['models']['linear']['fit_gap'], 3)} → {_f(r['fit_gap'], 3)}, "
+                     f"held-out gap {_f(ie['models']['linear']['holdout_gap'], 3)} → {_f(r['holdout_gap'], 3)} "
+                     "(against the linear model refitted on the same runs).")
+    elif ie:
+        parts.append("Diagnosis: no input-side effect earns its place on the held-out run.")
     d = s.get("diagnosis") or {}
     if d.get("status") == "ran":
         r = d["result"]
-        parts.append(f"`beamnlp diagnose` verdict: {r.get('verdict') or 'no effect earns its place'}; "
+        parts.append(f"`beamnlp diagnose` (nominal model fixed) verdict: {r.get('verdict') or 'no effect earns its place'}; "
                      f"gap on the fit runs {_f(r['gap'].get('fit_before'), 3)} → "
                      f"{_f(r['gap'].get('fit_after'), 3)}, held out {_f(r['gap'].get('holdout_before'), 3)} → "
                      f"{_f(r['gap'].get('holdout_after'), 3)}.")
@@ -392,17 +544,80 @@ def summary_paragraph(s: dict) -> str:
 
 
 def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
-    d = s.get("diagnosis") or {}
     L = [f"Fit runs: {', '.join(cfg.diag_fit)}; held out: {', '.join(cfg.diag_holdout)}. "
          "The sawtooth is the only run whose input sweeps through small amplitudes, so only it "
-         "can separate a deadband from a gain; the square run's slow drift is the most sensitive "
-         "test of a sign asymmetry (offset, unequal friction) fitted on the others.\n"]
+         "can separate a deadband from a gain (its gauge is unusable, so it enters through the "
+         "pot alone); the PRBS run keeps the bar's dynamics in the fit; the square run's slow "
+         "drift is the most sensitive test of a sign asymmetry (offset, unequal friction) "
+         "fitted on the others, so it is held out.\n"]
+    ie = s["input_effects"]
+    L.append("### Input-side effects, refitted with the linear model\n")
+    L.append("Every effect acting on the amplifier input is a static map before the linear "
+             "plant (Coulomb friction of this back-EMF-dominated motor acts as a deadband in "
+             "steady state), so each is fitted together with all linear parameters by the same "
+             "simulation-error fit, on the fit runs. `run_offset` models give each run its own "
+             "input offset, a nuisance parameter like an initial condition: on the held-out run "
+             "that one number is estimated from its data, everything else stays as fitted on the "
+             "fit runs. Gap = mean over runs of the mean NRMSE over usable channels (SPEC §4). "
+             "Parsimony chain, in order of complexity: a model replaces the current one (at first "
+             "the linear model refitted on the fit runs) when it removes at least "
+             f"{100 * ie['criterion']['min_fit_reduction']:.0f} % of the current model's gap on the "
+             f"fit runs and at least {100 * ie['criterion']['min_holdout_reduction']:.0f} % on the "
+             "held-out run.\n")
+    L.append("| model | status | deadband half-width (V) | offsets (V) | fit gap | held-out gap | vs | fit / held-out reduction | fit% prbs Thm/ST1 | fit% saw Thm | fit% square Thm/ST1 | replaces |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    nom = ie["nominal"]
+    fp = nom["fit_percent"]
+    L.append(f"| nominal (calibrated on {cfg.calib_run}) | – | – | – | "
+             f"{_f(nom['fit_gap'], 3)} | {_f(nom['holdout_gap'], 3)} | – | – | "
+             f"{_f(fp['prbs'].get('Thm'))}/{_f(fp['prbs'].get('ST1'))} | {_f(fp['saw'].get('Thm'))} | "
+             f"{_f(fp['square'].get('Thm'))}/{_f(fp['square'].get('ST1'))} | – |")
+    for m, r in ie["models"].items():
+        th = r["thresholds_v"]
+        fp = r["fit_percent"]
+        offs = ", ".join(f"{n} {v['offset_v']:+.3f}" for n, v in r["per_run_thresholds_v"].items())
+        named = "–" if m == "linear" else ("**yes**" if r.get("earns_place") else "no")
+        red = ("–" if m == "linear" else
+               f"{100 * r['fit_reduction']:.0f} % / {100 * r['holdout_reduction']:.0f} %")
+        L.append(f"| {m} | {r['status']} | {th['deadband_width_v'] / 2:.3f} | {offs} | "
+                 f"{_f(r['fit_gap'], 3)} | {_f(r['holdout_gap'], 3)} | {r.get('vs', '–')} | {red} | "
+                 f"{_f(fp['prbs'].get('Thm'))}/{_f(fp['prbs'].get('ST1'))} | {_f(fp['saw'].get('Thm'))} | "
+                 f"{_f(fp['square'].get('Thm'))}/{_f(fp['square'].get('ST1'))} | {named} |")
+    L.append("")
+    if ie["verdict"]:
+        m = ie["verdict"][0]
+        r = ie["models"][m]
+        L.append(f"**Verdict: `{m}`** (SPEC effects {ie['effects']}), reached by the chain "
+                 f"{' → '.join(['linear'] + ie['chain'])}. Deadband half-width "
+                 f"{r['thresholds_v']['deadband_width_v'] / 2:.3f} V of amplifier input"
+                 + (f" (± {r['std'].get('d', float('nan')):.3f} V, 1σ)" if 'd' in r['std'] else "")
+                 + f", i.e. a hub Coulomb torque of {r['torque_lb_in']:.4g} lb in on the "
+                 "nominal-mass scale. Per sign and run, in amplifier-input volts, the shaft moves for:\n")
+        L.append("| run | role | u > (V) | u < (V) | input offset (V) |")
+        L.append("|---|---|---|---|---|")
+        for n, v in r["per_run_thresholds_v"].items():
+            role = "fit" if n in ie["fit_runs"] else "held out (offset estimated)"
+            L.append(f"| {n} | {role} | {v['positive_v']:+.3f} | {v['negative_v']:+.3f} | {v['offset_v']:+.4f} |")
+        L.append("")
+        sc = ie.get("simulator_check")
+        if sc:
+            L.append("Cross-check with the project's simulator (`simulate_experiment`, stick-slip hub "
+                     "friction and input offset in the SPEC vocabulary, refitted plant): fit% "
+                     + "; ".join(f"{n} " + (", ".join(f"{c} {_f(v)}" for c, v in x['fit_percent'].items())
+                                          if 'fit_percent' in x else x.get('error', ''))
+                                 for n, x in sc.items() if isinstance(x, dict)) + ".\n")
+    else:
+        b = ie["best_on_fit_runs"]
+        L.append(f"**Verdict: no input-side effect earns its place on the held-out run.** The best "
+                 f"model on the fit runs is `{b}`.\n")
+    d = s.get("diagnosis") or {}
+    L.append("### `beamnlp diagnose` (the project's generic diagnosis, nominal model fixed)\n")
     if d.get("status") != "ran":
-        L.append(f"Not run: {d.get('reason', d.get('status'))}.\n")
+        L.append(f"Status: {d.get('status', 'not run')}. {d.get('reason', '')}\n")
         return "\n".join(L)
     r = d["result"]
     L.append("Command: `" + " ".join(d["argv"]) + f"` (exit {d['exit_code']}).\n")
-    L.append(f"Where: {r.get('where')}\n")
+    L.append(f"Where: `{r.get('where')}`\n")
     L.append("| effect | parameters | fit gap after | held-out gap after |")
     L.append("|---|---|---|---|")
     for e in r.get("ranking", []):
@@ -413,9 +628,6 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
     L.append(f"Gap (mean NRMSE): fit {_f(g.get('fit_before'), 3)} → {_f(g.get('fit_after'), 3)}, "
              f"held out {_f(g.get('holdout_before'), 3)} → {_f(g.get('holdout_after'), 3)}. "
              f"Verdict: {r.get('verdict') or '[] (no effect earns its place)'}.\n")
-    vi = s.get("input_volts")
-    if vi:
-        L.append("Input-side effects in amplifier-input volts: " + vi + "\n")
     return "\n".join(L)
 
 
@@ -456,8 +668,10 @@ def all_figures(out: Path, runs: dict, exps: dict, sims: dict, s: dict, after: d
                 axs[i].plot(t, np.where(~m, e.channels[c], np.nan), lw=0.6, color="0.7",
                             label="excluded (clipped)")
             axs[i].plot(t, sims[name][c], lw=0.8, color="C0", label="linear model")
-            if after and name in after and c in after[name]:
-                axs[i].plot(t, after[name][c], lw=0.8, color="C3", label="with diagnosed effects")
+            if after and name in after["sims"]:
+                lab = (f"with {after['label']} (diagnosed)" if after["named"]
+                       else f"with {after['label']} (best on fit runs, not named)")
+                axs[i].plot(t, after["sims"][name][c], lw=0.8, color="C3", label=lab)
             axs[i].set_ylabel(f"{c} (V)")
             axs[i].legend(fontsize=7, loc="upper right")
             axs[i].grid(alpha=0.3)

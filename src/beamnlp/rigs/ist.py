@@ -535,3 +535,160 @@ def param_table(p: RigParams) -> dict:
     """Parameters as a plain mapping (for JSON)."""
     return {f.name: (list(getattr(p, f.name)) if isinstance(getattr(p, f.name), tuple)
                      else getattr(p, f.name)) for f in fields(p)}
+
+
+# ----------------------------------------------------------------------------- input effects
+
+#: input-side models fitted jointly with the linear parameters (amplifier-input volts)
+INPUT_MODELS = ("linear", "input_offset", "deadband", "deadband_asymmetric", "run_offset",
+                "deadband_run_offset")
+#: models whose input offset is a per-run nuisance parameter (re-estimated on a held-out run)
+PER_RUN = ("run_offset", "deadband_run_offset")
+
+
+def input_map(u: np.ndarray, u_plus: float = 0.0, u_minus: float = 0.0) -> np.ndarray:
+    """Static input nonlinearity with per-sign thresholds (V, amplifier input).
+
+    The shaft is driven by u - u_plus above u_plus, by u + u_minus below -u_minus, and not
+    at all in between: a deadband [-u_minus, u_plus] (Coulomb friction seen at the input,
+    exact in steady state for this back-EMF-dominated motor). u_plus = -u_minus = -o is a
+    pure input offset o; u_plus = u_minus = d a symmetric deadband of half-width d.
+    """
+    u = np.asarray(u, dtype=float)
+    if u_plus + u_minus < 0:
+        raise ValueError("thresholds overlap: need u_plus + u_minus >= 0")
+    return np.where(u > u_plus, u - u_plus, np.where(u < -u_minus, u + u_minus, 0.0))
+
+
+def simulate_with_input(plant, exp: Experiment, u_plus=0.0, u_minus=0.0, hold="foh") -> dict:
+    q0, qd0 = exp.initial_state()
+    return simulate_linear(plant, exp.t, input_map(exp.channels["Va"], u_plus, u_minus), q0, qd0,
+                           hold=hold)
+
+
+@dataclass
+class InputFit:
+    """A linear model refitted together with an input-side model."""
+
+    model: str
+    params: RigParams
+    u_plus: float
+    u_minus: float
+    std: dict
+    success: bool
+    status: str
+    cost: float
+    #: per-run input offsets (V) of the PER_RUN models, in the order of the fitted runs
+    run_offsets: list = field(default_factory=list)
+
+    def for_offset(self, o: float) -> tuple:
+        """(u_plus, u_minus) of this model's deadband with input offset o (u + o drives)."""
+        half = (self.u_plus + self.u_minus) / 2
+        return half - o, half + o
+
+    def thresholds(self) -> dict:
+        """Per-sign thresholds (V): motion for u > +u_plus and for u < -u_minus."""
+        return {"positive_v": self.u_plus, "negative_v": -self.u_minus,
+                "deadband_width_v": self.u_plus + self.u_minus,
+                "offset_equivalent_v": (self.u_minus - self.u_plus) / 2}
+
+
+def fit_input_model(exps, model: str, start: RigParams, *, modes: int = 2, hold: str = "foh",
+                    max_nfev: int = 300) -> InputFit:
+    """Refit the linear parameters together with an input model on ``exps`` (simulation error).
+
+    Unknowns: FIT_NAMES plus, per model, the offset o (``input_offset``), the half-width d
+    (``deadband``) or both thresholds (``deadband_asymmetric``); bounded, TRF.
+    """
+    if model not in INPUT_MODELS:
+        raise InputError(f"unknown input model {model!r} (known: {', '.join(INPUT_MODELS)})")
+    x0d = _from_params(start)
+    lin_lo = np.array([math.log(BOUNDS[k][0]) if k in _LOG else BOUNDS[k][0] for k in FIT_NAMES])
+    lin_hi = np.array([math.log(BOUNDS[k][1]) if k in _LOG else BOUNDS[k][1] for k in FIT_NAMES])
+    lin0 = np.array([math.log(x0d[k]) if k in _LOG else x0d[k] for k in FIT_NAMES])
+    runoff = [(f"offset_{i}", 0.0, -0.5, 0.5) for i in range(len(exps))]
+    extra = {"linear": [], "input_offset": [("offset", 0.0, -0.5, 0.5)],
+             "deadband": [("d", 0.05, 0.0, 0.9)],
+             "deadband_asymmetric": [("u_plus", 0.05, -0.5, 0.9), ("u_minus", 0.05, -0.5, 0.9)],
+             "run_offset": runoff,
+             "deadband_run_offset": [("d", 0.05, 0.0, 0.9)] + runoff}[model]
+    z0 = np.concatenate([np.clip(lin0, lin_lo + 1e-9, lin_hi - 1e-9), [e[1] for e in extra]])
+    lo = np.concatenate([lin_lo, [e[2] for e in extra]])
+    hi = np.concatenate([lin_hi, [e[3] for e in extra]])
+
+    def split(z):
+        d = {k: (math.exp(v) if k in _LOG else v) for k, v in zip(FIT_NAMES, z[:len(FIT_NAMES)])}
+        ex = z[len(FIT_NAMES):]
+        if model in PER_RUN:
+            half = ex[0] if model == "deadband_run_offset" else 0.0
+            offs = ex[1:] if model == "deadband_run_offset" else ex
+            return d, [half - o for o in offs], [half + o for o in offs]
+        if model == "input_offset":
+            up, um = -ex[0], ex[0]
+        elif model == "deadband":
+            up = um = ex[0]
+        elif model == "deadband_asymmetric":
+            up, um = ex[0], max(ex[1], -ex[0])
+        else:
+            up = um = 0.0
+        return d, up, um
+
+    def fun(z):
+        d, up, um = split(z)
+        plant = build(_to_params(d), modes)
+        out = []
+        for i, exp in enumerate(exps):
+            upi, umi = (up[i], um[i]) if model in PER_RUN else (up, um)
+            sim = simulate_with_input(plant, exp, upi, umi, hold)
+            for c in exp.outputs:
+                m = exp.channel_mask(c)
+                if m.sum() < 2:
+                    continue
+                y = exp.channels[c][m]
+                out.append((y - sim[c][m]) / np.linalg.norm(y - y.mean()))
+        return np.concatenate(out)
+
+    sol = least_squares(fun, z0, bounds=(lo, hi), max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
+    d, up, um = split(sol.x)
+    J = sol.jac
+    s2 = 2 * sol.cost / max(J.shape[0] - J.shape[1], 1)
+    try:
+        sd = np.sqrt(np.clip(np.diag(s2 * np.linalg.inv(J.T @ J)), 0, None))
+    except np.linalg.LinAlgError:
+        sd = np.full(J.shape[1], np.inf)
+    names = list(FIT_NAMES) + [e[0] for e in extra]
+    std = {}
+    for i, k in enumerate(names):
+        std[k] = float(sd[i] * d[k]) if k in _LOG else float(sd[i])
+    at_bound = [k for i, k in enumerate(names) if min(sol.x[i] - lo[i], hi[i] - sol.x[i]) < 1e-6]
+    ok = bool(sol.success) and not at_bound
+    status = "converged" if ok else ("at_bound: " + ", ".join(at_bound) if sol.success else "failed")
+    offsets = []
+    if model in PER_RUN:
+        offsets = [float((b - a) / 2) for a, b in zip(up, um)]
+        half = float((up[0] + um[0]) / 2)
+        up = um = half
+    return InputFit(model=model, params=_to_params(d), u_plus=float(up), u_minus=float(um), std=std,
+                    success=ok, status=status, cost=float(sol.cost), run_offsets=offsets)
+
+
+def fit_run_offset(plant, exp: Experiment, fit: InputFit, hold: str = "foh") -> float:
+    """The one nuisance parameter of a PER_RUN model on a new run: its input offset (V).
+
+    Everything else stays as fitted; bounded scalar minimisation of the simulation error.
+    """
+    from scipy.optimize import minimize_scalar
+
+    def cost(o):
+        up, um = fit.for_offset(o)
+        sim = simulate_with_input(plant, exp, up, um, hold)
+        tot = 0.0
+        for c in exp.outputs:
+            m = exp.channel_mask(c)
+            if m.sum() >= 2:
+                y = exp.channels[c][m]
+                tot += float(np.sum((y - sim[c][m]) ** 2) / np.sum((y - y.mean()) ** 2))
+        return tot
+
+    return float(minimize_scalar(cost, bounds=(-0.5, 0.5), method="bounded",
+                                 options={"xatol": 1e-6}).x)
