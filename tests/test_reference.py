@@ -135,13 +135,24 @@ def test_epsilon_marches_with_growing_steps_on_an_easy_problem():
 
 
 def test_epsilon_step_halves_after_a_failed_level():
-    p = _fake_problem(3, solver_options={"max_rel_step": 0.05})   # long corrections are refused
+    # corrections longer than 0.05 (1 + ||G||) are refused: the epsilon step must halve until
+    # the level is short enough, then double again after each easy level
+    p = _fake_problem(3, solver_options={"max_rel_step": 0.05})
     res = solve(p, "reference")
-    rejected = [h for h in res.history if not h["accepted"]]
-    assert rejected, "the short step limit must reject the first levels"
-    f = [h["f"] for h in res.history[:3]]
-    assert f[1] == pytest.approx(f[0] / 2, rel=1e-9) or res.history[0]["accepted"]
-    assert res.status in ("optimal", "infeasible")
+    h = res.history
+    assert [x["accepted"] for x in h[:5]] == [False, False, False, True, True]
+    assert [x["f"] for x in h[:4]] == pytest.approx([0.1, 0.05, 0.025, 0.0125])
+    assert h[3]["eps"] == pytest.approx(0.0125)
+    assert h[4]["eps"] == pytest.approx(0.0125 + 0.025)        # doubled after an easy level
+    assert all(x["reason"] == "linearised correction too long" for x in h if not x["accepted"])
+    assert res.status == "optimal"
+
+
+def test_stalled_when_no_step_is_short_enough():
+    p = _fake_problem(3, solver_options={"max_rel_step": 1e-7})
+    res = solve(p, "reference")
+    assert res.status == "infeasible"
+    assert "stalled" in res.message and "too long" in res.message
 
 
 def test_stage_two_stops_when_the_pi_row_cannot_improve():
