@@ -15,9 +15,11 @@ Procedure
    ``min_gap``. An effect is named when it removes at least ``min_reduction`` of the
    excess gap on the fit set and at least ``min_holdout_reduction`` on the held-out set (or
    does not worsen a held-out set that shows no gap). When the best single effect leaves an
-   excess gap above ``min_gap``, pairs of the leading candidates are fitted (coordinate
-   search from the single optima); a pair replaces the single when it removes at least
-   ``pair_reduction`` of what the single left, on both sets.
+   excess gap above ``min_gap``, pairs are grown from it (forward selection: every other
+   effect screened with the single's parameter held, the best refined, then the single's
+   parameter re-fitted; from the runner-up too when the best single was not accepted); a
+   pair replaces the single when it removes at least ``pair_reduction`` of what the single
+   left, on both sets.
 5. Parameter uncertainty: Gauss-Newton standard errors from a central-difference Jacobian
    of the normalised residuals, with the sample count reduced by the residual's lag-1
    autocorrelation (AR(1) effective sample size). Coloured residuals make it approximate.
@@ -44,7 +46,7 @@ class Options:
     """Diagnosis settings (defaults were tuned on the blind *dev* set only)."""
 
     pairs: bool = True
-    top_pairs: int = 3
+    pair_refine: int = 2                # effects refined after screening, per starting single
     min_gap: float = 0.01               # excess gap (mean NRMSE) below which nothing is named
     min_reduction: float = 0.5          # share of the fit excess gap an effect must remove
     min_holdout_reduction: float = 0.3  # ... and of the held-out excess gap
@@ -230,21 +232,32 @@ class Diagnosis:
         eff = cand.effects(v)
         return eff, v
 
-    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=8):
-        """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``."""
+    def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10,
+                   bracket=None):
+        """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``.
+
+        Without ``bracket``: a grid of ``grid`` points brackets the minimum first; with
+        ``bracket=(lo, hi)`` (unit interval) the search starts at u0 inside that bracket.
+        """
         ev = self.ev
         base = base or {}
         f = lambda u: ev.objective(_merge(base, cand.effects(cand.param.value(u))))  # noqa: E731
-        n = grid or cand.grid
-        us = list(np.linspace(0.0, 1.0, n))
-        if u0 is not None:
-            us.append(float(u0))
-        vals = [f(u) for u in us]
-        order = np.argsort(us)
-        us = [us[k] for k in order]
-        vals = [vals[k] for k in order]
-        k = int(np.argmin(vals))
-        lo, hi = us[max(k - 1, 0)], us[min(k + 1, len(us) - 1)]
+        if bracket is not None:
+            us = [float(u0)]
+            vals = [f(us[0])]
+            lo, hi = max(0.0, bracket[0]), min(1.0, bracket[1])
+            k = 0
+        else:
+            n = grid or cand.grid
+            us = list(np.linspace(0.0, 1.0, n))
+            if u0 is not None:
+                us.append(float(u0))
+            vals = [f(u) for u in us]
+            order = np.argsort(us)
+            us = [us[k] for k in order]
+            vals = [vals[k] for k in order]
+            k = int(np.argmin(vals))
+            lo, hi = us[max(k - 1, 0)], us[min(k + 1, len(us) - 1)]
         best_u, best_v = us[k], vals[k]
         P = cand.param
         if P.quantum and not P.log:
@@ -264,7 +277,7 @@ class Diagnosis:
                     step //= 2
         elif hi > lo:
             r = minimize_scalar(f, bounds=(lo, hi), method="bounded",
-                                options={"xatol": 1e-3 * max(hi - lo, 1e-9) / 0.125, "maxiter": maxiter})
+                                options={"xatol": 1e-4, "maxiter": maxiter})
             if r.fun < best_v:
                 best_u, best_v = float(r.x), float(r.fun)
         return best_u, cand.param.value(best_u), best_v
@@ -285,22 +298,10 @@ class Diagnosis:
             sc = ev.score(cand.key, best[2], [cand.key], floors=self.floors)
             sc.u = {cand.key: best[1]}
             return sc
-        if cand.effect == "sensor_gain" and not any(_fed_back(self.exps[i], cand.fixed["channel"])
-                                                      for i in ev.fit_idx):
+        if self._logged_only(cand):
             # the channel is only logged: the scale is linear least squares on the nominal run
-            c = cand.fixed["channel"]
-            num = den = 0.0
-            for i in ev.fit_idx:
-                e = self.exps[i]
-                if c not in e.outputs:
-                    continue
-                m = e.channel_mask(c)
-                yh = self.nominal_sims[i][c][m]
-                w = 1.0 / max(metrics.channel_energy(e, c), 1e-30)
-                num += w * float(np.dot(e.channels[c][m], yh))
-                den += w * float(np.dot(yh, yh))
-            s = float(np.clip(num / den if den > 0 else 1.0, cand.param.lo, cand.param.hi))
-            u = cand.param.unit_of(s)
+            u = self._gain_closed_form(cand, self.nominal_sims)
+            s = cand.param.value(u)
         else:
             u, s, _ = self.fit_scalar(cand)
         eff = cand.effects(s)
@@ -343,33 +344,78 @@ class Diagnosis:
     def _cand(self, key):
         return next(c for c in self.cands if c.key == key)
 
-    def fit_pair(self, ka, kb):
-        """Coordinate search from the single optima (a, then b, then a again)."""
+    def _gain_closed_form(self, cand, base_sims):
+        """Least-squares scale of a logged-only channel on top of simulations ``base_sims``."""
+        c = cand.fixed["channel"]
+        num = den = 0.0
+        for i in self.ev.fit_idx:
+            e = self.exps[i]
+            if c not in e.outputs or base_sims[i] is None:
+                continue
+            m = e.channel_mask(c)
+            yh = base_sims[i][c][m]
+            w = 1.0 / max(metrics.channel_energy(e, c), 1e-30)
+            num += w * float(np.dot(e.channels[c][m], yh))
+            den += w * float(np.dot(yh, yh))
+        s = float(np.clip(num / den if den > 0 else 1.0, cand.param.lo, cand.param.hi))
+        return cand.param.unit_of(s)
+
+    def _logged_only(self, cand):
+        return cand.effect == "sensor_gain" and not any(
+            _fed_back(self.exps[i], cand.fixed["channel"]) for i in self.ev.fit_idx)
+
+    def forward_pairs(self, base: ModelScore, n_refine: int | None = None):
+        """Pairs grown from the single model ``base``: every other effect is screened with
+        ``base``'s parameter held (5-point grid and a short Brent, enumeration or closed form), the best
+        ``n_refine`` are refined (Brent on the screening bracket) and then ``base``'s own
+        parameter is re-fitted around its single optimum; sensor noise is added by its
+        energy fit."""
         ev = self.ev
-        ca, cb = self._cand(ka), self._cand(kb)
-        if "sensor_noise" in (ca.effect, cb.effect):
-            det = ka if cb.effect == "sensor_noise" else kb
-            return self.fit_noise(self.singles[det].effects, [det, "sensor_noise"])
-        cur = {ka: self.singles[ka].u[ka], kb: self.singles[kb].u[kb]}
-        c_of = {ka: ca, kb: cb}
-
-        def eff_of(key, val):
-            c = c_of[key]
-            return c.effects(val if c.kind == "discrete" else c.param.value(val))
-
-        for key in (kb, ka):
-            other = ka if key == kb else kb
-            base = eff_of(other, cur[other])
-            c = c_of[key]
+        n_refine = self.opts.pair_refine if n_refine is None else n_refine
+        ka = base.members[0]
+        ca = self._cand(ka)
+        eff_a = base.effects
+        base_sims = [ev.sim(i, eff_a) for i in range(len(self.exps))]
+        screened = []
+        for c in self.cands:
+            if c.effect == ca.effect or c.kind == "stochastic":
+                continue
             if c.kind == "discrete":
-                vals = [(ev.objective(_merge(base, c.effects(v))), v) for v in c.values]
-                cur[key] = min(vals)[1]
+                j, v = min((ev.objective(_merge(eff_a, c.effects(v))), v) for v in c.values)
+                screened.append((j, c.key, v, None))
+            elif self._logged_only(c):
+                u = self._gain_closed_form(c, base_sims)
+                screened.append((ev.objective(_merge(eff_a, c.effects(c.param.value(u)))), c.key, u, (u, u)))
             else:
-                cur[key], _, _ = self.fit_scalar(c, base=base, u0=cur[key], grid=5, maxiter=6)
-        eff = _merge(eff_of(ka, cur[ka]), eff_of(kb, cur[kb]))
-        sc = ev.score(f"{ka}+{kb}", eff, [ka, kb], floors=self.floors)
-        sc.u = dict(cur)
-        return sc
+                u, _, j = self.fit_scalar(c, base=eff_a, grid=5, maxiter=4)
+                w = 0.25 * (1.0 if c.param.quantum else 0.5)
+                screened.append((j, c.key, u, (u - w, u + w)))
+        screened.sort(key=lambda x: x[0])
+        out = []
+        for j, kb, ub, br in screened[:n_refine]:
+            cb = self._cand(kb)
+            if cb.kind != "discrete" and br[1] > br[0]:
+                ub, _, _ = self.fit_scalar(cb, base=eff_a, u0=ub, bracket=br, maxiter=6)
+            eff_b = cb.effects(ub if cb.kind == "discrete" else cb.param.value(ub))
+            ua = base.u.get(ka)
+            if ca.kind == "discrete":
+                ua = min((ev.objective(_merge(eff_b, ca.effects(v))), v) for v in ca.values)[1]
+                eff_a2 = ca.effects(ua)
+            elif self._logged_only(ca):
+                sims_b = [ev.sim(i, eff_b) for i in range(len(self.exps))]
+                ua = self._gain_closed_form(ca, sims_b)
+                eff_a2 = ca.effects(ca.param.value(ua))
+            else:
+                ua, _, _ = self.fit_scalar(ca, base=eff_b, u0=ua, bracket=(ua - 0.1, ua + 0.1), maxiter=6)
+                eff_a2 = ca.effects(ca.param.value(ua))
+            sc = ev.score(f"{ka}+{kb}", _merge(eff_a2, eff_b), [ka, kb], floors=self.floors)
+            sc.u = {ka: ua, kb: ub}
+            out.append(sc)
+        if "sensor_noise" in self.singles and ca.effect != "sensor_noise":
+            sc = self.fit_noise(eff_a, [ka, "sensor_noise"])
+            if sc is not None:
+                out.append(sc)
+        return out
 
     # ------------------------------------------------------------------ verdict
     def _improves(self, before, after, ratio, has_sets=True):
@@ -404,27 +450,18 @@ class Diagnosis:
             self.reason = f"{best.label} removes {100 * (1 - best.fit_excess / nom.fit_excess):.0f} % of the fit excess gap"
         left = (best.fit_excess if single_ok else nom.fit_excess)
         if o.pairs and len(ranked) >= 2 and left >= o.min_gap:
-            lead = []
-            seen = set()
-            for s in ranked:
-                eff = self._cand(s.label).effect
-                if eff in seen or eff == "sensor_noise":
-                    continue
-                seen.add(eff)
-                lead.append(s.label)
-                if len(lead) >= o.top_pairs:
-                    break
-            trial = [(a, b) for i, a in enumerate(lead) for b in lead[i + 1:]]
-            trial += [(a, "sensor_noise") for a in lead if "sensor_noise" in self.singles]
-            for a, b in trial:
+            starts = [s for s in ranked if self._cand(s.label).effect != "sensor_noise"][:1 if single_ok else 2]
+            for st in starts:
                 n0 = self.ev.nsim
-                sc = self.fit_pair(a, b)
-                if sc is None:
-                    continue
-                sc.nfev = self.ev.nsim - n0
-                self.pairs[sc.label] = sc
-                self.log(f"pair {sc.label:32s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
-                         f"holdout {sc.holdout_gap:.4f} [{sc.nfev} sims]")
+                for sc in self.forward_pairs(st):
+                    sc.nfev = self.ev.nsim - n0
+                    n0 = self.ev.nsim
+                    key = "+".join(sorted(sc.members))
+                    if key in self.pairs and self.pairs[key].fit_excess <= sc.fit_excess:
+                        continue
+                    self.pairs[key] = sc
+                    self.log(f"pair {sc.label:32s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
+                             f"holdout {sc.holdout_gap:.4f} [{sc.nfev} sims]")
             if self.pairs:
                 bp = min(self.pairs.values(), key=lambda s: s.fit_excess)
                 ref = self.verdict_model
