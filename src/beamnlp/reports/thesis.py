@@ -722,8 +722,10 @@ def _report(S) -> str:
           f"changes is which physical controller the printed gains are). On the **experimental system** no β fits well "
           f"(rms {bf['experimental']['rms_relative_error']:.2g}), and the example's β does not fit either: "
           f"since the two systems share their instruments, Tables 7.6/7.7 are inconsistent with our "
-          f"experimental preset beyond the bridge gains (the table's OCR is doubtful: two rows are both "
-          f"labelled G_esth; the experimental model may also differ, e.g. in the tuned damping).", ""]
+          f"experimental preset beyond the bridge gains. Suspects: the table's OCR (two rows are both labelled "
+          f"G_esth, and G_est_ST3 = 4.075 repeats G_sys = 4.075 of the same column), and the model the thesis used "
+          f"for Ch. 7 (with the damping of App. B removed, the example's β fits Table 7.7 with rms 0.29 instead "
+          f"of 0.77 -- a hint, not a proof).", ""]
     sb = S.get("scaled_bridges")
     if sb:
         L += ["### The b = 2.5 designs again, with the example's fitted strain scale", "",
