@@ -37,12 +37,15 @@ from scipy.linalg import expm
 
 from ..loop.closedloop import SHORT
 from ..plant.model import CHANNELS, Plant
+from .blas import single_thread_blas
 from .effects import Effects, parse_effects
 from .truth import map_coordinates, measurement_matrix, true_plant
 
 DEFAULT_STEP_S = 1e-3
 #: |theta'| (rad/s) below which a slipping hub under a sub-breakaway torque is at rest
 STICK_VELOCITY = 1e-6
+#: linear runs step from sample to sample (exact); False forces the internal grid (tests)
+SAMPLE_TO_SAMPLE = True
 #: events inside a step are located to h / 2**EVENT_BITS
 EVENT_BITS = 14
 
@@ -139,7 +142,8 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     eff = parse_effects(effects)
     if not noise:
         eff = eff.without_noise()
-    return _Sim(exp, eff, seed, recording_noise, nonlinear, step_s, control_rate_hz).run()
+    with single_thread_blas():
+        return _Sim(exp, eff, seed, recording_noise, nonlinear, step_s, control_rate_hz).run()
 
 
 class _Sim:
@@ -270,6 +274,12 @@ class _Sim:
         t0, tend = t[0], t[-1]
         hmax = self.step_s
         D = self.eff.delay_s
+        e = self.eff
+        # a linear run (no events, no held nonlinear inputs) is exact for any step: step from
+        # sample to sample
+        self.coarse = SAMPLE_TO_SAMPLE and (not e.friction and not e.noisy and not self.nonlinear
+                       and (self.mode == "linear"
+                            or (self.open and D == 0 and e.saturation_volts is None)))
         if self.sampled:
             base_p = self.Tc
         elif D > 0 and self.mode != "open":
@@ -278,6 +288,9 @@ class _Sim:
             d = np.diff(t)
             base_p = float(np.median(d)) if len(d) else hmax
         h = base_p / max(1, int(np.ceil(base_p / hmax - 1e-9)))
+        if self.coarse:
+            d = np.diff(t)
+            h = float(np.median(d)) if len(d) else hmax
         K0 = int(np.floor((tend - t0) / h + 1e-9))
         pts = [t0 + h * np.arange(K0 + 1), t]
         ctrl_t = None
@@ -541,6 +554,7 @@ class _Sim:
             channels[c] = y
         info = {"law": "open_loop" if self.open else ("sampled" if self.sampled else "continuous"),
                 "integration": self.mode, "step_s": h, "steps": K,
+                "sample_to_sample": self.coarse,
                 "control_rate_hz": (1.0 / self.Tc) if self.sampled else None,
                 "true_plant": {"name": p.name, "integrals": p.integrals, "modes": p.n_modes},
                 "reference_volts": law.r if law is not None else 0.0,
