@@ -198,6 +198,22 @@ def _eig_mismatch(ev, table):
     return (ev[b] - tgt[a]) / np.maximum(1.0, np.abs(tgt[a])), tgt[a], ev[b]
 
 
+def _table_residual(loop, plant_name: str, beta) -> np.ndarray:
+    """Relative eigenvalue differences (re, im) of both published gain sets of a table."""
+    out = []
+    for key in ("min_norm", "min_sens"):
+        G = loop.gains_vector(scale_strain_gains(THESIS[plant_name][key], beta))
+        d, _, _ = _eig_mismatch(np.linalg.eigvals(loop.A(G)), THESIS["eig_tables"][plant_name][key])
+        out += list(d.real) + list(d.imag)
+    return np.array(out)
+
+
+def table_rms(plant_name: str, beta, **plant_kw) -> float:
+    """rms relative eigenvalue error of the published table with fixed strain scale beta."""
+    loop = ClosedLoop(preset(plant_name, **plant_kw), Structure.named("full"))
+    return float(np.sqrt(np.mean(_table_residual(loop, plant_name, beta) ** 2)))
+
+
 def bridge_scale_fit(plant_name: str) -> dict:
     """Which strain-channel scale factors beta_k make the published gains give the published
     eigenvalues? Least squares over beta (one factor per gauge, acting on G_STk and G_STkdot,
@@ -211,15 +227,9 @@ def bridge_scale_fit(plant_name: str) -> dict:
     from scipy.optimize import least_squares
 
     loop = ClosedLoop(preset(plant_name), Structure.named("full"))
-    tabs = THESIS["eig_tables"][plant_name]
 
     def resid(beta):
-        out = []
-        for key in ("min_norm", "min_sens"):
-            G = loop.gains_vector(scale_strain_gains(THESIS[plant_name][key], beta))
-            d, _, _ = _eig_mismatch(np.linalg.eigvals(loop.A(G)), tabs[key])
-            out += list(d.real) + list(d.imag)
-        return np.array(out)
+        return _table_residual(loop, plant_name, beta)
 
     best = None
     for mag in (0.1, 1.0):
@@ -385,6 +395,10 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     # where the published gains differ, and why: strain-channel scale factors
     _log("fitting strain-channel scale factors to the published eigenvalue tables", quiet)
     S["bridge_fit"] = {name: bridge_scale_fit(name) for name in ("example", "experimental")}
+    bex = S["bridge_fit"]["example"]["beta"]
+    S["bridge_fit"]["experimental_with_example_beta"] = {
+        "damping_thesis_rms": table_rms("experimental", bex),
+        "damping_none_rms": table_rms("experimental", bex, damping="none")}
     if not quick:
         _log("the b = 2.5 designs with the example's fitted scale factors", quiet)
         S["scaled_bridges"] = {"beta": S["bridge_fit"]["example"]["beta"],
@@ -704,7 +718,8 @@ def _report(S) -> str:
           "error):", "",
           "| plant | β_ST1 | β_ST2 | β_ST3 | rms rel. error | set | max rel. error | PI of the published gains (ours, rescaled) | thesis PI | eigenvalues |",
           "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, d in bf.items():
+    for name in ("example", "experimental"):
+        d = bf[name]
         b = d["beta"]
         for key in ("min_norm", "min_sens"):
             st = d["sets"][key]
@@ -724,8 +739,9 @@ def _report(S) -> str:
           f"since the two systems share their instruments, Tables 7.6/7.7 are inconsistent with our "
           f"experimental preset beyond the bridge gains. Suspects: the table's OCR (two rows are both labelled "
           f"G_esth, and G_est_ST3 = 4.075 repeats G_sys = 4.075 of the same column), and the model the thesis used "
-          f"for Ch. 7 (with the damping of App. B removed, the example's β fits Table 7.7 with rms 0.29 instead "
-          f"of 0.77 -- a hint, not a proof).", ""]
+          f"for Ch. 7 (with the damping of App. B removed, the example's β fits Table 7.7 with rms "
+          f"{bf['experimental_with_example_beta']['damping_none_rms']:.2g} instead of "
+          f"{bf['experimental_with_example_beta']['damping_thesis_rms']:.2g} -- a hint, not a proof).", ""]
     sb = S.get("scaled_bridges")
     if sb:
         L += ["### The b = 2.5 designs again, with the example's fitted strain scale", "",
