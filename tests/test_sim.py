@@ -321,6 +321,18 @@ def test_experiment_round_trip_and_exact_resimulation(tmp_path):
     np.testing.assert_array_equal(res.t, exp.t)
 
 
+def test_gains_file_from_design_json(tmp_path):
+    (tmp_path / "design.json").write_text(json.dumps({"status": "optimal", "gains": dict(SLEW_GAINS, G_ST2dot=None)}))
+    p = _write(tmp_path, {"plant": "experimental", "manoeuvre": "slew", "duration_s": 1.0,
+                          "controller": {"gains_file": "design.json", "gains": {"G_th": 0.7}}})
+    setup = load_sim_config(p)
+    assert setup.experiment.gains["G_ST1"] == SLEW_GAINS["G_ST1"] and setup.experiment.gains["G_th"] == 0.7
+    assert "G_ST2dot" not in setup.experiment.gains
+    bad = _write(tmp_path, {"plant": "experimental", "controller": {"gains_file": "nope.json"}}, "bad.yaml")
+    with pytest.raises(ConfigError, match="controller.gains_file"):
+        load_sim_config(bad)
+
+
 def test_manoeuvre_configs_run(tmp_path):
     root = Path(__file__).resolve().parents[1] / "configs" / "sim"
     files = sorted(root.glob("*.yaml"))

@@ -5,6 +5,8 @@ plant: experimental                 # preset, plant YAML path or mapping (SPEC.m
 controller:                         # as in an experiment file, or open_loop
   gains: {G_sys: 1.0, G_th: 1.8}
   g2: 10.0
+  gains_file: design.json           # own, optional: the gains of a `design --json` result
+                                    # (explicit gains override it)
 initial: {theta_deg: 45.0}          # optional q: [...], qdot: [...] (the plant's coordinates)
 reference: {theta_deg: 0.0}
 duration_s: 10.0
@@ -95,14 +97,34 @@ def impulse_velocity(plant: Plant, impulse_lb_s: float, x_over_L: float = 1.0) -
     return np.linalg.solve(np.asarray(plant.M), impulse_lb_s * Q)
 
 
-def _controller(ctl, cc: Ctx, rounding):
+def _gains_file(spec, cc: Ctx, base: Path) -> dict:
+    """The ``gains`` mapping of a ``design --json`` result (or any JSON/YAML with ``gains``)."""
+    import json
+
+    fc = cc.sub("gains_file")
+    path = base / as_str(spec, fc)
+    if not path.is_file():
+        raise fc.error(f"file not found: {path}")
+    try:
+        doc = json.loads(path.read_text()) if path.suffix == ".json" else load_yaml(path)
+    except ValueError as exc:
+        raise fc.error(f"not valid JSON: {exc}")
+    g = doc.get("gains") if isinstance(doc, dict) else None
+    if not isinstance(g, dict):
+        raise fc.error(f"{path} has no 'gains' mapping")
+    return {k: v for k, v in g.items() if v is not None}
+
+
+def _controller(ctl, cc: Ctx, rounding, base: Path):
     if ctl == "open_loop":
         return None, 10.0
-    check_keys(ctl, {"gains", "g2"}, cc)
+    check_keys(ctl, {"gains", "g2", "gains_file"}, cc)
     g2 = as_float(ctl.get("g2", 10.0), cc.sub("g2"), min=1e-9)
     raw = ctl.get("gains", {}) or {}
     if not isinstance(raw, dict):
         raise cc.sub("gains").error("must be a mapping of gain names to numbers")
+    if "gains_file" in ctl:
+        raw = {**_gains_file(ctl["gains_file"], cc, base), **raw}
     known = all_gain_names()
     gains = {}
     for k, v in raw.items():
@@ -129,7 +151,8 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
     rounding = None
     if data.get("gain_rounding") is not None:
         rounding = as_int(data["gain_rounding"], ctx.sub("gain_rounding"), min=1, max=17)
-    gains, g2 = _controller(data.get("controller", "open_loop"), ctx.sub("controller"), rounding)
+    gains, g2 = _controller(data.get("controller", "open_loop"), ctx.sub("controller"), rounding,
+                            path.parent)
     man = as_str(data.get("manoeuvre", "initial"), ctx.sub("manoeuvre"), MANOEUVRES)
 
     init = data.get("initial", {}) or {}

@@ -464,7 +464,7 @@ class _Sim:
                 u = ud + off
                 if sat is not None:
                     u = min(max(u, -sat), sat)
-            # ---- nonlinear generalized forces (App. A.2), explicit over the step
+            # ---- nonlinear generalized forces (App. A.2)
             F = None
             if nonlin:            # Coriolis and centrifugal parts (zero while the hub is locked)
                 qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
@@ -523,7 +523,6 @@ class _Sim:
                 Phi, G0, G1 = (P_lock, G_lock, G1_lock) if lock else (P_slip, G_slip, G1_slip)
             else:
                 Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", keys[k], hk)
-            thd0 = z[n]
             znew = Phi @ z + G0 @ v
             if G1 is not None:
                 ramp[:] = 0.0
