@@ -198,3 +198,42 @@ def test_metrics():
     assert ist.fit_percent(y, np.full(4, y.mean())) == pytest.approx(0.0)
     assert math.isnan(ist.fit_percent(y, y, np.array([True, False, False, False])))
     assert ist.tip_angle_deg(1.0, 1.0) == pytest.approx(34.18 - 3.307)
+
+
+# ----------------------------------------------------------------------------- input effects
+
+def test_input_map_thresholds():
+    u = np.array([-1.0, -0.3, -0.1, 0.0, 0.15, 0.5, 1.0])
+    np.testing.assert_allclose(ist.input_map(u, 0.2, 0.2), [-0.8, -0.1, 0, 0, 0, 0.3, 0.8])
+    # u_plus = -u_minus = -o is a pure offset o
+    np.testing.assert_allclose(ist.input_map(u, -0.05, 0.05), u + 0.05)
+    with pytest.raises(ValueError):
+        ist.input_map(u, -0.3, 0.1)
+
+
+def test_deadband_with_run_offsets_recovered(runs):
+    """Two runs simulated with a known deadband and a different input offset each."""
+    true = ist.RigParams(velocity_gain=1.8, time_constant=0.07, omega_clamped=21.0,
+                         zeta=(0.04, 0.02), gauge_scale=1.1, hub_ratio=1.0)
+    plant = ist.build(true)
+    exps = []
+    for name, off, trim in (("saw", 0.02, 14.0), ("prbs", -0.01, 44.0)):
+        e, _ = ist.run_to_experiment(runs[name], "plant.yaml", plant, trim_s=trim)
+        e.initial = {"q": [0.0], "qdot": [0.0]}
+        sim = ist.simulate_with_input(plant, e, 0.3 - off, 0.3 + off)
+        e.channels = dict(e.channels, Thm=sim["Thm"], ST1=sim["ST1"])
+        e.mask = {}
+        if name == "saw":
+            e.channels.pop("ST1")
+        exps.append(e)
+    f = ist.fit_input_model(exps, "deadband_run_offset", ist.RigParams(velocity_gain=1.2))
+    assert f.success, f.status
+    assert (f.u_plus + f.u_minus) / 2 == pytest.approx(0.3, abs=0.005)
+    assert f.run_offsets == pytest.approx([0.02, -0.01], abs=0.002)
+    assert f.params.velocity_gain == pytest.approx(1.8, rel=0.02)
+    # on a new run, only its offset is estimated
+    e3, _ = ist.run_to_experiment(runs["square"], "plant.yaml", plant, trim_s=44.0)
+    e3.initial = {"q": [0.0], "qdot": [0.0]}
+    sim = ist.simulate_with_input(plant, e3, 0.3 + 0.015, 0.3 - 0.015)
+    e3.channels = dict(e3.channels, Thm=sim["Thm"], ST1=sim["ST1"])
+    assert ist.fit_run_offset(ist.build(f.params), e3, f) == pytest.approx(-0.015, abs=0.002)

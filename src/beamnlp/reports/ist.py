@@ -169,7 +169,8 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
     validation, sims = {}, {}
     for name, e in exps.items():
         mine = ist.simulate(plant, e)
-        row = {"role": "calibration" if name == cfg.calib_run else "validation",
+        row = {"authors_protocol_rmse_deg": ist.authors_protocol_rmse(plant, runs[name]),
+               "role": "calibration" if name == cfg.calib_run else "validation",
                "fit_percent": ist.channel_fits(e, mine), "authors_metric": ist.authors_rmse_deg(e, mine),
                "simulator": "rigs.ist.simulate_linear"}
         if sim_fn is not None:
@@ -198,7 +199,7 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         "authors": AUTHORS,
     }
     # -- input-side effects, refitted jointly with the linear model (the rig-specific diagnosis)
-    summary["input_effects"], after_sims = input_effect_study(cfg, exps, cal, progress)
+    summary["input_effects"], after_sims = input_effect_study(cfg, exps, cal, progress, runs)
     # -- diagnosis
     diag = None
     if diagnose:
@@ -257,7 +258,7 @@ def _gap(exps, sims, names):
     return float(np.mean(vals)) if vals else None
 
 
-def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress):
+def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress, runs=None):
     """Refit the linear model with each input model on the diagnosis fit runs; score all runs."""
     models = {}
     nominal = ist.build(cal.params, cfg.modes)
@@ -290,6 +291,10 @@ def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress):
                      "holdout_gap": _gap(exps, sims, cfg.diag_holdout),
                      "fit_percent": {n: ist.channel_fits(e, sims[n]) for n, e in exps.items()},
                      "authors_metric": {n: ist.authors_rmse_deg(e, sims[n]) for n, e in exps.items()}}
+        if runs is not None:
+            models[m]["authors_protocol_rmse_deg"] = {
+                n: ist.authors_protocol_rmse(plant, runs[n], per_run[n]["positive_v"],
+                                             -per_run[n]["negative_v"]) for n in exps}
         progress(f"input model {m}: {f.status}, fit gap {models[m]['fit_gap']:.3f}, "
                  f"held-out gap {models[m]['holdout_gap']:.3f}")
     # parsimony chain in order of complexity: a model replaces the current one when it removes
@@ -483,8 +488,8 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
       + ("(the diagnosis's verdict)" if ie["verdict"] else
          "(the best input model on the fit runs; the diagnosis does NOT name it, see below)")
       + ", linear parameters refitted with it on " + ", ".join(ie["fit_runs"]) + ".\n")
-    a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | tip RMSE after | θ RMSE (deg) | θ RMSE after | authors' RMSE (deg) |")
-    a("|---|---|---|---|---|---|---|---|---|---|---|")
+    a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | tip RMSE after | θ RMSE (deg) | θ RMSE after | their protocol: ours | ours after | authors' ARMAX |")
+    a("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n, row in v.items():
         fa = sm["fit_percent"].get(n, {})
         am2 = sm["authors_metric"].get(n, {})
@@ -493,8 +498,15 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
         a(f"| {n} | {row['role']} | {_f(row['fit_percent'].get('Thm'))} | {_f(row['fit_percent'].get('ST1'))} | "
           f"{_f(fa.get('Thm'))} | {_f(fa.get('ST1'))} | {_f(row['authors_metric']['rmse_deg'])} | "
           f"{_f(am2.get('rmse_deg'))} | {_f(row['authors_metric']['theta_rmse_deg'])} | "
-          f"{_f(am2.get('theta_rmse_deg'))} | {aus} |")
+          f"{_f(am2.get('theta_rmse_deg'))} | {_f(row['authors_protocol_rmse_deg'])} | "
+          f"{_f(sm.get('authors_protocol_rmse_deg', {}).get(n))} | {aus} |")
     a("")
+    a("'Their protocol' columns: the tip-angle RMSE (deg) computed as the authors' "
+      "`cross_validation.m` does (from t = 10 s, model started at rest, compared with y − y(0), "
+      "the square run's input mean removed, the sawtooth's clipped gauge volts kept), so that the "
+      "last three columns compare like with like. Their models were estimated on the square "
+      "run, ours on the PRBS run: their PRBS number is a cross-validation, ours is not; on the "
+      "sawtooth both are.\n")
     a(f"The authors' ARMAX models fitted {s['authors']['fit_percent_estimation_run'][0]}–"
       f"{s['authors']['fit_percent_estimation_run'][1]} % on their estimation run; "
       + s["authors"]["note"] + "\n")
@@ -612,6 +624,14 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
                  f"model on the fit runs is `{b}`.\n")
     d = s.get("diagnosis") or {}
     L.append("### `beamnlp diagnose` (the project's generic diagnosis, nominal model fixed)\n")
+    L.append("The generic diagnosis keeps the calibrated nominal model fixed and fits one effect "
+             "(or a pair) with parameters common to all runs. Two things keep it from this rig's "
+             "answer, and the table above shows both: a deadband at a fixed velocity gain also "
+             "slows the ±1 V motion the gain was calibrated on (the refit raises the gain from "
+             f"{s['calibration']['values']['velocity_gain']:.2f} to "
+             + (f"{ie['models'][ie['verdict'][0]]['params']['velocity_gain']:.2f}" if ie.get("verdict") else "–")
+             + " rad/s/V), and the runs' input offsets differ in sign, so any offset common to all "
+             "runs that helps the fit runs makes the held-out run worse.\n")
     if d.get("status") != "ran":
         L.append(f"Status: {d.get('status', 'not run')}. {d.get('reason', '')}\n")
         return "\n".join(L)

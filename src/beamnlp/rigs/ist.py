@@ -692,3 +692,26 @@ def fit_run_offset(plant, exp: Experiment, fit: InputFit, hold: str = "foh") -> 
 
     return float(minimize_scalar(cost, bounds=(-0.5, 0.5), method="bounded",
                                  options={"xatol": 1e-6}).x)
+
+
+def authors_protocol_rmse(plant, raw: RawRun, u_plus: float = 0.0, u_minus: float = 0.0,
+                          start: int = 500) -> float:
+    """RMSE (deg) of y = theta + alpha by the rig authors' own protocol (cross_validation.m).
+
+    Samples from index ``start`` (t = 10 s); the model starts at rest and y is compared with
+    simulated y + y(0); the square run's input has its mean removed; in the sawtooth run the
+    gauge's dip to the negative rail (their rows 445:469 after the cut) is set to 9.9951 V and
+    the clipped volts are otherwise kept, as they did. The input map (deadband / offset) is
+    applied after their mean removal.
+    """
+    u = raw.u[start:].copy()
+    gauge = raw.gauge[start:].copy()
+    if raw.name == "square":
+        u = u - u.mean()
+    if raw.name == "saw":
+        gauge[444:469] = 9.9951
+    y = tip_angle_deg(raw.pot[start:], gauge)
+    t = raw.t[start:] - raw.t[start]
+    sim = simulate_linear(plant, t, input_map(u, u_plus, u_minus))
+    yhat = tip_angle_deg(sim["Thm"], sim["ST1"])
+    return float(np.sqrt(np.mean((y - (yhat + y[0])) ** 2)))
