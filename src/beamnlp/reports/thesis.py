@@ -245,7 +245,7 @@ def bridge_scale_fit(plant_name: str) -> dict:
     for key in ("min_norm", "min_sens"):
         G = loop.gains_vector(scale_strain_gains(THESIS[plant_name][key], best.x))
         ev = np.linalg.eigvals(loop.A(G))
-        d, tgt, got = _eig_mismatch(ev, tabs[key])
+        d, tgt, got = _eig_mismatch(ev, THESIS["eig_tables"][plant_name][key])
         pi = analyse(loop, G, second=False)[2].pi
         out["sets"][key] = {"eigenvalues": eig_list(ev), "pi": float(pi),
                             "max_relative_error": float(np.max(np.abs(d))),
