@@ -343,6 +343,24 @@ def test_manoeuvre_configs_run(tmp_path):
     assert s["reference_deg"] == 45.0
 
 
+def test_diverging_gains_exit_1(tmp_path):
+    p = _write(tmp_path, {"plant": "experimental", "controller": {"gains": {"G_th": -3.0}},
+                          "initial": {"theta_deg": 1.0}, "duration_s": 10.0})
+    assert main(["simulate", str(p), "--out", str(tmp_path / "o"), "--json", str(tmp_path / "s.json")]) == 1
+    assert json.loads((tmp_path / "s.json").read_text())["diverged"] is True
+
+
+def test_excluded_samples_do_not_count(tmp_path):
+    src = EXAMPLES / "nominal"
+    shutil.copy(src / "p45.csv", tmp_path)
+    doc = yaml.safe_load((src / "p45.yaml").read_text())
+    doc["excluded"] = {"ST1": [[0, 1000]]}
+    p = _write(tmp_path, doc, "p45.yaml")
+    setup = load_sim_config(p)
+    assert setup.experiment.channel_mask("ST1").sum() == 1000
+    assert main(["simulate", str(p), "--out", str(tmp_path / "o"), "--no-figures"]) == 0
+
+
 def test_figure_written(tmp_path):
     p = _write(tmp_path, {"plant": "experimental", "controller": "open_loop",
                           "manoeuvre": "impulse", "duration_s": 2.0})

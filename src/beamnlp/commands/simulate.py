@@ -47,8 +47,12 @@ def summary(setup, res) -> dict:
            "stuck_at_end": bool(res.stuck[-1]) if len(res.stuck) else False,
            "info": res.info}
     if setup.recorded:
-        out["fit_percent"] = {c: fit_percent(exp.channels[c], res.channels[c])
-                              for c in ("Va",) + CHANNELS if c in exp.channels}
+        fits = {}
+        for c in ("Va",) + CHANNELS:
+            if c in exp.channels:
+                m = exp.channel_mask(c)        # excluded samples (e.g. clipped) do not count
+                fits[c] = fit_percent(exp.channels[c][m], np.asarray(res.channels[c])[m])
+        out["fit_percent"] = fits
     return out
 
 

@@ -47,7 +47,8 @@ from .engine import DEFAULT_STEP_S, SimResult, simulate_experiment
 SIM_FORMAT = "beamnlp-sim/1"
 SIM_KEYS = {"format", "name", "plant", "controller", "initial", "reference", "data", "notes",
             "duration_s", "sample_rate_hz", "control_rate_hz", "effects", "manoeuvre", "seed",
-            "recording_noise", "impulse", "gain_rounding", "nonlinear_beam", "integrator"}
+            "recording_noise", "impulse", "gain_rounding", "nonlinear_beam", "integrator",
+            "excluded"}
 MANOEUVRES = ("initial", "slew", "impulse")
 DEFAULT_IMPULSE_LB_S = 0.002
 
@@ -137,6 +138,23 @@ def _controller(ctl, cc: Ctx, rounding, base: Path):
     return gains, g2
 
 
+def _excluded(excl, xc: Ctx, ns: int) -> dict:
+    """Sample masks from ``excluded: {channel: [[start_row, stop_row), ...]}`` (SPEC.md section 3)."""
+    excl = excl or {}
+    check_keys(excl, {"Va", "Thm", "ST1", "ST2", "ST3"}, xc)
+    mask = {}
+    for c, ranges in excl.items():
+        m = np.ones(ns, dtype=bool)
+        if not isinstance(ranges, list):
+            raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
+        for i, pair in enumerate(ranges):
+            if not (isinstance(pair, list) and len(pair) == 2):
+                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
+            m[int(pair[0]):int(pair[1])] = False
+        mask[c] = m
+    return mask
+
+
 def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
     """Read a simulation config into a SimSetup (errors name the file and the key)."""
     path = Path(path)
@@ -212,6 +230,7 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
         channels = cols
         if gains is None and "Va" not in channels:
             raise ctx.sub("data").error("open_loop needs the logged 'Va' column")
+        mask = _excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
     else:
         dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
         rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
@@ -220,9 +239,12 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
             raise ctx.sub("sample_rate_hz").error(f"{ns} samples is too many")
         t = np.arange(ns) / rate
         channels = {} if gains is not None else {"Va": np.zeros(ns)}
+        if data.get("excluded"):
+            raise ctx.sub("excluded").error("only with a data file")
+        mask = {}
     exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                      channels=channels, initial=initial, reference_deg=ref_deg, source=path,
-                     notes=str(data.get("notes", "")))
+                     mask=mask, notes=str(data.get("notes", "")))
     return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
                     control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
                     source=path, gain_rounding=rounding)
