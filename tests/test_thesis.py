@@ -105,3 +105,15 @@ def test_gsys_perturbation_matches_first_order_for_small_change():
     gp = T.gsys_perturbation(p, loop.gains_dict(G), rel=1e-5)
     for r in gp["rows"]:
         assert r["re_change_percent"] == pytest.approx(r["predicted_percent"], rel=1e-2, abs=1e-6)
+
+
+def test_example_tables_reproduce_with_fitted_strain_scale(study):
+    """Tables 7.1 -> 7.2 (seed Ch. 7): with one scale factor per strain gauge the published gains
+    give the published eigenvalues within 10 % and a PI near the stated 280 (min gain norm)."""
+    _, _, S = study
+    fit = S["bridge_fit"]["example"]
+    assert all(s["max_relative_error"] < 0.10 for s in fit["sets"].values())
+    assert 200 < fit["sets"]["min_norm"]["pi"] < 360
+    assert all(b < 0 for b in fit["beta"])                     # opposite sign to our pinned gauges
+    unscaled = T.table_rms("example", [1.0, 1.0, 1.0])
+    assert unscaled > 10 * fit["rms_relative_error"]
