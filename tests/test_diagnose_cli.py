@@ -16,7 +16,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "shared" / "examples"
 
 
 def _hashes(folder):
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(folder).iterdir())}
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(folder).iterdir()) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
