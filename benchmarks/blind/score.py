@@ -21,6 +21,7 @@ def main(argv=None):
     ap.add_argument("config")
     ap.add_argument("--root", default="results/diagnosis/blind")
     ap.add_argument("--rescore", action="store_true")
+    ap.add_argument("--only", help="comma-separated case names (dev iteration; not for the eval score)")
     a = ap.parse_args(argv)
     cfg = load_config(a.config)
     root = Path(a.root) / cfg["name"]
@@ -29,7 +30,8 @@ def main(argv=None):
         results = {p.stem: json.loads(p.read_text()) for p in sorted((root / "results").glob("case_*.json"))}
     else:
         results = diagnose_all(root / "cases", root / "results",
-                               progress=lambda m: print(m, file=sys.stderr, flush=True))
+                               progress=lambda m: print(m, file=sys.stderr, flush=True),
+                               only=a.only.split(",") if a.only else None)
     s = score(results, root / "answers.json")
     txt = format_score(s)
     if not a.rescore:

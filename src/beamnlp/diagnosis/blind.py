@@ -8,6 +8,9 @@ not noised). Each case directory holds only experiment files and ``case.yaml`` (
 are fit and which held-out); the true effects go to a separate answers file that
 ``score`` reads only after the diagnosis has run.
 
+A draw whose true loop runs away (any logged channel beyond +-10 V) is redrawn: such a
+test would be stopped on the rig and never reach a diagnosis.
+
 Two sets are fixed by configs in ``configs/blind/``: ``dev`` (for tuning) and ``eval`` (the
 held-out evaluation set, never used for tuning). Same config, same cases, bit for bit.
 """
@@ -36,6 +39,8 @@ SLEW_GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 
               "G_est_th": 19.93130816400773}
 
 MANOEUVRES = ("position", "pd", "slew", "doublet")
+VOLT_RANGE = 10.0      # V, the acquisition range every logged channel must stay inside
+MAX_DRAWS = 20
 
 
 def _manoeuvre(kind, rng, t):
@@ -133,20 +138,32 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                                    g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
                                    initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
         va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
-        if kind == "none":
-            effects = {}
-        elif kind == "single":
-            eff = singles.pop()
-            effects = {eff: _size(eff, rng, va_max)}
+        for attempt in range(MAX_DRAWS):
+            if kind == "none":
+                effects = {}
+            elif kind == "single":
+                eff = singles[-1]
+                effects = {eff: _size(eff, rng, va_max)}
+            else:
+                a, b = rng.choice(len(EFFECTS), size=2, replace=False)
+                effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max), EFFECTS[b]: _size(EFFECTS[b], rng, va_max)}
+            records = []
+            for j, e in enumerate(exps):
+                res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
+                               recording_noise=cfg["recording_noise"])
+                records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
+            # a test whose true loop runs away past the +-10 V acquisition range would be stopped
+            # on a real rig: draw the sizes again
+            if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()):
+                break
         else:
-            a, b = rng.choice(len(EFFECTS), size=2, replace=False)
-            effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max), EFFECTS[b]: _size(EFFECTS[b], rng, va_max)}
+            raise RuntimeError(f"{name}: no physical draw in {MAX_DRAWS} attempts")
+        if kind == "single":
+            singles.pop()
         cdir = cases_dir / name
         files = []
-        for j, e in enumerate(exps):
-            res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
-                           recording_noise=cfg["recording_noise"])
-            e.channels = {c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS}
+        for e, rec in zip(exps, records):
+            e.channels = rec
             files.append(write_experiment(e, cdir, e.name).name)
         (cdir / "case.yaml").write_text(yaml.safe_dump({"fit": files[:-1], "holdout": files[-1:]}, sort_keys=False))
         answers[name] = {"effects": effects, "verdict": sorted(effects), "kind": kind,
@@ -166,11 +183,13 @@ def run_case(cdir, options=None):
     return diagnose(fit, hold, options=options).result()
 
 
-def diagnose_all(cases_dir, results_dir, options=None, progress=print) -> dict:
+def diagnose_all(cases_dir, results_dir, options=None, progress=print, only=None) -> dict:
     """Run the diagnosis on every case (answers unseen); writes results_dir/<case>.json."""
     cases_dir, results_dir = Path(cases_dir), Path(results_dir)
     out = {}
     for cdir in sorted(p for p in cases_dir.iterdir() if (p / "case.yaml").is_file()):
+        if only and cdir.name not in only:
+            continue
         t0 = time.perf_counter()
         res = run_case(cdir, options)
         res["case"] = cdir.name

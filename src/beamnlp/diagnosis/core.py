@@ -10,7 +10,9 @@ Procedure
    A simulation that raises or returns non-finite values scores a fixed large penalty, so
    bad parameter values steer the search away instead of stopping it.
 3. Score each fitted model on the fit and held-out experiments: SPEC gap (mean NRMSE) and
-   *excess* gap (recording-noise energy removed, ~0 when only recording noise is left).
+   *excess* gap: the residual energy above the recording-noise floor's upper bound
+   (1 + FLOOR_MARGIN) n sigma_rec^2, so it reads 0 when only recording noise is left even
+   where a channel's signal is barely above the noise.
 4. Parsimony: nothing is named when the nominal excess gap on the fit set is below
    ``min_gap``. An effect is named when it removes at least ``min_reduction`` of the
    excess gap on the fit set and at least ``min_holdout_reduction`` on the held-out set (or
@@ -204,7 +206,8 @@ class Diagnosis:
             else:
                 r = {c: np.where(e.channel_mask(c), e.channels[c] - s[c], 0.0) for c in e.outputs}
                 self.sigmas.append(noise.floor_sigma(e, r, self._top(len(self.sigmas))))
-        self.floors = [{c: int(np.count_nonzero(e.channel_mask(c))) * sg ** 2 for c in e.outputs}
+        k = 1.0 + noise.FLOOR_MARGIN
+        self.floors = [{c: k * int(np.count_nonzero(e.channel_mask(c))) * sg ** 2 for c in e.outputs}
                        for e, sg in zip(self.exps, self.sigmas)]
         self.nominal = ev.score("nominal", {}, [], floors=self.floors)
         self.log(f"nominal gap fit {self.nominal.fit_gap:.4f} (excess {self.nominal.fit_excess:.4f}), "

@@ -29,6 +29,9 @@ REF_WHITE = 0.01
 REF_HUM = 0.01
 MC_RUNS = 1
 TRIM = 0.95
+#: relative allowance on the estimated floor energy (about 3 standard errors of the
+#: high-band estimate from ~300 independent bins): only energy above it counts as a gap
+FLOOR_MARGIN = 0.15
 
 
 def _features(exp, r_by_channel: dict, top_mode_hz: float) -> np.ndarray:
@@ -162,7 +165,7 @@ def fit_noise(models: list, residuals: list, sigmas: list, max_volts: float = 0.
         if not m.ok:
             continue
         F = _features(exp, {c: np.where(exp.channel_mask(c), r[c], 0.0) for c in exp.outputs}, m.top) \
-            - floor_features(exp, s, m.top)
+            - (1.0 + FLOOR_MARGIN) * floor_features(exp, s, m.top)
         if not np.all(np.isfinite(F)):
             continue
         sel = np.array([k % 3 != 2 for k in range(len(F))])
