@@ -215,3 +215,34 @@ def test_multistart_is_deterministic():
     c = nlp.random_starts(p, 3, seed=8)
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
     assert not np.array_equal(a[0], c[0])
+
+
+def test_every_callback_of_the_nlp_matches_fd_through_casadi():
+    """Each Callback the NLP builds (rows, window, noise, log PI, penalty): CasADi's Jacobian
+    against central differences of the callback's own values, and the Hessian where given."""
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    p.estimator_window = (-60.0, -30.0)
+    p.max_noise_gain = 1e6
+    builders = [nlp._Builder(p, "sensitivity", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3),
+                nlp._Builder(p, "penalty", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3, hessian="exact")]
+    names = set()
+    for b in builders:
+        x = TABLE_7_6[b.free]
+        b.model.commit(x)
+        for cb in b.keep:
+            names.add(cb.name())
+            X = ca.MX.sym("x", cb.nx)
+            y = cb(X)
+            J = np.array(ca.Function("j", [X], [ca.jacobian(y, X)])(x))
+            val = lambda z: np.array(cb(z)).ravel()
+            assert _close(J, _fd(val, x), rel=1e-5, abs_=1e-6), cb.name()
+            if cb.hessfun is not None:
+                lam = ca.MX.sym("l", cb.ny)
+                H = np.array(ca.Function("h", [X, lam], [ca.hessian(ca.dot(lam, y), X)[0]])(x, np.ones(cb.ny)))
+                jac = lambda z: np.array(ca.Function("j", [X], [ca.jacobian(y, X)])(z)).sum(axis=0)
+                Hfd = _fd(jac, x, 1e-5)
+                if cb.name() == "log_pi":           # Gauss-Newton: symmetric, not the exact Hessian
+                    assert np.allclose(H, H.T)
+                else:
+                    assert _close(H, Hfd, rel=1e-4, abs_=1e-5), cb.name()
+    assert {"eig_rows", "window", "noise", "log_pi", "penalty"} <= names
