@@ -138,6 +138,40 @@ def test_coulomb_friction_sticks_within_band(stiction):
     assert not np.any(res0.stuck)
 
 
+def test_deadband_is_0_369_volts_open_loop():
+    """SEED-FACTS / Ch. 8: 4.5 oz in = 0.28125 lb in of friction is 0.369 V of amplifier input.
+
+    A slow open-loop ramp of Va (0.05 V/s) keeps the hub stuck until B1 Va exceeds the
+    breakaway torque, then it slips.
+    """
+    t = np.arange(4001) * 0.005
+    va = 0.05 * t
+    res = simulate_experiment(make_exp(None, duration=20.0, va=va),
+                              {"coulomb_friction": {"torque_lb_in": 0.28125}})
+    first = np.flatnonzero(~res.stuck)[0]
+    assert va[first - 1] <= 0.28125 / 0.7625 <= va[first] + 1e-12
+    assert np.all(res.theta[:first] == 0.0)
+    assert res.theta[-1] > 0.1
+
+
+def test_example_system_gauges_at_curvature_nodes():
+    """Ch. 7 (Fig. 7.3): in the (nearly clamped) example system ST2 sees no mode 2 and ST3 no
+    mode 3 after an impulse, while ST1 sees all three modes (Table 5.1 frequencies)."""
+    plant = preset("example")
+    res = simulate_experiment(make_exp(None, plant=plant, qdot=impulse_velocity(plant, 0.002),
+                                       duration=20.0))
+    win = np.hanning(len(res.t))
+
+    def amp(c, w):
+        y = res.channels[c]
+        return abs(np.sum(win * (y - y.mean()) * np.exp(-1j * w * res.t)))
+
+    w1, w2, w3 = 3.35, 21.01, 58.83
+    assert amp("ST2", w2) < 0.02 * amp("ST1", w2)
+    assert amp("ST3", w3) < 0.02 * amp("ST1", w3)
+    assert amp("ST2", w1) > 0.3 * amp("ST1", w1) and amp("ST2", w3) > 0.3 * amp("ST1", w3)
+
+
 def test_locked_hub_is_a_clamped_beam():
     """Stuck hub (huge stiction): the modes move as the clamped beam, exactly (expm check)."""
     plant = preset("experimental", damping="none")
