@@ -246,3 +246,15 @@ def test_every_callback_of_the_nlp_matches_fd_through_casadi():
                 else:
                     assert _close(H, Hfd, rel=1e-4, abs_=1e-5), cb.name()
     assert {"eig_rows", "window", "noise", "log_pi", "penalty"} <= names
+
+
+def test_noise_gain_bound_is_met(tmp_path):
+    """Unbounded, the min-PI design has a strain-noise H2 gain near 870; bounded at 200 it
+    stays feasible and meets the bound on the independent noise computation."""
+    cfg = _cfg(tmp_path, "plant: experimental\ncontroller: {structure: full}\n"
+                         "constraints: {max_real: -2.5, max_noise_gain: 200.0}\n"
+                         "objective: sensitivity\nsolver_options: {max_iter: 120}\n")
+    p = problem_from_config(cfg)
+    r = solve(p, "ipopt")
+    assert r.success
+    assert noise_gain(p.loop, p.loop.gains_vector(r.gains)) <= 200.0 * (1 + 1e-6)
