@@ -274,6 +274,18 @@ def test_unmodelled_modes_map_initial_state():
     assert res.theta[0] == np.radians(30.0)
 
 
+def test_unmodelled_modes_keep_custom_damping():
+    from beamnlp.sim.effects import parse_effects
+    from beamnlp.sim.truth import true_plant
+
+    nom = preset("experimental", hub_damping=2.0, zeta=(0.05, 0.01, 0.002))
+    tp = true_plant(nom, parse_effects({"unmodelled_modes": {"count": 5}}))
+    assert tp.C[0, 0] == pytest.approx(2.0)
+    z = np.diag(tp.C)[1:] / (2 * np.sqrt(np.diag(tp.K)[1:] * np.diag(tp.M)[1:]))
+    np.testing.assert_allclose(z[:3], [0.05, 0.01, 0.002], rtol=1e-12)
+    assert tp.n_modes == 5 and tp.integrals == "exact"
+
+
 def test_nonlinear_terms_small_for_small_motion():
     exp = make_exp(SLEW_GAINS, ref=5.0, duration=3.0)
     lin = simulate_experiment(exp)
@@ -400,6 +412,7 @@ def test_figure_written(tmp_path):
                           "manoeuvre": "impulse", "duration_s": 2.0})
     assert main(["simulate", str(p), "--out", str(tmp_path / "o")]) == 0
     assert (tmp_path / "o" / "response.png").stat().st_size > 10_000
+    assert (tmp_path / "o" / "strains.png").stat().st_size > 10_000
 
 
 # ----------------------------------------------------------------------------- independent data

@@ -2,7 +2,7 @@
 
 Writes DIR/response.csv (t, Va, Thm, ST1, ST2, ST3, theta_deg, torque_lb_in, friction_lb_in,
 stuck), DIR/response.png (angle, strain outputs, motor torque, like the seed's Figs.
-7.3-7.22), DIR/summary.json; with ``--experiment NAME`` also NAME.yaml + NAME.csv in the
+7.5-7.22), DIR/strains.png (one panel per gauge, like Figs. 7.3, 7.4, 7.14), DIR/summary.json; with ``--experiment NAME`` also NAME.yaml + NAME.csv in the
 experiment format (SPEC.md section 3). When the config names a ``data`` file the recorded
 channels are drawn too and the fit% of every channel is reported (SPEC.md section 4).
 Exit code 1 if the response diverged (non-finite or beyond 1e6).
@@ -103,6 +103,28 @@ def plot_response(path: Path, setup, res):
     plt.close(fig)
 
 
+def plot_strains(path: Path, setup, res):
+    """The three strain outputs one above the other, as the seed's Figs. 7.3, 7.4, 7.14."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    exp = setup.experiment
+    fig, ax = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
+    for a, c in zip(ax, ("ST1", "ST2", "ST3")):
+        a.plot(res.t, res.channels[c], lw=1, label="sim")
+        if setup.recorded and c in exp.channels:
+            a.plot(exp.t, exp.channels[c], "k:", lw=1, label="recorded")
+            a.legend(loc="best", fontsize=8)
+        a.set_ylabel(f"{c} (V)")
+    ax[-1].set_xlabel("time (s)")
+    ax[0].set_title(f"{exp.name}: strain gauge outputs", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run(args) -> int:
     setup = load_sim_config(args.config, seed=args.seed)
     out = Path(args.out)
@@ -117,6 +139,7 @@ def run(args) -> int:
     write_csv(out / "response.csv", res)
     if not args.no_figures and finite:
         plot_response(out / "response.png", setup, res)
+        plot_strains(out / "strains.png", setup, res)
     if args.experiment:
         exp = result_experiment(setup, res)
         spec = exp.plant_spec

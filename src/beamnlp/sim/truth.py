@@ -15,9 +15,19 @@ def true_plant(nominal: Plant, eff: Effects) -> Plant:
     """The plant the simulation integrates (same units and coordinate conventions)."""
     p = nominal
     if eff.modes is not None:
-        damping = p.damping if p.damping in ("thesis", "none") else "thesis"
+        kw = {}
+        damping = p.damping
+        if damping not in ("thesis", "none"):
+            # custom damping: keep the nominal hub coefficient and modal damping ratios
+            # (further modes follow the D ~ 1/omega rule of build_plant)
+            damping = "thesis"
+            kw["hub_damping"] = float(p.C[0, 0] - p.motor.back_emf)
+            kd = np.diag(p.K)[1:]
+            md = np.diag(p.M)[1:]
+            kw["zeta"] = tuple(float(z) for z in np.diag(p.C)[1:] / (2 * np.sqrt(kd * md)))
         p = build_plant(nominal.name, integrals="exact", count=eff.modes, damping=damping,
-                        beam_p=nominal.beam, motor=nominal.motor, instruments=nominal.instruments)
+                        beam_p=nominal.beam, motor=nominal.motor, instruments=nominal.instruments,
+                        **kw)
     if eff.hub_damping is not None or eff.modal_damping_scale != 1.0:
         C = np.array(p.C, dtype=float)
         if eff.hub_damping is not None:
