@@ -57,7 +57,8 @@ class SimResult:
     ``channels``: "Va" (V, the logged command) and "Thm", "ST1", "ST2", "ST3" (V, what the
     instruments read, with sensor noise and recording noise as configured).
     ``states``: (len(t), 2n) true-plant state [q, q'] (rad, in; rad/s, in/s).
-    ``torque``: amplifier torque B_0 u (lb in); ``friction``: hub friction torque (lb in,
+    ``torque``: motor torque B_0 u - (K_T K_B / R_a) theta' (lb in; the back-EMF term is zero
+    for the torque-driven experimental system); ``friction``: hub friction torque (lb in,
     the constraint torque while stuck); ``stuck``: True where the hub is locked.
     """
 
@@ -562,7 +563,8 @@ class _Sim:
                 "nonlinear_beam": self.nonlinear,
                 "discretizations": len(self._cache)}
         return SimResult(t=np.asarray(self.exp.t, dtype=float).copy(), channels=channels,
-                         states=out_x, torque=Bvec[0] * out_u, friction=out_f, stuck=out_stuck,
+                         states=out_x, torque=Bvec[0] * out_u - p.motor.back_emf * out_x[:, n],
+                         friction=out_f, stuck=out_stuck,
                          plant=p, info=info)
 
     # ----------------------------------------------------------------- stick-slip event
