@@ -2,7 +2,7 @@
 
 Reads configs/ist/rig.yaml (the data folder, start-up trim, clipping rule, plant, calibration
 and diagnosis runs), writes OUT/experiments/*.yaml + CSV (SPEC section 3), OUT/plant_calibrated.yaml,
-OUT/calibration.json, OUT/diagnosis.json (SPEC section 4, by ``beamnlp diagnose``), OUT/report.md
+OUT/calibration.json, OUT/diagnosis.json (SPEC section 4, the rig diagnosis), OUT/diagnosis/ (``beamnlp diagnose``), OUT/report.md
 and figures. Exit 0 when the calibration converged, 1 when it did not (or the diagnosis failed).
 """
 from __future__ import annotations
@@ -37,11 +37,17 @@ def run(args) -> int:
               f"ST1 {fp.get('ST1') if fp.get('ST1') is None else round(fp['ST1'], 1)}; "
               f"tip RMSE {am['rmse_deg'] if am['rmse_deg'] is None else round(am['rmse_deg'], 2)} deg, "
               f"theta RMSE {am['theta_rmse_deg']:.2f} deg")
+    ie = s["input_effects"]
+    print(f"rig diagnosis (input effects refitted with the linear model): verdict {ie['verdict']} "
+          f"-> {ie['effects']}")
+    for m, r in ie["models"].items():
+        print(f"  {m:20s} fit gap {r['fit_gap']:.3f}, held-out gap {r['holdout_gap']:.3f}, "
+              f"half-width {r['thresholds_v']['deadband_width_v'] / 2:.3f} V")
     d = s.get("diagnosis") or {}
     if d.get("status") == "ran":
-        print(f"diagnosis verdict: {d['result'].get('verdict')}")
+        print(f"beamnlp diagnose (nominal fixed) verdict: {d['result'].get('verdict')}")
     else:
-        print(f"diagnosis: {d.get('status', 'skipped')}")
+        print(f"beamnlp diagnose: {d.get('status', 'skipped')}")
     print(f"report -> {Path(args.out) / 'report.md'}")
     if args.json:
         write_json(args.json, s)

@@ -2,8 +2,9 @@
 
 Everything in ``results/ist/`` comes from ``run_study(config, out)``: the experiment files
 (``experiments/*.yaml`` + CSV, SPEC section 3, with the calibrated plant as their nominal
-plant), ``plant_calibrated.yaml``, ``calibration.json``, ``diagnosis.json`` (SPEC section 4,
-written by ``beamnlp diagnose``), ``report.md`` and its figures.
+plant), ``plant_calibrated.yaml``, ``calibration.json``, ``diagnosis.json`` (SPEC section 4:
+the rig diagnosis), ``diagnosis/`` (``beamnlp diagnose``'s own report and JSON), ``report.md``
+and its figures.
 """
 from __future__ import annotations
 
@@ -206,6 +207,7 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         diag = run_diagnosis(cfg, out, paths, progress)
         summary["diagnosis"] = diag
     write_json(out / "calibration.json", summary)
+    write_json(out / "diagnosis.json", diagnosis_json(summary, cfg))
     all_figures(out, runs, exps, sims, summary, after_sims)
     write_report(out / "report.md", summary, cfg)
     return summary
@@ -295,6 +297,16 @@ def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress, runs=None):
             models[m]["authors_protocol_rmse_deg"] = {
                 n: ist.authors_protocol_rmse(plant, runs[n], per_run[n]["positive_v"],
                                              -per_run[n]["negative_v"]) for n in exps}
+        if m in ist.PER_RUN:
+            # transparency: the held-out run with the fit runs' mean offset instead of its own
+            mean_o = float(np.mean(f.run_offsets))
+            ho_sims = dict(sims)
+            for n in cfg.diag_holdout:
+                up, um = f.for_offset(mean_o)
+                ho_sims[n] = ist.simulate_with_input(plant, exps[n], up, um)
+            models[m]["holdout_gap_mean_offset"] = _gap(exps, ho_sims, cfg.diag_holdout)
+            models[m]["holdout_fit_percent_mean_offset"] = {
+                n: ist.channel_fits(exps[n], ho_sims[n]) for n in cfg.diag_holdout}
         progress(f"input model {m}: {f.status}, fit gap {models[m]['fit_gap']:.3f}, "
                  f"held-out gap {models[m]['holdout_gap']:.3f}")
     # parsimony chain in order of complexity: a model replaces the current one when it removes
@@ -358,6 +370,64 @@ def simulator_check(exps, fit, plant, per_run, progress) -> dict:
     return out
 
 
+#: where the generic ``beamnlp diagnose`` JSON goes (diagnosis.json is the rig's verdict)
+GENERIC_JSON = "diagnosis/beamnlp_diagnose.json"
+
+
+def diagnosis_json(s: dict, cfg: StudyConfig) -> dict:
+    """The rig diagnosis in the SPEC section 4 format (``beamnlp-diagnosis/1``), extended.
+
+    before = the nominal model calibrated on the calibration run; after = the verdict's model
+    (linear parameters refitted with its effects on the fit runs; the held-out run's own input
+    offset estimated as its one nuisance parameter).
+    """
+    ie = s["input_effects"]
+    nom = ie["nominal"]
+    m = ie["verdict"][0] if ie["verdict"] else None
+    after = ie["models"][m] if m else None
+    exps = []
+    for n in cfg.diag_fit + cfg.diag_holdout:
+        exps.append({"name": n, "role": "fit" if n in cfg.diag_fit else "holdout",
+                     "fit_percent_before": {c: v for c, v in nom["fit_percent"][n].items() if v is not None},
+                     "fit_percent_after": ({c: v for c, v in after["fit_percent"][n].items() if v is not None}
+                                           if after else {c: v for c, v in nom["fit_percent"][n].items()
+                                                          if v is not None})})
+    ranking = []
+    for name, r in ie["models"].items():
+        if name == "linear":
+            continue
+        half = r["thresholds_v"]["deadband_width_v"] / 2
+        params = {}
+        if half > 0:
+            params["torque_lb_in"] = r["torque_lb_in"]
+            params["deadband_half_width_v"] = half
+        params["offset_v"] = {n: v["offset_v"] for n, v in r["per_run_thresholds_v"].items()}
+        ranking.append({"effect": "+".join(EFFECT_NAMES_OF[name]), "model": name, "parameters": params,
+                        "per_sign_thresholds_v": r["per_run_thresholds_v"],
+                        "fit_gap_after": r["fit_gap"], "holdout_gap_after": r["holdout_gap"],
+                        "named": bool(r.get("earns_place"))})
+    ranking.sort(key=lambda e: (e["holdout_gap_after"], e["fit_gap_after"]))
+    g = s.get("diagnosis", {}) or {}
+    gen = g.get("result") or {}
+    return {"format": "beamnlp-diagnosis/1",
+            "method": "input-side effects refitted together with the linear model "
+                      "(beamnlp.reports.ist.input_effect_study); see report.md",
+            "experiments": exps,
+            "gap": {"fit_before": nom["fit_gap"], "fit_after": after["fit_gap"] if after else nom["fit_gap"],
+                    "holdout_before": nom["holdout_gap"],
+                    "holdout_after": after["holdout_gap"] if after else nom["holdout_gap"],
+                    "linear_refit": {"fit": ie["models"]["linear"]["fit_gap"],
+                                     "holdout": ie["models"]["linear"]["holdout_gap"]}},
+            "where": gen.get("where", {"channel": "Thm"}),
+            "ranking": ranking,
+            "verdict": EFFECT_NAMES_OF.get(m, []) if m else [],
+            "verdict_model": m,
+            "criterion": ie["criterion"],
+            "beamnlp_diagnose": {"status": g.get("status"), "argv": g.get("argv"),
+                                 "json": GENERIC_JSON, "verdict": gen.get("verdict"),
+                                 "gap": gen.get("gap")}}
+
+
 def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
     """``beamnlp diagnose`` on the written experiments (fit and holdout runs from the config)."""
     try:
@@ -383,21 +453,21 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
             dpaths[n] = paths[n]
     argv = (["diagnose"] + [str(dpaths[n]) for n in cfg.diag_fit] + ["--holdout"]
             + [str(dpaths[n]) for n in cfg.diag_holdout]
-            + ["--out", str(out / "diagnosis"), "--json", str(out / "diagnosis.json")])
+            + ["--out", str(out / "diagnosis"), "--json", str(out / GENERIC_JSON)])
     progress("running " + " ".join(["beamnlp"] + argv))
-    (out / "diagnosis.json").unlink(missing_ok=True)
+    (out / GENERIC_JSON).unlink(missing_ok=True)
     try:
         rc = cli_main(argv)
     except Exception as exc:  # the diagnosis is another module: report its failure, do not hide it
         progress(f"beamnlp diagnose failed: {type(exc).__name__}: {exc}")
         return {"status": "failed", "argv": ["beamnlp"] + argv,
                 "reason": f"{type(exc).__name__}: {exc}"}
-    if not (out / "diagnosis.json").is_file():
+    if not (out / GENERIC_JSON).is_file():
         return {"status": "failed", "exit_code": rc, "argv": ["beamnlp"] + argv,
-                "reason": f"exit code {rc}, no diagnosis.json"}
+                "reason": f"exit code {rc}, no {GENERIC_JSON}"}
     import json
 
-    d = json.loads((out / "diagnosis.json").read_text())
+    d = json.loads((out / GENERIC_JSON).read_text())
     return {"status": "ran", "exit_code": rc, "argv": ["beamnlp"] + argv, "result": d}
 
 
@@ -605,6 +675,16 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
                  + (f" (± {r['std'].get('d', float('nan')):.3f} V, 1σ)" if 'd' in r['std'] else "")
                  + f", i.e. a hub Coulomb torque of {r['torque_lb_in']:.4g} lb in on the "
                  "nominal-mass scale. Per sign and run, in amplifier-input volts, the shaft moves for:\n")
+        if "holdout_gap_mean_offset" in r:
+            hf = r["holdout_fit_percent_mean_offset"]
+            L.append("Without re-estimating the held-out run's offset (the fit runs' mean offset "
+                     f"instead) its gap is {_f(r['holdout_gap_mean_offset'], 3)} (fit% "
+                     + "; ".join(f"{n} " + ", ".join(f"{c} {_f(v)}" for c, v in x.items()) for n, x in hf.items())
+                     + "), worse than the nominal model: the offset does not carry over between "
+                     "sessions (it changes sign), so the held-out claim rests on one re-estimated "
+                     "number, and the deadband's own merit there is measured at equal freedom, "
+                     "against `run_offset` (one offset per run, no deadband): "
+                     f"{_f(ie['models']['run_offset']['holdout_gap'], 3)} → {_f(r['holdout_gap'], 3)}.\n")
         L.append("| run | role | u > (V) | u < (V) | input offset (V) |")
         L.append("|---|---|---|---|---|")
         for n, v in r["per_run_thresholds_v"].items():
