@@ -258,3 +258,10 @@ def test_noise_gain_bound_is_met(tmp_path):
     r = solve(p, "ipopt")
     assert r.success
     assert noise_gain(p.loop, p.loop.gains_vector(r.gains)) <= 200.0 * (1 + 1e-6)
+
+
+def test_same_config_and_seed_give_the_same_design():
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    p.multistart, p.seed = 1, 3
+    a, b = nlp.solve(p), nlp.solve(p)
+    assert a.gains == b.gains and a.pi == b.pi and a.status == b.status

@@ -268,8 +268,9 @@ class _Builder:
         opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
                 "show_eval_warnings": False,
                 "ipopt.max_iter": 500, "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-2,
-                "ipopt.acceptable_iter": 5, "ipopt.acceptable_obj_change_tol": 1e-4,
-                "ipopt.max_wall_time": 30.0}
+                "ipopt.acceptable_iter": 5, "ipopt.acceptable_obj_change_tol": 1e-4}
+        # no wall-time cap by default: it would make results depend on the machine's load
+        # (same config + seed -> same numbers); max_iter bounds the work instead
         if callbacks and not exact:
             opts["ipopt.hessian_approximation"] = "limited-memory"
         self.hessian = "exact" if exact or not callbacks else "limited-memory"
