@@ -46,6 +46,9 @@ class Experiment:
     mask: dict = field(default_factory=dict)
     source: Path | None = None
     notes: str = ""
+    #: optional reference shaper (rad/s): the set point is approached along the third-order
+    #: shaped path of ``beamnlp.loop.prefilter`` started at the initial angle (None = a step)
+    reference_shaper: float | None = None
 
     @property
     def open_loop(self) -> bool:
@@ -160,8 +163,10 @@ def load_experiment(path: str | Path) -> Experiment:
                 raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
     ref = data.get("reference", {}) or {}
     rc = ctx.sub("reference")
-    check_keys(ref, {"theta_deg"}, rc)
+    check_keys(ref, {"theta_deg", "shaper_omega_rad_s"}, rc)
     ref_deg = as_float(ref.get("theta_deg", 0.0), rc.sub("theta_deg"))
+    shaper = as_float(ref.get("shaper_omega_rad_s"), rc.sub("shaper_omega_rad_s"), min=1e-6,
+                      allow_none=True)
     csv_name = as_str(data["data"], ctx.sub("data"))
     cols = _read_csv(path.parent / csv_name)
     t = cols.pop("t")
@@ -182,7 +187,7 @@ def load_experiment(path: str | Path) -> Experiment:
         mask[c] = m
     return Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                       channels=cols, initial=initial, reference_deg=ref_deg, mask=mask,
-                      source=path, notes=str(data.get("notes", "")))
+                      source=path, notes=str(data.get("notes", "")), reference_shaper=shaper)
 
 
 def _ranges(mask: np.ndarray) -> list:
@@ -215,6 +220,8 @@ def write_experiment(exp: Experiment, out_dir: str | Path, name: str | None = No
         doc["initial"] = {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v))
                           for k, v in exp.initial.items()}
     doc["reference"] = {"theta_deg": float(exp.reference_deg)}
+    if exp.reference_shaper is not None:
+        doc["reference"]["shaper_omega_rad_s"] = float(exp.reference_shaper)
     doc["data"] = f"{name}.csv"
     excl = {c: _ranges(m) for c, m in exp.mask.items() if not np.all(m)}
     if excl:

@@ -54,7 +54,8 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 
 #: options this module understands; anything else in solver_options goes to IPOPT
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
-               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi")
+               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi",
+               "phase1_reg")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
@@ -231,7 +232,7 @@ class _Builder:
                                (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if exact else None)
             self.keep.append(cb)
             callbacks = True
-            f = cb(x)
+            f = cb(x) + reg * ca.sumsqr(x)
         elif objective == "sensitivity":
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
             # log PI's gradient and Hessian are far better scaled for IPOPT
@@ -516,7 +517,8 @@ def solve(problem: DesignProblem, **options):
         main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
                         **variant)
         pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                       hessian=own.get("phase1_hessian", "limited-memory"), **variant) if phase1 else None
+                       hessian=own.get("phase1_hessian", "limited-memory"),
+                       reg=float(own.get("phase1_reg", 0.0)), **variant) if phase1 else None
     except (ValueError, RuntimeError) as exc:
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")

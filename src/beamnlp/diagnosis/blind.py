@@ -8,8 +8,9 @@ not noised). Each case directory holds only experiment files and ``case.yaml`` (
 are fit and which held-out); the true effects go to a separate answers file that
 ``score`` reads only after the diagnosis has run.
 
-A draw whose true loop runs away (any logged channel beyond +-10 V) is redrawn: such a
-test would be stopped on the rig and never reach a diagnosis.
+A draw whose true loop runs away (any logged channel beyond +-10 V) or whose hub never moves
+(pot swing under 0.2 V, e.g. stuck behind a saturated amplifier) is redrawn: such a test
+would be stopped or repeated on the rig and never reach a diagnosis.
 
 Two sets are fixed by configs in ``configs/blind/``: ``dev`` (for tuning) and ``eval`` (the
 held-out evaluation set, never used for tuning). Same config, same cases, bit for bit.
@@ -41,6 +42,7 @@ SLEW_GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 
 MANOEUVRES = ("position", "pd", "slew", "doublet")
 VOLT_RANGE = 10.0      # V, the acquisition range every logged channel must stay inside
 MAX_DRAWS = 20
+MIN_THM_SWING = 0.2    # V of pot signal (3.6 deg) every test must move the hub
 
 
 def _manoeuvre(kind, rng, t):
@@ -154,7 +156,10 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                 records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
             # a test whose true loop runs away past the +-10 V acquisition range would be stopped
             # on a real rig: draw the sizes again
-            if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()):
+            # ... and one in which the hub never moves (e.g. stuck by friction behind a saturated
+            # amplifier) shows nothing to diagnose
+            if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()) \
+                    and all(np.ptp(r["Thm"]) >= MIN_THM_SWING for r in records):
                 break
         else:
             raise RuntimeError(f"{name}: no physical draw in {MAX_DRAWS} attempts")

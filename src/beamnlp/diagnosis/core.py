@@ -539,6 +539,20 @@ class Diagnosis:
             out[f"{c.effect}.{c.param.name}"] = float(np.sqrt(max(cov[j, j], 0.0)))
         return out
 
+    def residual_tests(self, sc: ModelScore) -> list:
+        """Per experiment, channel -> (whiteness, input cross-correlation) of ``sc``'s residual."""
+        out = []
+        for i, e in enumerate(self.exps):
+            s = sc.sims[i] if sc.sims and sc.sims[i] is not None else self.ev.sim(i, self._det_effects(sc))
+            d = {}
+            for c in e.outputs:
+                r = np.where(e.channel_mask(c), e.channels[c] - s[c], 0.0) if s is not None else np.zeros(len(e.t))
+                u = e.channels.get("Va", s.get("Va") if s is not None else None)
+                d[c] = (residuals.whiteness(e.t, r),
+                        residuals.cross_correlation(e.t, r, u) if u is not None else {})
+            out.append(d)
+        return out
+
     @staticmethod
     def _det_effects(sc):
         return {k: v for k, v in sc.effects.items() if k != "sensor_noise"}

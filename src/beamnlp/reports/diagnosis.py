@@ -186,17 +186,21 @@ def write_report(d, out_dir, json_path=None) -> dict:
     bd = res["where"]["breakdown"]
     for key in ("channel", "band", "window"):
         L.append(f"- by {key}: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in bd[key].items()))
-    L += ["", "Residual tests (nominal model): whiteness by Ljung-Box over 50 lags at 5 %, "
-          "cross-correlation with Va against the ±1.96/√N bound.", "",
-          "| experiment | channel | white? | ACF outside bounds | Va-correlated? | max |CCF| |",
+    L += ["", "Residual tests, nominal model → corrected model: whiteness by Ljung-Box over 50 lags "
+          "at 5 % (share of ACF lags outside ±1.96/√N), cross-correlation with Va against the "
+          "family-wise bound over ±50 lags.", "",
+          "| experiment | channel | white? | ACF lags outside | Va-correlated? | max abs CCF |",
           "|---|---|---|---|---|---|"]
-    for a in d.analyses:
+    after = d.residual_tests(d.verdict_model)
+    for i, a in enumerate(d.analyses):
         for c, info in a["channels"].items():
-            w = info["whiteness"]
-            xc = info.get("input_xcorr", {})
-            L.append(f"| {a['name']} | {c} | {'yes' if w['white'] else 'no'} | "
-                     f"{100 * w['fraction_outside']:.0f} % | {'yes' if xc.get('correlated') else 'no'} | "
-                     f"{_fmt(xc.get('max_abs'), 3)} |")
+            w, xc = info["whiteness"], info.get("input_xcorr", {})
+            w2, xc2 = after[i][c]
+            yn = lambda b: "yes" if b else "no"  # noqa: E731
+            L.append(f"| {a['name']} | {c} | {yn(w['white'])} → {yn(w2['white'])} | "
+                     f"{100 * w['fraction_outside']:.0f} % → {100 * w2['fraction_outside']:.0f} % | "
+                     f"{yn(xc.get('correlated'))} → {yn(xc2.get('correlated'))} | "
+                     f"{_fmt(xc.get('max_abs'), 3)} → {_fmt(xc2.get('max_abs'), 3)} |")
     L += ["", "## Candidate effects", "",
           "Each candidate fitted on the fit experiments; gaps are the SPEC gap (mean NRMSE) and "
           "the excess gap (recording-noise energy removed).", "",

@@ -190,6 +190,7 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         "format": "beamnlp-ist-calibration/1",
         "data_dir": str(cfg.data_dir),
         "trim_s": trim_s, "trim_rule_s": trim_rule_s, "trim_rule": cfg.trim_rule,
+        "trim_tolerance": cfg.trim_tolerance,
         "trim_speeds": [{"t_s": r[0], "u_v": r[1], "speed_v_per_s": r[2], "deviation": r[3]}
                         for r in speed_rows],
         "loader": load_info,

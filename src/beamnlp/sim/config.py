@@ -197,9 +197,11 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
         initial["qdot"] = [float(v) for v in impulse_velocity(plant, P, xl)]
     ref = data.get("reference", {}) or {}
     rc = ctx.sub("reference")
-    check_keys(ref, {"theta_deg"}, rc)
+    check_keys(ref, {"theta_deg", "shaper_omega_rad_s"}, rc)
     ref_default = 45.0 if man == "slew" else 0.0
     ref_deg = as_float(ref.get("theta_deg", ref_default), rc.sub("theta_deg"))
+    shaper = as_float(ref.get("shaper_omega_rad_s"), rc.sub("shaper_omega_rad_s"), min=1e-6,
+                      allow_none=True)
     if man == "slew" and any(initial.get("qdot", [])) :
         raise ic.sub("qdot").error("a slew starts from rest")
 
@@ -244,7 +246,7 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
         mask = {}
     exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                      channels=channels, initial=initial, reference_deg=ref_deg, source=path,
-                     mask=mask, notes=str(data.get("notes", "")))
+                     mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
     return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
                     control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
                     source=path, gain_rounding=rounding)
@@ -262,4 +264,4 @@ def result_experiment(setup: SimSetup, res: SimResult) -> Experiment:
     chans = {c: np.asarray(v, dtype=float) for c, v in res.channels.items()}
     return Experiment(name=src.name, plant=src.plant, plant_spec=src.plant_spec, gains=src.gains,
                       g2=src.g2, t=res.t.copy(), channels=chans, initial=dict(src.initial),
-                      reference_deg=src.reference_deg)
+                      reference_deg=src.reference_deg, reference_shaper=src.reference_shaper)

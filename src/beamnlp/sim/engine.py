@@ -278,7 +278,9 @@ class _Sim:
         e = self.eff
         # a linear run (no events, no held nonlinear inputs) is exact for any step: step from
         # sample to sample
+        shaped = getattr(self.exp, "reference_shaper", None) is not None and not self.open
         self.coarse = SAMPLE_TO_SAMPLE and (not e.friction and not e.noisy and not self.nonlinear
+                       and not shaped
                        and (self.mode == "linear"
                             or (self.open and D == 0 and e.saturation_volts is None)))
         if self.sampled:
@@ -387,7 +389,11 @@ class _Sim:
         dptr = 0
         held = 0.0
         v = np.zeros(nv)
-        v[IR] = law.r if law is not None else 0.0
+        r_grid = self._reference(grid)
+        shaped = r_grid is not None
+        if not shaped and law is not None:
+            r_grid = np.full(K + 1, law.r)
+        v[IR] = r_grid[0] if law is not None else 0.0
         v[IO] = off
         lock = False
         d = 0.0
@@ -412,7 +418,7 @@ class _Sim:
             kz = np.zeros(N)
             kz[:n] = law.Kq
             kz[2 * n:] = law.Kxi
-            cmd_const = law.Gs * law.r + self.noise @ law.Kn
+            cmd_const = law.Gs * r_grid + self.noise @ law.Kn
 
         def amp_input_linear(zz, nk_index):
             return float(kz @ zz) + cmd_const[nk_index] + off
@@ -447,7 +453,7 @@ class _Sim:
                         xi_d = a_d * xi_d + c0 * m_prev + c1 * (mr - m_prev)
                     m_prev = mr
                     wv = xi_d + law.g0 * mr
-                    held = law.Gs * (law.r - law.GP @ m - law.GV @ wv)
+                    held = law.Gs * (r_grid[k] - law.GP @ m - law.GV @ wv)
                 vcmd = held
             else:
                 vcmd = va_log[k]
@@ -518,6 +524,8 @@ class _Sim:
             # ---- advance
             v[IU] = u
             v[IN:IN + 4] = nk
+            if shaped:
+                v[IR] = r_grid[k]
             v[IT] = 0.0 if lock else tau_f
             hk = dts[k]
             if std[k]:
@@ -566,6 +574,17 @@ class _Sim:
                          states=out_x, torque=Bvec[0] * out_u - p.motor.back_emf * out_x[:, n],
                          friction=out_f, stuck=out_stuck,
                          plant=p, info=info)
+
+    def _reference(self, grid):
+        """r(t) on the grid for a shaped reference (held over each step), or None for a step."""
+        om = getattr(self.exp, "reference_shaper", None)
+        if om is None or self.law is None:
+            return None
+        from ..loop.prefilter import shaped_reference
+
+        th0 = float(self.x0[0])                       # the shaper starts at the initial angle
+        th = shaped_reference(grid - grid[0], th0, np.radians(self.exp.reference_deg), float(om))
+        return self.law.GP[0] * self.exp.plant.instruments.pot_gain * th     # r = G_th G_pot theta_f
 
     # ----------------------------------------------------------------- stick-slip event
     def _event(self, z, znew, v, hk, d, ramp, kidx, u, F, tau_app, amp_input_linear):
