@@ -237,3 +237,22 @@ def test_deadband_with_run_offsets_recovered(runs):
     sim = ist.simulate_with_input(plant, e3, 0.3 + 0.015, 0.3 - 0.015)
     e3.channels = dict(e3.channels, Thm=sim["Thm"], ST1=sim["ST1"])
     assert ist.fit_run_offset(ist.build(f.params), e3, f) == pytest.approx(-0.015, abs=0.002)
+
+
+def test_study_config_errors_name_the_key(tmp_path):
+    from beamnlp.errors import ConfigError
+    from beamnlp.reports.ist import load_config
+
+    good = load_config(ROOT / "configs" / "ist" / "rig.yaml")
+    assert good.calib_run == "prbs" and good.diag_holdout == ["square"]
+    assert (good.data_dir / "scope_data_PRBS.mat").is_file()
+    bad = tmp_path / "rig.yaml"
+    bad.write_text("data_dir: .\ncalibration: {run: prbs, bogus: 1}\n")
+    with pytest.raises(ConfigError, match="calibration.bogus"):
+        load_config(bad)
+    bad.write_text("data_dir: .\ndiagnosis: {fit: [prbs, sine]}\n")
+    with pytest.raises(ConfigError, match="diagnosis.fit"):
+        load_config(bad)
+    from beamnlp.cli import main
+
+    assert main(["ist", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
