@@ -57,8 +57,8 @@ def _manoeuvre(kind, rng, t):
     if kind == "slew":
         return "slew", dict(SLEW_GAINS), 0.0, round(rng.uniform(15, 40), 1), None
     if kind == "doublet":
-        a = rng.uniform(0.5, 1.5)
-        w = rng.uniform(0.3, 0.8)
+        a = rng.uniform(0.8, 2.0)
+        w = rng.uniform(0.4, 0.9)
         t0 = 0.2
         va = np.where((t >= t0) & (t < t0 + w), a, 0.0) + np.where((t >= t0 + w) & (t < t0 + 2 * w), -a, 0.0)
         return "ol", None, 0.0, 0.0, va
@@ -132,15 +132,15 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
     for ci, kind in enumerate(kinds):
         name = f"case_{ci:02d}"
         nexp = 3 if rng.random() < cfg["three_experiment_fraction"] else 2
-        kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
-        exps = []
-        for j, mk in enumerate(kinds_m):
-            label, gains, th0, ref, va = _manoeuvre(mk, rng, t)
-            exps.append(Experiment(name=f"{label}{j}", plant=plant, plant_spec="experimental", gains=gains,
-                                   g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
-                                   initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
-        va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
         for attempt in range(MAX_DRAWS):
+            kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
+            exps = []
+            for j, mk in enumerate(kinds_m):
+                label, gains, th0, ref, va = _manoeuvre(mk, rng, t)
+                exps.append(Experiment(name=f"{label}{j}", plant=plant, plant_spec="experimental", gains=gains,
+                                       g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
+                                       initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
+            va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
             if kind == "none":
                 effects = {}
             elif kind == "single":
@@ -155,9 +155,8 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                                recording_noise=cfg["recording_noise"])
                 records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
             # a test whose true loop runs away past the +-10 V acquisition range would be stopped
-            # on a real rig: draw the sizes again
-            # ... and one in which the hub never moves (e.g. stuck by friction behind a saturated
-            # amplifier) shows nothing to diagnose
+            # on a real rig, and one in which the hub never moves (e.g. stuck by friction behind a
+            # saturated amplifier) shows nothing to diagnose: draw manoeuvres and sizes again
             if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()) \
                     and all(np.ptp(r["Thm"]) >= MIN_THM_SWING for r in records):
                 break

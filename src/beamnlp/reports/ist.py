@@ -686,6 +686,18 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
                      "number, and the deadband's own merit there is measured at equal freedom, "
                      "against `run_offset` (one offset per run, no deadband): "
                      f"{_f(ie['models']['run_offset']['holdout_gap'], 3)} → {_f(r['holdout_gap'], 3)}.\n")
+        L.append("Linear parameters refitted with the effects, against the nominal calibration:\n")
+        L.append("| parameter | nominal (" + cfg.calib_run + ") | refitted with " + m + " | 1σ |")
+        L.append("|---|---|---|---|")
+        calv = s["calibration"]["values"]
+        rp = r["params"]
+        refit = {"velocity_gain": rp["velocity_gain"], "time_constant": rp["time_constant"],
+                 "omega_clamped": rp["omega_clamped"], "zeta_1": rp["zeta"][0],
+                 "zeta_2": rp["zeta"][1] if len(rp["zeta"]) > 1 else rp["zeta"][0],
+                 "gauge_scale": rp["gauge_scale"], "hub_ratio": rp["hub_ratio"]}
+        for k, v in refit.items():
+            L.append(f"| {k} | {calv[k]:.4g} | {v:.4g} | {r['std'].get(k, float('nan')):.2g} |")
+        L.append("")
         L.append("| run | role | u > (V) | u < (V) | input offset (V) |")
         L.append("|---|---|---|---|---|")
         for n, v in r["per_run_thresholds_v"].items():
