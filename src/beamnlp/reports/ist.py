@@ -676,6 +676,12 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
                  + (f" (± {r['std'].get('d', float('nan')):.3f} V, 1σ)" if 'd' in r['std'] else "")
                  + f", i.e. a hub Coulomb torque of {r['torque_lb_in']:.4g} lb in on the "
                  "nominal-mass scale. Per sign and run, in amplifier-input volts, the shaft moves for:\n")
+        L.append("| run | role | u > (V) | u < (V) | input offset (V) |")
+        L.append("|---|---|---|---|---|")
+        for n, v in r["per_run_thresholds_v"].items():
+            role = "fit" if n in ie["fit_runs"] else "held out (offset estimated)"
+            L.append(f"| {n} | {role} | {v['positive_v']:+.3f} | {v['negative_v']:+.3f} | {v['offset_v']:+.4f} |")
+        L.append("")
         if "holdout_gap_mean_offset" in r:
             hf = r["holdout_fit_percent_mean_offset"]
             L.append("Without re-estimating the held-out run's offset (the fit runs' mean offset "
@@ -697,12 +703,6 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
                  "gauge_scale": rp["gauge_scale"], "hub_ratio": rp["hub_ratio"]}
         for k, v in refit.items():
             L.append(f"| {k} | {calv[k]:.4g} | {v:.4g} | {r['std'].get(k, float('nan')):.2g} |")
-        L.append("")
-        L.append("| run | role | u > (V) | u < (V) | input offset (V) |")
-        L.append("|---|---|---|---|---|")
-        for n, v in r["per_run_thresholds_v"].items():
-            role = "fit" if n in ie["fit_runs"] else "held out (offset estimated)"
-            L.append(f"| {n} | {role} | {v['positive_v']:+.3f} | {v['negative_v']:+.3f} | {v['offset_v']:+.4f} |")
         L.append("")
         sc = ie.get("simulator_check")
         if sc:
