@@ -391,7 +391,9 @@ class _Sim:
         v = np.zeros(nv)
         r_grid = self._reference(grid)
         shaped = r_grid is not None
-        if not shaped and law is not None:
+        if shaped:     # the linear part holds r at each step's midpoint (second-order accurate)
+            r_mid = self._reference(np.concatenate([0.5 * (grid[:-1] + grid[1:]), grid[-1:]]))
+        elif law is not None:
             r_grid = np.full(K + 1, law.r)
         v[IR] = r_grid[0] if law is not None else 0.0
         v[IO] = off
@@ -525,7 +527,7 @@ class _Sim:
             v[IU] = u
             v[IN:IN + 4] = nk
             if shaped:
-                v[IR] = r_grid[k]
+                v[IR] = r_mid[k]
             v[IT] = 0.0 if lock else tau_f
             hk = dts[k]
             if std[k]:
@@ -583,7 +585,7 @@ class _Sim:
         from ..loop.prefilter import shaped_reference
 
         th0 = float(self.x0[0])                       # the shaper starts at the initial angle
-        th = shaped_reference(grid - grid[0], th0, np.radians(self.exp.reference_deg), float(om))
+        th = shaped_reference(grid - self.exp.t[0], th0, np.radians(self.exp.reference_deg), float(om))
         return self.law.GP[0] * self.exp.plant.instruments.pot_gain * th     # r = G_th G_pot theta_f
 
     # ----------------------------------------------------------------- stick-slip event
