@@ -265,3 +265,9 @@ def test_same_config_and_seed_give_the_same_design():
     p.multistart, p.seed = 1, 3
     a, b = nlp.solve(p), nlp.solve(p)
     assert a.gains == b.gains and a.pi == b.pi and a.status == b.status
+
+
+def test_unknown_ipopt_option_is_bad_input(tmp_path, capsys):
+    cfg = _cfg(tmp_path, "plant: experimental\nsolver_options: {max_itr: 5}\n")
+    assert main(["design", str(cfg), "--quiet"]) == 2
+    assert "solver_options" in capsys.readouterr().err

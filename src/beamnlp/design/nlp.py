@@ -347,7 +347,6 @@ class _Builder:
         w, U = np.linalg.eigh(0.5 * (Q + Q.T))
         Q = (U * np.maximum(w, 1e-9)) @ U.T
         Lm, Rm = np.linalg.cholesky(P), np.linalg.cholesky(Q)
-        il = np.tril_indices(N)
         # row-major lower triangle, as in _tril
         idx = [(i, j) for i in range(N) for j in range(i + 1)]
         return [np.array([Lm[i, j] for i, j in idx]), np.array([Rm[i, j] for i, j in idx])]
@@ -497,8 +496,11 @@ def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_B
 def solve(problem: DesignProblem, **options):
     """Design gains for ``problem`` with IPOPT; returns a ``DesignResult`` (never raises for a
     failed solve). ``options`` (and ``problem.solver_options``): formulation (eig |
-    lyapunov), phase1 (bool, sensitivity only), multistart / seed (override the config),
-    lyapunov_eps, noise_bandwidth (rad/s), verbose; other keys are IPOPT options."""
+    lyapunov), phase1 (bool), phase1_hessian, phase1_reg, hessian (exact | limited-memory),
+    gain_bound (default 100; None = off), multistart / seed (override the config),
+    tracking, log_pi (variants for the formulation benchmark), lyapunov_eps,
+    noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
+    ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
     own, ipopt_opts = _split_options(problem, options)
     formulation = own.get("formulation", "eig")
@@ -520,6 +522,11 @@ def solve(problem: DesignProblem, **options):
                        hessian=own.get("phase1_hessian", "limited-memory"),
                        reg=float(own.get("phase1_reg", 0.0)), **variant) if phase1 else None
     except (ValueError, RuntimeError) as exc:
+        if "option" in str(exc).lower() and ipopt_opts:
+            from ..errors import ConfigError
+            raise ConfigError(f"IPOPT rejected an option of {sorted(ipopt_opts)}: "
+                              f"{str(exc).splitlines()[-1][:200]}", file=problem.source,
+                              key="solver_options") from None
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)

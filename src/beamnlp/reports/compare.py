@@ -63,8 +63,11 @@ def _row(problem: DesignProblem, res) -> dict:
 def _solve(problem, solver, progress, label):
     if progress:
         print(f"compare: {label}: {solver} ...", file=sys.stderr, flush=True)
+    from ..errors import InputError
     try:
         res = solve(problem, solver)
+    except InputError:
+        raise
     except Exception as exc:        # a solver crash is a result of the comparison, not a crash of it
         from ..design.problem import make_result
         res = make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
