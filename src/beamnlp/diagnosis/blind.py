@@ -41,7 +41,7 @@ SLEW_GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 
 
 MANOEUVRES = ("position", "pd", "slew", "doublet")
 VOLT_RANGE = 10.0      # V, the acquisition range every logged channel must stay inside
-MAX_DRAWS = 20
+MAX_DRAWS = 100
 MIN_THM_SWING = 0.2    # V of pot signal (3.6 deg) every test must move the hub
 
 
