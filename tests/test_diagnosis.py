@@ -216,3 +216,18 @@ def test_report_is_written_and_refuses_to_overwrite_inputs(base, tmp_path):
     assert len(list((tmp_path / "out" / "figures").glob("*.png"))) == 5
     with pytest.raises(InputError):
         check_outputs([EXAMPLES / "nominal" / "p45.csv"], [EXAMPLES / "nominal" / "p45.csv"])
+
+
+def test_excluded_samples_do_not_count_in_the_diagnosis(base):
+    a, b = base
+    fa, fb = synthetic(a, None, seed=5), synthetic(b, None, seed=6)
+    fa.channels["Thm"] = fa.channels["Thm"].copy()
+    fa.channels["Thm"][300:420] = 2.6              # clipped stretch, marked as excluded below
+    opts = Options(include=LINEAR)
+    spoiled = diagnose([fa], [fb], simulate=standin_simulate, options=opts).result()
+    assert spoiled["gap"]["fit_before"] > 0.05
+    m = np.ones(len(fa.t), bool)
+    m[300:420] = False
+    fa.mask = {"Thm": m}
+    r = diagnose([fa], [fb], simulate=standin_simulate, options=opts).result()
+    assert r["verdict"] == [] and r["gap"]["fit_before"] < 0.01
