@@ -1,0 +1,32 @@
+"""The deadband- and noise-robust design study (issue 8) into --out DIR (default results/robust).
+
+Designs configs/robust.yaml with IPOPT, verifies it and the thesis-style designs in the
+nonlinear simulator on the rig, maps the frontier, and writes report.md, design.json,
+results.json and figures. Exit 1 when the robust design misses a criterion.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("--config", default="configs/robust.yaml", help="robust design config")
+    p.add_argument("--configs", default=None, help="folder of the thesis-style design configs "
+                   "(default: the robust config's folder)")
+    p.add_argument("--out", default="results/robust")
+    p.add_argument("--quick", action="store_true", help="one noise seed, no frontier")
+
+
+def run(args) -> int:
+    from ..errors import ConfigError
+    from ..reports.robust import run_study
+
+    cfg = Path(getattr(args, "config", None) or "configs/robust.yaml")
+    if not cfg.is_file():
+        raise ConfigError("file not found", file=str(cfg))
+    cdir = Path(getattr(args, "configs", None) or cfg.parent)
+    quick = bool(getattr(args, "quick", False))
+    return run_study(Path(args.out), cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
+
+
+run_study = run
