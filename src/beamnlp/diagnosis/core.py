@@ -230,11 +230,6 @@ class Diagnosis:
         return self
 
     # ------------------------------------------------------------------ fitting
-    def _score_u(self, cand: Candidate, u, label=None):
-        v = cand.param.value(u)
-        eff = cand.effects(v)
-        return eff, v
-
     def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10,
                    bracket=None):
         """(u, value, objective) minimising the fit gap over cand's parameter, others in ``base``.
