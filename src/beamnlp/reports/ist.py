@@ -611,7 +611,9 @@ def summary_paragraph(s: dict) -> str:
                      + ", ".join(f"{n} {v['offset_v'] * 1000:+.0f} mV" for n, v in r['per_run_thresholds_v'].items())
                      + f" explains it: fit gap {_f(ie['models']['linear']['fit_gap'], 3)} → {_f(r['fit_gap'], 3)}, "
                      f"held-out gap {_f(ie['models']['linear']['holdout_gap'], 3)} → {_f(r['holdout_gap'], 3)} "
-                     "(against the linear model refitted on the same runs).")
+                     "(against the linear model refitted on the same runs; the held-out run's own "
+                     "offset is its one re-estimated number). With the deadband modelled the gauge "
+                     f"scale refits to {r['params']['gauge_scale']:.3f} of the README's Ke.")
     elif ie:
         parts.append("Diagnosis: no input-side effect earns its place on the held-out run.")
     d = s.get("diagnosis") or {}
