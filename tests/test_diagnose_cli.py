@@ -127,3 +127,23 @@ def test_unknown_effect_option_exits_2(tmp_path, capsys):
     rc = main(["diagnose", str(EXAMPLES / "nominal" / "p45.yaml"), "--out", str(tmp_path / "o"),
                "--effects", "gremlins", "--quiet"])
     assert rc == 2 and "gremlins" in capsys.readouterr().err
+
+
+def test_a_failed_nominal_simulation_exits_1(tmp_path, capsys, monkeypatch):
+    import beamnlp.sim
+
+    def broken(exp, effects=None, **kw):
+        raise FloatingPointError("diverged")
+
+    monkeypatch.setattr(beamnlp.sim, "simulate_experiment", broken)
+    rc = main(["diagnose", str(EXAMPLES / "nominal" / "p45.yaml"), "--out", str(tmp_path / "o"), "--quiet"])
+    assert rc == 1
+    assert "nominal simulation failed" in capsys.readouterr().err
+
+
+def test_without_holdout_the_fit_set_decides(tmp_path):
+    rc = main(["diagnose", str(EXAMPLES / "friction" / "slew30.yaml"), "--out", str(tmp_path / "o"),
+               "--json", str(tmp_path / "f.json"), "--quiet", "--no-pairs"])
+    r = json.loads((tmp_path / "f.json").read_text())
+    assert rc == 0 and r["verdict"] == ["coulomb_friction"]
+    assert r["gap"]["holdout_before"] is None
