@@ -147,3 +147,28 @@ def test_without_holdout_the_fit_set_decides(tmp_path):
     r = json.loads((tmp_path / "f.json").read_text())
     assert rc == 0 and r["verdict"] == ["coulomb_friction"]
     assert r["gap"]["holdout_before"] is None
+
+
+def test_stiction_above_the_kinetic_torque_is_fitted():
+    """Synthetic record from the project's simulator: 0.2 lb in kinetic, 0.32 breakaway."""
+    import copy
+
+    import numpy as np
+
+    from beamnlp.diagnosis.core import Options, diagnose
+    from beamnlp.experiment import load_experiment
+    from beamnlp.sim import simulate_experiment
+
+    eff = {"coulomb_friction": {"torque_lb_in": 0.2, "stiction_lb_in": 0.32}}
+    exps = []
+    for k, name in enumerate(("p45", "slew30")):
+        e = load_experiment(EXAMPLES / "friction" / f"{name}.yaml")
+        r = simulate_experiment(e, eff, seed=k + 1, recording_noise=0.002)
+        x = copy.copy(e)
+        x.channels = {c: np.asarray(v) for c, v in r.channels.items()}
+        exps.append(x)
+    r = diagnose(exps[:1], exps[1:], options=Options(include=("coulomb_friction", "hub_damping"))).result()
+    p = r["verdict_parameters"]["coulomb_friction"]
+    assert r["verdict"] == ["coulomb_friction"]
+    assert p["torque_lb_in"] == pytest.approx(0.2, rel=0.05)
+    assert p["stiction_lb_in"] == pytest.approx(0.32, rel=0.05)

@@ -63,20 +63,28 @@ class Candidate:
     kind: str                       # scalar | discrete | stochastic
     param: Param | None = None
     values: tuple = ()              # discrete values
-    fixed: dict = field(default_factory=dict)   # extra fixed parameters (sensor_gain channel)
+    #: extra fixed parameters: sensor_gain's channel; coulomb_friction's fitted stiction_ratio
+    fixed: dict = field(default_factory=dict)
     grid: int = 7
 
     def effects(self, v) -> dict:
         """SPEC.md section 5 ``effects`` entry for parameter value v."""
         p = dict(self.fixed)
+        ratio = p.pop("stiction_ratio", None)
         if self.kind == "discrete":
             p["count"] = int(v)
         elif self.param is not None:
             p[self.param.name] = float(v)
+        if ratio is not None:           # breakaway torque as a multiple of the kinetic one
+            p["stiction_lb_in"] = float(ratio) * float(v)
         return {self.effect: p}
 
     def parameters(self, v) -> dict:
         return self.effects(v)[self.effect]
+
+
+#: breakaway / kinetic friction ratio, searched once the kinetic torque is fitted
+STICTION_RATIO = Param("stiction_ratio", 1.0, 2.0)
 
 
 def catalogue(fit_exps, include=None) -> list:

@@ -31,14 +31,14 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..experiment import gains_for_structure
 from . import metrics, noise, residuals
-from .candidates import EFFECTS, Candidate, catalogue
+from .candidates import EFFECTS, STICTION_RATIO, Candidate, catalogue
 
 PENALTY = 1e3
 
@@ -57,6 +57,8 @@ class Options:
     include: tuple | None = None        # restrict the candidate effects
     seed: int = 0
     uncertainty: bool = True
+    stiction: bool = True               # fit a breakaway torque above the kinetic friction torque
+    stiction_gain: float = 0.05         # ... kept when it lowers the fit gap by this share
     progress: object = None             # callable(str) or None
 
 
@@ -301,11 +303,36 @@ class Diagnosis:
             u = self._gain_closed_form(cand, self.nominal_sims)
             s = cand.param.value(u)
         else:
-            u, s, _ = self.fit_scalar(cand)
+            u, s, j = self.fit_scalar(cand)
+            if cand.effect == "coulomb_friction" and self.opts.stiction and s > 0:
+                cand, u, s = self.fit_stiction(cand, u, s, j)
         eff = cand.effects(s)
         sc = ev.score(cand.key, eff, [cand.key], floors=self.floors)
         sc.u = {cand.key: u}
         return sc
+
+    def fit_stiction(self, cand: Candidate, u, s, j):
+        """Breakaway torque above the kinetic one: ratio searched with the torque held (grid of
+        5 and Brent), then the torque re-fitted near its value; kept only if the fit gap drops
+        by at least ``stiction_gain`` (relative), else stiction = torque (the simpler model)."""
+        ev = self.ev
+        P = STICTION_RATIO
+        with_ratio = lambda r: replace(cand, fixed=dict(cand.fixed, stiction_ratio=r))  # noqa: E731
+        f = lambda ur: ev.objective(with_ratio(P.value(ur)).effects(s))  # noqa: E731
+        us = np.linspace(0.0, 1.0, 5)
+        js = [j] + [f(x) for x in us[1:]]
+        k = int(np.argmin(js))
+        ub, jb = float(us[k]), js[k]
+        lo, hi = us[max(k - 1, 0)], us[min(k + 1, 4)]
+        r = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 1e-3, "maxiter": 6})
+        if r.fun < jb:
+            ub, jb = float(r.x), float(r.fun)
+        if jb >= (1.0 - self.opts.stiction_gain) * j:
+            return cand, u, s
+        c2 = with_ratio(P.value(ub))
+        u2, s2, j2 = self.fit_scalar(c2, u0=u, bracket=(u - 0.05, u + 0.05), maxiter=6)
+        self.cands = [c2 if c.key == cand.key else c for c in self.cands]
+        return c2, u2, s2
 
     def _noise_models(self):
         if self.noise_models is None:
@@ -509,7 +536,7 @@ class Diagnosis:
             for sgn in (1, -1):
                 vv = float(np.clip(v + sgn * h, c.param.lo, c.param.hi))
                 eff = dict(self._det_effects(sc))
-                eff[c.effect] = dict(eff[c.effect], **{c.param.name: vv})
+                eff.update(c.effects(vv))
                 parts = resid(eff)
                 if parts is None:
                     return {}
