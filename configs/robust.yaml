@@ -22,9 +22,11 @@ constraints:
   # 0.28125 lb in of Coulomb torque over 0.5 deg (0.008727 rad) needs 32.2 lb in/rad; 40
   # leaves at most 0.40 deg
   min_stiffness: 40.0
-  # strain noise to V_a (V rms per V/sqrt(Hz) on each gauge, 100 Hz sensor band); 60 keeps
-  # the simulated V_a above 20 Hz near 0.03 V rms for 0.02 V rms noise plus 0.03 V hum
-  max_noise_gain: 60.0
+  # strain noise to V_a (V rms per V/sqrt(Hz) on each gauge, 100 Hz sensor band); 40 keeps
+  # the simulated V_a above 20 Hz near 0.025 V rms for 0.02 V rms noise plus 0.03 V hum, and
+  # the noise-driven re-slips of the stuck hub rare enough for the beam to stay settled
+  # (60 gives 0.03 V but ST1 misses 5 s in 3 of 8 noise seeds on the 20 deg test)
+  max_noise_gain: 40.0
 objective: sensitivity
 solver: ipopt
 gains:

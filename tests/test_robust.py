@@ -1,0 +1,68 @@
+"""The robust design (issue 8): the multi-model NLP design and its verification on the rig."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from beamnlp.design.nlp_noise import noise_gain
+from beamnlp.design.problem import problem_from_config
+from beamnlp.design.solvers import solve
+from beamnlp.loop.closedloop import ClosedLoop
+from beamnlp.plant.model import preset
+from beamnlp.reports.robust import (VARIANTS, Candidate, _hf_rms, _settle, passes, round3,
+                                    simulate_candidate)
+
+
+def test_metric_helpers():
+    assert round3(16.4805) == 16.5 and round3(-0.0053921) == -0.00539 and round3(0.0) == 0.0
+    t = np.arange(0, 8, 0.001)
+    x = 0.1 * np.sin(2 * np.pi * 60 * t) + np.sin(2 * np.pi * 1 * t)
+    assert _hf_rms(x, 0.001) == pytest.approx(0.1 / np.sqrt(2), rel=1e-3)
+    y = np.exp(-t)
+    assert _settle(t, y, 0.0, 0.02) == pytest.approx(-np.log(0.02), abs=2e-3)
+    assert _settle(t, np.ones_like(t), 0.0, 0.5) == float("inf")
+    ok = passes({"diverged": False, "final_error_deg": 0.4, "limit_cycle_deg": 0.1, "settle_theta_s": 4.0,
+                 "settle_st1_s": 5.5, "va_hf_rms_v": 0.01, "va_peak_v": 3.0})
+    assert ok == {"final": True, "limit_cycle": True, "settle": False, "noise": True, "amplifier": True}
+
+
+@pytest.fixture(scope="module")
+def robust_design():
+    problem = problem_from_config("configs/robust.yaml")
+    problem = replace(problem, multistart=0)          # one start keeps the test short
+    res = solve(problem, "ipopt")
+    return problem, res
+
+
+def test_robust_design_meets_its_constraints_on_every_plant(robust_design):
+    """Eigenvalue, stiffness and noise constraints hold on every variant, recomputed with numpy."""
+    problem, res = robust_design
+    assert res.success, res.message
+    assert len(problem.loops) == 6
+    for label, kw in VARIANTS:
+        loop = ClosedLoop(preset("experimental", **kw), problem.loop.structure)
+        G = loop.gains_vector(res.gains)
+        assert np.max(np.linalg.eigvals(loop.A(G)).real) <= -2.5 + 1e-6, label
+        assert noise_gain(loop, G) <= problem.max_noise_gain * (1 + 1e-6) + 1e-6, label
+    G = problem.loop.gains_vector(res.gains)
+    # 0.28125 lb in of Coulomb torque leaves at most f / stiffness <= 0.5 deg
+    assert np.degrees(0.28125 / problem.loop.position_stiffness(G)) <= 0.5
+
+
+def test_robust_design_on_the_rig(robust_design):
+    """45 deg slew on the exact 6-mode plant with stiction, saturation, noise and 3-digit gains."""
+    problem, res = robust_design
+    c = Candidate("robust", problem.loop.structure, res.gains,
+                  shaper=problem.prefilter["omega_rad_s"])
+    _, m = simulate_candidate(c, 0.0, 45.0, seed=1)
+    assert passes(m) == {k: True for k in ("final", "limit_cycle", "settle", "noise", "amplifier")}, m
+
+
+def test_position_only_min_norm_law_sticks_in_the_deadband():
+    """Ch. 8's deadband: V_a = -0.4271 theta (G_sys G_th of Table 7.6) leaves the hub stuck far away."""
+    from beamnlp.loop.closedloop import Structure
+
+    c = Candidate("p", Structure(("Thm",), ()), {"G_sys": 4.075, "G_th": 0.1048})
+    _, m = simulate_candidate(c, 20.0, 0.0, seed=1, duration=20.0)
+    # stiffness 0.7625 * 4.075 * 0.1048 * 10/pi = 1.04 lb in/rad: f/k = 15.5 deg of deadband
+    assert not m["diverged"] and m["final_error_deg"] > 5.0 and m["limit_cycle_deg"] == 0.0
