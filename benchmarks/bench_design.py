@@ -29,11 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _median_time(problem, solver, repeats):
+    """Median wall time; every solver under single-threaded BLAS (what nlp.solve uses itself)."""
+    from beamnlp.design.nlp_threads import single_thread_blas
     times, res = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = solve(problem, solver)
-        times.append(time.perf_counter() - t0)
+        with single_thread_blas():
+            t0 = time.perf_counter()
+            res = solve(problem, solver)
+            times.append(time.perf_counter() - t0)
     return statistics.median(times), res
 
 

@@ -494,6 +494,13 @@ def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_B
 
 
 def solve(problem: DesignProblem, **options):
+    """Design gains for ``problem`` with IPOPT (see ``_solve``), with single-threaded BLAS."""
+    from .nlp_threads import single_thread_blas
+    with single_thread_blas():
+        return _solve(problem, **options)
+
+
+def _solve(problem: DesignProblem, **options):
     """Design gains for ``problem`` with IPOPT; returns a ``DesignResult`` (never raises for a
     failed solve). ``options`` (and ``problem.solver_options``): formulation (eig |
     lyapunov), phase1 (bool), phase1_hessian, phase1_reg, hessian (exact | limited-memory),

@@ -124,6 +124,13 @@ def _phase1(problem, m, G_start, lo, hi, maxiter):
 
 
 def solve(problem: DesignProblem, **options):
+    """SLSQP design (see ``_solve``), with single-threaded BLAS as ``nlp.solve``."""
+    from .nlp_threads import single_thread_blas
+    with single_thread_blas():
+        return _solve(problem, **options)
+
+
+def _solve(problem: DesignProblem, **options):
     """SLSQP design of ``problem``; options: maxiter (200), ftol (1e-8), phase1 (True),
     multistart / seed (override the config), gain_bound (see ``nlp``)."""
     t0 = time.perf_counter()

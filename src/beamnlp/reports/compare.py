@@ -11,6 +11,7 @@ Every row is rechecked independently of the solver: max Re(lambda) is recomputed
 ``numpy.linalg.eigvals`` on every plant, and "success" means the ``make_result`` recheck
 passed. Wall time is the solver's own (``DesignResult.wall_time_s``), iterations and function
 evaluations (distinct points at which eigenvalues were computed) as each solver reports them.
+Every solver runs with single-threaded BLAS (``design.nlp_threads``), the same for all.
 """
 from __future__ import annotations
 
@@ -63,9 +64,11 @@ def _row(problem: DesignProblem, res) -> dict:
 def _solve(problem, solver, progress, label):
     if progress:
         print(f"compare: {label}: {solver} ...", file=sys.stderr, flush=True)
+    from ..design.nlp_threads import single_thread_blas
     from ..errors import InputError
     try:
-        res = solve(problem, solver)
+        with single_thread_blas():      # the same BLAS threading for every solver
+            res = solve(problem, solver)
     except InputError:
         raise
     except Exception as exc:        # a solver crash is a result of the comparison, not a crash of it
