@@ -231,3 +231,11 @@ def test_excluded_samples_do_not_count_in_the_diagnosis(base):
     fa.mask = {"Thm": m}
     r = diagnose([fa], [fb], simulate=standin_simulate, options=opts).result()
     assert r["verdict"] == [] and r["gap"]["fit_before"] < 0.01
+
+
+def test_same_inputs_same_report(base, tmp_path):
+    from beamnlp.reports.diagnosis import write_report
+
+    for k in range(2):
+        write_report(run(base, {"input_offset": {"volts": 0.1}}), tmp_path / f"r{k}")
+    assert (tmp_path / "r0" / "report.md").read_text() == (tmp_path / "r1" / "report.md").read_text()

@@ -165,7 +165,7 @@ def write_report(d, out_dir, json_path=None) -> dict:
                 if g["holdout_before"] is not None else " (no held-out experiments)")
              + f". The nominal residual is largest in channel {res['where']['channel']}, band "
              f"{res['where']['band']}, window {res['where']['window']}. "
-             f"{res['simulations']} simulations, {res['wall_time_s']:.1f} s.")
+             f"{res['simulations']} simulations.")
     if res["verdict_parameters"]:
         L += ["", "Fitted parameters (± Gauss-Newton standard error, AR(1)-corrected):", ""]
         for eff, p in res["verdict_parameters"].items():
