@@ -21,6 +21,8 @@ def channel_energy(exp, c: str) -> float:
     """||y_c - mean(y_c)||^2 over the kept samples (V^2)."""
     m = exp.channel_mask(c)
     y = np.asarray(exp.channels[c])[m]
+    if y.size == 0:
+        return 0.0
     return float(np.sum((y - y.mean()) ** 2))
 
 

@@ -187,6 +187,9 @@ def analyse_experiment(exp, sim: dict) -> dict:
     win_tot = {"transient": 0.0, "settled": 0.0}
     for c in exp.outputs:
         den = metrics.channel_energy(exp, c)
+        if not den > 0:          # every sample excluded (e.g. a clipped gauge) or a constant record
+            out.setdefault("skipped_channels", []).append(c)
+            continue
         r = _resid_masked(exp, sim, c)
         f, e = spectrum(t, r)
         tot_e = float(np.sum(e)) or 1.0
