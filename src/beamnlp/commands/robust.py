@@ -28,5 +28,3 @@ def run(args) -> int:
     quick = bool(getattr(args, "quick", False))
     return run_study(Path(args.out), cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
 
-
-run_study = run

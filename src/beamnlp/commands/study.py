@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 import time
-from argparse import Namespace
 from pathlib import Path
 
 PARTS = ("model", "thesis", "compare", "robust", "ist")
@@ -51,7 +50,17 @@ def _model(out: Path, quick: bool) -> int:
     return 0
 
 
+def _argv(part: str, out: Path, quick: bool) -> list:
+    """The part's own command line, as the README documents it."""
+    q = ["--quick"] if quick else []
+    return {"thesis": ["--out", str(out / "thesis")] + q,
+            "compare": ["configs/experimental.yaml", "--out", str(out / "compare")] + q,
+            "robust": ["--out", str(out / "robust")] + q,
+            "ist": ["--out", str(out / "ist")] + (["--no-diagnosis"] if quick else [])}[part]
+
+
 def run(args) -> int:
+    import argparse
     import importlib
 
     out = Path(args.out)
@@ -68,8 +77,9 @@ def run(args) -> int:
             except ModuleNotFoundError:
                 print(f"   {part}: not available in this build, skipped", file=sys.stderr)
                 continue
-            ns = Namespace(out=str(out / part), quick=args.quick, json=None, config=None)
-            rc = int(mod.run_study(ns) if hasattr(mod, "run_study") else mod.run(ns) or 0)
+            p = argparse.ArgumentParser(prog=f"beamnlp {part}")
+            mod.add_arguments(p)
+            rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
         print(f"   {part}: exit {rc} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         worst = max(worst, rc)
     return worst
