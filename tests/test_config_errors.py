@@ -1,7 +1,6 @@
 """Malformed configs: exit code 2, one message naming the file and key, no traceback."""
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 

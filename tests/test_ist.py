@@ -6,7 +6,6 @@ Data: configs/ist/data (the rig owners' three runs, MIT licence, copied from
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

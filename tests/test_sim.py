@@ -9,7 +9,7 @@ import yaml
 from scipy.linalg import expm
 
 from beamnlp.cli import main
-from beamnlp.errors import ConfigError, InputError
+from beamnlp.errors import ConfigError
 from beamnlp.experiment import Experiment, gains_for_structure, load_experiment
 from beamnlp.loop.closedloop import ClosedLoop, Structure
 from beamnlp.plant.model import preset

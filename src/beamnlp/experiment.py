@@ -121,6 +121,41 @@ def _read_csv(path: Path):
     return {h: arr[:, i] for i, h in enumerate(header)}
 
 
+read_csv = _read_csv
+
+
+def parse_initial(init, ic: Ctx, plant: Plant) -> dict:
+    """``initial: {theta_deg, q, qdot}`` (q, qdot in the plant's modal coordinates)."""
+    init = init or {}
+    check_keys(init, {"theta_deg", "q", "qdot"}, ic)
+    initial = {}
+    if "theta_deg" in init:
+        initial["theta_deg"] = as_float(init["theta_deg"], ic.sub("theta_deg"))
+    for k in ("q", "qdot"):
+        if k in init:
+            initial[k] = as_float_list(init[k], ic.sub(k))
+            if len(initial[k]) > plant.n:
+                raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
+    return initial
+
+
+def parse_excluded(excl, xc: Ctx, ns: int) -> dict:
+    """Sample masks from ``excluded: {channel: [[start_row, stop_row), ...]}`` (False = excluded)."""
+    excl = excl or {}
+    check_keys(excl, set(COLUMNS[1:]), xc)
+    mask = {}
+    for c, ranges in excl.items():
+        m = np.ones(ns, dtype=bool)
+        if not isinstance(ranges, list):
+            raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
+        for i, pair in enumerate(ranges):
+            if not (isinstance(pair, list) and len(pair) == 2):
+                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
+            m[int(pair[0]):int(pair[1])] = False
+        mask[c] = m
+    return mask
+
+
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment YAML and its CSV."""
     path = Path(path)
@@ -150,17 +185,7 @@ def load_experiment(path: str | Path) -> Experiment:
                 raise cc.sub("gains").sub(k).error(f"unknown gain name (known: {', '.join(known)})")
             gains[k] = as_float(v, cc.sub("gains").sub(k))
         gains.setdefault("G_sys", 1.0)
-    init = data.get("initial", {}) or {}
-    ic = ctx.sub("initial")
-    check_keys(init, {"theta_deg", "q", "qdot"}, ic)
-    initial = {}
-    if "theta_deg" in init:
-        initial["theta_deg"] = as_float(init["theta_deg"], ic.sub("theta_deg"))
-    for k in ("q", "qdot"):
-        if k in init:
-            initial[k] = as_float_list(init[k], ic.sub(k))
-            if len(initial[k]) > plant.n:
-                raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
+    initial = parse_initial(data.get("initial"), ctx.sub("initial"), plant)
     ref = data.get("reference", {}) or {}
     rc = ctx.sub("reference")
     check_keys(ref, {"theta_deg", "shaper_omega_rad_s"}, rc)
@@ -172,19 +197,7 @@ def load_experiment(path: str | Path) -> Experiment:
     t = cols.pop("t")
     if gains is None and "Va" not in cols:
         raise DataError("open_loop experiments need the logged 'Va' column", file=str(path.parent / csv_name), row=1)
-    mask = {}
-    excl = data.get("excluded", {}) or {}
-    xc = ctx.sub("excluded")
-    check_keys(excl, set(COLUMNS[1:]), xc)
-    for c, ranges in excl.items():
-        m = np.ones(len(t), dtype=bool)
-        if not isinstance(ranges, list):
-            raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
-        for i, pair in enumerate(ranges):
-            if not (isinstance(pair, list) and len(pair) == 2):
-                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
-            m[int(pair[0]):int(pair[1])] = False
-        mask[c] = m
+    mask = parse_excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
     return Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                       channels=cols, initial=initial, reference_deg=ref_deg, mask=mask,
                       source=path, notes=str(data.get("notes", "")), reference_shaper=shaper)

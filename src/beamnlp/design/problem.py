@@ -36,7 +36,7 @@ from ..jsonio import jsonable
 from ..loop.closedloop import ClosedLoop, Structure
 from ..plant.config import plant_from_config
 from ..plant.model import CHANNELS
-from ..spectral.eigen import analyse, eigen
+from ..spectral.eigen import analyse
 
 OBJECTIVES = ("sensitivity", "gain_norm", "stiffness")
 SOLVERS = ("ipopt", "reference", "scipy")

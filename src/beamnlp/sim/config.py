@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str, check_keys, load_yaml
-from ..experiment import FORMAT, Experiment, _read_csv
+from ..config import Ctx, as_bool, as_float, as_int, as_str, check_keys, load_yaml
+from ..experiment import FORMAT, Experiment, parse_excluded, parse_initial, read_csv
 from ..loop.closedloop import all_gain_names
 from ..plant import beam
 from ..plant.config import plant_from_config
@@ -138,23 +138,6 @@ def _controller(ctl, cc: Ctx, rounding, base: Path):
     return gains, g2
 
 
-def _excluded(excl, xc: Ctx, ns: int) -> dict:
-    """Sample masks from ``excluded: {channel: [[start_row, stop_row), ...]}`` (SPEC.md section 3)."""
-    excl = excl or {}
-    check_keys(excl, {"Va", "Thm", "ST1", "ST2", "ST3"}, xc)
-    mask = {}
-    for c, ranges in excl.items():
-        m = np.ones(ns, dtype=bool)
-        if not isinstance(ranges, list):
-            raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
-        for i, pair in enumerate(ranges):
-            if not (isinstance(pair, list) and len(pair) == 2):
-                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
-            m[int(pair[0]):int(pair[1])] = False
-        mask[c] = m
-    return mask
-
-
 def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
     """Read a simulation config into a SimSetup (errors name the file and the key)."""
     path = Path(path)
@@ -173,17 +156,8 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
                             path.parent)
     man = as_str(data.get("manoeuvre", "initial"), ctx.sub("manoeuvre"), MANOEUVRES)
 
-    init = data.get("initial", {}) or {}
     ic = ctx.sub("initial")
-    check_keys(init, {"theta_deg", "q", "qdot"}, ic)
-    initial = {}
-    if "theta_deg" in init:
-        initial["theta_deg"] = as_float(init["theta_deg"], ic.sub("theta_deg"))
-    for k in ("q", "qdot"):
-        if k in init:
-            initial[k] = as_float_list(init[k], ic.sub(k))
-            if len(initial[k]) > plant.n:
-                raise ic.sub(k).error(f"has {len(initial[k])} entries; the plant has {plant.n} coordinates")
+    initial = parse_initial(data.get("initial"), ic, plant)
     imp = data.get("impulse")
     if imp is not None and man != "impulse":
         raise ctx.sub("impulse").error("only used with manoeuvre: impulse")
@@ -227,12 +201,12 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
         for k in ("duration_s", "sample_rate_hz"):
             if k in data:
                 raise ctx.sub(k).error("the data file fixes the sample times; drop this key")
-        cols = _read_csv(path.parent / as_str(data["data"], ctx.sub("data")))
+        cols = read_csv(path.parent / as_str(data["data"], ctx.sub("data")))
         t = cols.pop("t")
         channels = cols
         if gains is None and "Va" not in channels:
             raise ctx.sub("data").error("open_loop needs the logged 'Va' column")
-        mask = _excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
+        mask = parse_excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
     else:
         dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
         rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
