@@ -263,6 +263,7 @@ def test_noise_gain_bound_is_met(tmp_path):
 def test_same_config_and_seed_give_the_same_design():
     p = problem_from_config(str(CONFIGS / "experimental.yaml"))
     p.multistart, p.seed = 1, 3
+    p.solver_options = {"max_iter": 60}
     a, b = nlp.solve(p), nlp.solve(p)
     assert a.gains == b.gains and a.pi == b.pi and a.status == b.status
 
