@@ -93,20 +93,41 @@ def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
         bounds = list(zip(lo, hi))
     else:
         raise ValueError(objective)
+    def violation(z):
+        viol = 0.0
+        for c in cons:
+            v = np.atleast_1d(c["fun"](z))
+            viol = max(viol, float(np.max(np.maximum(-v, 0.0))) if len(v) else 0.0)
+        return viol
+
+    cands = []
+
+    def record(zk):
+        # the same safeguard as nlp: remember feasible iterates, fully checked at the end
+        zk = np.array(zk, dtype=float)
+        if violation(zk) <= FEAS_TOL:
+            f = float(fun[0](zk))
+            if np.isfinite(f):
+                cands.append((f, m.embed(zk[:nx])))
+
     m.reset_tracking()
     ev0 = m.evals
     t0 = time.perf_counter()
     res = minimize(fun[0], z0, jac=fun[1], method="SLSQP", bounds=bounds, constraints=cons,
-                   options={"maxiter": maxiter, "ftol": ftol})
+                   options={"maxiter": maxiter, "ftol": ftol}, callback=record)
     wall = time.perf_counter() - t0
     x = res.x[:nx]
-    viol = 0.0
-    for c in cons:
-        v = np.atleast_1d(c["fun"](res.x))
-        viol = max(viol, float(np.max(np.maximum(-v, 0.0))) if len(v) else 0.0)
-    return {"G": m.embed(x), "x": x, "f": float(res.fun), "ok": bool(res.success),
-            "message": str(res.message), "iterations": int(res.nit), "time": wall,
-            "violation": viol, "nfev": m.evals - ev0}
+    out = {"G": m.embed(x), "x": x, "f": float(res.fun), "ok": bool(res.success),
+           "message": str(res.message), "iterations": int(res.nit), "time": wall,
+           "violation": violation(res.x), "nfev": m.evals - ev0}
+    for f, G in sorted(cands, key=lambda c: c[0]):
+        if out["violation"] <= FEAS_TOL and f >= out["f"] - 1e-9 * max(1.0, abs(out["f"])):
+            break
+        if _feasible(problem, G, m):
+            out.update({"G": G, "f": f, "ok": False, "violation": 0.0,
+                        "message": out["message"] + " (best feasible iterate returned)"})
+            break
+    return out
 
 
 def _phase1(problem, m, G_start, lo, hi, maxiter):
