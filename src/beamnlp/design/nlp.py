@@ -557,7 +557,8 @@ def _solve(problem: DesignProblem, **options):
         r["feasible"] = feas
         r["hint"] = _hint(r["ret"], feas)
         bi = r.get("best_iterate")
-        if bi is not None and (not feas or bi[0] < r["f"] - 1e-9 * max(1.0, abs(r["f"]))):
+        f_end = main.objective_value(r["x"]) if np.all(np.isfinite(r["x"])) else np.inf
+        if bi is not None and (not feas or bi[0] < f_end - 1e-6 * max(1.0, abs(f_end))):
             # the run ended outside the feasible set (or worse than a point it visited):
             # return the best feasible iterate, never claiming optimality for it
             r.update({"G": bi[1], "f": bi[0], "feasible": True, "violation": 0.0,

@@ -121,7 +121,7 @@ def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
            "message": str(res.message), "iterations": int(res.nit), "time": wall,
            "violation": violation(res.x), "nfev": m.evals - ev0}
     for f, G in sorted(cands, key=lambda c: c[0]):
-        if out["violation"] <= FEAS_TOL and f >= out["f"] - 1e-9 * max(1.0, abs(out["f"])):
+        if out["violation"] <= FEAS_TOL and f >= out["f"] - 1e-6 * max(1.0, abs(out["f"])):
             break
         if _feasible(problem, G, m):
             out.update({"G": G, "f": f, "ok": False, "violation": 0.0,
