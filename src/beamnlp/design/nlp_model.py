@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import Derivatives, eigen, sensitivity
+from ..spectral.eigen import derivatives, eigen, sensitivity
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 
 
@@ -38,30 +38,8 @@ def _clusters(lam, tol=1e-6):
 
 
 def _derivatives(spec, dA, d2A_pairs):
-    """``spectral.eigen.derivatives`` (same formulas, same NaN rule for repeated eigenvalues)
-    with plain matrix products instead of optimised einsum paths: the NLP calls this
-    thousands of times and einsum's path search dominated the run time."""
-    lam, V, W = spec.values, spec.right, spec.left
-    At = W[None] @ dA @ V[None]                                   # (p, N, N)
-    d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()               # (N, p)
-    diff = lam[:, None] - lam[None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.where(np.eye(len(lam), dtype=bool), 0.0, 1.0 / diff)
-    B = At * inv[None]                                            # B_k[i, m] = At_k[i, m] inv[i, m]
-    # T[i, k, l] = sum_m At_k[i, m] inv[i, m] At_l[m, i]
-    Ct = np.transpose(At, (2, 1, 0))                              # Ct[i, m, l] = At_l[m, i]
-    T = np.einsum("kim,iml->ikl", B, Ct)
-    d2 = T + T.transpose(0, 2, 1)
-    for k, l, Akl in d2A_pairs:
-        diag = np.einsum("in,ni->i", W, Akl @ V)
-        d2[:, k, l] += diag
-        if k != l:
-            d2[:, l, k] += diag
-    if spec.repeated:
-        bad = sorted({i for pair in spec.repeated for i in pair})
-        d1[bad] = np.nan
-        d2[bad] = np.nan
-    return Derivatives(spec, d1, d2)
+    """First and second eigenvalue derivatives (``spectral.eigen.derivatives``)."""
+    return derivatives(spec, dA, d2A_pairs)
 
 
 class NLPModel:

@@ -161,6 +161,13 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         details["stiffness"] = k
         if k < problem.min_stiffness - tol:
             ok = False
+    if problem.max_noise_gain is not None:
+        from .nlp_noise import noise_gain
+
+        ng = [float(noise_gain(lp, G)) for lp in problem.loops]
+        details["noise_gain"] = ng
+        if max(ng) > problem.max_noise_gain * (1 + 1e-6) + tol:
+            ok = False
     return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
 
 

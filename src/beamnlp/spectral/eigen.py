@@ -91,20 +91,22 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
     dA : (p, N, N) stack of dA/dG_k.
     d2A_pairs : iterable of (k, l, d2A/dG_k dG_l), the nonzero second derivatives of A.
     """
+    # plain matrix products (not einsum path searches): the solvers call this thousands of times
     lam, V, W = spec.values, spec.right, spec.left
-    At = np.einsum("in,knm,mj->kij", W, dA, V, optimize=True)       # (p, N, N)
-    d1 = np.einsum("kii->ik", At)
+    At = W[None] @ dA @ V[None]                                   # (p, N, N)
+    d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()               # (N, p)
     d2 = None
     if second:
         diff = lam[:, None] - lam[None, :]
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(np.eye(len(lam), dtype=bool), 0.0, 1.0 / diff)
-        # sum_m At_k[i,m] At_l[m,i] inv[i,m], symmetrised in (k, l)
         with np.errstate(invalid="ignore", over="ignore"):
-            T = np.einsum("kim,lmi,im->ikl", At, At, inv, optimize=True)
+            B = At * inv[None]                                    # B_k[i, m] = At_k[i, m] inv[i, m]
+            # T[i, k, l] = sum_m At_k[i, m] inv[i, m] At_l[m, i]
+            T = np.einsum("kim,iml->ikl", B, np.transpose(At, (2, 1, 0)))
         d2 = T + T.transpose(0, 2, 1)
         for k, l, Akl in d2A_pairs:
-            diag = np.einsum("in,nm,mi->i", W, Akl, V)
+            diag = np.einsum("in,ni->i", W, Akl @ V)
             d2[:, k, l] += diag
             if k != l:
                 d2[:, l, k] += diag
