@@ -282,6 +282,7 @@ def _plot_eigs(c: Candidate, path):
         ax.plot(ev.real, ev.imag, "o", mfc="none", ms=5, label=label)
     ax.axvline(-2.5, color="r", lw=0.8, ls="--", label="max_real = -2.5")
     ax.set_xscale("symlog", linthresh=10)
+    ax.set_xlim(right=0.5)
     ax.set_xlabel("Re λ (1/s)")
     ax.set_ylabel("Im λ (rad/s)")
     ax.set_title(f"closed-loop eigenvalues of '{c.label}' (rounded gains) on every plant variant")
