@@ -62,6 +62,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("beamnlp: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:      # output piped into e.g. `head`: stop quietly
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141               # the shell's code for SIGPIPE: the run's own outcome is unknown
 
 
 if __name__ == "__main__":  # pragma: no cover
