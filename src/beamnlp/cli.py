@@ -21,6 +21,7 @@ COMMANDS = {
     "diagnose": "sim-to-real gap diagnosis of experiment files",
     "thesis": "reproduce the thesis design study into results/thesis/",
     "ist": "calibrate and diagnose the IST flexible-joint rig into results/ist/",
+    "responses": "the thesis's manoeuvres for its designs into results/responses/",
     "robust": "the deadband- and noise-robust design study into results/robust/",
     "rootlocus": "root locus of the open-loop eigenvalues against the back-EMF term",
 }

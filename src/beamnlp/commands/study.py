@@ -1,7 +1,7 @@
 """The main job: model analysis, the thesis study, the solver comparison, the robust design and the real rig.
 
 ``beamnlp study --out results`` regenerates every report of the project on the default
-configs: results/model/ (open-loop analysis and root locus), results/thesis/, results/compare/,
+configs: results/model/ (open-loop analysis and root locus), results/thesis/, results/responses/, results/compare/,
 results/robust/ and results/ist/. Each part is also a command of its own. ``--only`` picks parts.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-PARTS = ("model", "thesis", "compare", "robust", "ist")
+PARTS = ("model", "thesis", "responses", "compare", "robust", "ist")
 
 
 def add_arguments(p):
@@ -55,6 +55,7 @@ def _argv(part: str, out: Path, quick: bool) -> list:
     q = ["--quick"] if quick else []
     return {"thesis": ["--out", str(out / "thesis")] + q,
             "compare": ["configs/experimental.yaml", "--out", str(out / "compare")] + q,
+            "responses": ["--out", str(out / "responses")],
             "robust": ["--out", str(out / "robust")] + q,
             "ist": ["--out", str(out / "ist")] + (["--no-diagnosis"] if quick else [])}[part]
 

@@ -1,0 +1,21 @@
+"""The thesis's manoeuvres (impulse, 45 deg slew) for its min-norm and min-sensitivity designs, into --out DIR.
+
+Designs both presets at b = 2.5 with the reference iterator (configs/thesis/), simulates the
+open-loop and closed-loop tip impulse and the 45 deg slew on the linear model, and writes
+report.md (peak and RMS torque), results.json and the figures (Figs. 7.3-7.22 analogues).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="results/responses")
+    p.add_argument("--configs", default="configs/thesis", help="folder of the thesis design configs")
+    p.add_argument("--quick", action="store_true", help="(same run; accepted for the study driver)")
+
+
+def run(args) -> int:
+    from ..reports.responses import run_study
+
+    return run_study(Path(args.out), Path(args.configs))
