@@ -124,6 +124,21 @@ def _read_csv(path: Path):
 read_csv = _read_csv
 
 
+def parse_gains(raw, gc: Ctx) -> dict:
+    """``controller.gains``: names of the thesis's law (absent gains are 0, G_sys defaults to 1)."""
+    raw = raw or {}
+    if not isinstance(raw, dict):
+        raise gc.error("must be a mapping of gain names to numbers")
+    known = all_gain_names()
+    gains = {}
+    for k, v in raw.items():
+        if k not in known:
+            raise gc.sub(k).error(f"unknown gain name (known: {', '.join(known)})")
+        gains[k] = as_float(v, gc.sub(k))
+    gains.setdefault("G_sys", 1.0)
+    return gains
+
+
 def parse_initial(init, ic: Ctx, plant: Plant) -> dict:
     """``initial: {theta_deg, q, qdot}`` (q, qdot in the plant's modal coordinates)."""
     init = init or {}
@@ -175,16 +190,7 @@ def load_experiment(path: str | Path) -> Experiment:
     else:
         check_keys(ctl, {"gains", "g2"}, cc)
         g2 = as_float(ctl.get("g2", 10.0), cc.sub("g2"), min=1e-9)
-        raw = ctl.get("gains", {}) or {}
-        if not isinstance(raw, dict):
-            raise cc.sub("gains").error("must be a mapping of gain names to numbers")
-        known = all_gain_names()
-        gains = {}
-        for k, v in raw.items():
-            if k not in known:
-                raise cc.sub("gains").sub(k).error(f"unknown gain name (known: {', '.join(known)})")
-            gains[k] = as_float(v, cc.sub("gains").sub(k))
-        gains.setdefault("G_sys", 1.0)
+        gains = parse_gains(ctl.get("gains"), cc.sub("gains"))
     initial = parse_initial(data.get("initial"), ctx.sub("initial"), plant)
     ref = data.get("reference", {}) or {}
     rc = ctx.sub("reference")

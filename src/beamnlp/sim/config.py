@@ -36,8 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Ctx, as_bool, as_float, as_int, as_str, check_keys, load_yaml
-from ..experiment import FORMAT, Experiment, parse_excluded, parse_initial, read_csv
-from ..loop.closedloop import all_gain_names
+from ..experiment import FORMAT, Experiment, parse_excluded, parse_gains, parse_initial, read_csv
 from ..plant import beam
 from ..plant.config import plant_from_config
 from ..plant.model import THESIS_B, Plant
@@ -126,13 +125,7 @@ def _controller(ctl, cc: Ctx, rounding, base: Path):
         raise cc.sub("gains").error("must be a mapping of gain names to numbers")
     if "gains_file" in ctl:
         raw = {**_gains_file(ctl["gains_file"], cc, base), **raw}
-    known = all_gain_names()
-    gains = {}
-    for k, v in raw.items():
-        if k not in known:
-            raise cc.sub("gains").sub(k).error(f"unknown gain name (known: {', '.join(known)})")
-        gains[k] = as_float(v, cc.sub("gains").sub(k))
-    gains.setdefault("G_sys", 1.0)
+    gains = parse_gains(raw, cc.sub("gains"))
     if rounding:
         gains = {k: round_sig(v, rounding) for k, v in gains.items()}
     return gains, g2
