@@ -82,7 +82,7 @@ class Structure:
 
 def all_gain_names() -> tuple:
     """Every gain name the law of SEED-FACTS.md knows (for reading experiment files)."""
-    s = Structure(CHANNELS, CHANNELS)
+    s = Structure(CHANNELS, CHANNELS, integral=True)
     return s.gain_names
 
 

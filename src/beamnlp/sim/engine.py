@@ -110,7 +110,14 @@ class _Law:
             Kn[c] += self.GV[j] * self.g0[j]
         self.Kn = -self.Gs * Kn
         self.Kq = self.Kn @ Tm
-        self.Kxi = -self.Gs * self.GV
+        # integral action (the loop's Structure(integral=True)): x_I' = G_pot theta_ref - Thm,
+        # V_cmd += G_sys G_int x_I. The reference slot holds r = G_th G_pot theta_ref, so the
+        # integrator reads it as r / G_th.
+        self.Gint = float(gains.get("G_int", 0.0))
+        self.ni = 1 if self.Gint != 0.0 else 0
+        if self.ni and self.GP[0] == 0.0:
+            raise ValueError("integral action (G_int) needs a position gain G_th on the pot")
+        self.Kxi = np.concatenate([-self.Gs * self.GV, [self.Gs * self.Gint] * self.ni])
 
     @property
     def nr(self) -> int:
@@ -175,7 +182,8 @@ class _Sim:
                 self.mode = "linear"
         self.ctrl_states = self.mode in ("linear", "split")
         self.nr = self.law.nr if self.ctrl_states else 0
-        self.N = 2 * n + self.nr
+        self.ni = self.law.ni if (self.law is not None and not self.open) else 0
+        self.N = 2 * n + self.nr + (self.ni if self.ctrl_states else 0)
         self.nv = IF + (n if nonlinear else 0)
         self.step_s = float(step_s)
         M = np.asarray(p.M)
@@ -216,6 +224,11 @@ class _Sim:
                 A[k, :n] = -law.g0[j] * law.lam[j] * self.Tm[c]
                 A[k, k] = -law.lam[j]
                 Bm[k, IN + c] = -law.g0[j] * law.lam[j]
+            if law.ni:
+                k = 2 * n + law.nr
+                A[k, :n] = -self.Tm[0]
+                Bm[k, IN + 0] = -1.0
+                Bm[k, IR] = 1.0 / law.GP[0]
         if self.mode == "linear":
             law = self.law
             A[n:2 * n, :n] += np.outer(bu, law.Kq)
@@ -356,8 +369,9 @@ class _Sim:
         z[:2 * n] = self.x0
         if self.ctrl_states:                 # w(0) = 0  =>  xi(0) = -g0 m(0)
             m0 = self.Tm @ z[:n] + self.noise[0]
-            z[2 * n:] = -law.g0 * m0[law.rate]
+            z[2 * n:2 * n + law.nr] = -law.g0 * m0[law.rate]
         xi_d = m_prev = None
+        xI_d = 0.0                           # the sampled law's integrator state
         if self.sampled:
             # the analog estimator discretized ramp-invariantly (exact for m linear between
             # control instants): xi_k = a xi_k-1 + c0 m_k-1 + c1 (m_k - m_k-1)
@@ -456,6 +470,9 @@ class _Sim:
                     m_prev = mr
                     wv = xi_d + law.g0 * mr
                     held = law.Gs * (r_grid[k] - law.GP @ m - law.GV @ wv)
+                    if law.ni:
+                        held += law.Gs * law.Gint * xI_d
+                        xI_d += self.Tc * (r_grid[k] / law.GP[0] - m[0])
                 vcmd = held
             else:
                 vcmd = va_log[k]
