@@ -267,12 +267,10 @@ def thesis_law_equivalent(structure: Structure, G) -> tuple:
     G_c on m plus a rate estimator on m with g0 = G_lp / g2 and rate gain G_cdot = -G_c / g0,
     since m - w/g0 = G_lp/(s + G_lp) m for w = (s/g2)/(s/(g0 g2) + 1) m. So any simulator or
     analog computer that implements the thesis's law implements the low-pass law too.
-    Integral action has no such equivalent (returns None for it).
+    Integral action is carried over as it is (``G_int``; the project's simulator runs it).
 
-    Returns (Structure, gains mapping) of the equivalent thesis law, or None.
+    Returns (Structure, gains mapping) of the equivalent law, or None.
     """
-    if structure.integral:
-        return None
     G = np.asarray(G, dtype=float)
     names = structure.gain_names
     val = dict(zip(names, G))
@@ -290,5 +288,7 @@ def thesis_law_equivalent(structure: Structure, G) -> tuple:
         gains[f"G_est_{SHORT[c]}"] = g0
         gains[f"G_{SHORT[c]}dot"] = -val[f"G_{SHORT[c]}"] / g0
         rate.append(c)
+    if structure.integral:
+        gains["G_int"] = val["G_int"]
     order = tuple(c for c in CHANNELS if c in rate)
-    return Structure(structure.position, order, structure.g2), gains
+    return Structure(structure.position, order, structure.g2, integral=structure.integral), gains

@@ -315,6 +315,17 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
     noshaper = replace(robust, label="robust gains, step reference (no shaper)", shaper=None)
     if res.success:
         cands.append(noshaper)
+    alt = configs_dir / "robust_integral.yaml"
+    if alt.is_file() and not quick:
+        # the other road to a small final error: integral action instead of a stiff loop
+        pr_i = problem_from_config(alt)
+        t0 = time.perf_counter()
+        res_i = solve(pr_i, "ipopt")
+        log(f"   integral action instead of stiffness: {res_i.status}, PI {res_i.pi:.4g}, "
+            f"{time.perf_counter() - t0:.1f} s")
+        if res_i.success:
+            cands.append(_candidate_from_result("integral action, no stiffness bound", pr_i, res_i,
+                                                str(alt)))
 
     results = {"config": str(config), "design": res.to_json(), "design_wall_s": design_s,
                "criteria": CRIT, "effects": RIG_EFFECTS, "seeds": list(seeds), "candidates": []}
@@ -423,7 +434,8 @@ def _report(results, table, variant_runs, fr, res, robust, config, seed_stats=No
     for e in table[1:]:
         bad = sorted({k for m in e["runs"] for k, v in e["runs"][m]["passes"].items() if not v})
         fails.append(f"**{e['label']}** fails {', '.join(bad) if bad else 'nothing'}")
-    L.append("Thesis-style designs on the same rig: " + "; ".join(fails) + ".")
+    L.append("The other designs on the same rig (thesis-style ones, the robust gains without the shaper, "
+             "and integral action instead of a stiff loop): " + "; ".join(fails) + ".")
     L.append("")
     L.append("Criteria (issue 8): final |θ − target| ≤ 0.5°; no limit cycle (θ range over the last 2 s "
              "of 8 s < 0.2°); θ within max(2 % of the manoeuvre, 0.5°) of the target and the root strain "
@@ -533,6 +545,9 @@ def _report(results, table, variant_runs, fr, res, robust, config, seed_stats=No
     L.append("- Thesis-style designs run with a step reference, as the thesis ran them; the row "
              "'robust gains, step reference' shows what the shaper buys: with the stiff loop a 45° step "
              "asks for far more than ±10 V.")
+    L.append("- 'integral action, no stiffness bound' (configs/robust_integral.yaml) is the other road to a "
+             "small final error: the integrator winds up while the hub is stuck, breaks it free, and the hub "
+             "sticks again on the other side: a friction limit cycle (hunting), which the stiff loop avoids.")
     L.append("- The shaper sits outside the loop and changes no closed-loop eigenvalue; its triple pole "
              "at −ω is left of −2.5.")
     L.append("- ST1 settling uses the noise-free strain of the simulated beam (the measured one carries the "
