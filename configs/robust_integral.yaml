@@ -28,4 +28,4 @@ objective: sensitivity
 solver: ipopt
 gains:
   bounds: {G_lp_ST1: [5, 60], G_lp_ST2: [5, 60], G_lp_ST3: [5, 60], G_est_th: [0.5, 10]}
-multistart: {count: 0, seed: 0}
+multistart: {count: 4, seed: 0}
