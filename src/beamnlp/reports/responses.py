@@ -69,9 +69,7 @@ def _plot(path, runs, title):
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    import matplotlib.pyplot as plt2
-
-    plt2.close(fig)
+    plt.close(fig)
 
 
 def run_study(out: Path, configs: Path = Path("configs/thesis"), log=None) -> int:

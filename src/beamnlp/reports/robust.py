@@ -35,7 +35,9 @@ from ..experiment import Experiment
 from ..jsonio import write_json
 from ..loop.closedloop import ClosedLoop, Structure, thesis_law_equivalent
 from ..plant.model import preset
+from .thesis import THESIS
 from ..sim import simulate_experiment
+from ..sim.config import round_sig
 
 #: the rig as issue 8 specifies it (SPEC.md section 5 vocabulary)
 RIG_EFFECTS = {"coulomb_friction": {"torque_lb_in": 0.28125},
@@ -59,7 +61,7 @@ VARIANTS = (("thesis integrals, hub 0.72", {}),
 
 def round3(x: float) -> float:
     """Three significant digits, as the analog computer's pots were set."""
-    return float(f"{x:.3g}") if x != 0 else 0.0
+    return round_sig(x, 3)
 
 
 @dataclass
@@ -186,9 +188,7 @@ def thesis_style_candidates(configs: Path, log) -> list:
             f"{time.perf_counter() - t0:.1f} s")
         if res.success:
             out.append(_candidate_from_result(label, pr, res, f"configs/{cfg}"))
-    t81 = {"G_sys": 2.496, "G_th": 0.7308, "G_ST1": 2.556, "G_ST2": 3.529, "G_ST3": 1.740,
-           "G_thdot": 5.684, "G_ST2dot": 12.46, "G_ST3dot": 3.809, "G_est_th": 2.232,
-           "G_est_ST2": 2.123, "G_est_ST3": 2.508}
+    t81 = dict(THESIS["table_8_1"])
     out.append(Candidate("thesis Table 8.1 'robust' (full)", Structure.named("full"), t81,
                          source="seed Table 8.1"))
     return out
@@ -339,7 +339,6 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
         loop0 = ClosedLoop(preset("experimental"), c.structure)
         entry["stiffness_lb_in_per_rad"] = loop0.position_stiffness(c.vector(loop0, False))
         for man, init, ref in MANOEUVRES:
-            worst = None
             per_seed = []
             for s in seeds:
                 r, m = simulate_candidate(c, init, ref, seed=s)
@@ -353,9 +352,8 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
             if not worst["diverged"]:
                 worst.update({k: max(m[k] for m in per_seed) for k in num})
             entry["runs"][man] = {"worst_over_seeds": worst, "per_seed": per_seed, "passes": allok}
-        stable = all(r["meets"] for r in entry["eigen_check"][:4])
         entry["eig_ok_all_variants"] = all(r["meets"] for r in entry["eigen_check"])
-        entry["eig_ok_required"] = stable
+        entry["eig_ok_required"] = all(r["meets"] for r in entry["eigen_check"][:4])
         results["candidates"].append(entry)
         table.append(entry)
         log(f"   verified {c.label}")
