@@ -133,17 +133,20 @@ class ClosedLoop:
         #: gains multiplied by G_sys (bilinear) and gains entering linearly
         self.i_bil = np.arange(1, 1 + npos + nr + ni)
         self.i_lin = np.concatenate([self.i_est, self.i_lp]).astype(int)
-        # bilinear coefficient matrices: A += G_sys * G_j * P_j
-        self.P = np.zeros((npos + nr + ni, N, N))
+        # the law V_a = G_sys (r + sum_j G_j L_j z): one row L_j per gain multiplied by G_sys
+        self.law_rows = np.zeros((npos + nr + ni, N))
         for j, c in enumerate(s.position):
             if c in s.lowpass:
-                self.P[j, n:2 * n, jf + s.lowpass.index(c)] = -mb
+                self.law_rows[j, jf + s.lowpass.index(c)] = -1.0
             else:
-                self.P[j, n:2 * n, :n] = -np.outer(mb, self.Tp[j])
+                self.law_rows[j, :n] = -self.Tp[j]
         for j in range(nr):
-            self.P[npos + j, n:2 * n, iw + j] = -mb
+            self.law_rows[npos + j, iw + j] = -1.0
         if s.integral:
-            self.P[npos + nr, n:2 * n, ix] = mb
+            self.law_rows[npos + nr, ix] = 1.0
+        # bilinear coefficient matrices: A += G_sys * G_j * P_j, P_j = [0; M^{-1} B L_j; 0]
+        self.P = np.zeros((npos + nr + ni, N, N))
+        self.P[:, n:2 * n, :] = mb[None, :, None] * self.law_rows[:, None, :]
         # linear (estimator, low-pass) matrices: A += G_j * E_j
         self.E = np.zeros((nr + nf, N, N))
         for j in range(nr):
@@ -237,11 +240,7 @@ class ClosedLoop:
     def va_row(self, G):
         """(c, d_r): V_a = c z + d_r r (V), the law as an output of the closed loop."""
         G = np.asarray(G, dtype=float)
-        # G_sys sum_j G_j P_j has q''-rows M^{-1} B (x) c: recover c from the largest entry of M^{-1} B
-        c = G[0] * np.tensordot(G[self.i_bil], self.P, axes=1)[self.plant.n:2 * self.plant.n]
-        mb = self._mb
-        k = int(np.argmax(np.abs(mb)))
-        return c[k] / mb[k], G[0]
+        return G[0] * (G[self.i_bil] @ self.law_rows), G[0]
 
     def to_statespace(self, G):
         """Closed loop (input r, outputs the four channels and V_a) as python-control StateSpace."""

@@ -207,20 +207,19 @@ def build_plant(
     K = np.zeros((n, n))
     K[1:, 1:] = np.diag(kmod)
 
-    C = np.zeros((n, n))
-    if damping == "thesis" or hub_damping is not None or zeta is not None:
-        hub = THESIS_HUB_C if hub_damping is None else hub_damping
-        if damping == "none" and hub_damping is None:
-            hub = 0.0
-        C[0, 0] = hub
-        if damping == "thesis" or zeta is not None:
-            if integrals == "thesis" and zeta is None:
-                C[1:, 1:] = np.diag(THESIS_MODAL_C)
-            else:
-                z = _modal_zetas(count, beta_l, zeta)
-                C[1:, 1:] = np.diag(2 * z * np.sqrt(kmod * m * phi2))
-    elif damping != "none":
+    if damping not in ("thesis", "none"):
         raise ValueError(f"damping must be 'thesis' or 'none', not {damping!r}")
+    C = np.zeros((n, n))
+    if hub_damping is not None:
+        C[0, 0] = hub_damping
+    elif damping == "thesis":
+        C[0, 0] = THESIS_HUB_C
+    if damping == "thesis" or zeta is not None:
+        if integrals == "thesis" and zeta is None:
+            C[1:, 1:] = np.diag(THESIS_MODAL_C)
+        else:
+            z = _modal_zetas(count, beta_l, zeta)
+            C[1:, 1:] = np.diag(2 * z * np.sqrt(kmod * m * phi2))
     C[0, 0] += motor.back_emf
 
     B = np.zeros(n)
@@ -237,15 +236,12 @@ def build_plant(
 
 def _modal_zetas(count, beta_l, zeta=None) -> np.ndarray:
     """Damping ratios per mode: given ones first, then zeta_3 (omega_3/omega_i)^2 (D ~ 1/omega)."""
-    base = list(THESIS_ZETA if zeta is None else zeta)
+    base = list(THESIS_ZETA if zeta is None else zeta)[:count]
+    j = len(base) - 1
     z = np.zeros(count)
-    for i in range(count):
-        if i < len(base):
-            z[i] = base[i]
-        else:
-            j = len(base) - 1
-            # clamped-free omega ~ (beta L)^2
-            z[i] = base[j] * (beta_l[j] / beta_l[i]) ** 4 if j < len(beta_l) else base[j]
+    z[:len(base)] = base
+    # clamped-free omega ~ (beta L)^2, so zeta_j (omega_j / omega_i)^2 = zeta_j (bl_j / bl_i)^4
+    z[len(base):] = base[j] * (beta_l[j] / beta_l[len(base):]) ** 4
     return z
 
 
