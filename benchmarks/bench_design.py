@@ -8,6 +8,7 @@
    growth exponent of time against state dimension (log-log least squares).
 
 Usage: python benchmarks/bench_design.py [--repeats 5] [--modes 3,4,6,8,10,14,20]
+       [--skip-modes] [--formulations] [--pi-hessian-starts 9]
 """
 from __future__ import annotations
 
@@ -78,6 +79,7 @@ def bench_modes(modes, repeats: int):
 
 VARIANTS = [
     ("eig rows, tracked, exact Hessians, log PI (default)", {}),
+    ("as default, Gauss-Newton PI Hessian (no d3 lambda)", {"pi_hessian": "gauss-newton"}),
     ("eig rows, tracked, limited-memory Hessians", {"hessian": "limited-memory"}),
     ("eig rows sorted by real part (no tracking)", {"tracking": False}),
     ("PI instead of log PI", {"log_pi": False}),
@@ -100,16 +102,46 @@ def bench_formulations():
                   f"{r.iterations:4d} it  {t:6.2f} s", flush=True)
 
 
+def bench_pi_hessian(count: int, seed: int = 7):
+    """Exact (third eigenvalue derivatives) vs Gauss-Newton PI Hessian over the default start
+    and ``count`` seeded random starts per thesis case: certified optima, PI spread, time."""
+    from dataclasses import replace as _replace
+
+    from beamnlp.design import nlp
+    print(f"PI Hessian, min PI at b = 2.5, default start + {count} random starts (seed {seed}):")
+    for cfg in ("experimental", "example"):
+        p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
+        starts = [p.start_vector()] + nlp.random_starts(p, count, seed)
+        for label, opts in (("exact", {}), ("gauss-newton", {"pi_hessian": "gauss-newton"})):
+            pis, ts, opt, its = [], [], 0, []
+            for G0 in starts:
+                q = _replace(p, start=p.loop.gains_dict(G0))
+                t0 = time.perf_counter()
+                r = nlp.solve(q, **opts)
+                ts.append(time.perf_counter() - t0)
+                pis.append(r.pi if r.status in ("optimal", "feasible") else np.inf)
+                opt += r.status == "optimal"
+                its.append(r.iterations)
+            pis = np.array(pis)
+            print(f"  {cfg:12s} {label:12s} optimal {opt:2d}/{len(starts)}  PI median {np.median(pis):8.4g} "
+                  f"min {pis.min():8.4g} max {pis.max():9.4g}  time median {statistics.median(ts):.3f} s "
+                  f"total {sum(ts):6.2f} s  iterations median {statistics.median(its):.0f}", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--modes", default="3,4,6,8,10,14,20")
     ap.add_argument("--skip-modes", action="store_true")
     ap.add_argument("--formulations", action="store_true", help="also compare the formulation variants")
+    ap.add_argument("--pi-hessian-starts", type=int, default=0, metavar="N",
+                    help="also compare exact vs Gauss-Newton PI Hessians over N random starts")
     a = ap.parse_args(argv)
     bench_thesis(a.repeats)
     if a.formulations:
         bench_formulations()
+    if a.pi_hessian_starts:
+        bench_pi_hessian(a.pi_hessian_starts)
     if not a.skip_modes:
         bench_modes([int(m) for m in a.modes.split(",")], max(1, a.repeats // 2))
 

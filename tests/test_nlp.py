@@ -70,9 +70,18 @@ def test_pi_gradient_and_penalty_gradient_match_fd(exp_problem):
     beta = -2.5
     assert m.penalty(x, beta)[0] > 0
     assert _close(m.penalty(x, beta)[1], _fd(lambda y: m.penalty(y, beta)[0], x), rel=1e-5)
-    # the Gauss-Newton PI Hessian is symmetric positive semidefinite
+    # the exact PI Hessian (third eigenvalue derivatives) against FD of the exact gradient
     H = m.pi_hess(x)[0]
-    assert np.allclose(H, H.T) and np.min(np.linalg.eigvalsh(H)) > -1e-8 * np.max(np.abs(H))
+    assert np.allclose(H, H.T)
+    assert _close(H, _fd(lambda y: m.pi(y)[1], x, 1e-5), rel=1e-5)
+    Hl = m.log_pi_hess(x)[0]
+    assert _close(Hl, _fd(lambda y: m.pi(y)[1] / m.pi(y)[0], x, 1e-5), rel=1e-5)
+    # the Gauss-Newton variant is symmetric positive semidefinite and differs from it
+    m.pi_hessian = "gauss-newton"
+    m._cache = {}
+    Hg = m.pi_hess(x)[0]
+    assert np.allclose(Hg, Hg.T) and np.min(np.linalg.eigvalsh(Hg)) > -1e-8 * np.max(np.abs(Hg))
+    assert not _close(Hg, H, rel=1e-2)
 
 
 def test_window_rows_match_fd(exp_problem):

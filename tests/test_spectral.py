@@ -4,7 +4,7 @@ import pytest
 
 from beamnlp.loop.closedloop import ClosedLoop, Structure
 from beamnlp.plant.model import preset
-from beamnlp.spectral.eigen import analyse, derivatives, eigen, sensitivity
+from beamnlp.spectral.eigen import analyse, derivatives, eigen, sensitivity, third_derivatives
 
 TABLE_7_6_MIN_SENS = [5.064, 0.1036, 5.846, 1.379, -1.735, 0.3819, 1.598, 1.136, 4.517, 4.521, 5.325]
 
@@ -80,6 +80,40 @@ def test_pi_gradient_fd(case):
         h = 1e-4 * max(1.0, abs(G[k]))
         fd = _fd4(pi, G, k, h)
         assert abs(sens.grad[k] - fd) <= max(1e-9, 1e-6 * abs(fd)) or abs(sens.grad[k] - fd) <= 1e-6 * np.abs(sens.grad).max(), (name, k, sens.grad[k], fd)
+
+
+@pytest.mark.parametrize("case", range(3))
+def test_third_derivatives_and_exact_pi_hessian_fd(case):
+    """d3 lambda/dG3 against 4th-order FD of the analytic second derivatives, and the exact PI
+    Hessian against 4th-order FD of the analytic PI gradient (same step rule as above)."""
+    name, loop, G0 = _loops()[case]
+    G = G0 * (1 + 0.1 * np.random.default_rng(5).standard_normal(G0.size))
+    spec = eigen(loop.A(G))
+    assert not spec.repeated
+    idx = spec.distinct
+    d3 = third_derivatives(spec, loop.dA(G), loop.d2A_pairs(), idx)
+    der = derivatives(spec, loop.dA(G), loop.d2A_pairs())
+    H = sensitivity(G, spec, der, d3=d3).hess
+    assert np.allclose(H, H.T, rtol=1e-10, atol=1e-12 * np.abs(H).max())
+    lam0 = spec.values[idx]
+
+    def d2(g):
+        dd = derivatives(eigen(loop.A(g)), loop.dA(g), loop.d2A_pairs())
+        order = [int(np.argmin(np.abs(dd.spectrum.values - l))) for l in lam0]
+        return dd.d2[order]
+
+    grad = lambda g: analyse(loop, g)[2].grad
+    for k in range(G.size):
+        h = 1e-4 * max(1.0, abs(G[k]))
+        ok3 = np.zeros(d3[..., k].shape, dtype=bool)
+        okh = np.zeros(H[:, k].shape, dtype=bool)
+        for mult in (1.0, 10.0, 100.0):
+            fd3 = _fd4(d2, G, k, mult * h)
+            ok3 |= np.abs(d3[..., k] - fd3) <= np.maximum(1e-9, 1e-6 * np.abs(fd3).max())
+            fdh = _fd4(grad, G, k, mult * h)
+            okh |= np.abs(H[:, k] - fdh) <= np.maximum(1e-9, 1e-6 * np.abs(fdh).max())
+        assert ok3.all(), (name, k, np.argwhere(~ok3)[:3])
+        assert okh.all(), (name, k, H[:, k], fdh)
 
 
 class _Toy:

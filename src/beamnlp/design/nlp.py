@@ -54,7 +54,7 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 
 #: options this module understands; anything else in solver_options goes to IPOPT
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
-               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi",
+               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
                "phase1_reg")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -128,13 +128,16 @@ class _Builder:
                  omega_n: float, eps: float, minimise_max_real: bool = False,
                  gain_bound: float | None = DEFAULT_GAIN_BOUND, hessian: str = "exact",
                  s_floor: float = -np.inf, reg: float = 0.0, tracking: bool = True,
-                 log_pi: bool = True):
+                 log_pi: bool = True, pi_hessian: str = "exact"):
         self.problem = problem
         self.objective = objective
         self.formulation = formulation
         self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
         self.model = NLPModel(problem, self.free, G0, omega_n)
         self.model.tracking = tracking
+        if pi_hessian not in ("exact", "gauss-newton"):
+            raise ValueError(f"unknown pi_hessian {pi_hessian!r} (exact | gauss-newton)")
+        self.model.pi_hessian = pi_hessian
         self.log_pi = log_pi
         m = self.model
         nx = m.nx
@@ -520,7 +523,8 @@ def _solve(problem: DesignProblem, **options):
     gb = own.get("gain_bound", DEFAULT_GAIN_BOUND)
     gb = None if gb is None else float(gb)
     hessian = own.get("hessian", "exact")
-    variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True))}
+    variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True)),
+               "pi_hessian": str(own.get("pi_hessian", "exact"))}
     obj = problem.objective
     try:
         main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,

@@ -20,12 +20,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, sensitivity
+from ..spectral.eigen import derivatives, eigen, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 
 
 def _clusters(lam, tol=1e-6):
-    """Groups of indices of (nearly) coincident eigenvalues, singletons included."""
+    """Groups of indices of (nearly) coincident eigenvalues (only groups of two or more)."""
+    scale = np.maximum(1.0, np.abs(lam))
+    close = np.abs(lam[:, None] - lam[None, :]) <= tol * np.maximum(scale[:, None], scale[None, :])
+    if np.count_nonzero(close) == len(lam):          # the usual case: all distinct
+        return []
+    return [g for g in _groups(lam, tol) if len(g) > 1]
+
+
+def _groups(lam, tol):
     groups, used = [], np.zeros(len(lam), dtype=bool)
     scale = np.maximum(1.0, np.abs(lam))
     for i in range(len(lam)):
@@ -58,6 +66,8 @@ class NLPModel:
         self._ref = {}
         #: False: rows sorted by real part at every point (no tracking; for comparison only)
         self.tracking = True
+        #: "exact" (third eigenvalue derivatives) or "gauss-newton" Hessian of the PI
+        self.pi_hessian = "exact"
         #: called with x at every Jacobian evaluation (IPOPT's accepted iterates)
         self.on_iterate = None
         self.evals = 0            # numbers of distinct points analysed (function evaluations)
@@ -103,8 +113,7 @@ class NLPModel:
             else:
                 d1 = np.full((len(lam), self.nx), np.nan)
             for grp in _clusters(lam):
-                if len(grp) > 1:
-                    d1[grp] = np.mean(d1[grp], axis=0)
+                d1[grp] = np.mean(d1[grp], axis=0)
             order = self._track(len(vals), lam)
             rows = d1[order]
             if not np.all(np.isfinite(rows)):
@@ -221,12 +230,17 @@ class NLPModel:
         return self._cache["pi"]
 
     def pi_hess(self, x):
-        """Gauss-Newton Hessian 2 sum_ij dS_ij/dx dS_ij/dx^T of PI = sum S_ij^2 (PSD, (1, nx, nx)).
-
-        The exact Hessian would need third eigenvalue derivatives; dS/dG is exact (the same
-        terms as ``spectral.eigen.sensitivity``'s gradient)."""
+        """Hessian (1, nx, nx) of PI = sum S_ij^2: exact (third eigenvalue derivatives,
+        ``spectral.eigen.sensitivity(..., d3=...)``) by default; with ``pi_hessian =
+        "gauss-newton"`` the PSD part 2 sum_ij dS_ij/dx dS_ij/dx^T only (for comparison)."""
         G = self._point(x)
         self.pi(x)
+        if "pi_h" not in self._cache and self.pi_hessian == "exact":
+            spec, der, sens = self._cache["pi_parts"]
+            lp = self.loops[0]
+            d3 = third_derivatives(spec, lp.dA(G), lp.d2A_pairs(), spec.distinct)
+            H = sensitivity(G, spec, der, gradient=True, d3=d3).hess[np.ix_(self.free, self.free)]
+            self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
         if "pi_h" not in self._cache:
             spec, der, sens = self._cache["pi_parts"]
             idx = spec.distinct
@@ -243,7 +257,7 @@ class NLPModel:
         return self._cache["pi_h"]
 
     def log_pi_hess(self, x):
-        """Hessian of log PI from the Gauss-Newton PI Hessian: H/PI - g g^T / PI^2."""
+        """Hessian of log PI from the PI's: H/PI - g g^T / PI^2."""
         v, g = self.pi(x)
         H = self.pi_hess(x)[0]
         return (H / v - np.outer(g, g) / v ** 2).reshape(1, self.nx, self.nx)

@@ -16,6 +16,18 @@ simple eigenvalues: where two eigenvalues (nearly) coincide the derivatives do n
 this module reports them in ``Spectrum.repeated`` and returns NaN for those eigenvalues
 instead of numbers that look fine but are not.
 
+Third derivatives (``third_derivatives``; A is quadratic in the gains, so A_klm = 0), in
+the modal basis with the gauge w_i dv_i = 0: c_k = dv_i/dG_k has components
+c_k[m] = Ã_k[m, i] / (lambda_i - lambda_m) (m != i, 0 for m = i), and
+
+    d2 v_i / dG_k dG_l [m] = (Ã_kl[m, i] + (Ã_k c_l)[m] + (Ã_l c_k)[m]
+                              - lambda_i,k c_l[m] - lambda_i,l c_k[m]) / (lambda_i - lambda_m)
+    d3 lambda_i / dG_j dG_k dG_l = e_i^T [Ã_jk c_l + Ã_jl c_k + Ã_kl c_j
+                                        + Ã_j v_kl + Ã_k v_jl + Ã_l v_jk]
+
+(differentiate A v = lambda v three times and multiply by the left eigenvector). They give
+the exact Hessian of the PI (``sensitivity(..., hessian=True)``).
+
 Sensitivity matrix (SEED-FACTS.md, Table 7.3): S[i, j] = (G_i / Re lambda_j) d Re lambda_j / dG_i,
 j over the distinct eigenvalues with each conjugate pair counted once; PI = sum S^2.
 """
@@ -119,6 +131,47 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
     return Derivatives(spec, d1, d2)
 
 
+def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None) -> np.ndarray:
+    """d3 lambda_i / dG_j dG_k dG_l, shape (len(index), p, p, p) complex, for the eigenvalues
+    ``index`` (default all); the formula is in the module docstring. NaN for repeated ones."""
+    lam, V, W = spec.values, spec.right, spec.left
+    N, p = len(lam), dA.shape[0]
+    idx = np.arange(N) if index is None else np.asarray(index, dtype=int)
+    At = W[None] @ dA @ V[None]                                   # (p, N, N): Ã_k[m, n]
+    Akl = np.zeros((p, p, N, N), dtype=complex)
+    for k, l, M in d2A_pairs:
+        T = W @ M @ V
+        Akl[k, l] += T
+        if k != l:
+            Akl[l, k] += T
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = 1.0 / (lam[idx, None] - lam[None, :])               # (J, N): 1/(lambda_i - lambda_m)
+        inv[np.arange(len(idx)), idx] = 0.0
+        d1 = np.diagonal(At, axis1=1, axis2=2).T[idx]             # (J, p)
+        # c[i, k, m] = Ã_k[m, i] / (lambda_i - lambda_m)
+        C = np.transpose(At[:, :, idx], (2, 0, 1)) * inv[:, None, :]
+        J = len(idx)
+        # AC[i, k, l, m] = (Ã_k c_l)[m]  (batched matrix products, not 4-index einsums)
+        AC = (C.reshape(1, J * p, N) @ np.transpose(At, (0, 2, 1))).reshape(p, J, p, N).transpose(1, 0, 2, 3)
+        Aklm = np.transpose(Akl[:, :, :, idx], (3, 0, 1, 2))      # (J, p, p, N): Ã_kl[m, i]
+        Vkl = (Aklm + AC + np.transpose(AC, (0, 2, 1, 3))
+               - d1[:, :, None, None] * C[:, None, :, :] - d1[:, None, :, None] * C[:, :, None, :])
+        Vkl = Vkl * inv[:, None, None, :]
+        rows = np.transpose(At[:, idx, :], (1, 0, 2))             # (J, p, N): Ã_j[i, m]
+        rows2 = np.transpose(Akl[:, :, idx, :], (2, 0, 1, 3))     # (J, p, p, N): Ã_jk[i, m]
+        # X[i, j, k, l] = Ã_jk[i,:] c_l,  Y[i, j, k, l] = Ã_j[i,:] v_kl
+        X = (rows2.reshape(J, p * p, N) @ np.transpose(C, (0, 2, 1))).reshape(J, p, p, p)
+        Y = (rows @ np.transpose(Vkl.reshape(J, p * p, N), (0, 2, 1))).reshape(J, p, p, p)
+        d3 = (X + np.transpose(X, (0, 1, 3, 2)) + np.transpose(X, (0, 3, 1, 2))
+              + Y + np.transpose(Y, (0, 2, 1, 3)) + np.transpose(Y, (0, 2, 3, 1)))
+    if spec.repeated:
+        bad = {i for pair in spec.repeated for i in pair}
+        for r, i in enumerate(idx):
+            if i in bad:
+                d3[r] = np.nan
+    return d3
+
+
 @dataclass
 class Sensitivity:
     """Normalised sensitivity matrix and PI of one gain set."""
@@ -128,14 +181,23 @@ class Sensitivity:
     grad: np.ndarray | None     # dPI/dG (n_gains,)
     eig_index: np.ndarray       # which eigenvalues the columns are
     repeated: list
+    hess: np.ndarray | None = None   # d2PI/dG2 (n_gains, n_gains), exact (third derivatives)
 
 
-def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True) -> Sensitivity:
+def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=None) -> Sensitivity:
     """S[i, j] = (G_i / Re lambda_j) d Re lambda_j/dG_i and PI = sum S^2, with dPI/dG.
 
     dPI/dG_k = 2 sum_ij S_ij [ delta_ik d_ij / r_j + G_i D_jik / r_j - G_i d_ij d_kj / r_j^2 ]
     with r_j = Re lambda_j, d_ij = d r_j/dG_i, D_jik = d2 r_j / dG_i dG_k. The last term
     (the derivative of the normalising 1/Re lambda_j) is missing from the seed's eq. 4.16.
+
+    With ``d3`` (``third_derivatives`` of the distinct eigenvalues, ``spec.distinct`` order)
+    also the exact Hessian: with S_ij = G_i u_ij, u_ij = d_ij / r_j,
+
+        d2PI/dG_k dG_l = 2 sum_ij (dS_ij/dG_k dS_ij/dG_l + S_ij d2S_ij/dG_k dG_l),
+        d2S_ij/dG_k dG_l = delta_ik u_ij,l + delta_il u_ij,k + G_i u_ij,kl,
+        u_ij,kl = T_jikl / r_j - (D_jik d_lj + D_jil d_kj + d_ij D_jkl) / r_j^2
+                  + 2 d_ij d_kj d_lj / r_j^3,       T = Re d3.
     """
     G = np.asarray(G, dtype=float)
     idx = spec.distinct
@@ -151,6 +213,23 @@ def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True) -> S
         ii = np.arange(len(G))
         term[ii, :, ii] += (d / r[None, :])
         grad = 2.0 * np.einsum("ij,ijk->k", S, term)
+        if d3 is not None:
+            T = np.real(d3)                                              # (J, p, p, p)
+            # uk[i, j, k] = u_ij,k = D_jik / r_j - d_ij d_kj / r_j^2
+            uk = D.transpose(1, 0, 2) / r[None, :, None] - (d / r[None, :] ** 2)[:, :, None] * d.T[None, :, :]
+            H = np.einsum("ijk,ijl->kl", term, term)
+            H += np.einsum("kj,kjl->kl", S, uk) + np.einsum("lj,ljk->kl", S, uk)
+            a = S * G[:, None]                                           # (p, J)
+            H += np.einsum("ij,jikl->kl", a / r[None, :], T)
+            M = np.einsum("ij,jik->jk", a, D) / r[:, None] ** 2          # (J, p)
+            H -= M.T @ d.T + (M.T @ d.T).T
+            b = np.sum(a * d, axis=0) / r ** 2                           # (J,)
+            H -= np.einsum("j,jkl->kl", b, D)
+            H += 2.0 * (d * (b / r)[None, :]) @ d.T
+            hess = 2.0 * H
+        else:
+            hess = None
+        return Sensitivity(S, pi, grad, idx, list(spec.repeated), hess)
     return Sensitivity(S, pi, grad, idx, list(spec.repeated))
 
 
