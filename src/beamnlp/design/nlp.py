@@ -163,7 +163,7 @@ class _Builder:
         if objective == "penalty":
             pass                        # phase 1: the eigenvalues are in the objective
         elif formulation == "eig" or minimise_max_real:
-            cb = NumpyCallback("eig_rows", nx, m.n_eig, lambda v: m.eig_rows(v)[0], m.eig_jac,
+            cb = NumpyCallback("eig_rows", nx, m.n_eig, m.eig_values, m.eig_jac,
                                m.eig_hess if exact else None)
             self.keep.append(cb)
             callbacks = True
@@ -230,7 +230,7 @@ class _Builder:
         elif objective == "penalty":
             # phase 1: sum_i max(0, Re lambda_i - beta)^2 with beta a margin below max_real
             beta = problem.max_real - PHASE1_MARGIN
-            cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty(v, beta)[0],
+            cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty_value(v, beta),
                                lambda v: m.penalty(v, beta)[1].reshape(1, -1),
                                (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if exact else None)
             self.keep.append(cb)
@@ -240,11 +240,11 @@ class _Builder:
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
             # log PI's gradient and Hessian are far better scaled for IPOPT
             if log_pi:
-                cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi(v)[0]),
+                cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi_value(v)),
                                    lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
                                    m.log_pi_hess if exact else None)
             else:
-                cb = NumpyCallback("pi", nx, 1, lambda v: m.pi(v)[0], lambda v: m.pi(v)[1].reshape(1, -1),
+                cb = NumpyCallback("pi", nx, 1, m.pi_value, lambda v: m.pi(v)[1].reshape(1, -1),
                                    m.pi_hess if exact else None)
             self.keep.append(cb)
             callbacks = True
@@ -394,7 +394,7 @@ class _Builder:
     def objective_value(self, x) -> float:
         """The NLP's objective at gains x (log PI, gain norm or -stiffness), in numpy."""
         if self.objective == "sensitivity":
-            v = self.model.pi(x)[0]
+            v = self.model.pi_value(x)
             if not self.log_pi:
                 return float(v) if np.isfinite(v) else np.inf
             return float(np.log(v)) if v > 0 else np.inf
@@ -409,7 +409,7 @@ class _Builder:
         """Keep the best feasible accepted iterate: an interior-point run may pass through
         feasible points and end outside (iteration limit, restoration); the best feasible
         iterate it visited is still a valid (``feasible``) answer."""
-        rows = self.model.eig_rows(x)[0]
+        rows = self.model.eig_values(x)
         if np.max(rows) > self._ubg_run[self.eig_slice][0] + FEAS_TOL:
             return
         f = self.objective_value(x)

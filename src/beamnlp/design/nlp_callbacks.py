@@ -36,12 +36,17 @@ class _Hessian(ca.Callback):
             return ca.Sparsity.dense(self.ny * self.nx, self.nx)
         return ca.Sparsity(self.ny * self.nx, self.ny)
 
-    def eval(self, arg):
-        x = np.asarray(arg[0], dtype=float).ravel()
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        # buffers, not DM conversions (about 3x less overhead per call); column-major
+        x = np.frombuffer(arg[0], dtype=np.float64).copy()
         H = np.asarray(self.hess(x), dtype=float).reshape(self.ny, self.nx, self.nx)
-        # row i + ny * k of vec(J) is dy_i/dx_k
+        # row i + ny * k of vec(J) is dy_i/dx_k; column l is d/dx_l
         out = H.transpose(1, 0, 2).reshape(self.ny * self.nx, self.nx)
-        return [ca.DM(out), ca.DM(ca.Sparsity(self.ny * self.nx, self.ny), 0)]
+        np.frombuffer(res[0], dtype=np.float64)[:] = out.ravel(order="F")
+        return 0
 
 
 class _Jacobian(ca.Callback):
@@ -72,9 +77,14 @@ class _Jacobian(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.ny, self.nx)
 
-    def eval(self, arg):
-        x = np.asarray(arg[0], dtype=float).ravel()
-        return [ca.DM(np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx))]
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        J = np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx)
+        np.frombuffer(res[0], dtype=np.float64)[:] = J.ravel(order="F")
+        return 0
 
 
 class NumpyCallback(ca.Callback):
@@ -103,9 +113,13 @@ class NumpyCallback(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.ny, 1)
 
-    def eval(self, arg):
-        x = np.asarray(arg[0], dtype=float).ravel()
-        return [ca.DM(np.asarray(self.fun(x), dtype=float).reshape(self.ny, 1))]
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        np.frombuffer(res[0], dtype=np.float64)[:] = np.asarray(self.fun(x), dtype=float).ravel()
+        return 0
 
     def has_jacobian(self):
         return True

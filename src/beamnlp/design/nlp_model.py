@@ -88,6 +88,13 @@ class NLPModel:
             self.evals += 1
         return self.embed(x)
 
+    def _dA(self, lp, G):
+        """dA/dG of loop lp at the current point (cached with the point)."""
+        key = ("dA", id(lp))
+        if key not in self._cache:
+            self._cache[key] = lp.dA(G)
+        return self._cache[key]
+
     def _spectra(self, x):
         G = self._point(x)
         if "spec" not in self._cache:
@@ -99,29 +106,40 @@ class NLPModel:
         return G, self._cache["spec"]
 
     # ----------------------------------------------------------------- eigenvalues
+    def eig_values(self, x):
+        """The tracked rows' values only (a line-search trial point needs nothing more)."""
+        G, specs = self._spectra(x)
+        if "eig_v" not in self._cache:
+            orders, vals = [], []
+            for p, spec in enumerate(specs):
+                order = self._track(p, spec.values)
+                orders.append(order)
+                vals.append(spec.values.real[order])
+            self._cache["order"] = orders
+            self._cache["eig_v"] = np.concatenate(vals)
+        return self._cache["eig_v"]
+
     def eig_rows(self, x):
-        """(values, jac): sorted real parts of all eigenvalues of every plant, d/dx."""
+        """(values, jac): tracked real parts of all eigenvalues of every plant, d/dx."""
+        vals = self.eig_values(x)
         G, specs = self._spectra(x)
         if "eig" in self._cache:
             return self._cache["eig"]
-        vals, jacs = [], []
-        for lp, spec in zip(self.loops, specs):
+        jacs = []
+        for lp, spec, order in zip(self.loops, specs, self._cache["order"]):
             lam, V, W = spec.values, spec.right, spec.left
-            dA = lp.dA(G)[self.free]                                   # (nx, N, N)
+            dA = self._dA(lp, G)[self.free]                            # (nx, N, N)
             if np.all(np.isfinite(W)):
                 d1 = np.einsum("in,kni->ik", W, dA @ V).real                   # (N, nx)
             else:
                 d1 = np.full((len(lam), self.nx), np.nan)
             for grp in _clusters(lam):
                 d1[grp] = np.mean(d1[grp], axis=0)
-            order = self._track(len(vals), lam)
             rows = d1[order]
             if not np.all(np.isfinite(rows)):
                 rows = self._fd_rows(lp, G)
-            vals.append(lam.real[order])
             jacs.append(rows)
-            self._cache.setdefault("order", []).append(order)
-        res = (np.concatenate(vals), np.vstack(jacs))
+        res = (vals, np.vstack(jacs))
         self._cache["eig"] = res
         return res
 
@@ -131,7 +149,7 @@ class NLPModel:
         key = ("d2", p)
         if key not in self._cache:
             lp = self.loops[p]
-            self._cache[key] = _derivatives(specs[p], lp.dA(G), lp.d2A_pairs())
+            self._cache[key] = _derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs())
         return self._cache[key]
 
     def eig_hess(self, x):
@@ -197,6 +215,11 @@ class NLPModel:
             cols.append((rp - rm) / (2 * e[k]))
         return np.array(cols).T
 
+    def penalty_value(self, x, beta) -> float:
+        """The value of ``penalty`` only (eigenvalues, no derivatives)."""
+        e = np.maximum(self.eig_values(x) - beta, 0.0)
+        return float(np.sum(e ** 2))
+
     def penalty(self, x, beta):
         """(P, dP/dx, d2P/dx2) of P = sum_i max(0, Re lambda_i - beta)^2 over every eigenvalue of
         every plant: a symmetric function of the eigenvalues, so blind to their order; C1 where
@@ -217,6 +240,17 @@ class NLPModel:
         return float(np.max(self.eig_rows(x)[0]))
 
     # ----------------------------------------------------------------- PI
+    def pi_value(self, x) -> float:
+        """PI of the nominal plant only (first derivatives of the eigenvalues suffice)."""
+        G, specs = self._spectra(x)
+        if "pi" in self._cache:
+            return self._cache["pi"][0]
+        if "pi_v" not in self._cache:
+            lp = self.loops[0]
+            der = derivatives(specs[0], self._dA(lp, G), second=False)
+            self._cache["pi_v"] = sensitivity(G, specs[0], der, gradient=False).pi
+        return self._cache["pi_v"]
+
     def pi(self, x):
         """(PI, dPI/dx) of the nominal (first) plant; NaN where eigenvalues coincide."""
         G, specs = self._spectra(x)
@@ -238,7 +272,7 @@ class NLPModel:
         if "pi_h" not in self._cache and self.pi_hessian == "exact":
             spec, der, sens = self._cache["pi_parts"]
             lp = self.loops[0]
-            d3 = third_derivatives(spec, lp.dA(G), lp.d2A_pairs(), spec.distinct)
+            d3 = third_derivatives(spec, self._dA(lp, G), lp.d2A_pairs(), spec.distinct)
             H = sensitivity(G, spec, der, gradient=True, d3=d3).hess[np.ix_(self.free, self.free)]
             self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
         if "pi_h" not in self._cache:
@@ -276,7 +310,7 @@ class NLPModel:
     def _window(self, lp, spec, G):
         sl = lp.estimator_state_slice()
         part = np.abs(spec.left.T * spec.right)
-        dA = lp.dA(G)[self.free]
+        dA = self._dA(lp, G)[self.free]
         vals, jac, sel = [], [], []
         for k in range(sl.start, sl.stop):
             j = int(np.argmax(part[k]))

@@ -73,8 +73,10 @@ def eigen(A: np.ndarray, tol: float = REPEAT_TOL) -> Spectrum:
     gap = np.abs(lam[:, None] - lam[None, :]) / np.maximum(scale[:, None], scale[None, :])
     np.fill_diagonal(gap, np.inf)
     ii, mm = np.nonzero(np.triu(gap < tol))
-    # an ill-conditioned eigenvector basis means a (near) defective matrix, also repeated
-    if not np.all(np.isfinite(W)) or np.linalg.cond(V) > 1e12:
+    # an ill-conditioned eigenvector basis means a (near) defective matrix, also repeated;
+    # kappa_1(V) = ||V||_1 ||V^-1||_1 (W is V^-1 already, so no SVD is needed)
+    finite = np.all(np.isfinite(W))
+    if not finite or np.abs(V).sum(axis=0).max() * np.abs(W).sum(axis=0).max() > 1e12:
         extra = [(int(i), int(m)) for i, m in zip(*np.nonzero(np.triu(gap < 1e-4)))]
     else:
         extra = []
