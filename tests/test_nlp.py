@@ -281,3 +281,20 @@ def test_unknown_ipopt_option_is_bad_input(tmp_path, capsys):
     cfg = _cfg(tmp_path, "plant: experimental\nsolver_options: {max_itr: 5}\n")
     assert main(["design", str(cfg), "--quiet"]) == 2
     assert "solver_options" in capsys.readouterr().err
+
+
+def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_problem):
+    # certified from the default start: no fallback phases
+    r = nlp.solve(exp_problem)
+    assert r.status == "optimal"
+    assert not any("fallback" in name for name, _ in r.extra["phases"])
+    # an iteration cap the exact run cannot certify within: the Gauss-Newton fallback and the
+    # polish run, and the result is never worse than the exact run alone
+    capped = nlp.solve(exp_problem, max_iter=20)
+    alone = nlp.solve(exp_problem, max_iter=20, fallback=False)
+    names = [name for name, _ in capped.extra["phases"]]
+    assert any(n.startswith("fallback, Gauss-Newton") for n in names)
+    assert not any("fallback" in n for n in [name for name, _ in alone.extra["phases"]])
+    assert capped.status in ("optimal", "feasible") and alone.status in ("optimal", "feasible")
+    assert capped.pi <= alone.pi * (1 + 1e-9)
+    assert capped.iterations > alone.iterations

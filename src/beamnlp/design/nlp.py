@@ -55,6 +55,7 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 #: options this module understands; anything else in solver_options goes to IPOPT
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
                "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
+               "fallback",
                "phase1_reg")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -430,6 +431,21 @@ class _Builder:
         return float(np.max(v)) if len(v) else 0.0
 
 
+def _assess(problem, builder, r):
+    """Mark a run feasible/optimal by the independent check; a run that ended outside the
+    feasible set (or worse than a feasible point it visited) returns that best feasible
+    iterate instead, never claiming optimality for it."""
+    feas = r["violation"] <= FEAS_TOL and _feasible(problem, r["G"], builder.model)
+    r["feasible"] = feas
+    r["hint"] = _hint(r["ret"], feas)
+    bi = r.get("best_iterate")
+    f_end = builder.objective_value(r["x"]) if np.all(np.isfinite(r["x"])) else np.inf
+    if bi is not None and (not feas or bi[0] < f_end - 1e-6 * max(1.0, abs(f_end))):
+        r.update({"G": bi[1], "f": bi[0], "feasible": True, "violation": 0.0,
+                  "hint": "feasible", "ret": r["ret"] + " (best feasible iterate returned)"})
+    return r
+
+
 def _bounds(problem: DesignProblem, gain_bound):
     """Gain bounds of the NLP: the configured ones, else +-gain_bound (estimators (1e-3, bound])."""
     lo, hi = problem.bounds_arrays()
@@ -541,6 +557,8 @@ def _solve(problem: DesignProblem, **options):
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)
+    fallback = bool(own.get("fallback", True))
+    alt = None
     runs = []
     total_iter = total_nfev = 0
     for si, G0 in enumerate(starts):
@@ -553,22 +571,35 @@ def _solve(problem: DesignProblem, **options):
             total_nfev += r1["nfev"]
             if np.all(np.isfinite(r1["G"])):
                 Gs = r1["G"]          # even if not yet feasible: the closest point phase 1 found
-        r = main.run(Gs)
+        r = _assess(problem, main, main.run(Gs))
         phases.append(r)
         total_iter += r["iterations"]
         total_nfev += r["nfev"]
-        feas = r["violation"] <= FEAS_TOL and _feasible(problem, r["G"], main.model)
-        r["feasible"] = feas
-        r["hint"] = _hint(r["ret"], feas)
-        bi = r.get("best_iterate")
-        f_end = main.objective_value(r["x"]) if np.all(np.isfinite(r["x"])) else np.inf
-        if bi is not None and (not feas or bi[0] < f_end - 1e-6 * max(1.0, abs(f_end))):
-            # the run ended outside the feasible set (or worse than a point it visited):
-            # return the best feasible iterate, never claiming optimality for it
-            r.update({"G": bi[1], "f": bi[0], "feasible": True, "violation": 0.0,
-                      "hint": "feasible", "ret": r["ret"] + " (best feasible iterate returned)"})
+        if fallback and r["hint"] != "optimal" and main.objective == "sensitivity" \
+                and main.model.pi_hessian == "exact" and main.hessian == "exact":
+            # the exact-Hessian run did not certify an optimum: try the Gauss-Newton PI
+            # Hessian from the same point (slower, positive-definite steps) and polish its
+            # end point with the exact Hessian; the best of the three wins (certified first)
+            if alt is None:
+                alt = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
+                               hessian=hessian, **{**variant, "pi_hessian": "gauss-newton"})
+            tries = [r]
+            ra = _assess(problem, alt, alt.run(Gs))
+            ra["label"] = "fallback, Gauss-Newton PI Hessian"
+            tries.append(ra)
+            if ra["feasible"] and np.all(np.isfinite(ra["G"])):
+                rp = _assess(problem, main, main.run(ra["G"]))
+                rp["label"] = "polish of the fallback, exact Hessian"
+                tries.append(rp)
+            for t in tries[1:]:
+                phases.append(t)
+                total_iter += t["iterations"]
+                total_nfev += t["nfev"]
+            cand = [t for t in tries if t["feasible"]] or tries
+            r = min(cand, key=lambda t: (t["hint"] != "optimal", t["f"] if t["feasible"] else t["violation"]))
         r["start_index"] = si
-        r["phases"] = [(p["ret"], p["iterations"]) for p in phases]
+        r["phases"] = [((p["label"] + ": " if p.get("label") else "") + p["ret"], p["iterations"])
+                       for p in phases]
         r["iterations_all"] = sum(p["iterations"] for p in phases)
         r["time_all"] = sum(p["time"] for p in phases)
         runs.append(r)
