@@ -113,8 +113,10 @@ def bench_pi_hessian(count: int, seed: int = 7):
     for cfg in ("experimental", "example"):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
         starts = [p.start_vector()] + nlp.random_starts(p, count, seed)
-        for label, opts in (("exact + fallback (default)", {}), ("exact only", {"fallback": False}),
-                            ("gauss-newton", {"pi_hessian": "gauss-newton"})):
+        for label, opts in (("GN 100 it, exact polish (default)", {}),
+                            ("exact + GN fallback", {"strategy": "exact-first"}),
+                            ("exact only", {"strategy": "exact-first", "fallback": False}),
+                            ("gauss-newton only", {"pi_hessian": "gauss-newton"})):
             pis, ts, opt, its = [], [], 0, []
             for G0 in starts:
                 q = _replace(p, start=p.loop.gains_dict(G0))
@@ -125,7 +127,7 @@ def bench_pi_hessian(count: int, seed: int = 7):
                 opt += r.status == "optimal"
                 its.append(r.iterations)
             pis = np.array(pis)
-            print(f"  {cfg:12s} {label:26s} optimal {opt:2d}/{len(starts)}  PI median {np.median(pis):8.4g} "
+            print(f"  {cfg:12s} {label:33s} optimal {opt:2d}/{len(starts)}  PI median {np.median(pis):8.4g} "
                   f"min {pis.min():8.4g} max {pis.max():9.4g}  time median {statistics.median(ts):.3f} s "
                   f"total {sum(ts):6.2f} s  iterations median {statistics.median(its):.0f}", flush=True)
 

@@ -283,15 +283,24 @@ def test_unknown_ipopt_option_is_bad_input(tmp_path, capsys):
     assert "solver_options" in capsys.readouterr().err
 
 
+def test_default_strategy_gauss_newton_then_exact_polish_certifies(exp_problem):
+    r = nlp.solve(exp_problem)
+    assert r.status == "optimal"
+    names = [name for name, _ in r.extra["phases"]]
+    assert names[1].startswith("Gauss-Newton PI Hessian")
+    assert any(n.startswith("exact-Hessian polish: Solve_Succeeded") for n in names)
+    assert r.pi <= 127.4            # the reference iterator's PI on this problem
+
+
 def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_problem):
     # certified from the default start: no fallback phases
-    r = nlp.solve(exp_problem)
+    r = nlp.solve(exp_problem, strategy="exact-first")
     assert r.status == "optimal"
     assert not any("fallback" in name for name, _ in r.extra["phases"])
     # an iteration cap the exact run cannot certify within: the Gauss-Newton fallback and the
     # polish run, and the result is never worse than the exact run alone
-    capped = nlp.solve(exp_problem, max_iter=20)
-    alone = nlp.solve(exp_problem, max_iter=20, fallback=False)
+    capped = nlp.solve(exp_problem, max_iter=20, strategy="exact-first")
+    alone = nlp.solve(exp_problem, max_iter=20, fallback=False, strategy="exact-first")
     names = [name for name, _ in capped.extra["phases"]]
     assert any(n.startswith("fallback, Gauss-Newton") for n in names)
     assert not any("fallback" in n for n in [name for name, _ in alone.extra["phases"]])

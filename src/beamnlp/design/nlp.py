@@ -55,7 +55,7 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 #: options this module understands; anything else in solver_options goes to IPOPT
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
                "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
-               "fallback",
+               "fallback", "strategy", "gauss_newton_max_iter",
                "phase1_reg")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -431,6 +431,72 @@ class _Builder:
         return float(np.max(v)) if len(v) else 0.0
 
 
+#: min-PI strategies of ``solve`` (``solver_options: {strategy: ...}``), see _strategy_runs;
+#: the first is the default
+STRATEGIES = ("gauss-newton-first", "exact-first")
+#: iterations of the Gauss-Newton stage of gauss-newton-first (``gauss_newton_max_iter``)
+GAUSS_NEWTON_MAX_ITER = 100
+
+
+def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
+    """Phase-2 runs of one start; returns (the best run, every run in order).
+
+    gauss-newton-first (default): the NLP with the Gauss-Newton PI Hessian (positive
+    semidefinite: robust far from a minimum, slow near one) for at most
+    ``gauss_newton_max_iter`` (100) iterations, then an exact-Hessian polish of its end point
+    (pushed 0.2 1/s inside by phase 1 first; Newton's fast local convergence certifies the
+    optimum); the exact-Hessian run from Gs only when neither certified.
+    exact-first: the exact-Hessian run from Gs; when it does not certify (and ``fallback``),
+    the Gauss-Newton NLP from Gs and the polish of its end point. The best run wins, a certified one first. Only min-PI problems
+    with exact Hessians have the two variants; everything else is one run of ``main``."""
+    def polish(G):
+        out = []
+        if pre is not None and _max_real(problem, G) > problem.max_real - PHASE1_MARGIN / 2:
+            r1 = pre.run(G)
+            r1["label"] = "polish phase 1"
+            out.append(r1)
+            if np.all(np.isfinite(r1["G"])):
+                G = r1["G"]
+        rp = _assess(problem, main, main.run(G))
+        rp["label"] = "exact-Hessian polish"
+        return out + [rp]
+
+    two = main.objective == "sensitivity" and main.model.pi_hessian == "exact" and main.hessian == "exact"
+    tries, cands = [], []
+    if not two or strategy == "exact-first":
+        r = _assess(problem, main, main.run(Gs))
+        tries.append(r)
+        cands.append(r)
+        if two and fallback and r["hint"] != "optimal":
+            alt = alt_builder()
+            ra = _assess(problem, alt, alt.run(Gs))
+            ra["label"] = "fallback, Gauss-Newton PI Hessian"
+            tries.append(ra)
+            cands.append(ra)
+            if ra["feasible"] and np.all(np.isfinite(ra["G"])):
+                pl = polish(ra["G"])
+                tries += pl
+                cands.append(pl[-1])
+    else:
+        alt = alt_builder()
+        ra = _assess(problem, alt, alt.run(Gs))
+        ra["label"] = "Gauss-Newton PI Hessian"
+        tries.append(ra)
+        cands.append(ra)
+        if ra["feasible"] and np.all(np.isfinite(ra["G"])):
+            pl = polish(ra["G"])
+            tries += pl
+            cands.append(pl[-1])
+        if not any(c["hint"] == "optimal" for c in cands):
+            r = _assess(problem, main, main.run(Gs))
+            r["label"] = "exact Hessian"
+            tries.append(r)
+            cands.append(r)
+    good = [c for c in cands if c["feasible"]] or cands
+    best = min(good, key=lambda c: (c["hint"] != "optimal", c["f"] if c["feasible"] else c["violation"]))
+    return best, tries
+
+
 def _assess(problem, builder, r):
     """Mark a run feasible/optimal by the independent check; a run that ended outside the
     feasible set (or worse than a feasible point it visited) returns that best feasible
@@ -558,7 +624,23 @@ def _solve(problem: DesignProblem, **options):
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)
     fallback = bool(own.get("fallback", True))
-    alt = None
+    strategy = str(own.get("strategy", "gauss-newton-first"))
+    gn_iter = own.get("gauss_newton_max_iter", GAUSS_NEWTON_MAX_ITER)
+    if strategy not in STRATEGIES:
+        from ..errors import ConfigError
+        raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
+                          file=problem.source, key="solver_options.strategy")
+    alt = []
+
+    def alt_builder():
+        """The same NLP with the Gauss-Newton PI Hessian (built once, when first needed)."""
+        if not alt:
+            opts_gn = dict(ipopt_opts)
+            if strategy == "gauss-newton-first" and gn_iter is not None:
+                opts_gn["max_iter"] = int(gn_iter)     # the exact polish finishes the job
+            alt.append(_Builder(problem, obj, formulation, opts_gn, omega_n, eps, gain_bound=gb,
+                                hessian=hessian, **{**variant, "pi_hessian": "gauss-newton"}))
+        return alt[0]
     runs = []
     total_iter = total_nfev = 0
     for si, G0 in enumerate(starts):
@@ -571,32 +653,11 @@ def _solve(problem: DesignProblem, **options):
             total_nfev += r1["nfev"]
             if np.all(np.isfinite(r1["G"])):
                 Gs = r1["G"]          # even if not yet feasible: the closest point phase 1 found
-        r = _assess(problem, main, main.run(Gs))
-        phases.append(r)
-        total_iter += r["iterations"]
-        total_nfev += r["nfev"]
-        if fallback and r["hint"] != "optimal" and main.objective == "sensitivity" \
-                and main.model.pi_hessian == "exact" and main.hessian == "exact":
-            # the exact-Hessian run did not certify an optimum: try the Gauss-Newton PI
-            # Hessian from the same point (slower, positive-definite steps) and polish its
-            # end point with the exact Hessian; the best of the three wins (certified first)
-            if alt is None:
-                alt = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                               hessian=hessian, **{**variant, "pi_hessian": "gauss-newton"})
-            tries = [r]
-            ra = _assess(problem, alt, alt.run(Gs))
-            ra["label"] = "fallback, Gauss-Newton PI Hessian"
-            tries.append(ra)
-            if ra["feasible"] and np.all(np.isfinite(ra["G"])):
-                rp = _assess(problem, main, main.run(ra["G"]))
-                rp["label"] = "polish of the fallback, exact Hessian"
-                tries.append(rp)
-            for t in tries[1:]:
-                phases.append(t)
-                total_iter += t["iterations"]
-                total_nfev += t["nfev"]
-            cand = [t for t in tries if t["feasible"]] or tries
-            r = min(cand, key=lambda t: (t["hint"] != "optimal", t["f"] if t["feasible"] else t["violation"]))
+        r, tries = _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder)
+        for t in tries:
+            phases.append(t)
+            total_iter += t["iterations"]
+            total_nfev += t["nfev"]
         r["start_index"] = si
         r["phases"] = [((p["label"] + ": " if p.get("label") else "") + p["ret"], p["iterations"])
                        for p in phases]
