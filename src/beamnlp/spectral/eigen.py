@@ -174,64 +174,6 @@ def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None) 
     return d3
 
 
-def third_contracted(spec: Spectrum, dA: np.ndarray, d2A_pairs, index, U) -> np.ndarray:
-    """sum_i U[r, i] d3 lambda_{index[r]} / dG_i dG_k dG_l, shape (len(index), p, p) complex:
-    the third derivatives contracted over one gain index, without the full (p, p, p) tensor.
-
-    The same formula as ``third_derivatives`` in the direction u = U[r] (A_u = sum_i u_i A_i,
-    c_u = sum_i u_i c_i, v_ul = sum_i u_i v_il), so every term is O(p^2 N) per eigenvalue
-    instead of O(p^3 N):  e_i^T [Ã_uk c_l + Ã_ul c_k + Ã_kl c_u + Ã_u v_kl + Ã_k v_ul + Ã_l v_uk].
-    The PI Hessian needs exactly this contraction (u_i = S_ij G_i / Re lambda_j).
-    """
-    lam, V, W = spec.values, spec.right, spec.left
-    N, p = len(lam), dA.shape[0]
-    idx = np.asarray(index, dtype=int)
-    J = len(idx)
-    U = np.asarray(U, dtype=float).reshape(J, p)
-    At = W[None] @ dA @ V[None]                                   # (p, N, N)
-    pairs = [(k, l, W @ M @ V) for k, l, M in d2A_pairs]
-    # rows / columns idx of Ã_kl: R2[r, k, l, m] = Ã_kl[i_r, m], C2[r, k, l, m] = Ã_kl[m, i_r]
-    R2 = np.zeros((J, p, p, N), dtype=complex)
-    C2 = np.zeros((J, p, p, N), dtype=complex)
-    for k, l, T in pairs:
-        R2[:, k, l] += T[idx, :]
-        C2[:, k, l] += T[:, idx].T
-        if k != l:
-            R2[:, l, k] += T[idx, :]
-            C2[:, l, k] += T[:, idx].T
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = 1.0 / (lam[idx, None] - lam[None, :])               # (J, N)
-        inv[np.arange(J), idx] = 0.0
-        rows = np.transpose(At[:, idx, :], (1, 0, 2))             # (J, p, N): Ã_k[i, m]
-        d1 = np.diagonal(At, axis1=1, axis2=2).T[idx]             # (J, p): lambda_i,k
-        C = np.transpose(At[:, :, idx], (2, 0, 1)) * inv[:, None, :]   # (J, p, N): c_k
-        cu = np.einsum("ji,jim->jm", U, C)                        # (J, N)
-        lu = np.sum(U * d1, axis=1)                               # (J,)
-        Au = np.tensordot(U, At, axes=(1, 0))                     # (J, N, N): Ã_u
-        Ru = np.einsum("ji,jilm->jlm", U, R2)                     # (J, p, N): Ã_ul[i, :]
-        Cu = np.einsum("ji,jilm->jlm", U, C2)                     # (J, p, N): Ã_ul[:, i]
-        CT = np.transpose(C, (0, 2, 1))                           # (J, N, p)
-        t1 = Ru @ CT                                              # Ã_uk[i,:] c_l
-        t3 = (R2.reshape(J, p * p, N) @ cu[:, :, None]).reshape(J, p, p)      # Ã_kl[i,:] c_u
-        rho = Au[np.arange(J), idx, :] * inv                      # (J, N): Ã_u[i, m]/(l_i - l_m)
-        sig = (rho @ np.transpose(At, (1, 0, 2)).reshape(N, p * N)).reshape(J, p, N)  # rho^T Ã_k
-        rc = np.einsum("jm,jlm->jl", rho, C)                      # rho . c_l
-        t4 = ((C2.reshape(J, p * p, N) @ rho[:, :, None]).reshape(J, p, p)
-              + sig @ CT + np.transpose(sig @ CT, (0, 2, 1))
-              - d1[:, :, None] * rc[:, None, :] - d1[:, None, :] * rc[:, :, None])  # Ã_u v_kl
-        Al_cu = np.transpose((At.reshape(p * N, N) @ cu.T).reshape(p, N, J), (2, 0, 1))  # Ã_l c_u
-        vul = (Cu + np.transpose(Au @ CT, (0, 2, 1)) + Al_cu
-               - lu[:, None, None] * C - d1[:, :, None] * cu[:, None, :]) * inv[:, None, :]
-        t5 = rows @ np.transpose(vul, (0, 2, 1))                  # Ã_k[i,:] v_ul
-        out = t1 + np.transpose(t1, (0, 2, 1)) + t3 + t4 + t5 + np.transpose(t5, (0, 2, 1))
-    if spec.repeated:
-        bad = {i for pair in spec.repeated for i in pair}
-        for r, i in enumerate(idx):
-            if i in bad:
-                out[r] = np.nan
-    return out
-
-
 @dataclass
 class Sensitivity:
     """Normalised sensitivity matrix and PI of one gain set."""
@@ -244,17 +186,15 @@ class Sensitivity:
     hess: np.ndarray | None = None   # d2PI/dG2 (n_gains, n_gains), exact (third derivatives)
 
 
-def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=None,
-                hessian_from=None) -> Sensitivity:
+def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=None) -> Sensitivity:
     """S[i, j] = (G_i / Re lambda_j) d Re lambda_j/dG_i and PI = sum S^2, with dPI/dG.
 
     dPI/dG_k = 2 sum_ij S_ij [ delta_ik d_ij / r_j + G_i D_jik / r_j - G_i d_ij d_kj / r_j^2 ]
     with r_j = Re lambda_j, d_ij = d r_j/dG_i, D_jik = d2 r_j / dG_i dG_k. The last term
     (the derivative of the normalising 1/Re lambda_j) is missing from the seed's eq. 4.16.
 
-    With ``d3`` (``third_derivatives`` of the distinct eigenvalues, ``spec.distinct`` order),
-    or with ``hessian_from = (dA, d2A_pairs)`` (the cheaper ``third_contracted`` path, same
-    numbers), also the exact Hessian: with S_ij = G_i u_ij, u_ij = d_ij / r_j,
+    With ``d3`` (``third_derivatives`` of the distinct eigenvalues, ``spec.distinct`` order)
+    also the exact Hessian: with S_ij = G_i u_ij, u_ij = d_ij / r_j,
 
         d2PI/dG_k dG_l = 2 sum_ij (dS_ij/dG_k dS_ij/dG_l + S_ij d2S_ij/dG_k dG_l),
         d2S_ij/dG_k dG_l = delta_ik u_ij,l + delta_il u_ij,k + G_i u_ij,kl,
@@ -275,17 +215,13 @@ def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=N
         ii = np.arange(len(G))
         term[ii, :, ii] += (d / r[None, :])
         grad = 2.0 * np.einsum("ij,ijk->k", S, term)
-        if d3 is not None or hessian_from is not None:
+        if d3 is not None:
             # uk[i, j, k] = u_ij,k = D_jik / r_j - d_ij d_kj / r_j^2
             uk = D.transpose(1, 0, 2) / r[None, :, None] - (d / r[None, :] ** 2)[:, :, None] * d.T[None, :, :]
             H = np.einsum("ijk,ijl->kl", term, term)
             H += np.einsum("kj,kjl->kl", S, uk) + np.einsum("lj,ljk->kl", S, uk)
             a = S * G[:, None]                                           # (p, J)
-            if d3 is not None:
-                H += np.einsum("ij,jikl->kl", a / r[None, :], np.real(d3))
-            else:                                                        # (dA, d2A_pairs)
-                Tu = third_contracted(spec, hessian_from[0], hessian_from[1], idx, (a / r[None, :]).T)
-                H += np.sum(np.real(Tu), axis=0)
+            H += np.einsum("ij,jikl->kl", a / r[None, :], np.real(d3))
             M = np.einsum("ij,jik->jk", a, D) / r[:, None] ** 2          # (J, p)
             H -= M.T @ d.T + (M.T @ d.T).T
             b = np.sum(a * d, axis=0) / r ** 2                           # (J,)
