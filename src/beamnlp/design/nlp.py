@@ -15,9 +15,11 @@ norm, see below). Bounds: ``gains.bounds`` and G_est_* >= 1e-3 (a stable estimat
 Formulations (``solver_options: {formulation: ...}``; docs/nlp.md has the measurements):
 
 * ``eig`` (default): the eigenvalue rows, the PI, the window and the noise gain are
-  ``casadi.Callback`` objects with exact analytic first derivatives (``nlp_model``); IPOPT
-  uses limited-memory Hessians. The sorted real parts of all eigenvalues are continuous in
-  the gains and blind to ordering, swaps, coalescence and pairs turning real.
+  ``casadi.Callback`` objects with exact analytic derivatives (``nlp_model``): second
+  derivatives of the rows and of the window, the PI's exact Hessian from the third eigenvalue
+  derivatives; only the noise gain has none (then IPOPT uses limited-memory Hessians). The
+  tracked real parts of all eigenvalues are continuous in the gains and blind to ordering,
+  swaps, coalescence and pairs turning real.
 * ``lyapunov``: for each plant, P = L L^T and R R^T as extra variables with the equality
   (A - max_real I)^T P + P (A - max_real I) + R R^T + eps I = 0, written symbolically in
   CasADi (A(G) is polynomial in the gains). It certifies Re lambda < max_real without any
@@ -590,7 +592,9 @@ def _solve(problem: DesignProblem, **options):
     failed solve). ``options`` (and ``problem.solver_options``): formulation (eig |
     lyapunov), phase1 (bool), phase1_hessian, phase1_reg, hessian (exact | limited-memory),
     gain_bound (default 100; None = off), multistart / seed (override the config),
-    tracking, log_pi (variants for the formulation benchmark), lyapunov_eps,
+    tracking, log_pi (variants for the formulation benchmark), pi_hessian (exact |
+    gauss-newton), strategy (gauss-newton-first | exact-first, see _strategy_runs),
+    gauss_newton_max_iter (100), fallback (exact-first only), lyapunov_eps,
     noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()

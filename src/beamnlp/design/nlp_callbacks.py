@@ -1,11 +1,13 @@
-"""CasADi callbacks around numpy functions with exact (analytic) first derivatives.
+"""CasADi callbacks around numpy functions with exact (analytic) derivatives.
 
 Eigenvalues of a nonsymmetric matrix are not a CasADi operation, so the eigenvalue
 constraints, the sensitivity PI, the estimator-window eigenvalues and the noise H2 gain are
 evaluated in numpy (``beamnlp.spectral.eigen``) and handed to CasADi as ``Callback`` objects
-that also provide their Jacobian as a second ``Callback``. They have no second derivatives,
-so IPOPT runs with ``hessian_approximation: limited-memory`` when one of them is in the NLP,
-and they cannot be ``expand``-ed (CasADi docs).
+that provide their Jacobian as a second ``Callback`` and, when given ``hess``, the Jacobian of
+that as a third (then IPOPT can use exact Hessians; the noise gain has none, so with it IPOPT
+runs with ``hessian_approximation: limited-memory``). They cannot be ``expand``-ed (CasADi
+docs). All three evaluate through ``eval_buffer`` (numpy views on CasADi's buffers), about a
+third of the per-call overhead of ``eval`` with DM conversions.
 """
 from __future__ import annotations
 
