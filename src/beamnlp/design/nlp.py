@@ -494,9 +494,17 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
             r["label"] = "exact Hessian"
             tries.append(r)
             cands.append(r)
-    good = [c for c in cands if c["feasible"]] or cands
-    best = min(good, key=lambda c: (c["hint"] != "optimal", c["f"] if c["feasible"] else c["violation"]))
+    good = [c for c in cands if c["feasible"]]
+    best = _pick(good) if good else min(cands, key=lambda c: c["violation"])
     return best, tries
+
+
+def _pick(runs):
+    """The feasible run with the lowest objective; a certified (optimal) one when it is within
+    1e-6 (relative) of that, because an uncertified point with a lower PI is the better design."""
+    f_best = min(r["f"] for r in runs)
+    near = [r for r in runs if r["f"] <= f_best + 1e-6 * max(1.0, abs(f_best))]
+    return min(near, key=lambda r: (r["hint"] != "optimal", r["f"]))
 
 
 def _assess(problem, builder, r):
@@ -674,7 +682,7 @@ def _solve(problem: DesignProblem, **options):
                   f"it={r['iterations']}", file=sys.stderr)
     good = [r for r in runs if r["feasible"]]
     if good:
-        best = min(good, key=lambda r: (r["hint"] != "optimal", r["f"]))
+        best = _pick(good)
     else:
         best = min(runs, key=lambda r: r["violation"])
     hint = best["hint"]
