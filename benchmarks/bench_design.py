@@ -46,6 +46,10 @@ def bench_thesis(repeats: int):
     t_ip, r_ip = _median_time(p, "ipopt", repeats)
     print(f"experimental min-PI, b = 2.5, median of {repeats}:")
     print(f"  ipopt     {t_ip:8.3f} s  status {r_ip.status:9s} PI {r_ip.pi:9.4g}  max Re {r_ip.max_real:.5g}")
+    ex = r_ip.extra
+    print(f"            (last run: {ex['total_iterations']} IPOPT iterations; inside IPOPT "
+          f"{ex['time_ipopt_runs_s']:.3f} s = function evaluations {ex['time_function_evaluations_s']:.3f} s "
+          f"+ IPOPT and CasADi themselves {ex['time_ipopt_itself_s']:.3f} s)")
     try:
         t_ref, r_ref = _median_time(p, "reference", repeats)
     except ImportError:
@@ -53,6 +57,8 @@ def bench_thesis(repeats: int):
         return
     print(f"  reference {t_ref:8.3f} s  status {r_ref.status:9s} PI {r_ref.pi:9.4g}  max Re {r_ref.max_real:.5g}")
     print(f"  ratio reference / ipopt = {t_ref / t_ip:.2f}x   (target >= 20x; ipopt target < 0.5 s)")
+    print(f"  a 20x ratio allows {1e3 * t_ref / 20:.1f} ms per IPOPT design; IPOPT and CasADi alone, without any "
+          f"function evaluation, took {1e3 * ex['time_ipopt_itself_s']:.1f} ms")
 
 
 def bench_modes(modes, repeats: int):

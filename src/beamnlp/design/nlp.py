@@ -377,6 +377,7 @@ class _Builder:
         try:
             sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=ubg)
             stats = self.solver.stats()
+            t_eval = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp"))
             X = np.asarray(sol["x"]).ravel()
             f = float(sol["f"])
             g = np.asarray(sol["g"]).ravel()
@@ -384,13 +385,14 @@ class _Builder:
             iters = int(stats.get("iter_count", 0))
         except RuntimeError as exc:          # a callback raised or IPOPT gave up hard
             X, f, g, ret, iters = x0, np.nan, np.full(len(self.lbg), np.nan), f"error: {exc}", 0
+            t_eval = 0.0
         wall = time.perf_counter() - t0
         self.model.on_iterate = None
         self._best = self._best_checked()
         xg = X[:self.model.nx]
         viol = self._violation(g, ubg)
         return {"x": xg, "G": self.model.embed(xg), "f": f, "ret": ret, "iterations": iters,
-                "time": wall, "violation": viol, "nfev": self.model.evals - ev0,
+                "time": wall, "t_eval": min(t_eval, wall), "violation": viol, "nfev": self.model.evals - ev0,
                 "s": float(X[self.model.nx]) if self.minimise_max_real else None,
                 "best_iterate": self._best}
 
@@ -655,6 +657,7 @@ def _solve(problem: DesignProblem, **options):
         return alt[0]
     runs = []
     total_iter = total_nfev = 0
+    t_runs = t_evals = 0.0
     for si, G0 in enumerate(starts):
         phases = []
         Gs = G0
@@ -673,6 +676,8 @@ def _solve(problem: DesignProblem, **options):
         r["start_index"] = si
         r["phases"] = [((p["label"] + ": " if p.get("label") else "") + p["ret"], p["iterations"])
                        for p in phases]
+        t_runs += sum(p["time"] for p in phases)
+        t_evals += sum(p.get("t_eval", 0.0) for p in phases)
         r["iterations_all"] = sum(p["iterations"] for p in phases)
         r["time_all"] = sum(p["time"] for p in phases)
         runs.append(r)
@@ -691,7 +696,11 @@ def _solve(problem: DesignProblem, **options):
              "starts": len(runs), "feasible_starts": len(good),
              "optimal_starts": sum(r["hint"] == "optimal" for r in runs),
              "best_start": best["start_index"], "phases": best["phases"],
-             "G_sys_fixed": main.sys_fixed, "total_iterations": total_iter, "gain_bound": gb}
+             "G_sys_fixed": main.sys_fixed, "total_iterations": total_iter, "gain_bound": gb,
+             # wall time inside IPOPT runs, split: function evaluations (the numpy callbacks,
+             # CasADi's own count) and the rest (IPOPT's algorithm and CasADi's glue)
+             "time_ipopt_runs_s": t_runs, "time_function_evaluations_s": t_evals,
+             "time_ipopt_itself_s": t_runs - t_evals}
     if not good:
         # no start gave a feasible point: ask the NLP how far left it can push the spectrum
         # (minimise s s.t. Re lambda_i <= s) from the starts and the runs' end points. When
