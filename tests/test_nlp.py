@@ -307,3 +307,73 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
     assert capped.status in ("optimal", "feasible") and alone.status in ("optimal", "feasible")
     assert capped.pi <= alone.pi * (1 + 1e-9)
     assert capped.iterations > alone.iterations
+
+
+@pytest.mark.parametrize("opt,key", [("strategy: newton-first", "strategy"),
+                                     ("pi_hessian: newton", "pi_hessian"),
+                                     ("gauss_newton_max_iter: abc", "gauss_newton_max_iter"),
+                                     ("gauss_newton_max_iter: 0", "gauss_newton_max_iter")])
+def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
+    cfg = _cfg(tmp_path, f"plant: experimental\nsolver_options: {{{opt}}}\n")
+    before = cfg.read_bytes()
+    assert main(["design", str(cfg), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"solver_options.{key}" in err and "Traceback" not in err
+    assert cfg.read_bytes() == before
+
+
+def test_pick_lowest_objective_certified_breaks_ties_nan_ignored():
+    nan = float("nan")
+    runs = [{"f": nan, "hint": "feasible"}, {"f": 2.0, "hint": "optimal"}, {"f": 1.0, "hint": "feasible"}]
+    assert nlp._pick(runs)["f"] == 1.0
+    tie = [{"f": 1.0, "hint": "feasible"}, {"f": 1.0 + 1e-9, "hint": "optimal"}]
+    assert nlp._pick(tie)["hint"] == "optimal"
+    assert nlp._pick([{"f": nan, "hint": "feasible"}])["hint"] == "feasible"
+
+
+class _StubBuilder:
+    """A builder whose runs return given (f, ret) results, for the strategy logic alone."""
+
+    def __init__(self, objective, results):
+        self.objective, self.results, self.calls = objective, list(results), []
+        self.hessian = "exact"
+        self.model = type("M", (), {"pi_hessian": "exact"})()
+
+    def run(self, G):
+        self.calls.append(np.asarray(G, dtype=float).copy())
+        f, ret = self.results.pop(0)
+        return {"x": np.zeros(2), "G": np.full(2, f), "f": f, "ret": ret, "iterations": 1, "time": 0.0,
+                "violation": 0.0, "nfev": 1, "best_iterate": None}
+
+
+def test_strategy_runs_the_exact_run_when_the_certified_polish_is_worse(monkeypatch):
+    # Gauss-Newton: uncertified f = 2; polish: certified but worse, f = 3; the exact run from
+    # the start must then run too and wins with a certified f = 1
+    def fake_assess(problem, builder, r):
+        r["feasible"] = True
+        r["hint"] = "optimal" if r["ret"] == "Solve_Succeeded" else "feasible"
+        return r
+    monkeypatch.setattr(nlp, "_assess", fake_assess)
+    monkeypatch.setattr(nlp, "_max_real", lambda problem, G: -10.0)     # no phase-1 push
+    problem = type("P", (), {"max_real": -2.5})()
+    main_b = _StubBuilder("sensitivity", [(3.0, "Solve_Succeeded"), (1.0, "Solve_Succeeded")])
+    alt_b = _StubBuilder("sensitivity", [(2.0, "Solved_To_Acceptable_Level")])
+    best, tries = nlp._strategy_runs(problem, main_b, None, np.zeros(2), "gauss-newton-first", True,
+                                     lambda: alt_b)
+    assert [t["f"] for t in tries] == [2.0, 3.0, 1.0]
+    assert best["f"] == 1.0 and best["hint"] == "optimal"
+    # when the polish is certified and best, the exact run is skipped
+    main_b = _StubBuilder("sensitivity", [(1.5, "Solve_Succeeded")])
+    alt_b = _StubBuilder("sensitivity", [(2.0, "Solved_To_Acceptable_Level")])
+    best, tries = nlp._strategy_runs(problem, main_b, None, np.zeros(2), "gauss-newton-first", True,
+                                     lambda: alt_b)
+    assert [t["f"] for t in tries] == [2.0, 1.5] and best["f"] == 1.5
+
+
+def test_lyapunov_symbolic_matrix_matches_the_closed_loop_with_lowpass_and_integral():
+    from beamnlp.loop.closedloop import ClosedLoop, Structure
+    from beamnlp.plant.model import preset
+    lp = ClosedLoop(preset("experimental"), Structure(("Thm", "ST1"), ("Thm",), 10.0, True, ("ST1",)))
+    G = np.random.default_rng(4).uniform(0.5, 2.0, lp.n_gains)
+    A = np.array(nlp._Builder._A_symbolic(lp, [ca.DM(g) for g in G]))
+    assert np.allclose(A, lp.A(G), rtol=1e-12, atol=1e-12)

@@ -297,10 +297,12 @@ class _Builder:
 
     @staticmethod
     def _A_symbolic(lp, G):
+        # the same terms as ClosedLoop.A: bilinear G_sys G_j P_j, linear G_j E_j (estimators
+        # and low-pass filters)
         A = ca.DM(lp.A0)
-        for j in range(len(lp.P)):
-            A = A + G[0] * G[1 + j] * ca.DM(lp.P[j])
-        for j, k in enumerate(lp.i_est):
+        for j, k in enumerate(lp.i_bil):
+            A = A + G[0] * G[int(k)] * ca.DM(lp.P[j])
+        for j, k in enumerate(lp.i_lin):
             A = A + G[int(k)] * ca.DM(lp.E[j])
         return A
 
@@ -442,6 +444,20 @@ STRATEGIES = ("gauss-newton-first", "exact-first")
 GAUSS_NEWTON_MAX_ITER = 100
 
 
+def _check_own_options(problem, strategy, gn_iter, pi_hessian):
+    """One ConfigError (exit 2) naming ``solver_options.<key>`` for a bad strategy option."""
+    from ..errors import ConfigError
+    if strategy not in STRATEGIES:
+        raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
+                          file=problem.source, key="solver_options.strategy")
+    if pi_hessian not in ("exact", "gauss-newton"):
+        raise ConfigError(f"unknown pi_hessian {pi_hessian!r} (exact | gauss-newton)",
+                          file=problem.source, key="solver_options.pi_hessian")
+    if isinstance(gn_iter, bool) or not isinstance(gn_iter, (int, np.integer)) or gn_iter < 1:
+        raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {gn_iter!r}",
+                          file=problem.source, key="solver_options.gauss_newton_max_iter")
+
+
 def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     """Phase-2 runs of one start; returns (the best run, every run in order).
 
@@ -491,7 +507,10 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
             pl = polish(ra["G"])
             tries += pl
             cands.append(pl[-1])
-        if not any(c["hint"] == "optimal" for c in cands):
+        good = [c for c in cands if c["feasible"]]
+        if not good or _pick(good)["hint"] != "optimal":
+            # nothing certified, or the certified polish is worse than an uncertified point
+            # (phase 1 moved it into another basin): the exact run from Gs as well
             r = _assess(problem, main, main.run(Gs))
             r["label"] = "exact Hessian"
             tries.append(r)
@@ -503,7 +522,12 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
 
 def _pick(runs):
     """The feasible run with the lowest objective; a certified (optimal) one when it is within
-    1e-6 (relative) of that, because an uncertified point with a lower PI is the better design."""
+    1e-6 (relative) of that, because an uncertified point with a lower PI is the better design.
+    Runs with a non-finite objective count only when no run has a finite one."""
+    finite = [r for r in runs if np.isfinite(r["f"])]
+    if not finite:
+        return min(runs, key=lambda r: r["hint"] != "optimal")
+    runs = finite
     f_best = min(r["f"] for r in runs)
     near = [r for r in runs if r["f"] <= f_best + 1e-6 * max(1.0, abs(f_best))]
     return min(near, key=lambda r: (r["hint"] != "optimal", r["f"]))
@@ -621,6 +645,12 @@ def _solve(problem: DesignProblem, **options):
     hessian = own.get("hessian", "exact")
     variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True)),
                "pi_hessian": str(own.get("pi_hessian", "exact"))}
+    strategy = str(own.get("strategy", "gauss-newton-first"))
+    gn_iter = own.get("gauss_newton_max_iter", GAUSS_NEWTON_MAX_ITER)
+    _check_own_options(problem, strategy, gn_iter, variant["pi_hessian"])
+    gn_iter = int(gn_iter)
+    if "max_iter" in ipopt_opts:             # a user's iteration cap caps this stage too
+        gn_iter = min(gn_iter, int(ipopt_opts["max_iter"]))
     obj = problem.objective
     try:
         main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
@@ -638,12 +668,6 @@ def _solve(problem: DesignProblem, **options):
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)
     fallback = bool(own.get("fallback", True))
-    strategy = str(own.get("strategy", "gauss-newton-first"))
-    gn_iter = own.get("gauss_newton_max_iter", GAUSS_NEWTON_MAX_ITER)
-    if strategy not in STRATEGIES:
-        from ..errors import ConfigError
-        raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
-                          file=problem.source, key="solver_options.strategy")
     alt = []
 
     def alt_builder():
