@@ -465,56 +465,49 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     semidefinite: robust far from a minimum, slow near one) for at most
     ``gauss_newton_max_iter`` (100) iterations, then an exact-Hessian polish of its end point
     (pushed 0.2 1/s inside by phase 1 first; Newton's fast local convergence certifies the
-    optimum); the exact-Hessian run from Gs only when neither certified.
+    optimum); the exact-Hessian run from Gs as well unless the best run so far is certified.
     exact-first: the exact-Hessian run from Gs; when it does not certify (and ``fallback``),
-    the Gauss-Newton NLP from Gs and the polish of its end point. The best run wins, a certified one first. Only min-PI problems
-    with exact Hessians have the two variants; everything else is one run of ``main``."""
-    def polish(G):
-        out = []
+    the Gauss-Newton NLP from Gs and the polish of its end point. The best run wins
+    (``_pick``). Only min-PI problems with exact Hessians have the two variants; everything
+    else is one run of ``main``."""
+    tries, cands = [], []          # every run in order; the phase-2 runs that may win
+
+    def add(r, label=None):
+        if label:
+            r["label"] = label
+        tries.append(r)
+        cands.append(r)
+        return r
+
+    def exact(label=None):
+        return add(_assess(problem, main, main.run(Gs)), label)
+
+    def gauss_newton_then_polish(label):
+        alt = alt_builder()
+        ra = add(_assess(problem, alt, alt.run(Gs)), label)
+        if not (ra["feasible"] and np.all(np.isfinite(ra["G"]))):
+            return
+        G = ra["G"]
         if pre is not None and _max_real(problem, G) > problem.max_real - PHASE1_MARGIN / 2:
             r1 = pre.run(G)
             r1["label"] = "polish phase 1"
-            out.append(r1)
+            tries.append(r1)
             if np.all(np.isfinite(r1["G"])):
                 G = r1["G"]
-        rp = _assess(problem, main, main.run(G))
-        rp["label"] = "exact-Hessian polish"
-        return out + [rp]
+        add(_assess(problem, main, main.run(G)), "exact-Hessian polish")
 
     two = main.objective == "sensitivity" and main.model.pi_hessian == "exact" and main.hessian == "exact"
-    tries, cands = [], []
     if not two or strategy == "exact-first":
-        r = _assess(problem, main, main.run(Gs))
-        tries.append(r)
-        cands.append(r)
+        r = exact()
         if two and fallback and r["hint"] != "optimal":
-            alt = alt_builder()
-            ra = _assess(problem, alt, alt.run(Gs))
-            ra["label"] = "fallback, Gauss-Newton PI Hessian"
-            tries.append(ra)
-            cands.append(ra)
-            if ra["feasible"] and np.all(np.isfinite(ra["G"])):
-                pl = polish(ra["G"])
-                tries += pl
-                cands.append(pl[-1])
+            gauss_newton_then_polish("fallback, Gauss-Newton PI Hessian")
     else:
-        alt = alt_builder()
-        ra = _assess(problem, alt, alt.run(Gs))
-        ra["label"] = "Gauss-Newton PI Hessian"
-        tries.append(ra)
-        cands.append(ra)
-        if ra["feasible"] and np.all(np.isfinite(ra["G"])):
-            pl = polish(ra["G"])
-            tries += pl
-            cands.append(pl[-1])
+        gauss_newton_then_polish("Gauss-Newton PI Hessian")
         good = [c for c in cands if c["feasible"]]
         if not good or _pick(good)["hint"] != "optimal":
             # nothing certified, or the certified polish is worse than an uncertified point
             # (phase 1 moved it into another basin): the exact run from Gs as well
-            r = _assess(problem, main, main.run(Gs))
-            r["label"] = "exact Hessian"
-            tries.append(r)
-            cands.append(r)
+            exact("exact Hessian")
     good = [c for c in cands if c["feasible"]]
     best = _pick(good) if good else min(cands, key=lambda c: c["violation"])
     return best, tries
