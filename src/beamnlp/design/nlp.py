@@ -64,6 +64,8 @@ OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "n
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
 DEFAULT_GAIN_BOUND = 100.0
 FEAS_TOL = 1e-6
+#: Hessians of the PI objective (``pi_hessian``): third eigenvalue derivatives, or 2 J^T J
+PI_HESSIANS = ("exact", "gauss-newton")
 #: phase 1 pushes every eigenvalue this far (1/s) left of max_real, so phase 2 starts inside
 PHASE1_MARGIN = 0.2
 
@@ -138,8 +140,8 @@ class _Builder:
         self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
         self.model = NLPModel(problem, self.free, G0, omega_n)
         self.model.tracking = tracking
-        if pi_hessian not in ("exact", "gauss-newton"):
-            raise ValueError(f"unknown pi_hessian {pi_hessian!r} (exact | gauss-newton)")
+        if pi_hessian not in PI_HESSIANS:
+            raise ValueError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})")
         self.model.pi_hessian = pi_hessian
         self.log_pi = log_pi
         m = self.model
@@ -444,14 +446,24 @@ STRATEGIES = ("gauss-newton-first", "exact-first")
 GAUSS_NEWTON_MAX_ITER = 100
 
 
+def _phase1(problem, pre, G):
+    """Phase 1 from G when any eigenvalue is within PHASE1_MARGIN / 2 of max_real (or beyond):
+    (the point to go on from, the phase-1 run or None). The point is phase 1's end even if not
+    yet feasible (the closest point it found), G itself if that end is not finite."""
+    if pre is None or _max_real(problem, G) <= problem.max_real - PHASE1_MARGIN / 2:
+        return G, None
+    r1 = pre.run(G)
+    return (r1["G"] if np.all(np.isfinite(r1["G"])) else G), r1
+
+
 def _check_own_options(problem, strategy, gn_iter, pi_hessian):
     """One ConfigError (exit 2) naming ``solver_options.<key>`` for a bad strategy option."""
     from ..errors import ConfigError
     if strategy not in STRATEGIES:
         raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
                           file=problem.source, key="solver_options.strategy")
-    if pi_hessian not in ("exact", "gauss-newton"):
-        raise ConfigError(f"unknown pi_hessian {pi_hessian!r} (exact | gauss-newton)",
+    if pi_hessian not in PI_HESSIANS:
+        raise ConfigError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})",
                           file=problem.source, key="solver_options.pi_hessian")
     if isinstance(gn_iter, bool) or not isinstance(gn_iter, (int, np.integer)) or gn_iter < 1:
         raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {gn_iter!r}",
@@ -487,13 +499,10 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
         ra = add(_assess(problem, alt, alt.run(Gs)), label)
         if not (ra["feasible"] and np.all(np.isfinite(ra["G"]))):
             return
-        G = ra["G"]
-        if pre is not None and _max_real(problem, G) > problem.max_real - PHASE1_MARGIN / 2:
-            r1 = pre.run(G)
+        G, r1 = _phase1(problem, pre, ra["G"])
+        if r1 is not None:
             r1["label"] = "polish phase 1"
             tries.append(r1)
-            if np.all(np.isfinite(r1["G"])):
-                G = r1["G"]
         add(_assess(problem, main, main.run(G)), "exact-Hessian polish")
 
     two = main.objective == "sensitivity" and main.model.pi_hessian == "exact" and main.hessian == "exact"
@@ -677,14 +686,11 @@ def _solve(problem: DesignProblem, **options):
     t_runs = t_evals = 0.0
     for si, G0 in enumerate(starts):
         phases = []
-        Gs = G0
-        if pre is not None and _max_real(problem, Gs) > problem.max_real - PHASE1_MARGIN / 2:
-            r1 = pre.run(Gs)
+        Gs, r1 = _phase1(problem, pre, G0)
+        if r1 is not None:
             phases.append(r1)
             total_iter += r1["iterations"]
             total_nfev += r1["nfev"]
-            if np.all(np.isfinite(r1["G"])):
-                Gs = r1["G"]          # even if not yet feasible: the closest point phase 1 found
         r, tries = _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder)
         for t in tries:
             phases.append(t)

@@ -30,18 +30,14 @@ def _clusters(lam, tol=1e-6):
     close = np.abs(lam[:, None] - lam[None, :]) <= tol * np.maximum(scale[:, None], scale[None, :])
     if np.count_nonzero(close) == len(lam):          # the usual case: all distinct
         return []
-    return [g for g in _groups(lam, tol) if len(g) > 1]
-
-
-def _groups(lam, tol):
     groups, used = [], np.zeros(len(lam), dtype=bool)
-    scale = np.maximum(1.0, np.abs(lam))
     for i in range(len(lam)):
         if used[i]:
             continue
-        close = np.flatnonzero((np.abs(lam - lam[i]) <= tol * np.maximum(scale, scale[i])) & ~used)
-        used[close] = True
-        groups.append(close)
+        grp = np.flatnonzero(close[i] & ~used)
+        used[grp] = True
+        if len(grp) > 1:
+            groups.append(grp)
     return groups
 
 
