@@ -11,6 +11,7 @@ controller:
 constraints:
   max_real: -2.5
   estimator_window: [-55, -35]
+  min_imag_lowest: 3.0           # the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s)
   min_stiffness: 1.0             # own: B1 G_sys G_th G_pot >= this (lb in / rad)
   max_noise_gain: 0.1            # own: H2 gain from strain noise to V_a (V per V/sqrt(Hz))
 objective: sensitivity           # sensitivity | gain_norm | stiffness (own: maximise stiffness)
@@ -50,6 +51,8 @@ class DesignProblem:
     loops: list                         # list[ClosedLoop], all of the same Structure
     max_real: float = -2.5
     estimator_window: tuple | None = None
+    #: the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s; SPEC.md section 2)
+    min_imag_lowest: float | None = None
     objective: str = "sensitivity"
     solver: str = "ipopt"
     fixed: dict = field(default_factory=dict)
@@ -150,11 +153,19 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         if not np.isfinite(mr) or mr > problem.max_real + tol:
             ok = False
     spec, der, sens = analyse(problem.loop, G)
+    if problem.estimator_window is not None or problem.min_imag_lowest is not None:
+        est, share = estimator_eigenvalues(problem.loop, spec)
     if problem.estimator_window is not None:
-        win = estimator_window_eigs(problem.loop, spec)
+        win = [float(spec.values[j].real) for j in est]
         details["estimator_eigs"] = win
+        details["estimator_shares"] = [float(share[j]) for j in est]
         lo, hi = problem.estimator_window
-        if any(not (lo - tol <= w <= hi + tol) for w in win):
+        if any(not (lo - tol <= w <= hi + tol) for w in win) or any(share[j] <= 0.5 for j in est):
+            ok = False
+    if problem.min_imag_lowest is not None:
+        im = lowest_pair_imag(spec, est)
+        details["lowest_pair_imag"] = im
+        if im < problem.min_imag_lowest - tol:
             ok = False
     if problem.min_stiffness is not None:
         k = problem.loop.position_stiffness(G)
@@ -171,15 +182,37 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
     return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
 
 
-def estimator_window_eigs(loop: ClosedLoop, spec) -> list:
-    """Real parts of the eigenvalue most in each estimator state (SPEC.md section 2)."""
+def estimator_eigenvalues(loop: ClosedLoop, spec):
+    """The estimator eigenvalues by the rule of SPEC.md section 2: (indices, shares).
+
+    Share of eigenvalue j = its participation |left_jk right_kj| summed over the estimator
+    states k, over its participation summed over all states. The estimator eigenvalues are the
+    ``n_est`` distinct eigenvalues with the largest share; the rule asks each to have more than
+    half (the caller checks ``share > 0.5``).
+    """
     sl = loop.estimator_state_slice()
-    part = np.abs(spec.left.T * spec.right)         # participation |left_k right_k|, (N states, N eigs)
-    out = []
-    for k in range(sl.start, sl.stop):
-        j = int(np.argmax(part[k]))
-        out.append(float(spec.values[j].real))
-    return out
+    n_est = sl.stop - sl.start
+    part = np.abs(spec.left.T * spec.right)         # participation, (N states, N eigs)
+    share = part[sl].sum(axis=0) / np.maximum(part.sum(axis=0), 1e-300)
+    if n_est <= 0:
+        return [], share
+    dist = spec.distinct
+    order = dist[np.argsort(-share[dist], kind="stable")]
+    return [int(j) for j in order[:n_est]], share
+
+
+def estimator_window_eigs(loop: ClosedLoop, spec) -> list:
+    """Real parts of the estimator eigenvalues (``estimator_eigenvalues``), most estimator-like first."""
+    return [float(spec.values[j].real) for j in estimator_eigenvalues(loop, spec)[0]]
+
+
+def lowest_pair_imag(spec, exclude=()) -> float:
+    """|Im lambda| of the lowest-frequency oscillatory pair (estimator eigenvalues ``exclude``-d);
+    0 when no pair is left (every pair fell onto the real axis)."""
+    lam = spec.values
+    ims = [abs(lam[j].imag) for j in spec.distinct
+           if j not in exclude and abs(lam[j].imag) > 1e-9 * max(1.0, abs(lam[j]))]
+    return float(min(ims)) if ims else 0.0
 
 
 def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wall: float,
@@ -280,7 +313,7 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     loops = [ClosedLoop(p, structure) for p in plants]
     cons = data.get("constraints", {}) or {}
     cc = ctx.sub("constraints")
-    check_keys(cons, {"max_real", "estimator_window", "min_stiffness", "max_noise_gain"}, cc)
+    check_keys(cons, {"max_real", "estimator_window", "min_imag_lowest", "min_stiffness", "max_noise_gain"}, cc)
     max_real = as_float(cons.get("max_real", -2.5), cc.sub("max_real"))
     win = None
     if cons.get("estimator_window") is not None:
@@ -289,6 +322,9 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
             raise cc.sub("estimator_window").error("must be [low, high] with low < high")
         if not structure.rate:
             raise cc.sub("estimator_window").error("this structure has no estimators")
+    min_imag = as_float(cons.get("min_imag_lowest"), cc.sub("min_imag_lowest"), allow_none=True)
+    if min_imag is not None and not min_imag > 0:
+        raise cc.sub("min_imag_lowest").error(f"must be a number > 0 (rad/s), got {min_imag}")
     objective = as_str(data.get("objective", "sensitivity"), ctx.sub("objective"), OBJECTIVES)
     solver = as_str(data.get("solver", "ipopt"), ctx.sub("solver"), SOLVERS)
     if solver_override is not None:
@@ -324,7 +360,7 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     if not isinstance(opts, dict):
         raise ctx.sub("solver_options").error("must be a mapping")
     return DesignProblem(
-        loops=loops, max_real=max_real, estimator_window=win, objective=objective, solver=solver,
+        loops=loops, max_real=max_real, estimator_window=win, min_imag_lowest=min_imag, objective=objective, solver=solver,
         fixed=fixed, bounds=bounds, start=start,
         min_stiffness=as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
         max_noise_gain=as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0,

@@ -66,7 +66,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, sensitivity
-from .problem import DesignProblem, DesignResult, make_result
+from .problem import DesignProblem, DesignResult, estimator_eigenvalues, make_result
 
 #: default estimator window when the problem gives none (the thesis's poles sit at -37 ... -50)
 DEFAULT_WINDOW = (-60.0, -30.0)
@@ -135,6 +135,9 @@ class Options:
     #: seen (tracked by matching), counted only when violated, so that no pair is driven onto
     #: the real axis; 0 switches it off
     pair_floor: float = 0.1
+    #: within one epsilon level, a row once violated stays in the corrections (aimed at its
+    #: bound) so that rows on their bounds do not take turns being violated
+    sticky_rows: bool = True
     #: split the estimator window into one sub-window per estimator (see ``_subwindows``)
     estimator_split: bool = True
     #: spread equal estimator gains of the start (x 1, 1.125, 1.25 ..) when the start has repeated
@@ -249,6 +252,9 @@ class Point:
     pi_grad: np.ndarray | None
     ok: bool
     why: str = ""
+    #: smallest share of an estimator eigenvalue in the estimator states (nominal plant); the
+    #: window rule of SPEC.md section 2 asks each to have more than half
+    est_share: float = 1.0
 
 
 def estimator_indices(loop, spec) -> list:
@@ -261,15 +267,7 @@ def estimator_indices(loop, spec) -> list:
     Normalising matters: unnormalised, a strongly non-normal plant pole can out-weigh the
     estimator pole in an estimator state.
     """
-    sl = loop.estimator_state_slice()
-    n_est = sl.stop - sl.start
-    if n_est <= 0:
-        return []
-    part = np.abs(spec.left.T * spec.right)            # (states, eigenvalues)
-    share = part[sl].sum(axis=0) / np.maximum(part.sum(axis=0), 1e-300)
-    dist = spec.distinct
-    order = dist[np.argsort(-share[dist], kind="stable")]
-    return [int(j) for j in order[:n_est]]
+    return estimator_eigenvalues(loop, spec)[0]
 
 
 class _Evaluator:
@@ -311,6 +309,7 @@ class _Evaluator:
         b = self.p.max_real
         kinds, ys, los, his, grads, lams, cens = [], [], [], [], [], [], []
         pi, pi_grad = np.nan, None
+        est_share = 1.0
         for li, loop in enumerate(self.p.loops):
             A = loop.A(G)
             if not np.all(np.isfinite(A)):
@@ -325,7 +324,9 @@ class _Evaluator:
                 sens = sensitivity(G, spec, der, gradient=second)
                 pi, pi_grad = sens.pi, sens.grad
             lam = spec.values
-            est = estimator_indices(loop, spec)
+            est, share = estimator_eigenvalues(loop, spec)
+            if li == 0 and est:
+                est_share = float(min(share[j] for j in est))
             sub = self._subwindows(len(est))
             rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
             for j in spec.distinct:
@@ -354,7 +355,21 @@ class _Evaluator:
                     ys.append(lam[j].imag)
                     lams.append(np.conj(lam[j]) + 1e6 * li)   # its own slot in the matching
                     grads.append(der.d1[j].imag)
-            if li == 0 and self.o.imag_mode != "off":
+            if li == 0 and self.p.min_imag_lowest is not None:
+                # the configured floor (SPEC.md section 2): |Im lambda_low| >= min_imag_lowest,
+                # counted only when violated, like every other inequality row
+                jl = self._low_pair(spec, est)
+                kinds.append("imag")
+                los.append(float(self.p.min_imag_lowest))
+                his.append(np.inf)
+                lams.append(np.nan)
+                if jl is None:            # no pair left: violated
+                    ys.append(0.0)
+                    grads.append(np.zeros_like(G))
+                else:
+                    ys.append(lam[jl].imag)
+                    grads.append(der.d1[jl].imag)
+            elif li == 0 and self.o.imag_mode != "off":
                 # the bifurcation guard: Im(lambda_low) in [omega_ref / kappa, kappa omega_ref],
                 # omega_ref its value where the stage started
                 jl = self._low_pair(spec, est)
@@ -399,7 +414,8 @@ class _Evaluator:
                     np.array(lams, dtype=complex), center)
         if not (np.all(np.isfinite(rows.y)) and np.all(np.isfinite(rows.grad))):
             return Point(G, None, np.inf, np.nan, None, False, "non-finite eigenvalue derivatives")
-        return Point(G, rows, float(np.sum(rows.violation())), float(pi), pi_grad, True)
+        return Point(G, rows, float(np.sum(rows.violation())), float(pi), pi_grad, True,
+                     est_share=est_share)
 
 
 # ---------------------------------------------------------------------- the solver
@@ -500,9 +516,17 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
     lo_c, hi_c = lo_a, hi_a
     v0 = float(np.sum(cur.rows.violation(lo_c, hi_c)))
     vcur = v0
+    # rows (of acc) violated at some correction of this level stay in the corrections, aimed
+    # at their bound: without it two rows on their bounds take turns (fixing one pushes the
+    # other out) and the level is never met however small the step (``sticky_rows``)
+    sticky = np.zeros(len(acc.rows.y), dtype=bool)
+    mp = np.arange(len(acc.rows.y))
     for k in range(1, opts.inner_iter + 1):
         R = cur.rows
         viol = (R.violation(lo_c, hi_c) > 0) | R.held
+        if opts.sticky_rows:
+            sticky[mp[(mp >= 0) & viol]] = True
+            viol |= (mp >= 0) & sticky[np.maximum(mp, 0)]
         dY = R.aim(opts.margin, lo_c, hi_c)[viol] - R.y[viol]
         Gt, dG = _step(cur.G, R.grad[viol], dY, free, w, lo, hi, opts.rcond)
         if not np.all(np.isfinite(dG)) or \
@@ -513,6 +537,8 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
             return None, k, tp.why
         if opts.forbid_bifurcation and _n_pairs(tp.rows) != _n_pairs(acc.rows):
             return None, k, "a complex pair split onto the real axis (or two real eigenvalues merged)"
+        if _lost_estimator(ev, acc, tp):
+            return None, k, "an estimator eigenvalue mixed with a plant mode (share <= 1/2)"
         mp = match_rows(acc.rows, tp.rows)
         _carry_floors(mp, acc.rows, tp.rows)
         tp.V = float(np.sum(tp.rows.violation()))
@@ -524,6 +550,15 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
         if vt <= 0.0 or (not exact and vt <= opts.level_tol * v0):
             return cur, k, ""
     return None, opts.inner_iter, f"linearised corrections did not meet the level in {opts.inner_iter}"
+
+
+def _lost_estimator(ev, ref: Point, tp: Point) -> bool:
+    """With an estimator window, the trial point's estimator eigenvalues must keep more than
+    half of their participation in the estimator states (SPEC.md section 2), or at least not
+    lose more of it when the reference point already broke the rule."""
+    if ev.p.estimator_window is None or not tp.ok:
+        return False
+    return tp.est_share <= 0.5 and tp.est_share < ref.est_share
 
 
 def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
@@ -615,6 +650,8 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
                 tp = _follow(pt, ev.point(Gr, second=True))
             if not tp.ok:
                 last_why = tp.why
+            elif _lost_estimator(ev, pt, tp):
+                last_why = "an estimator eigenvalue mixed with a plant mode (share <= 1/2)"
             elif tp.V > 0:
                 last_why = f"constraints not restored (violation {tp.V:.3g})"
             elif not tp.pi < pt.pi:
@@ -633,8 +670,12 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
                                        f"below {opts.pi_rtol:g} relative"), it
         s = min(opts.pi_step_max, next_step(s, accepted, ratio, opts))
         if s < opts.pi_step_min:
-            return pt, "optimal", (f"can no longer iterate: PI target step halved below "
-                                   f"{opts.pi_step_min:g} ({last_why})"), it
+            # the convergence test: even the smallest PI step, with the constraints restored,
+            # does not lower the PI. Stopping because the constraints could not be restored
+            # (or any other refusal) certifies nothing: the point is feasible, not optimal
+            st = "optimal" if last_why == "PI did not decrease" else "feasible"
+            return pt, st, (f"can no longer iterate: PI target step halved below "
+                            f"{opts.pi_step_min:g} ({last_why})"), it
         if it % 25 == 0:
             _progress(opts, f"stage 2 it {it}: PI {pt.pi:.5g}, step {s:.3g}")
     return pt, "feasible", f"stage two iteration cap {opts.max_iter_pi} reached", it
