@@ -9,6 +9,7 @@ norm, see below). Bounds: ``gains.bounds`` and G_est_* >= 1e-3 (a stable estimat
            or  -B1 G_sys G_th G_pot   (stiffness: maximise the position-loop stiffness)
     subject to Re lambda_i(A_p(G)) <= max_real     every eigenvalue i of every plant p
                lo <= Re lambda_est,k <= hi         estimator window (SPEC.md section 2)
+               |Im lambda_low| >= min_imag_lowest  the lowest-frequency pair (tracked from the run's start)
                B1 G_sys G_th G_pot >= min_stiffness
                H2(strain noise -> V_a) <= max_noise_gain      on every plant
 
@@ -208,8 +209,18 @@ class _Builder:
             self.keep.append(cb)
             callbacks = True
             parts.append(cb(x))
-            lbg += [problem.estimator_window[0]] * nw
-            ubg += [problem.estimator_window[1]] * nw
+            wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
+            lbg += wl
+            ubg += wh
+        # --- lowest pair's imaginary part (SPEC.md section 2: min_imag_lowest)
+        if problem.min_imag_lowest is not None and not minimise_max_real and objective != "penalty":
+            cb = NumpyCallback("imag_low", nx, 1, lambda v: m.imag_rows(v)[0], lambda v: m.imag_rows(v)[1],
+                               m.imag_hess if exact else None)
+            self.keep.append(cb)
+            callbacks = True
+            parts.append(cb(x))
+            lbg.append(problem.min_imag_lowest)
+            ubg.append(np.inf)
         # --- stiffness
         stiff = self._stiffness_symbolic(G)
         if problem.min_stiffness is not None and stiff is not None and not minimise_max_real \

@@ -165,6 +165,8 @@ class NLPModel:
     def reset_tracking(self):
         """Forget the eigenvalue identities (at the start of every solver run)."""
         self._ref = {}
+        self._low_slot = None
+        self._win_slots = None
 
     def _track(self, p, lam):
         """Row order of the eigenvalues of plant p, matched to the reference point's.
@@ -294,33 +296,81 @@ class NLPModel:
 
     # ----------------------------------------------------------------- estimator window
     def window_rows(self, x):
-        """(values, jac): Re of the eigenvalue most in each estimator state (SPEC.md section 2)."""
-        G, specs = self._spectra(x)
-        if "win" in self._cache:
-            return self._cache["win"]
-        lp, spec = self.loops[0], specs[0]
-        vals, jac = self._window(lp, spec, G)
-        self._cache["win"] = (vals, jac)
-        return vals, jac
+        """(values, jac): Re of the estimator eigenvalues of the nominal plant (SPEC.md section 2).
 
-    def _window(self, lp, spec, G):
-        sl = lp.estimator_state_slice()
-        part = np.abs(spec.left.T * spec.right)
-        dA = self._dA(lp, G)[self.free]
-        vals, jac, sel = [], [], []
-        for k in range(sl.start, sl.stop):
-            j = int(np.argmax(part[k]))
-            sel.append(j)
-            vals.append(spec.values[j].real)
-            jac.append((spec.left[j] @ dA @ spec.right[:, j]).real)
-        self._cache["win_sel"] = sel
-        return np.array(vals), np.array(jac).reshape(len(vals), self.nx)
+        The estimator eigenvalues are chosen once per run, at its first point, by the rule of
+        ``problem.estimator_eigenvalues`` (largest share in the estimator states, as the
+        recheck); from then on they are the tracked eigenvalue rows of those slots (``_track``),
+        so the rows are smooth functions of the gains (re-selecting at every point makes them
+        jump where two eigenvalues exchange their estimator character). Rightmost first: row k
+        gets the k-th sub-window of ``window_bounds``."""
+        vals, jac = self.eig_rows(x)
+        slots = self._est_slots(x)
+        return vals[slots], jac[slots]
+
+    def _est_slots(self, x):
+        from .problem import estimator_eigenvalues
+        self.eig_values(x)
+        if getattr(self, "_win_slots", None) is None:
+            G, specs = self._spectra(x)
+            order = list(self._cache["order"][0])
+            est = estimator_eigenvalues(self.loops[0], specs[0])[0]
+            est = sorted(est, key=lambda j: -specs[0].values[j].real)     # rightmost first
+            self._win_slots = [order.index(j) for j in est]
+        return self._win_slots
 
     def window_hess(self, x):
-        self.window_rows(x)
+        return self.eig_hess(x)[self._est_slots(x)]
+
+    @staticmethod
+    def window_bounds(window, n):
+        """The estimator window split into n equal sub-windows, highest first (as the reference
+        iterator's): estimator poles cannot meet and merge into a complex pair (which then mixes
+        with the plant modes and loses its estimator character)."""
+        lo, hi = float(window[0]), float(window[1])
+        edges = np.linspace(hi, lo, n + 1)
+        return [float(e) for e in edges[1:]], [float(e) for e in edges[:-1]]
+
+    # ----------------------------------------------------------------- lowest pair
+    def _low(self, x):
+        """(tracked row slot, eigenvalue index, sign of Im) of the lowest-frequency pair.
+
+        The pair is chosen once per run, at its first point: the non-estimator eigenvalue with
+        the smallest Im > 0 of the nominal plant. From then on it is the eigenvalue that keeps
+        that row in the tracking (``_track``), so that a pair sliding onto the real axis stays
+        the constrained one (its |Im| goes to 0 and the row is violated) instead of the
+        constraint jumping to the next pair."""
+        from .problem import estimator_eigenvalues
+        self.eig_values(x)
+        G, specs = self._spectra(x)
+        spec, order = specs[0], self._cache["order"][0]
+        lam = spec.values[order]
+        if getattr(self, "_low_slot", None) is None:
+            est = set(estimator_eigenvalues(self.loops[0], spec)[0])
+            cand = [i for i in range(len(lam)) if order[i] not in est and lam[i].imag > 1e-9]
+            self._low_slot = min(cand, key=lambda i: lam[i].imag) if cand else 0
+        i = self._low_slot
+        j = int(order[i])
+        return i, j, (1.0 if lam[i].imag >= 0 else -1.0)
+
+    def imag_rows(self, x):
+        """(value (1,), jac (1, nx)): |Im lambda| of the tracked lowest-frequency pair."""
+        G, specs = self._spectra(x)
+        if "imag" not in self._cache:
+            _, j, sg = self._low(x)
+            spec = specs[0]
+            v = abs(spec.values[j].imag)
+            dA = self._dA(self.loops[0], G)[self.free]
+            d = sg * (spec.left[j] @ dA @ spec.right[:, j]).imag
+            self._cache["imag"] = (np.array([v]), np.asarray(d, dtype=float).reshape(1, self.nx))
+        return self._cache["imag"]
+
+    def imag_hess(self, x):
+        """(1, nx, nx): exact Hessian of ``imag_rows`` (second eigenvalue derivatives)."""
+        _, j, sg = self._low(x)
         f = self.free
-        d2 = self._d2(0).d2.real[self._cache["win_sel"]][:, f][:, :, f]
-        return np.nan_to_num(d2)
+        H = sg * self._d2(0).d2.imag[j][f][:, f]
+        return np.nan_to_num(H).reshape(1, self.nx, self.nx)
 
     # ----------------------------------------------------------------- noise
     def noise(self, x):
