@@ -49,6 +49,9 @@ DESIGN_CASES = {
     "unknown_gain": ("plant: experimental\ngains: {fixed: {G_foo: 1}}\n", "gains.fixed.G_foo"),
     "max_real_type": ("plant: experimental\nconstraints: {max_real: fast}\n", "constraints.max_real"),
     "window_order": ("plant: experimental\nconstraints: {estimator_window: [-35, -55]}\n", "constraints.estimator_window"),
+    "min_imag_zero": ("plant: experimental\nconstraints: {min_imag_lowest: 0}\n", "constraints.min_imag_lowest"),
+    "min_imag_negative": ("plant: experimental\nconstraints: {min_imag_lowest: -1.5}\n", "constraints.min_imag_lowest"),
+    "min_imag_text": ("plant: experimental\nconstraints: {min_imag_lowest: high}\n", "constraints.min_imag_lowest"),
 }
 
 

@@ -377,3 +377,29 @@ def test_lyapunov_symbolic_matrix_matches_the_closed_loop_with_lowpass_and_integ
     G = np.random.default_rng(4).uniform(0.5, 2.0, lp.n_gains)
     A = np.array(nlp._Builder._A_symbolic(lp, [ca.DM(g) for g in G]))
     assert np.allclose(A, lp.A(G), rtol=1e-12, atol=1e-12)
+
+
+def test_lowest_pair_imag_row_derivatives_match_finite_differences():
+    """The min_imag_lowest row of the NLP: exact first and second derivatives against central
+    differences, and the row is in the NLP with the configured bound."""
+    from beamnlp.design.nlp import _Builder, free_gains
+    from beamnlp.design.nlp_model import NLPModel
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/experimental_sensitivity.yaml")
+    free, G0, _ = free_gains(p)
+    m = NLPModel(p, free, G0)
+    m.reset_tracking()
+    x = G0[free] * (1 + 0.3 * np.random.default_rng(1).standard_normal(len(free)))
+    v, J = m.imag_rows(x)
+    H = m.imag_hess(x)[0]
+    Jfd, Hfd = [], []
+    for k in range(len(x)):
+        e = np.zeros_like(x)
+        e[k] = 1e-6 * max(1.0, abs(x[k]))
+        Jfd.append((m.imag_rows(x + e)[0] - m.imag_rows(x - e)[0])[0] / (2 * e[k]))
+        Hfd.append((m.imag_rows(x + e)[1] - m.imag_rows(x - e)[1])[0] / (2 * e[k]))
+    assert v[0] > 0
+    assert np.max(np.abs(J[0] - Jfd)) <= 1e-5 * np.max(np.abs(J))
+    assert np.max(np.abs(H - np.array(Hfd))) <= 1e-4 * np.max(np.abs(H))
+    b = _Builder(p, "sensitivity", "eig", {}, 40.0, 1e-3)
+    assert p.min_imag_lowest in list(b.lbg)

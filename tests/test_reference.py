@@ -261,3 +261,74 @@ def test_min_stiffness_row_is_met():
     assert res.success
     assert res.extra["stiffness_lb_in_per_rad"] >= 2.0
     assert res.extra["options"]["rcond"] == 1e-6
+
+
+# ---------------------------------------------------------------- the thesis's whole constraint set
+THESIS_CONFIGS = ("example_gain_norm", "example_sensitivity", "experimental_gain_norm", "experimental_sensitivity")
+
+
+def _full_recheck(problem, res):
+    """np.linalg.eigvals from the returned gains: Re bound, the lowest pair's floor; window via evaluate."""
+    G = problem.loop.gains_vector(res.gains)
+    ev = np.linalg.eigvals(problem.loop.A(G))
+    assert ev.real.max() <= problem.max_real + 1e-6
+    osc = ev[ev.imag > 1e-9]
+    est = ev[(np.abs(ev.imag) < 1e-9) & (ev.real < -30) & (ev.real > -60)]
+    assert osc.size and np.abs(osc.imag).min() >= problem.min_imag_lowest - 1e-6
+    assert len(est) >= 3 and all(problem.estimator_window[0] - 1e-6 <= e.real <= problem.estimator_window[1] + 1e-6
+                                 for e in sorted(est, key=lambda e: -e.real)[:3])
+    from beamnlp.design.problem import evaluate
+    assert evaluate(problem, G)[0]
+
+
+@pytest.mark.parametrize("name", THESIS_CONFIGS)
+def test_thesis_configs_use_the_full_set_and_are_designed(name):
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config(f"configs/thesis/{name}.yaml")
+    assert p.max_real == -2.5 and p.estimator_window == (-55.0, -35.0) and p.min_imag_lowest > 0
+    res = solve(p)
+    assert res.status in ("optimal", "feasible"), res.message
+    _full_recheck(p, res)
+    if p.objective == "sensitivity":
+        assert res.pi < res.extra["stage_one"]["pi"]          # stage two lowers the PI
+
+
+@pytest.mark.parametrize("name", ("example_sensitivity", "experimental_sensitivity"))
+def test_thesis_set_from_small_starts(name):
+    """Reduced version of the study's start check: 3 of the 5 small starts (both stages)."""
+    from beamnlp.design.problem import problem_from_config
+    from beamnlp.reports.thesis import FULL_NAMES
+    ok = 0
+    for gth in (0.05, 0.2, 0.5):
+        p = problem_from_config(f"configs/thesis/{name}.yaml")
+        p.start = {k: 0.1 for k in FULL_NAMES}
+        p.start.update({"G_sys": 1.0, "G_th": gth, "G_est_th": 4.0, "G_est_ST2": 4.5, "G_est_ST3": 5.0})
+        res = solve(p)
+        if res.status in ("optimal", "feasible"):
+            _full_recheck(p, res)
+            ok += 1
+    assert ok >= 2
+
+
+def test_stopping_on_unrestored_constraints_is_not_optimal():
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/example_sensitivity.yaml")
+    res = solve(p)
+    if "constraints not restored" in res.message.split("stage two:")[-1]:
+        assert res.status == "feasible"
+    if res.status == "optimal":
+        assert "PI did not decrease" in res.message or "PI stopped decreasing" in res.message
+
+
+def test_floor_row_is_a_constraint_of_the_reference():
+    """Without the floor the experimental min-norm design leaves its lowest pair near 0.28 rad/s;
+    with min_imag_lowest it is lifted to the floor."""
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/experimental_gain_norm.yaml")
+    res = solve(p)
+    assert res.extra["recheck"]["lowest_pair_imag"] >= p.min_imag_lowest - 1e-6
+    p.min_imag_lowest = None
+    res0 = solve(p)
+    assert res0.extra["recheck"].get("lowest_pair_imag") is None
+    ev = np.array([complex(a, b) for a, b in res0.eigenvalues])
+    assert ev[ev.imag > 1e-9].imag.min() < 0.8

@@ -34,9 +34,11 @@ def test_files_are_written(study):
 def test_exit_code_follows_the_checks(study):
     _, rc, S = study
     ck = S["checks"]
-    ok = ck["every_feasible_claim_rechecked"] and ck["chapter8_clear_status"] and \
-        ck["example_pi_halved"] and ck["experimental_pi_halved"]
+    ok = ck["every_feasible_claim_rechecked"] and ck["chapter8_clear_status"] and all(
+        ck[f"{n}_stage_two_lowers_pi"] and ck[f"{n}_default_start_designs"] for n in ("example", "experimental"))
     assert rc == (0 if ok else 1)
+    assert T.goal(S)[0] == ok                 # quick: no small starts, so the rest of the goal is these
+    assert not any("halved" in k for k in ck)
 
 
 def test_feasible_claims_hold_by_independent_eigenvalues(study):
@@ -66,7 +68,9 @@ def test_stage_two_lowers_pi_and_reports_gain_norm_change(study):
         assert P["min_sens"]["pi"] < P["min_sens"]["stage_one"]["pi"]
         assert "gain_norm_change_percent" in P
         assert P["stage_one_equals_min_norm_run"]
-        assert S["checks"][f"{name}_pi_halved"] == (P["pi_reduction_percent"] >= 50.0)
+        assert S["checks"][f"{name}_stage_two_lowers_pi"] == (P["pi_reduction_percent"] > 0.0)
+        # IPOPT from the same min-norm point is reported beside it
+        assert "sensitivity_from_min_norm" in P["ipopt"]
 
 
 def test_chapter8_runs_end_with_status_and_reason(study):

@@ -3,6 +3,10 @@
 ``beamnlp study --out results`` regenerates every report of the project on the default
 configs: results/model/ (open-loop analysis and root locus), results/thesis/, results/responses/, results/compare/,
 results/robust/ and results/ist/. Each part is also a command of its own. ``--only`` picks parts.
+
+Each part has its own goal (``GOALS``); the job ends with a summary table (part, goal, figure,
+pass/fail, time) on stderr and in OUT/summary.md. Exit 0 when every part run met its goal, 1
+when one did not (the table says which).
 """
 from __future__ import annotations
 
@@ -11,6 +15,19 @@ import time
 from pathlib import Path
 
 PARTS = ("model", "thesis", "responses", "compare", "robust", "ist")
+
+#: each part's goal, as its own command checks it (its exit code), in words
+GOALS = {
+    "model": "Table 5.1 open-loop frequencies reproduced within 1 % (thesis integrals, undamped)",
+    "thesis": "every design called feasible passes the recheck; both presets and objectives designed from "
+              "the default start and >= 4 of 5 small starts; stage two lowers the PI on both presets",
+    "responses": "the thesis designs are found and their manoeuvres simulated (report written)",
+    "compare": "the comparison of IPOPT, the reference and scipy ran on every case (report written)",
+    "robust": "the robust design meets every criterion of its report",
+    "ist": "the IST rig calibration converged (and the diagnosis ran)",
+}
+#: Table 5.1 of the thesis (rad/s, undamped, thesis integrals)
+TABLE_5_1 = {"experimental": (13.8, 37.7, 68.9), "example": (3.35, 21.0, 58.8)}
 
 
 def add_arguments(p):
@@ -45,9 +62,44 @@ def _model(out: Path, quick: bool) -> int:
     lines += ["", "Table 5.1 of the thesis: experimental 13.8, 37.7, 68.9; example 3.35, 21.0, 58.8 rad/s "
               "(undamped, thesis integrals). The exact-integral model converges to the pinned-free beam "
               "14.70, 47.64, 99.40 rad/s (SEED-FACTS.md)."]
+    errs = []
+    for name, ref in TABLE_5_1.items():
+        f = rows[f"{name}/thesis3/none"]["frequencies_rad_s"][:3]
+        errs += [abs(a - b) / b for a, b in zip(f, ref)]
+    worst = max(errs)
+    lines += ["", f"Largest relative deviation from Table 5.1: {100 * worst:.2f} % (goal: within 1 %)."]
     (d / "report.md").write_text("\n".join(lines) + "\n")
     write_json(d / "model.json", rows)
-    return 0
+    _FIGURES["model"] = f"largest deviation from Table 5.1 {100 * worst:.2f} %"
+    return 0 if worst <= 0.01 else 1
+
+
+#: the figure each part reports for the summary (filled by the parts that have one)
+_FIGURES: dict = {}
+
+
+def _figure(part: str, out: Path, rc: int) -> str:
+    """The headline figure of a part, read from what it wrote."""
+    if part in _FIGURES:
+        return _FIGURES.pop(part)
+    if part == "thesis":
+        import json
+        try:
+            from ..reports.thesis import goal
+            return goal(json.loads((out / "thesis" / "results.json").read_text()))[1]
+        except (OSError, ValueError, KeyError):
+            return "no results.json"
+    rep = out / part / "report.md"
+    return f"exit {rc}, report {'written' if rep.is_file() else 'missing'}"
+
+
+def summary_table(rows) -> str:
+    """Markdown table of the parts' records: part, goal, figure, pass/fail, time."""
+    L = ["| part | goal | figure | result | time (s) |", "|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['part']} | {r['goal']} | {r['figure']} | {'pass' if r['passed'] else '**FAIL**'} | "
+                 f"{r['time_s']:.1f} |")
+    return "\n".join(L) + "\n"
 
 
 def _argv(part: str, out: Path, quick: bool) -> list:
@@ -66,7 +118,7 @@ def run(args) -> int:
 
     out = Path(args.out)
     parts = args.only or PARTS
-    worst = 0
+    records = []
     for part in parts:
         t0 = time.perf_counter()
         print(f"== {part} ==", file=sys.stderr)
@@ -81,6 +133,14 @@ def run(args) -> int:
             p = argparse.ArgumentParser(prog=f"beamnlp {part}")
             mod.add_arguments(p)
             rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
-        print(f"   {part}: exit {rc} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-        worst = max(worst, rc)
-    return worst
+        dt = time.perf_counter() - t0
+        print(f"   {part}: exit {rc} in {dt:.1f} s", file=sys.stderr)
+        records.append({"part": part, "goal": GOALS[part], "figure": _figure(part, out, rc),
+                        "passed": rc == 0, "exit": rc, "time_s": dt})
+    table = summary_table(records)
+    failed = [r["part"] for r in records if not r["passed"]]
+    verdict = ("every part met its goal" if not failed else f"failed: {', '.join(failed)}")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text("# Main job summary\n\n" + table + f"\n{verdict}\n")
+    print("\n" + table + verdict, file=sys.stderr)
+    return 1 if failed else 0
