@@ -11,9 +11,10 @@ Constraint rows (units: 1/s for real parts, rad/s for imaginary parts), on every
   states) stay in the estimator window -- the problem's ``estimator_window`` or the solver's
   (default -60 ... -30) -- split into one sub-window per estimator so that two estimator poles
   cannot meet (where the derivatives would not exist);
-* ``imag``: the imaginary part of the lowest-frequency non-estimator pair is held at its value
-  at the start (an equality row in every correction, met within 2 %), the thesis's guard
-  against bifurcation;
+* ``imag``: the imaginary part of the lowest-frequency non-estimator pair: with the problem's
+  ``min_imag_lowest`` the floor Im >= min_imag_lowest (counted only when violated); without it
+  held at its value at the start (an equality row in every correction, met within 2 %), the
+  thesis's guard against bifurcation;
 * ``pairim``: every other pair keeps Im >= 0.1 x its Im where it was first seen (tracked by
   matching eigenvalues from step to step); a correction that changes the number of complex
   pairs is refused. These two keep pairs off the real axis, the failure the thesis's imaginary
@@ -49,7 +50,11 @@ accepted when all constraints hold and the PI decreased; s doubles after an easy
 >= 75 % of the asked decrease), halves after a failed one. The stage stops -- "when the
 algorithm can no longer iterate" -- when s falls below ``pi_step_min`` (1e-3) or when
 ``pi_patience`` (5) accepted steps in a row each lowered the PI by less than ``pi_rtol`` (1e-4,
-relative): status ``optimal``; the iteration cap gives ``feasible``. If the free gains are not
+relative): status ``optimal`` -- but only when the last refusal was "PI did not decrease"; a
+stop on constraints that could not be restored certifies nothing and is ``feasible``; the
+iteration cap gives ``feasible``. Within a stage-one level, rows once violated stay in the
+corrections (``sticky_rows``); a correction or step that leaves an estimator eigenvalue with at
+most half of its participation in the estimator states is refused (the window rule). If the free gains are not
 more than the constraints + 1 (constraints = distinct eigenvalues + imag + stiffness rows: the
 Ch. 8 partial structure has 7 gains and 6), the PI row cannot be added (G_sys is redundant, so
 Q has a null direction and the augmented system has no freedom left): the stage-one solution
