@@ -67,6 +67,9 @@ DEFAULT_GAIN_BOUND = 100.0
 FEAS_TOL = 1e-6
 #: Hessians of the PI objective (``pi_hessian``): third eigenvalue derivatives, or 2 J^T J
 PI_HESSIANS = ("exact", "gauss-newton")
+#: each estimator eigenvalue's share of participation in the estimator states, at least (the
+#: window rule of SPEC.md section 2 asks > 1/2; the margin keeps the recheck clear of the edge)
+SHARE_MIN = 0.51
 #: phase 1 pushes every eigenvalue this far (1/s) left of max_real, so phase 2 starts inside
 PHASE1_MARGIN = 0.2
 
@@ -212,6 +215,13 @@ class _Builder:
             wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
             lbg += wl
             ubg += wh
+            # ... and each keeps more than half of its participation in the estimator states
+            cb = NumpyCallback("share", nx, nw, lambda v: m.share_rows(v)[0], lambda v: m.share_rows(v)[1],
+                               m.share_hess if exact else None)
+            self.keep.append(cb)
+            parts.append(cb(x))
+            lbg += [SHARE_MIN] * nw
+            ubg += [np.inf] * nw
         # --- lowest pair's imaginary part (SPEC.md section 2: min_imag_lowest)
         if problem.min_imag_lowest is not None and not minimise_max_real and objective != "penalty":
             cb = NumpyCallback("imag_low", nx, 1, lambda v: m.imag_rows(v)[0], lambda v: m.imag_rows(v)[1],

@@ -46,6 +46,35 @@ def _derivatives(spec, dA, d2A_pairs):
     return derivatives(spec, dA, d2A_pairs)
 
 
+def _share_and_grad(spec, j, est_slice, dA):
+    """Share s_j = sum_{i in est} |pi_ij| / sum_i |pi_ij| of eigenvalue j, pi_ij = w_ji v_ij
+    (left row j of W = V^-1, right column j of V), and ds_j / dx (dA: (nx, N, N)).
+
+    Eigenvector derivatives of a simple eigenvalue: dv_j = sum_{m != j} B_mj / (lam_j - lam_m) v_m,
+    dw_j = sum_{m != j} B_jm / (lam_j - lam_m) w_m, B = W dA V; pi is invariant to the scaling
+    of v_j (w_j scales inversely), so the normalisation terms cancel."""
+    lam, V, W = spec.values, spec.right, spec.left
+    pi = W[j] * V[:, j]
+    a = np.abs(pi)
+    mask = np.zeros(len(lam), dtype=bool)
+    mask[est_slice] = True
+    E, T = float(a[mask].sum()), float(a.sum())
+    den = lam[j] - lam
+    den[j] = 1.0
+    WdA = np.einsum("n,knm->km", W[j], dA)                 # (nx, N): w_j dA_k
+    dAV = np.einsum("knm,m->kn", dA, V[:, j])              # (nx, N): dA_k v_j
+    c = (dAV @ W.T) / den[None, :]                         # B[m, j] = w_m dA v_j
+    d = (WdA @ V) / den[None, :]                           # B[j, m] = w_j dA v_m
+    c[:, j] = 0.0
+    d[:, j] = 0.0
+    dv = c @ V.T                                           # (nx, N): d v_ij
+    dw = d @ W                                             # (nx, N): d w_ji
+    dpi = dw * V[:, j][None, :] + W[j][None, :] * dv
+    da = np.real(np.conj(pi)[None, :] * dpi) / np.maximum(a, 1e-300)[None, :]
+    dE, dT = da[:, mask].sum(axis=1), da.sum(axis=1)
+    return E / T, (dE * T - E * dT) / T ** 2
+
+
 class NLPModel:
     """Values and exact x-gradients of the design functions, cached per point."""
 
@@ -321,6 +350,46 @@ class NLPModel:
 
     def window_hess(self, x):
         return self.eig_hess(x)[self._est_slots(x)]
+
+    def share_rows(self, x):
+        """(values, jac): each estimator eigenvalue's share of its participation in the
+        estimator states (SPEC.md section 2 asks > 1/2), exact first derivatives from the
+        eigenvector derivatives (``_share_and_grad``)."""
+        G, specs = self._spectra(x)
+        if "share" not in self._cache:
+            slots = self._est_slots(x)
+            order = self._cache["order"][0]
+            lp = self.loops[0]
+            dA = self._dA(lp, G)[self.free]
+            vals, jac = [], []
+            for sl in slots:
+                v, g = _share_and_grad(specs[0], int(order[sl]), lp.estimator_state_slice(), dA)
+                vals.append(v)
+                jac.append(g)
+            self._cache["share"] = (np.array(vals), np.array(jac).reshape(len(vals), self.nx))
+        return self._cache["share"]
+
+    def share_hess(self, x, h=1e-6):
+        """(n_est, nx, nx): central differences of the exact share gradients (the eigenvalue
+        nearest to each estimator eigenvalue at x is followed), outside the point cache."""
+        G, specs = self._spectra(x)
+        self.share_rows(x)
+        lam0 = [specs[0].values[int(self._cache["order"][0][sl])] for sl in self._est_slots(x)]
+        lp = self.loops[0]
+        out = np.zeros((len(lam0), self.nx, self.nx))
+        for k in range(self.nx):
+            e = np.zeros(self.nx)
+            e[k] = h * max(1.0, abs(x[k]))
+            gs = []
+            for sgn in (1.0, -1.0):
+                Gk = self.embed(np.asarray(x, dtype=float) + sgn * e)
+                spk = eigen(lp.A(Gk))
+                dA = lp.dA(Gk)[self.free]
+                gs.append([_share_and_grad(spk, int(np.argmin(np.abs(spk.values - l0))),
+                                           lp.estimator_state_slice(), dA)[1] for l0 in lam0])
+            out[:, :, k] = (np.array(gs[0]) - np.array(gs[1])) / (2 * e[k])
+        out = 0.5 * (out + out.transpose(0, 2, 1))
+        return np.nan_to_num(out)
 
     @staticmethod
     def window_bounds(window, n):
