@@ -403,3 +403,39 @@ def test_lowest_pair_imag_row_derivatives_match_finite_differences():
     assert np.max(np.abs(H - np.array(Hfd))) <= 1e-4 * np.max(np.abs(H))
     b = _Builder(p, "sensitivity", "eig", {}, 40.0, 1e-3)
     assert p.min_imag_lowest in list(b.lbg)
+
+
+def test_estimator_share_row_gradient_matches_finite_differences():
+    """The share rows (SPEC §2 window rule: > 1/2 of the participation in the estimator states):
+    gradients from eigenvector derivatives against central differences."""
+    from beamnlp.design.nlp import free_gains
+    from beamnlp.design.nlp_model import NLPModel
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/example_sensitivity.yaml")
+    free, G0, _ = free_gains(p)
+    m = NLPModel(p, free, G0)
+    m.reset_tracking()
+    x = G0[free] * (1 + 0.3 * np.random.default_rng(1).standard_normal(len(free)))
+    v, J = m.share_rows(x)
+    Jfd = []
+    for k in range(len(x)):
+        e = np.zeros_like(x)
+        e[k] = 1e-6 * max(1.0, abs(x[k]))
+        Jfd.append((m.share_rows(x + e)[0] - m.share_rows(x - e)[0]) / (2 * e[k]))
+    assert np.all((v > 0) & (v <= 1))
+    assert np.max(np.abs(J - np.array(Jfd).T)) <= 1e-5 * np.max(np.abs(J))
+
+
+def test_ipopt_on_the_thesis_set_is_optimal_and_rechecks():
+    """IPOPT with the whole set (window, share rule, floor) on the example min-gain-norm problem."""
+    from beamnlp.design.problem import evaluate, problem_from_config
+    from beamnlp.design.solvers import solve
+    p = problem_from_config("configs/thesis/example_gain_norm.yaml", "ipopt")
+    r = solve(p)
+    assert r.status == "optimal", r.message
+    G = p.loop.gains_vector(r.gains)
+    ok, mr, ev, pi, det = evaluate(p, G)
+    assert ok and mr <= -2.5 + 1e-6
+    assert det["lowest_pair_imag"] >= p.min_imag_lowest - 1e-6
+    assert min(det["estimator_shares"]) > 0.5
+    assert all(-55 - 1e-6 <= e <= -35 + 1e-6 for e in det["estimator_eigs"])

@@ -657,7 +657,12 @@ def _solve(problem: DesignProblem, **options):
     t0 = time.perf_counter()
     own, ipopt_opts = _split_options(problem, options)
     formulation = own.get("formulation", "eig")
-    phase1 = bool(own.get("phase1", True))
+    # phase 1 minimises the Re-rows' penalty only. For min gain norm with the window or the
+    # floor it lands where phase 2 cannot recover them (measured on configs/thesis: example
+    # Maximum_Iterations_Exceeded from the phase-1 point, Solve_Succeeded in 34 iterations from
+    # the start itself); the gain-norm NLP needs no feasible start, so it starts at the start
+    with_rows = problem.estimator_window is not None or problem.min_imag_lowest is not None
+    phase1 = bool(own.get("phase1", not (problem.objective == "gain_norm" and with_rows)))
     count = int(own.get("multistart", problem.multistart))
     seed = int(own.get("seed", problem.seed))
     omega_n = float(own.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))

@@ -394,10 +394,13 @@ class NLPModel:
     @staticmethod
     def window_bounds(window, n):
         """The estimator window split into n equal sub-windows, highest first (as the reference
-        iterator's): estimator poles cannot meet and merge into a complex pair (which then mixes
-        with the plant modes and loses its estimator character)."""
+        iterator's): estimator poles cannot pass each other and merge into a complex pair (which
+        then mixes with the plant modes and loses its estimator character)."""
         lo, hi = float(window[0]), float(window[1])
         edges = np.linspace(hi, lo, n + 1)
+        # (two poles can still meet on a shared edge and leave the real axis as a pair, e.g.
+        # -48.3 +- 21.4j from one small start; the recheck then fails the run. A gap of 0.5 1/s
+        # between the sub-windows was tried and made IPOPT fail from the default starts)
         return [float(e) for e in edges[1:]], [float(e) for e in edges[:-1]]
 
     # ----------------------------------------------------------------- lowest pair
