@@ -99,13 +99,16 @@ def ipopt_runs(name: str, min_norm_gains: dict | None) -> dict:
     """IPOPT on the same problems: both objectives from the default start, and min sensitivity
     from the reference's min-gain-norm point (the same start as the reference's stage two)."""
     out = {}
-    runs = [("gain_norm", None), ("sensitivity", None)]
+    runs = [("gain_norm", None, {}), ("sensitivity", None, {})]
     if min_norm_gains:
-        runs.append(("sensitivity_from_min_norm", dict(min_norm_gains)))
-    for key, start in runs:
+        # IPOPT's own procedure (phase 1 first moves the point 0.2 1/s inside), and from the
+        # point itself
+        runs += [("sensitivity_from_min_norm", dict(min_norm_gains), {}),
+                 ("sensitivity_from_min_norm_no_phase1", dict(min_norm_gains), {"phase1": False})]
+    for key, start, opts in runs:
         obj = "gain_norm" if key == "gain_norm" else "sensitivity"
         p = make_problem(name, B_MAIN, obj, start=start, solver="ipopt")
-        r = solve(p)
+        r = solve(p, **opts)
         out[key] = {"status": r.status, "reason": r.message, "pi": r.pi, "gain_norm": r.gain_norm,
                     "max_real": r.max_real, "wall_time_s": r.wall_time_s, "gains": r.gains,
                     "recheck": r.extra.get("recheck")}
@@ -637,14 +640,19 @@ def _report(S) -> str:
     L += ["### Stage two against the thesis and IPOPT, from the same min-gain-norm point", "",
           f"Constraint set: Re λ ≤ −{S['b']}, estimator window {list(WINDOW)}, lowest pair |Im λ| ≥ "
           f"{MIN_IMAG_LOWEST['example']} (example) / {MIN_IMAG_LOWEST['experimental']} (experimental) rad/s.", "",
-          "| plant | reference: PI min norm → min sens. | change | thesis | IPOPT min sens. from the same point | IPOPT from the default start: min norm / min sens. |",
+          "| plant | reference: PI min norm → min sens. | change | thesis | IPOPT min sens. from the same point (phase 1 first; without) | IPOPT from the default start: min norm / min sens. |",
           "|---|---|---|---|---|---|"]
     for name, P in (("example", ex), ("experimental", xp)):
         th, ip = P["thesis"], P.get("ipopt", {})
-        fm = ip.get("sensitivity_from_min_norm")
-        ipc = (f"{fm['status']}, PI {_g(fm['pi'])} ({100 * (fm['pi'] / P['min_sens']['stage_one']['pi'] - 1):+.0f} %)"
-               if fm and P.get("min_sens", {}).get("stage_one") and fm["status"] in ("optimal", "feasible")
-               else (f"{fm['status']}" if fm else "–"))
+        def _fm(fm):
+            if not fm:
+                return "–"
+            if P.get("min_sens", {}).get("stage_one") and fm["status"] in ("optimal", "feasible"):
+                return (f"{fm['status']}, PI {_g(fm['pi'])} "
+                        f"({100 * (fm['pi'] / P['min_sens']['stage_one']['pi'] - 1):+.0f} %)")
+            return fm["status"]
+        ipc = (f"{_fm(ip.get('sensitivity_from_min_norm'))}; without phase 1: "
+               f"{_fm(ip.get('sensitivity_from_min_norm_no_phase1'))}")
         ipd = " / ".join(f"{ip[k]['status']} (PI {_g(ip[k]['pi'])}, gain norm {_g(ip[k]['gain_norm'])})"
                          if k in ip else "–" for k in ("gain_norm", "sensitivity"))
         if "pi_reduction_percent" in P:
