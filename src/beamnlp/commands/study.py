@@ -89,8 +89,24 @@ def _figure(part: str, out: Path, rc: int) -> str:
             return goal(json.loads((out / "thesis" / "results.json").read_text()))[1]
         except (OSError, ValueError, KeyError):
             return "no results.json"
-    rep = out / part / "report.md"
-    return f"exit {rc}, report {'written' if rep.is_file() else 'missing'}"
+    import json
+    d = out / part
+    try:
+        if part == "robust":
+            r = json.loads((d / "results.json").read_text())["design"]
+            return f"robust design {r['status']}, PI {r['pi']:.4g}"
+        if part == "compare":
+            r = json.loads((d / "results.json").read_text())
+            return f"{len(r['sweep'])} cases x {', '.join(r['solvers'])}"
+        if part == "ist":
+            r = json.loads((d / "calibration.json").read_text())["calibration"]
+            return f"calibration {r.get('status')}"
+        if part == "responses":
+            r = json.loads((d / "results.json").read_text())
+            return f"slew peak torque ratio example/experimental {r['slew_peak_torque_ratio_example_over_experimental']:.3g}"
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return f"exit {rc}, report {'written' if (d / 'report.md').is_file() else 'missing'}"
 
 
 def summary_table(rows) -> str:
