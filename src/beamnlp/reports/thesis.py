@@ -95,16 +95,18 @@ def make_problem(plant_name: str, b: float, objective: str, structure: str = "fu
                          start=start, source=f"{plant_name}/{structure}/b={b}")
 
 
-def ipopt_runs(name: str, min_norm_gains: dict | None) -> dict:
+def ipopt_runs(name: str, min_norm_gains: dict | None, quick: bool = False) -> dict:
     """IPOPT on the same problems: both objectives from the default start, and min sensitivity
-    from the reference's min-gain-norm point (the same start as the reference's stage two)."""
+    from the reference's min-gain-norm point (the same start as the reference's stage two).
+    ``quick``: only the latter, with phase 1."""
     out = {}
-    runs = [("gain_norm", None, {}), ("sensitivity", None, {})]
+    runs = [] if quick else [("gain_norm", None, {}), ("sensitivity", None, {})]
     if min_norm_gains:
         # IPOPT's own procedure (phase 1 first moves the point 0.2 1/s inside), and from the
         # point itself
-        runs += [("sensitivity_from_min_norm", dict(min_norm_gains), {}),
-                 ("sensitivity_from_min_norm_no_phase1", dict(min_norm_gains), {"phase1": False})]
+        runs.append(("sensitivity_from_min_norm", dict(min_norm_gains), {}))
+        if not quick:
+            runs.append(("sensitivity_from_min_norm_no_phase1", dict(min_norm_gains), {"phase1": False}))
     for key, start, opts in runs:
         obj = "gain_norm" if key == "gain_norm" else "sensitivity"
         p = make_problem(name, B_MAIN, obj, start=start, solver="ipopt")
@@ -419,7 +421,7 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
                 except Exception as exc:  # diagnostic only; never stops the study
                     P["local_pi_check"] = {"error": str(exc)}
         _log(f"{name}: IPOPT on the same problems", quiet)
-        P["ipopt"] = ipopt_runs(name, r_gn.gains if r_gn.success else None)
+        P["ipopt"] = ipopt_runs(name, r_gn.gains if r_gn.success else None, quick=quick)
         th = THESIS[name]
         P["thesis"] = {k: v for k, v in th.items()}
         P["thesis"]["gain_norm_min_norm"] = float(sum(abs(v) for v in th["min_norm"].values()))
