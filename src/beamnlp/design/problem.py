@@ -162,11 +162,13 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         lo, hi = problem.estimator_window
         if any(not (lo - tol <= w <= hi + tol) for w in win) or any(share[j] <= 0.5 for j in est):
             ok = False
+            details.setdefault("violated", []).append("estimator_window")
     if problem.min_imag_lowest is not None:
         im = lowest_pair_imag(spec, est)
         details["lowest_pair_imag"] = im
         if im < problem.min_imag_lowest - tol:
             ok = False
+            details.setdefault("violated", []).append("min_imag_lowest")
     if problem.min_stiffness is not None:
         k = problem.loop.position_stiffness(G)
         details["stiffness"] = k
@@ -233,7 +235,8 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
     if status in ("optimal", "feasible") and not ok:
         status = "failed"
         message = (message + "; " if message else "") + \
-            f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} or a bound violated"
+            f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} or a bound violated" + \
+            (f" ({', '.join(details['violated'])})" if details.get("violated") else "")
     if status == "infeasible" and ok:
         status = "feasible"
         message = (message + "; " if message else "") + "solver reported infeasible but the recheck passes"
