@@ -20,7 +20,7 @@ PARTS = ("model", "thesis", "responses", "compare", "robust", "ist")
 GOALS = {
     "model": "Table 5.1 open-loop frequencies reproduced within 1 % (thesis integrals, undamped)",
     "thesis": "every design called feasible passes the recheck; both presets and objectives designed from "
-              "the default start and >= 4 of 5 small starts; stage two lowers the PI on both presets",
+              "the default start and >= 4 of 5 small starts (not run with --quick); stage two lowers the PI on both presets",
     "responses": "the thesis designs are found and their manoeuvres simulated (report written)",
     "compare": "the comparison of IPOPT, the reference and scipy ran on every case (report written)",
     "robust": "the robust design meets every criterion of its report",
