@@ -9,7 +9,9 @@ noise (strain channels only). The law of SEED-FACTS.md,
 
 is realised with xi_j = w_j - g0_j m_j (xi' = -g0 g2 xi - g0^2 g2 m), so the estimators take
 the noisy m itself, not its derivative. u = sat(V_cmd(t - delay) + offset); the logged Va is
-V_cmd (before delay, offset and saturation).
+V_cmd (before delay, offset and saturation). The delay's pre-history is zero: the run starts at
+t0 and nothing was commanded before it, so V_cmd(t - delay) = 0 for t < t0 + delay (the first
+step, closed or open loop, reaches the amplifier ``delay`` late too).
 
 Integration: the state is advanced over an internal grid (step <= ``step_s``, default 1 ms,
 refined so that it divides the sample interval, the control period and the delay) with the
@@ -309,6 +311,10 @@ class _Sim:
             h = float(np.median(d)) if len(d) else hmax
         K0 = int(np.floor((tend - t0) / h + 1e-9))
         pts = [t0 + h * np.arange(K0 + 1), t]
+        if self.open and D > 0:
+            # the delayed logged Va is piecewise linear with corners at t + D and a jump from the
+            # zero pre-history at t0 + D: put them on the grid so the ramp hold stays exact
+            pts.append(np.concatenate([[t0 + D], t + D]))
         ctrl_t = None
         if self.sampled:
             nc = int(np.floor((tend - t0) / self.Tc + 1e-9))
@@ -382,10 +388,16 @@ class _Sim:
         if self.open:
             texp = np.asarray(self.exp.t, dtype=float)
             va = np.asarray(self.exp.channels["Va"], dtype=float)
-            u_open = np.interp(grid - D, texp, va)
-            u_open = u_open + off
+            # the amplifier sees the logged Va D late; before t0 + D the delayed command is zero
+            # (the pre-history: nothing was commanded before the run). Each step holds the ramp
+            # from its start value u(t_k+) to its end value u(t_k+1-), so the jump at t0 + D
+            # (a grid point) is exact.
+            started = grid >= texp[0] + D - tol
+            u_open = np.where(started, np.interp(grid - D, texp, va), 0.0) + off
+            u_end = np.where(grid > texp[0] + D + tol, np.interp(grid - D, texp, va), 0.0) + off
             if sat is not None:
                 u_open = np.clip(u_open, -sat, sat)
+                u_end = np.clip(u_end, -sat, sat)
             va_log = np.interp(grid, texp, va)
 
         ns = len(self.sample_idx)
@@ -486,7 +498,8 @@ class _Sim:
                 tk = grid[k] - D
                 while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
                     dptr += 1
-                ud = cmd_hist[dptr] if grid[0] <= tk + tol else cmd_hist[0]
+                # zero pre-history: before t0 + D the amplifier has been commanded nothing
+                ud = cmd_hist[dptr] if grid[0] <= tk + tol else 0.0
                 u = ud + off
                 if sat is not None:
                     u = min(max(u, -sat), sat)
@@ -555,7 +568,7 @@ class _Sim:
             if G1 is not None:
                 ramp[:] = 0.0
                 if openl:
-                    ramp[IU] = u_open[k + 1] - u_open[k]
+                    ramp[IU] = u_end[k + 1] - u_open[k]
                 if nonlin and F_prev is not None and not lock:
                     ramp[IF:IF + n] = F - F_prev
                 znew += G1 @ ramp
