@@ -18,7 +18,8 @@ import numpy as np
 from ..experiment import write_experiment
 from ..jsonio import write_json
 from ..plant.model import CHANNELS
-from ..sim.config import load_sim_config, result_experiment
+from ..errors import ConfigError
+from ..sim.config import INTEGRATORS, load_sim_config, result_experiment
 from ..sim.effects import effects_to_config
 from ..sim.engine import fit_percent
 
@@ -30,6 +31,10 @@ def add_arguments(p):
     p.add_argument("--json", help="write the summary JSON here too")
     p.add_argument("--seed", type=int, help="override the config's seed")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--integrator", choices=INTEGRATORS,
+                   help="override the config's integrator: engine (exact discretization, the "
+                        "default) | ivp (the second simulator: solve_ivp with events; it also "
+                        "runs the truth-only effects)")
 
 
 def summary(setup, res) -> dict:
@@ -38,6 +43,7 @@ def summary(setup, res) -> dict:
     out = {"format": "beamnlp-simulation/1", "name": exp.name, "manoeuvre": setup.manoeuvre,
            "source": str(setup.source) if setup.source else None,
            "effects": effects_to_config(setup.effects), "seed": setup.seed,
+           "integrator": setup.integrator,
            "gains": exp.gains, "reference_deg": exp.reference_deg,
            "duration_s": float(res.t[-1] - res.t[0]), "samples": int(len(res.t)),
            "peak_torque_lb_in": res.peak_torque, "rms_torque_lb_in": res.rms_torque,
@@ -127,6 +133,12 @@ def plot_strains(path: Path, setup, res):
 
 def run(args) -> int:
     setup = load_sim_config(args.config, seed=args.seed)
+    if getattr(args, "integrator", None):
+        if args.integrator != "ivp" and setup.effects.truth_only:
+            raise ConfigError(f"{setup.effects.truth_only[0]} is a truth-only effect: only "
+                              "--integrator ivp runs it", file=str(args.config),
+                              key=f"effects.{setup.effects.truth_only[0]}")
+        setup.integrator = args.integrator
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"simulating {setup.experiment.name} ({setup.manoeuvre}, "

@@ -21,7 +21,11 @@ seed: 0                             # sensor and recording noise
 recording_noise: {volts_rms: 0.002} # added to the logged Thm..ST3, not fed back
 gain_rounding: 3                    # round every gain to 3 significant digits (analog pots)
 nonlinear_beam: false               # App. A.2's q_i^2 and q_i theta' terms
-integrator: {step_s: 0.001}         # largest internal step
+integrator: {step_s: 0.001}         # largest internal step (the engine's; the noise grid)
+integrator: {kind: ivp, step_s: 0.001, method: DOP853, rtol: 1.0e-10, atol: 1.0e-12}
+                                    # kind: engine (default, exact discretization) | ivp (the
+                                    # second simulator, scipy solve_ivp with events, which also
+                                    # runs the truth-only effects); `integrator: ivp` is short
 data: p45.csv                       # an experiment's record: simulate on its sample times
                                     # (and drive an open-loop run with its Va); fit% reported
 ```
@@ -49,6 +53,8 @@ SIM_KEYS = {"format", "name", "plant", "controller", "initial", "reference", "da
             "recording_noise", "impulse", "gain_rounding", "nonlinear_beam", "integrator",
             "excluded"}
 MANOEUVRES = ("initial", "slew", "impulse")
+INTEGRATORS = ("engine", "ivp")
+IVP_METHODS = ("DOP853", "RK45", "Radau", "LSODA", "BDF")
 DEFAULT_IMPULSE_LB_S = 0.002
 
 
@@ -67,11 +73,20 @@ class SimSetup:
     recorded: bool = False              # the config names a data file (exp.channels are measured)
     source: Path | None = None
     gain_rounding: int | None = None
+    integrator: str = "engine"          # engine | ivp
+    ivp_options: dict = field(default_factory=dict)   # method, rtol, atol for solve_ivp
 
-    def run(self, **over) -> SimResult:
+    def run(self, integrator: str | None = None, **over) -> SimResult:
         kw = dict(seed=self.seed, recording_noise=self.recording_noise, nonlinear=self.nonlinear,
                   step_s=self.step_s, control_rate_hz=self.control_rate_hz)
         kw.update(over)
+        kind = integrator or self.integrator
+        if kind == "ivp":
+            from .ivp import simulate_experiment_ivp
+
+            return simulate_experiment_ivp(self.experiment, self.effects, **{**self.ivp_options, **kw})
+        if kind != "engine":
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, not {kind!r}")
         return simulate_experiment(self.experiment, self.effects, **kw)
 
 
@@ -186,8 +201,24 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
     nl = as_bool(data.get("nonlinear_beam", False), ctx.sub("nonlinear_beam"))
     integ = data.get("integrator") or {}
     itc = ctx.sub("integrator")
-    check_keys(integ, {"step_s"}, itc)
+    if isinstance(integ, str):
+        integ = {"kind": integ}
+    check_keys(integ, {"step_s", "kind", "method", "rtol", "atol"}, itc)
     step = as_float(integ.get("step_s", DEFAULT_STEP_S), itc.sub("step_s"), min=1e-7, max=0.1)
+    kind = as_str(integ.get("kind", "engine"), itc.sub("kind"), INTEGRATORS)
+    ivp_opts = {}
+    for key in ("method", "rtol", "atol"):
+        if key in integ and kind != "ivp":
+            raise itc.sub(key).error("only with kind: ivp")
+    if "method" in integ:
+        ivp_opts["method"] = as_str(integ["method"], itc.sub("method"), IVP_METHODS)
+    for key in ("rtol", "atol"):
+        if key in integ:
+            ivp_opts[key] = as_float(integ[key], itc.sub(key), min=1e-14, max=1e-3)
+    if eff.truth_only and kind != "ivp":
+        raise ctx.sub("effects").sub(eff.truth_only[0]).error(
+            "a truth-only effect (not in the diagnosis vocabulary): only the second simulator "
+            "runs it; set integrator: ivp")
 
     recorded = "data" in data
     if recorded:
@@ -216,7 +247,7 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
                      mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
     return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
                     control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
-                    source=path, gain_rounding=rounding)
+                    source=path, gain_rounding=rounding, integrator=kind, ivp_options=ivp_opts)
 
 
 def simulate_config(path, *, seed: int | None = None):

@@ -15,6 +15,19 @@ effects:
   input_offset: {volts: 0.05}            # constant bias on the amplifier input
 ```
 
+Truth-only effects (test and benchmark "truth", NOT in the diagnosis vocabulary; only the
+second simulator ``beamnlp.sim.ivp`` runs them, the engine refuses them):
+
+```yaml
+effects:
+  slew_rate_limit: {volts_per_s: 40.0}   # the amplifier output follows its input at <= this rate
+  backlash: {rad: 0.01, motor_inertia_ratio: 0.25, mesh_hz: 60.0, mesh_zeta: 0.1}
+                                         # free play (total, rad) between the motor and the hub
+  mount_resonance: {freq_hz: 25.0, zeta: 0.05, coupling: 0.1}
+                                         # the motor housing on a compliant mount (pot reads
+                                         # hub minus housing angle)
+```
+
 ``hum_60hz_volts`` is the hum's amplitude (peak volts, not rms); each strain channel gets
 its own seeded random phase. ``volts_rms`` is the rms of the white part, drawn once per
 internal integrator step and held over the step (band-limited at half the internal rate).
@@ -30,7 +43,13 @@ from ..plant.model import CHANNELS
 EFFECT_NAMES = ("coulomb_friction", "hub_damping", "modal_damping", "actuator_saturation",
                 "time_delay", "sensor_noise", "unmodelled_modes", "sensor_gain", "input_offset")
 
+#: truth-only effects: the ivp simulator's, for blind benchmark cases outside the vocabulary
+TRUTH_EFFECT_NAMES = ("slew_rate_limit", "backlash", "mount_resonance")
+
 _KEYS = {
+    "slew_rate_limit": {"volts_per_s"},
+    "backlash": {"rad", "motor_inertia_ratio", "mesh_hz", "mesh_zeta"},
+    "mount_resonance": {"freq_hz", "zeta", "coupling"},
     "coulomb_friction": {"torque_lb_in", "stiction_lb_in"},
     "hub_damping": {"c_lb_in_s"},
     "modal_damping": {"scale"},
@@ -59,6 +78,27 @@ class Effects:
     modes: int | None = None             #: exact-integral mode count of the true beam
     sensor_gain: dict = field(default_factory=dict)   #: channel -> scale
     offset_volts: float = 0.0
+    # ---- truth-only effects (``beamnlp.sim.ivp`` only; see TRUTH_EFFECT_NAMES)
+    slew_volts_per_s: float | None = None  #: amplifier slew-rate limit (V/s)
+    backlash_rad: float = 0.0            #: total free play between motor and hub (rad)
+    backlash_inertia_ratio: float = 0.25  #: motor rotor inertia / the hub's M[0, 0]
+    backlash_mesh_hz: float = 60.0       #: gear-mesh contact frequency (rotor on a fixed hub)
+    backlash_zeta: float = 0.1           #: gear-mesh contact damping ratio
+    mount_hz: float | None = None        #: motor-mount resonance frequency (Hz)
+    mount_zeta: float = 0.05
+    mount_coupling: float = 0.1          #: the hub's M[0, 0] / the housing's inertia
+
+    @property
+    def truth_only(self) -> tuple:
+        """Names of the truth-only effects that are on (empty for the SPEC vocabulary)."""
+        on = []
+        if self.slew_volts_per_s is not None:
+            on.append("slew_rate_limit")
+        if self.backlash_rad > 0.0:
+            on.append("backlash")
+        if self.mount_hz is not None:
+            on.append("mount_resonance")
+        return tuple(on)
 
     @property
     def friction(self) -> bool:
@@ -81,7 +121,7 @@ def parse_effects(spec, ctx: Ctx | None = None) -> Effects:
     ctx = ctx or Ctx(None, "effects")
     if spec is None:
         return Effects()
-    check_keys(spec, set(EFFECT_NAMES), ctx)
+    check_keys(spec, set(EFFECT_NAMES) | set(TRUTH_EFFECT_NAMES), ctx)
     kw = {}
     for name, val in spec.items():
         c = ctx.sub(name)
@@ -142,6 +182,30 @@ def _one(name, d, c, kw):
         kw["sensor_gain"] = sg
     elif name == "input_offset":
         kw["offset_volts"] = req("volts")
+    elif name == "slew_rate_limit":
+        kw["slew_volts_per_s"] = _positive(req("volts_per_s"), c.sub("volts_per_s"))
+    elif name == "backlash":
+        kw["backlash_rad"] = _positive(req("rad", max=1.0), c.sub("rad"))
+        for key, field_ in (("motor_inertia_ratio", "backlash_inertia_ratio"),
+                            ("mesh_hz", "backlash_mesh_hz")):
+            if key in d:
+                kw[field_] = _positive(as_float(d[key], c.sub(key)), c.sub(key))
+        if "mesh_zeta" in d:
+            kw["backlash_zeta"] = as_float(d["mesh_zeta"], c.sub("mesh_zeta"), min=0.0, max=10.0)
+    elif name == "mount_resonance":
+        kw["mount_hz"] = _positive(req("freq_hz"), c.sub("freq_hz"))
+        if "zeta" in d:
+            kw["mount_zeta"] = as_float(d["zeta"], c.sub("zeta"), min=0.0, max=10.0)
+        if "coupling" in d:
+            kw["mount_coupling"] = _positive(as_float(d["coupling"], c.sub("coupling")), c.sub("coupling"))
+
+
+def _positive(v: float, c: Ctx) -> float:
+    import math
+
+    if not (v > 0.0) or not math.isfinite(v):
+        raise c.error(f"must be a finite number > 0, got {v}")
+    return v
 
 
 def effects_to_config(e: Effects) -> dict:
@@ -166,4 +230,12 @@ def effects_to_config(e: Effects) -> dict:
         out["sensor_gain"] = items[0] if len(items) == 1 else items
     if e.offset_volts:
         out["input_offset"] = {"volts": e.offset_volts}
+    if e.slew_volts_per_s is not None:
+        out["slew_rate_limit"] = {"volts_per_s": e.slew_volts_per_s}
+    if e.backlash_rad > 0.0:
+        out["backlash"] = {"rad": e.backlash_rad, "motor_inertia_ratio": e.backlash_inertia_ratio,
+                           "mesh_hz": e.backlash_mesh_hz, "mesh_zeta": e.backlash_zeta}
+    if e.mount_hz is not None:
+        out["mount_resonance"] = {"freq_hz": e.mount_hz, "zeta": e.mount_zeta,
+                                  "coupling": e.mount_coupling}
     return out

@@ -150,6 +150,9 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     control_rate_hz : None = continuous-time law; a rate = the law sampled with a ZOH.
     """
     eff = parse_effects(effects)
+    if eff.truth_only:
+        raise ValueError(f"{', '.join(eff.truth_only)}: truth-only effect(s), run by the second "
+                         "simulator only (beamnlp.sim.ivp, integrator: ivp)")
     if not noise:
         eff = eff.without_noise()
     with single_thread_blas():
