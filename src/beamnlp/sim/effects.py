@@ -21,9 +21,10 @@ second simulator ``beamnlp.sim.ivp`` runs them, the engine refuses them):
 ```yaml
 effects:
   slew_rate_limit: {volts_per_s: 40.0}   # the amplifier output follows its input at <= this rate
-  backlash: {rad: 0.01, motor_inertia_ratio: 0.25, mesh_hz: 60.0, mesh_zeta: 0.1}
-                                         # free play (total, rad) between the motor and the hub
-  mount_resonance: {freq_hz: 25.0, zeta: 0.05, coupling: 0.1}
+  backlash: {rad: 0.01, motor_inertia_ratio: 0.001, mesh_hz: 150.0, mesh_zeta: 0.1}
+                                         # free play (total, rad) between a motor rotor (its
+                                         # inertia added to the model's) and the hub
+  mount_resonance: {freq_hz: 5.0, zeta: 0.02, coupling: 1.0}
                                          # the motor housing on a compliant mount (pot reads
                                          # hub minus housing angle)
 ```
@@ -81,12 +82,13 @@ class Effects:
     # ---- truth-only effects (``beamnlp.sim.ivp`` only; see TRUTH_EFFECT_NAMES)
     slew_volts_per_s: float | None = None  #: amplifier slew-rate limit (V/s)
     backlash_rad: float = 0.0            #: total free play between motor and hub (rad)
-    backlash_inertia_ratio: float = 0.25  #: motor rotor inertia / the hub's M[0, 0]
-    backlash_mesh_hz: float = 60.0       #: gear-mesh contact frequency (rotor on a fixed hub)
+    backlash_inertia_ratio: float = 0.001  #: motor rotor inertia (added) / the hub's M[0, 0]
+    backlash_mesh_hz: float = 150.0      #: gear-mesh contact frequency (rotor against the hub's
+    #: instantaneous inertia 1 / (M^-1)[0, 0], the beam's modes free)
     backlash_zeta: float = 0.1           #: gear-mesh contact damping ratio
     mount_hz: float | None = None        #: motor-mount resonance frequency (Hz)
-    mount_zeta: float = 0.05
-    mount_coupling: float = 0.1          #: the hub's M[0, 0] / the housing's inertia
+    mount_zeta: float = 0.02
+    mount_coupling: float = 1.0          #: the hub's M[0, 0] / the housing's inertia
 
     @property
     def truth_only(self) -> tuple:

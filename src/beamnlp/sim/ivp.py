@@ -137,8 +137,12 @@ class _IVP:
             J0 = self.M[0, 0]
             self.Jm = eff.backlash_inertia_ratio * J0
             w_mesh = 2 * math.pi * eff.backlash_mesh_hz
-            self.kg = self.Jm * w_mesh ** 2          # the rotor alone on a fixed hub rings at mesh_hz
-            self.cg = 2 * eff.backlash_zeta * self.Jm * w_mesh
+            # the mesh rings at mesh_hz with the rotor against the hub's instantaneous inertia
+            # (the hub with the beam's modes free: 1 / (M^-1)[0, 0])
+            Jh = 1.0 / self.Minv[0, 0]
+            Jr = self.Jm * Jh / (self.Jm + Jh)
+            self.kg = Jr * w_mesh ** 2
+            self.cg = 2 * eff.backlash_zeta * Jr * w_mesh
             self.half = 0.5 * eff.backlash_rad
             bemf = p.motor.back_emf
             self.bemf_m = bemf                       # the back EMF acts on the rotor
@@ -473,12 +477,15 @@ class _IVP:
                 z[n] = 0.0
                 self.events["stick"] += 1
 
-    def handle(self, tag, t, z, c, mode):
+    def handle(self, tag, t, z, c, mode, instant=False):
+        """Apply the event ``tag`` at t. ``instant``: it fired as soon as its segment began."""
         n = self.n
         if tag == "stop":
             z[n] = 0.0
             ta = self.tau_app(z, self.u_amp(t, z, c, mode), mode)
-            if abs(ta) <= self.fs:
+            # a hub that stops again the instant it reversed or broke away sits exactly at the
+            # stiction limit with the torque falling through it: it sticks
+            if abs(ta) <= self.fs or instant:
                 mode["lock"] = True
                 self.events["stick"] += 1
             else:
@@ -562,6 +569,7 @@ class _IVP:
         events_armed = self.fric or self.sat is not None or self.slew is not None or self.bl
         max_step = EVENT_MAX_STEP if events_armed else np.inf
         ctrl_i = 0
+        zero_len = 0
         while t < self.tend - self.tol:
             # an input may jump here (a breakpoint), unless this restart is only an event's
             at_break = (not after_event) or (bi < len(breaks) and breaks[bi] <= t + self.tol) \
@@ -602,11 +610,14 @@ class _IVP:
                 zj = sol.y_events[hits[0]][0].copy()
                 self._push(t, te, sol.sol, md, c)
                 z = zj
+                instant = te - t <= 1e-12 * max(1.0, abs(t))
                 for j in hits:
-                    self.handle(evs[j][1], te, z, c, mode)
+                    self.handle(evs[j][1], te, z, c, mode, instant)
                 nev += 1
-                if nev > MAX_EVENTS:
-                    raise RuntimeError(f"more than {MAX_EVENTS} events by t = {te:.6g} s (chattering)")
+                zero_len = zero_len + 1 if instant else 0
+                if nev > MAX_EVENTS or zero_len > 100:
+                    raise RuntimeError(f"{nev} events by t = {te:.6g} s, {zero_len} at one "
+                                       "instant (chattering)")
                 if self.cont and self.D > 0:
                     heapq.heappush(dyn, te + self.D)
                 t = te
