@@ -6,7 +6,12 @@ baseline run in the same process: scipy's solve_ivp (RK45, max_step 1 ms) on the
 closed loop, with the friction smoothed (tanh) since solve_ivp has no stick phase, the delay
 read from the command history and the noise held over 1 ms. Target: < 0.5 s (>= 20x real time).
 
-    python benchmarks/bench_sim.py [--repeat 7]
+Issue 12 adds the project's second simulator (``beamnlp.sim.ivp``, solve_ivp DOP853 with
+event-located stick-slip and a continuous-time delay buffer): its medians on the same 10 s
+runs (nominal; friction + delay; friction + delay + noise), the ratio to the engine's
+median in the same run, and the fit % between the two.
+
+    python benchmarks/bench_sim.py [--repeat 7] [--ivp-repeat 3]
 """
 from __future__ import annotations
 
@@ -28,6 +33,7 @@ from beamnlp.experiment import Experiment
 from beamnlp.plant.model import preset
 from beamnlp.sim import fit_percent, simulate_experiment
 from beamnlp.sim.engine import _Law
+from beamnlp.sim.ivp import simulate_experiment_ivp
 
 DURATION = 10.0
 GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 2.407560088031861,
@@ -104,6 +110,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--baseline-repeat", type=int, default=1)
+    ap.add_argument("--ivp-repeat", type=int, default=3, help="0 skips the second simulator")
     a = ap.parse_args(argv)
     exp = experiment()
     t_cont, r_cont = median_time(lambda: simulate_experiment(exp, EFFECTS, seed=0), a.repeat)
@@ -130,6 +137,19 @@ def main(argv=None):
               f"stick events {r_cont.info['events']}, stuck {r_cont.info['stuck_time_s']:.3f} s")
     ok = t_cont < 0.5 and t_samp < 0.5
     print("target < 0.5 s (>= 20x real time): " + ("met" if ok else "NOT met"))
+    if a.ivp_repeat <= 0:
+        return
+    print()
+    print(f"second simulator (solve_ivp DOP853, rtol 1e-10) vs the engine, 10 s closed loop, "
+          f"median of {a.ivp_repeat} (engine: of {a.repeat})")
+    print(f"{'effects':34s} {'engine s':>9s} {'ivp s':>9s} {'ivp/engine':>11s} {'min fit %':>10s}")
+    no_noise = {k: v for k, v in EFFECTS.items() if k != "sensor_noise"}
+    for label, eff in (("nominal", None), ("friction + delay", no_noise),
+                       ("friction + delay + noise", EFFECTS)):
+        te, re = median_time(lambda: simulate_experiment(exp, eff, seed=0), a.repeat)
+        ti, ri = median_time(lambda: simulate_experiment_ivp(exp, eff, seed=0), a.ivp_repeat)
+        fit = min(fit_percent(re.channels[c], ri.channels[c]) for c in ("Thm", "ST1", "ST2", "ST3"))
+        print(f"{label:34s} {te:9.4f} {ti:9.4f} {ti / te:11.1f} {fit:10.3f}")
 
 
 if __name__ == "__main__":

@@ -123,3 +123,29 @@ def test_ivp_delay_is_the_continuous_one():
     s_sim, (J, c, k), _ = rigid_closed_loop(D, 1e-3, sim=simulate_experiment_ivp)
     s_true = dominant_root(J, c, k, D)
     assert abs(s_sim - s_true) < 1e-4 * abs(s_true), (s_sim, s_true)
+
+
+def test_segment_system_is_the_reference_rhs():
+    """The assembled per-segment linear system equals the term-by-term right-hand side."""
+    from beamnlp.sim.effects import parse_effects
+    from beamnlp.sim.ivp import _IVP
+
+    rng = np.random.default_rng(3)
+    eff = {"coulomb_friction": {"torque_lb_in": 0.2}, "actuator_saturation": {"volts": 2.0},
+           "sensor_noise": {"volts_rms": 0.02}, "backlash": {"rad": 0.01},
+           "mount_resonance": {"freq_hz": 5.0}, "slew_rate_limit": {"volts_per_s": 30.0}}
+    gains = dict(SLEW, G_int=0.3)
+    exp = closed(gains)
+    s = _IVP(exp, parse_effects(eff), 0, 0.0, False, 1e-3, None, "DOP853", 1e-10, 1e-12)
+    c = s.consts(0.3)
+    for lock in (False, True):
+        for contact in (-1, 0, 1):
+            for slew in (0, 1):
+                for sat in (0, 1):
+                    mode = {"lock": lock, "d": -1, "sat": sat, "slew": slew, "contact": contact}
+                    z = rng.standard_normal(s.N) * 0.1
+                    if lock:
+                        z[s.n] = 0.0
+                    a = s.rhs(0.3, z, c, mode)
+                    b = s.rhs_fast(0.3, z, s.system(c, mode), c, mode)
+                    assert np.allclose(a, b, rtol=1e-12, atol=1e-12), (mode, a - b)

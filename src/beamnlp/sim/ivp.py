@@ -52,6 +52,10 @@ DEFAULT_ATOL = 1e-12
 EVENT_MAX_STEP = 2e-3
 #: at most this many events in one run (a chattering stick-slip is reported, not looped)
 MAX_EVENTS = 200_000
+#: Chebyshev nodes on [0, 1] and the inverse Vandermonde matrix of the degree-8 polynomial
+#: through them (the command history, per solver step)
+_NODES = 0.5 - 0.5 * np.cos((2 * np.arange(9) + 1) * np.pi / 18)
+_VINV = np.linalg.inv(np.vander(_NODES, 9, increasing=True))
 
 
 def simulate_experiment_ivp(exp, effects=None, *, seed: int = 0, noise: bool = True,
@@ -162,6 +166,13 @@ class _IVP:
             self.Kn = law.Kn               # V_cmd = Kn . m + Kxi . xs + Gs r
             self.Kxi = law.Kxi
             self.Gs = law.Gs
+        # the law's state part g(z) = Kn . (m - n) + Kxi . xs (V_cmd = g(z) + Kn . n + Gs r)
+        self.kvec = np.zeros(self.N)
+        if self.cont:
+            self.kvec[:n] = self.Kn @ self.Tm
+            if self.mt:
+                self.kvec[self.i_mt] = -self.Kn[0] * self.Tm[0, 0]
+            self.kvec[self.i_xs:self.i_xs + self.nr + self.ni] = self.Kxi
         self.noise = b.noise
         self.grid = b.grid
         self.sat = eff.saturation_volts
@@ -239,6 +250,45 @@ class _IVP:
         j = min(max(j, 0), len(self.hist) - 1)
         return self.hist[j].sol(t)
 
+    def g_hist(self, t, deriv=False):
+        """g(z(t)) (or its time derivative) at an earlier time t, from the command history.
+
+        Each solver step's dense output is a polynomial (degree 7 for DOP853); g on that step
+        is stored as the degree-8 polynomial through 9 Chebyshev nodes, so this is the dense
+        output itself (to rounding), for a fraction of the cost of evaluating the state.
+        """
+        j = bisect.bisect_right(self.hist_ta, t) - 1
+        j = min(max(j, 0), len(self.hist) - 1)
+        pts, coef = self.hist[j].c["_poly"]
+        i = bisect.bisect_right(pts, t) - 1
+        i = min(max(i, 0), len(pts) - 2)
+        h = pts[i + 1] - pts[i]
+        x = (t - pts[i]) / h
+        cc = coef[i]
+        if not deriv:
+            v = 0.0
+            for a in cc[::-1]:
+                v = v * x + a
+            return v
+        v = 0.0
+        for k in range(len(cc) - 1, 0, -1):
+            v = v * x + k * cc[k]
+        return v / h
+
+    def _poly(self, sol, ta, tb):
+        """The per-step polynomial coefficients of g(z(t)) on a finished segment."""
+        ts = np.asarray(sol.ts, dtype=float)
+        if len(ts) < 2:
+            ts = np.array([ta, tb])
+        h = np.diff(ts)
+        keep = h > 0
+        ts0, h = ts[:-1][keep], h[keep]
+        pts = np.concatenate([ts0, [ts0[-1] + h[-1]]]) if len(ts0) else np.array([ta, tb])
+        tau = (ts0[:, None] + _NODES[None, :] * h[:, None]).ravel()
+        g = self.kvec @ sol(tau)
+        coef = g.reshape(len(ts0), len(_NODES)) @ _VINV.T
+        return list(pts), coef
+
     # ------------------------------------------------------------------ the amplifier
     def u_raw(self, t, z, c):
         """The amplifier input before saturation: V_cmd(t - D) + offset."""
@@ -251,8 +301,8 @@ class _IVP:
         if self.D == 0.0:
             return self.cmd(z, c["nk"], self.r_at(t) if self.shaper else self.law.r) + self.off
         td = t - self.D
-        zd = self.z_hist(td)
-        return self.cmd(zd, c["nk_del"], self.r_at(td) if self.shaper else self.law.r) + self.off
+        r = self.r_at(td) if self.shaper else self.law.r
+        return self.g_hist(td) + c["kn_del"] + self.Gs * r + self.off
 
     def u_raw_dot(self, t, z, c):
         if c["pre"] or self.sampled:
@@ -260,10 +310,10 @@ class _IVP:
         if self.open:
             return c["va_slope"]
         td = t - self.D
-        zd = z if self.D == 0.0 else self.z_hist(td)
-        nk = c["nk"] if self.D == 0.0 else c["nk_del"]
-        r = self.r_at(td) if self.shaper else self.law.r
-        return self.cmd_dot(zd, nk, r, self.r_dot(td))
+        if self.D == 0.0:
+            r = self.r_at(td) if self.shaper else self.law.r
+            return self.cmd_dot(z, c["nk"], r, self.r_dot(td))
+        return self.g_hist(td, deriv=True) + self.Gs * self.r_dot(td)
 
     def u_in(self, t, z, c, mode):
         """The amplifier input after saturation (what the slew limiter follows)."""
@@ -351,6 +401,89 @@ class _IVP:
             dz[k + 1] = (-self.B[0] * u - self.cb * z[k + 1] - self.kb * z[k]) / self.Jb
         return dz
 
+    def system(self, c, mode):
+        """The segment's right-hand side as dz = A z + bu u + k0 (+ kr r(t) for a shaped r).
+
+        The same equations as ``rhs`` (the reference form, kept for the nonlinear beam and
+        checked against this one in the tests), assembled once per segment.
+        """
+        n, N = self.n, self.N
+        A = np.zeros((N, N))
+        bu = np.zeros(N)
+        k0 = np.zeros(N)
+        kr = np.zeros(N)
+        lock = mode["lock"]
+        if lock:
+            Mi = np.zeros((n, n))
+            Mi[1:, 1:] = self.Mmm_inv
+        else:
+            Mi = self.Minv
+            A[:n, n:2 * n] = np.eye(n)
+        if lock:
+            A[1:n, n + 1:2 * n] = np.eye(n - 1)
+        A[n:2 * n, :n] = -Mi @ self.K
+        A[n:2 * n, n:2 * n] = -Mi @ self.C
+        if not self.bl:
+            bu[n:2 * n] = Mi @ self.B
+        if self.fric and not lock:
+            k0[n:2 * n] += Mi[:, 0] * (-self.fk * mode["d"])
+        if self.bl:
+            k = self.i_bm
+            gvec = np.zeros(N)
+            g0 = 0.0
+            if mode["contact"] != 0:
+                gvec[k], gvec[0] = self.kg, -self.kg
+                gvec[k + 1], gvec[n] = self.cg, -self.cg
+                g0 = -self.kg * mode["contact"] * self.half
+            A[n:2 * n, :] += np.outer(Mi[:, 0], gvec)
+            k0[n:2 * n] += Mi[:, 0] * g0
+            A[k, k + 1] = 1.0
+            A[k + 1, :] -= gvec / self.Jm
+            A[k + 1, k + 1] -= self.bemf_m / self.Jm
+            bu[k + 1] = self.B[0] / self.Jm
+            k0[k + 1] = -g0 / self.Jm
+        if self.mt:
+            k = self.i_mt
+            A[k, k + 1] = 1.0
+            A[k + 1, k] = -self.kb / self.Jb
+            A[k + 1, k + 1] = -self.cb / self.Jb
+            bu[k + 1] = -self.B[0] / self.Jb
+        if self.cont and self.nr + self.ni:
+            law = self.law
+            nk = c["nk"]
+            for j, ch in enumerate(law.rate):
+                row = self.i_xs + j
+                a = law.g0[j] * law.lam[j]
+                A[row, :n] = -a * self.Tm[ch]
+                if self.mt and ch == 0:
+                    A[row, self.i_mt] = a * self.Tm[0, 0]
+                A[row, row] = -law.lam[j]
+                k0[row] = -a * nk[ch]
+            if self.ni:
+                row = self.i_xs + self.nr
+                A[row, :n] = -self.Tm[0]
+                if self.mt:
+                    A[row, self.i_mt] = self.Tm[0, 0]
+                k0[row] = -nk[0]
+                if self.shaper is None:
+                    k0[row] += law.r / law.GP[0]
+                else:
+                    kr[row] = 1.0 / law.GP[0]
+        if self.slew is not None and mode["slew"] != 0:
+            k0[self.i_ua] = mode["slew"] * self.slew
+        return A, bu, k0, (kr if self.shaper is not None and kr.any() else None)
+
+    def rhs_fast(self, t, z, sysm, c, mode):
+        A, bu, k0, kr = sysm
+        slewing = self.slew is not None and mode["slew"] != 0
+        u = float(z[self.i_ua]) if slewing else self.u_in(t, z, c, mode)
+        dz = A @ z + bu * u + k0
+        if kr is not None:
+            dz += kr * self.r_at(t)
+        if self.slew is not None and not slewing and not mode["sat"]:
+            dz[self.i_ua] = self.u_raw_dot(t, z, c)
+        return dz
+
     # ------------------------------------------------------------------ events
     def make_events(self, c, mode):
         evs = []
@@ -406,6 +539,7 @@ class _IVP:
         if self.cont and self.D > 0.0:
             kd = min(max(bisect.bisect_right(g, t - self.D + tol) - 1, 0), len(g) - 1)
             c["nk_del"] = self.noise[kd]
+            c["kn_del"] = float(self.Kn @ self.noise[kd])
         if self.sampled:
             if c["pre"] or not self.held_t:
                 c["held_del"] = 0.0
@@ -592,7 +726,12 @@ class _IVP:
             tb = min(tb, self.tend)
             md = dict(mode)
             evs = self.make_events(c, md)
-            sol = solve_ivp(lambda tt, zz: self.rhs(tt, zz, c, md), (t, tb), z, method=self.method,
+            if self.nonlinear:
+                fun = (lambda tt, zz: self.rhs(tt, zz, c, md))
+            else:
+                sysm = self.system(c, md)
+                fun = (lambda tt, zz: self.rhs_fast(tt, zz, sysm, c, md))
+            sol = solve_ivp(fun, (t, tb), z, method=self.method,
                             rtol=self.rtol, atol=self.atol, dense_output=True,
                             events=[e for e, _ in evs] or None, max_step=max_step)
             if sol.status < 0:
@@ -638,6 +777,9 @@ class _IVP:
         return self._output(nseg, nev)
 
     def _push(self, ta, tb, sol, mode, c):
+        if self.cont and self.D > 0:
+            c = dict(c)
+            c["_poly"] = self._poly(sol, ta, tb)
         self.hist.append(_Seg(ta, tb, sol, dict(mode), c))
         self.hist_ta.append(ta)
 
