@@ -109,7 +109,7 @@ def median_time(fn, repeat):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--baseline-repeat", type=int, default=1)
+    ap.add_argument("--baseline-repeat", type=int, default=1, help="0 skips the baseline")
     ap.add_argument("--ivp-repeat", type=int, default=3, help="0 skips the second simulator")
     a = ap.parse_args(argv)
     exp = experiment()
@@ -123,7 +123,10 @@ def main(argv=None):
     s = _Sim(exp, parse_effects(EFFECTS), 0, 0.0, False, 1e-3, None)
     s._grid()
     s._noise()
-    t_base, sol = median_time(lambda: baseline(exp, s.grid, s.noise), a.baseline_repeat)
+    if a.baseline_repeat > 0:
+        t_base, sol = median_time(lambda: baseline(exp, s.grid, s.noise), a.baseline_repeat)
+    else:                          # --baseline-repeat 0: skip the (slow) baseline
+        t_base, sol = float("nan"), None
     print(f"10 s of the experimental plant, friction + delay + noise, {len(exp.t)} samples; "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, median of {a.repeat} runs")
     print(f"{'run':34s} {'median s':>9s} {'x real time':>12s} {'x faster than baseline':>23s}")
@@ -131,7 +134,7 @@ def main(argv=None):
                      ("exact discretization, 1 kHz law", t_samp),
                      ("baseline solve_ivp RK45", t_base)):
         print(f"{name:34s} {tt:9.4f} {DURATION / tt:12.1f} {t_base / tt:23.1f}")
-    if sol.success:
+    if sol is not None and sol.success:
         th = sol.y[0]
         print(f"agreement with the baseline (fit % of theta): {fit_percent(th, r_cont.theta):.2f}; "
               f"stick events {r_cont.info['events']}, stuck {r_cont.info['stuck_time_s']:.3f} s")

@@ -38,7 +38,7 @@ EFFECTS = {
     "coulomb_friction": {"coulomb_friction": {"torque_lb_in": 0.15, "stiction_lb_in": 0.2}},
     "hub_damping": {"hub_damping": {"c_lb_in_s": 2.5}},
     "modal_damping": {"modal_damping": {"scale": 8.0}},
-    "actuator_saturation": {"actuator_saturation": {"volts": 0.3}},
+    "actuator_saturation": {"actuator_saturation": {"volts": 0.6}},
     "time_delay": {"time_delay": {"seconds": 0.012}},
     "sensor_noise": {"sensor_noise": {"volts_rms": 0.02, "hum_60hz_volts": 0.03}},
     "unmodelled_modes": {"unmodelled_modes": {"count": 5}},
@@ -78,6 +78,8 @@ def test_closed_loop_agrees_with_engine(name):
     if name != "sensor_noise":        # noise on the strain gauges of a slew barely shows on Thm
         moved(exp, eff, re)
     assert ri.info["integrator"] == "ivp"
+    if name == "actuator_saturation":        # it enters and leaves the limit (corner events)
+        assert ri.info["events"]["saturation"] >= 2
 
 
 @pytest.mark.parametrize("name", ["coulomb_friction", "hub_damping", "modal_damping",
