@@ -99,18 +99,20 @@ def rigid_closed_loop(D, step_s, sim=simulate_experiment, **kw):
 
 
 def test_closed_loop_delay_dominant_root():
-    D, h = 0.03, 1e-4
-    s_sim, (J, c, k), r = rigid_closed_loop(D, h)
-    s_true = dominant_root(J, c, k, D)
-    s_nodelay = dominant_root(J, c, k, 0.0)
+    D = 0.03
+    s_true = dominant_root(0.5, 2.0, 0.7625 * 20.0 * POT, D)
+    s_nodelay = dominant_root(0.5, 2.0, 0.7625 * 20.0 * POT, 0.0)
     # the delay matters: it takes the decay rate from -2 to about -0.54 1/s
     assert abs(s_true.real - s_nodelay.real) > 1.0
-    assert abs(s_sim.real - s_true.real) < 0.01 * abs(s_true.real), (s_sim, s_true)
-    assert abs(s_sim.imag - s_true.imag) < 1e-3 * abs(s_true.imag), (s_sim, s_true)
-    # the engine holds the delayed command over each step (a zero-order hold): its root is the
-    # root of the delay D + h/2, to the fitting's precision
-    s_zoh = dominant_root(J, c, k, D + h / 2)
-    assert abs(s_sim - s_zoh) < 1e-5 * abs(s_zoh), (s_sim, s_zoh)
+    err = {}
+    for h in (1e-3, 2.5e-4):
+        s_sim, _, _ = rigid_closed_loop(D, h)
+        assert abs(s_sim.real - s_true.real) < 1e-4 * abs(s_true.real), (h, s_sim, s_true)
+        assert abs(s_sim.imag - s_true.imag) < 1e-5 * abs(s_true.imag), (h, s_sim, s_true)
+        err[h] = abs(s_sim - s_true)
+    # the engine ramps the delayed command over each step (first-order hold): second order
+    # in h (a zero-order hold would be first order, an extra h/2 of delay: -0.517 at 1 ms)
+    assert err[2.5e-4] < err[1e-3] / 8, err
 
 
 def test_first_step_reaches_the_amplifier_late():

@@ -2,8 +2,9 @@
 
 Every effect of SPEC.md section 5, closed loop (a 7-gain slew and a position law from 45 deg)
 and open loop (a logged doublet): both simulators must agree to >= 99.5 % fit (SPEC.md
-section 4's fit%) on every channel. The engine holds a delayed or saturated command over each
-internal step (O(h)); the comparison runs it at h = 0.25 ms. Each effect is also checked to
+section 4's fit%) on every channel. The engine holds a saturated command over each internal
+step (O(h)); the comparison runs it at h = 0.25 ms there (its delayed command is ramped over
+each step, second order, and runs at 1 ms). Each effect is also checked to
 move the response by more than the tolerance, so the agreement is not the nominal's.
 """
 import numpy as np
@@ -14,7 +15,7 @@ from beamnlp.plant.model import CHANNELS, preset
 from beamnlp.sim.engine import fit_percent, simulate_experiment
 from beamnlp.sim.ivp import simulate_experiment_ivp
 
-H = 2.5e-4          # engine step where it holds a command (delay, saturation)
+H = 2.5e-4          # engine step where it holds a command (saturation)
 TOL = 99.5
 SLEW = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 2.407560088031861,
         "G_ST2": -8.799649424807656, "G_ST3": 3.898837758204557, "G_thdot": 4.07624507834364,
@@ -48,7 +49,7 @@ EFFECTS = {
 
 
 def step_for(eff):
-    return H if ("time_delay" in eff or "actuator_saturation" in eff) else 1e-3
+    return H if "actuator_saturation" in eff else 1e-3
 
 
 def agree(exp, eff, **kw):

@@ -20,7 +20,9 @@ are not part of the linear system (friction torque, noise, delayed/saturated com
 nonlinear terms) are held over each step; the nonlinear forces are extrapolated linearly
 over the step (second-order exponential integrator), with the hub-inertia term m sum(beta q^2)
 theta'' taken at the current instant ((M + dJ e0 e0') q'' = Q, Sherman-Morrison). With a continuous law and no delay or saturation
-the controller is inside the linear system, so a linear run is exact to rounding. In the open
+the controller is inside the linear system, so a linear run is exact to rounding. A
+continuous law's delayed command ramps over each step between its values at t_k - D and
+t_k+1 - D (first-order hold, second order in h; both are known since D >= h). In the open
 loop the logged Va is interpolated linearly between samples (first-order hold, also exact).
 
 Stick-slip (``coulomb_friction``): in slip the hub sees -f sign(theta'); a sign change of
@@ -205,7 +207,12 @@ class _Sim:
         # inputs that ramp over a step: the open-loop Va (linear interpolation) and the
         # nonlinear forces (linear extrapolation from the last step: a 2nd-order exponential
         # integrator for them)
-        self.foh = self.open or self.nonlinear
+        # a continuous law's delayed command ramps over each step between its (known) values
+        # at t_k - D and t_k+1 - D: a first-order hold, second order in h (a zero-order hold
+        # acts as an extra h/2 of delay)
+        self.foh_delay = self.mode == "split" and eff.delay_s > 0
+        self.ramp_u = self.open or self.foh_delay
+        self.foh = self.open or self.nonlinear or self.foh_delay
         self._cache = {}
 
     # ----------------------------------------------------------------- matrices
@@ -415,6 +422,8 @@ class _Sim:
         out_stuck = np.zeros(ns, dtype=bool)
 
         cmd_hist = np.zeros(K + 1)
+        smooth_hist = np.zeros(K + 1)           # the state part kz . z of the command
+        u_ramp = 0.0
         dptr = 0
         held = 0.0
         v = np.zeros(nv)
@@ -473,7 +482,8 @@ class _Sim:
             nk = noise[k]
             # ---- the command at t_k
             if cmd_state:
-                vcmd = float(kz @ z) + cmd_const[k]
+                smooth_hist[k] = float(kz @ z)
+                vcmd = smooth_hist[k] + cmd_const[k]
             elif sampled:
                 if self.is_ctrl[k]:
                     m = self.Tm @ z[:n] + nk
@@ -502,10 +512,36 @@ class _Sim:
                 while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
                     dptr += 1
                 # zero pre-history: before t0 + D the amplifier has been commanded nothing
-                ud = cmd_hist[dptr] if grid[0] <= tk + tol else 0.0
+                started = grid[0] <= tk + tol
+                ud = cmd_hist[dptr] if started else 0.0
                 u = ud + off
                 if sat is not None:
                     u = min(max(u, -sat), sat)
+                if self.foh_delay and k < K:
+                    u_ramp = 0.0
+                    if started:
+                        # the command's state part at t_k+1 - D (<= t_k: already known),
+                        # linear between grid points; the held (noise, reference) part is
+                        # kept from t_k - D
+                        te = grid[k + 1] - D
+                        j = dptr
+                        while j + 1 <= k and grid[j + 1] <= te + tol:
+                            j += 1
+                        s_end = smooth_hist[j]
+                        if grid[j] < te - tol and j + 1 <= k:
+                            w = (te - grid[j]) / (grid[j + 1] - grid[j])
+                            s_end += w * (smooth_hist[j + 1] - smooth_hist[j])
+                        s_start = smooth_hist[dptr]
+                        if grid[dptr] < tk - tol and dptr + 1 <= k:
+                            w = (tk - grid[dptr]) / (grid[dptr + 1] - grid[dptr])
+                            s_start += w * (smooth_hist[dptr + 1] - smooth_hist[dptr])
+                            u = s_start + cmd_const[dptr] + off
+                            if sat is not None:
+                                u = min(max(u, -sat), sat)
+                        u_fin = s_end + cmd_const[dptr] + off
+                        if sat is not None:
+                            u_fin = min(max(u_fin, -sat), sat)
+                        u_ramp = u_fin - u
             # ---- nonlinear generalized forces (App. A.2)
             F = None
             if nonlin:            # Coriolis and centrifugal parts (zero while the hub is locked)
@@ -572,6 +608,8 @@ class _Sim:
                 ramp[:] = 0.0
                 if openl:
                     ramp[IU] = u_end[k + 1] - u_open[k]
+                elif self.foh_delay:
+                    ramp[IU] = u_ramp
                 if nonlin and F_prev is not None and not lock:
                     ramp[IF:IF + n] = F - F_prev
                 znew += G1 @ ramp
@@ -652,7 +690,7 @@ class _Sim:
             s = lo + (hi - lo) * flo / (flo - fhi)
         zs = zs.copy()
         zs[n] = 0.0
-        us = u + ramp[IU] * s / hk if self.open else u
+        us = u + ramp[IU] * s / hk if self.ramp_u else u
         if self.mode == "linear":
             us = amp_input_linear(zs, kidx)
         ta = tau_app(zs, us, F)
@@ -690,7 +728,7 @@ class _Sim:
                 L += 2 ** (J - j)
         y[n] = 0.0
         s_frac = L / 2 ** J
-        us = float(y[N + IU]) if self.open else u
+        us = float(y[N + IU]) if self.ramp_u else u
         if self.mode == "linear":
             us = amp_input_linear(y[:N], kidx)
         ta = tau_app(y[:N], us, F)
