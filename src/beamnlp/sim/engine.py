@@ -471,6 +471,21 @@ class _Sim:
                 theta_lock = z[0]
 
         linear, openl, sampled, nonlin = self.mode == "linear", self.open, self.sampled, self.nonlinear
+        foh_delay = self.foh_delay
+        if foh_delay:
+            # where t_k - D and t_k+1 - D fall on the grid: index j and weight w of
+            # (1 - w) g_j + w g_j+1 (w = 0 on a grid point, the usual case)
+            def _locate(tq):
+                j = np.clip(np.searchsorted(grid, tq + tol, side="right") - 1, 0, K)
+                jn = np.minimum(j + 1, K)
+                span = grid[jn] - grid[j]
+                w = np.where((grid[j] < tq - tol) & (span > 0), (tq - grid[j]) / np.where(span > 0, span, 1.0), 0.0)
+                return j.tolist(), w.tolist()
+
+            fs_j, fs_w = _locate(grid - D)
+            fe_j, fe_w = _locate(np.concatenate([grid[1:], grid[-1:]]) - D)
+            cmd_const_l = cmd_const.tolist()
+            smooth_hist = [0.0] * (K + 1)
         std = keys == 1.0
         P_slip, G_slip, G1_slip = self._disc_cached("slip", 1.0, h)
         P_lock, G_lock, G1_lock = self._disc_cached("lock", 1.0, h) if fric else (None, None, None)
@@ -517,28 +532,25 @@ class _Sim:
                 u = ud + off
                 if sat is not None:
                     u = min(max(u, -sat), sat)
-                if self.foh_delay and k < K:
+                if foh_delay and k < K:
                     u_ramp = 0.0
                     if started:
-                        # the command's state part at t_k+1 - D (<= t_k: already known),
-                        # linear between grid points; the held (noise, reference) part is
-                        # kept from t_k - D
-                        te = grid[k + 1] - D
-                        j = dptr
-                        while j + 1 <= k and grid[j + 1] <= te + tol:
-                            j += 1
+                        # the command's state part at t_k - D and t_k+1 - D (<= t_k: already
+                        # known), linear between grid points (indices and weights precomputed);
+                        # the held (noise, reference) part is kept from t_k - D
+                        j = fe_j[k]
                         s_end = smooth_hist[j]
-                        if grid[j] < te - tol and j + 1 <= k:
-                            w = (te - grid[j]) / (grid[j + 1] - grid[j])
-                            s_end += w * (smooth_hist[j + 1] - smooth_hist[j])
-                        s_start = smooth_hist[dptr]
-                        if grid[dptr] < tk - tol and dptr + 1 <= k:
-                            w = (tk - grid[dptr]) / (grid[dptr + 1] - grid[dptr])
-                            s_start += w * (smooth_hist[dptr + 1] - smooth_hist[dptr])
-                            u = s_start + cmd_const[dptr] + off
+                        w = fe_w[k]
+                        if w:
+                            s_end += w * (smooth_hist[j + 1] - s_end)
+                        w = fs_w[k]
+                        if w:
+                            j = fs_j[k]
+                            s0 = smooth_hist[j]
+                            u = s0 + w * (smooth_hist[j + 1] - s0) + cmd_const_l[j] + off
                             if sat is not None:
                                 u = min(max(u, -sat), sat)
-                        u_fin = s_end + cmd_const[dptr] + off
+                        u_fin = s_end + cmd_const_l[dptr] + off
                         if sat is not None:
                             u_fin = min(max(u_fin, -sat), sat)
                         u_ramp = u_fin - u
@@ -608,11 +620,13 @@ class _Sim:
                 ramp[:] = 0.0
                 if openl:
                     ramp[IU] = u_end[k + 1] - u_open[k]
-                elif self.foh_delay:
+                elif foh_delay:
                     ramp[IU] = u_ramp
                 if nonlin and F_prev is not None and not lock:
                     ramp[IF:IF + n] = F - F_prev
-                znew += G1 @ ramp
+                    znew += G1 @ ramp
+                elif ramp[IU] != 0.0:           # only the amplifier input ramps
+                    znew += G1[:, IU] * ramp[IU]
             if nonlin:
                 F_prev = None if lock else F.copy()
             if lock:
