@@ -9,7 +9,9 @@ noise (strain channels only). The law of SEED-FACTS.md,
 
 is realised with xi_j = w_j - g0_j m_j (xi' = -g0 g2 xi - g0^2 g2 m), so the estimators take
 the noisy m itself, not its derivative. u = sat(V_cmd(t - delay) + offset); the logged Va is
-V_cmd (before delay, offset and saturation).
+V_cmd (before delay, offset and saturation). The delay's pre-history is zero: the run starts at
+t0 and nothing was commanded before it, so V_cmd(t - delay) = 0 for t < t0 + delay (the first
+step, closed or open loop, reaches the amplifier ``delay`` late too).
 
 Integration: the state is advanced over an internal grid (step <= ``step_s``, default 1 ms,
 refined so that it divides the sample interval, the control period and the delay) with the
@@ -18,7 +20,9 @@ are not part of the linear system (friction torque, noise, delayed/saturated com
 nonlinear terms) are held over each step; the nonlinear forces are extrapolated linearly
 over the step (second-order exponential integrator), with the hub-inertia term m sum(beta q^2)
 theta'' taken at the current instant ((M + dJ e0 e0') q'' = Q, Sherman-Morrison). With a continuous law and no delay or saturation
-the controller is inside the linear system, so a linear run is exact to rounding. In the open
+the controller is inside the linear system, so a linear run is exact to rounding. A
+continuous law's delayed command ramps over each step between its values at t_k - D and
+t_k+1 - D (first-order hold, second order in h; both are known since D >= h). In the open
 loop the logged Va is interpolated linearly between samples (first-order hold, also exact).
 
 Stick-slip (``coulomb_friction``): in slip the hub sees -f sign(theta'); a sign change of
@@ -148,6 +152,9 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     control_rate_hz : None = continuous-time law; a rate = the law sampled with a ZOH.
     """
     eff = parse_effects(effects)
+    if eff.truth_only:
+        raise ValueError(f"{', '.join(eff.truth_only)}: truth-only effect(s), run by the second "
+                         "simulator only (beamnlp.sim.ivp, integrator: ivp)")
     if not noise:
         eff = eff.without_noise()
     with single_thread_blas():
@@ -200,7 +207,12 @@ class _Sim:
         # inputs that ramp over a step: the open-loop Va (linear interpolation) and the
         # nonlinear forces (linear extrapolation from the last step: a 2nd-order exponential
         # integrator for them)
-        self.foh = self.open or self.nonlinear
+        # a continuous law's delayed command ramps over each step between its (known) values
+        # at t_k - D and t_k+1 - D: a first-order hold, second order in h (a zero-order hold
+        # acts as an extra h/2 of delay)
+        self.foh_delay = self.mode == "split" and eff.delay_s > 0
+        self.ramp_u = self.open or self.foh_delay
+        self.foh = self.open or self.nonlinear or self.foh_delay
         self._cache = {}
 
     # ----------------------------------------------------------------- matrices
@@ -309,6 +321,10 @@ class _Sim:
             h = float(np.median(d)) if len(d) else hmax
         K0 = int(np.floor((tend - t0) / h + 1e-9))
         pts = [t0 + h * np.arange(K0 + 1), t]
+        if self.open and D > 0:
+            # the delayed logged Va is piecewise linear with corners at t + D and a jump from the
+            # zero pre-history at t0 + D: put them on the grid so the ramp hold stays exact
+            pts.append(np.concatenate([[t0 + D], t + D]))
         ctrl_t = None
         if self.sampled:
             nc = int(np.floor((tend - t0) / self.Tc + 1e-9))
@@ -382,10 +398,16 @@ class _Sim:
         if self.open:
             texp = np.asarray(self.exp.t, dtype=float)
             va = np.asarray(self.exp.channels["Va"], dtype=float)
-            u_open = np.interp(grid - D, texp, va)
-            u_open = u_open + off
+            # the amplifier sees the logged Va D late; before t0 + D the delayed command is zero
+            # (the pre-history: nothing was commanded before the run). Each step holds the ramp
+            # from its start value u(t_k+) to its end value u(t_k+1-), so the jump at t0 + D
+            # (a grid point) is exact.
+            started = grid >= texp[0] + D - tol
+            u_open = np.where(started, np.interp(grid - D, texp, va), 0.0) + off
+            u_end = np.where(grid > texp[0] + D + tol, np.interp(grid - D, texp, va), 0.0) + off
             if sat is not None:
                 u_open = np.clip(u_open, -sat, sat)
+                u_end = np.clip(u_end, -sat, sat)
             va_log = np.interp(grid, texp, va)
 
         ns = len(self.sample_idx)
@@ -400,6 +422,8 @@ class _Sim:
         out_stuck = np.zeros(ns, dtype=bool)
 
         cmd_hist = np.zeros(K + 1)
+        smooth_hist = np.zeros(K + 1)           # the state part kz . z of the command
+        u_ramp = 0.0
         dptr = 0
         held = 0.0
         v = np.zeros(nv)
@@ -447,6 +471,21 @@ class _Sim:
                 theta_lock = z[0]
 
         linear, openl, sampled, nonlin = self.mode == "linear", self.open, self.sampled, self.nonlinear
+        foh_delay = self.foh_delay
+        if foh_delay:
+            # where t_k - D and t_k+1 - D fall on the grid: index j and weight w of
+            # (1 - w) g_j + w g_j+1 (w = 0 on a grid point, the usual case)
+            def _locate(tq):
+                j = np.clip(np.searchsorted(grid, tq + tol, side="right") - 1, 0, K)
+                jn = np.minimum(j + 1, K)
+                span = grid[jn] - grid[j]
+                w = np.where((grid[j] < tq - tol) & (span > 0), (tq - grid[j]) / np.where(span > 0, span, 1.0), 0.0)
+                return j.tolist(), w.tolist()
+
+            fs_j, fs_w = _locate(grid - D)
+            fe_j, fe_w = _locate(np.concatenate([grid[1:], grid[-1:]]) - D)
+            cmd_const_l = cmd_const.tolist()
+            smooth_hist = [0.0] * (K + 1)
         std = keys == 1.0
         P_slip, G_slip, G1_slip = self._disc_cached("slip", 1.0, h)
         P_lock, G_lock, G1_lock = self._disc_cached("lock", 1.0, h) if fric else (None, None, None)
@@ -458,7 +497,8 @@ class _Sim:
             nk = noise[k]
             # ---- the command at t_k
             if cmd_state:
-                vcmd = float(kz @ z) + cmd_const[k]
+                smooth_hist[k] = float(kz @ z)
+                vcmd = smooth_hist[k] + cmd_const[k]
             elif sampled:
                 if self.is_ctrl[k]:
                     m = self.Tm @ z[:n] + nk
@@ -486,10 +526,34 @@ class _Sim:
                 tk = grid[k] - D
                 while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
                     dptr += 1
-                ud = cmd_hist[dptr] if grid[0] <= tk + tol else cmd_hist[0]
+                # zero pre-history: before t0 + D the amplifier has been commanded nothing
+                started = grid[0] <= tk + tol
+                ud = cmd_hist[dptr] if started else 0.0
                 u = ud + off
                 if sat is not None:
                     u = min(max(u, -sat), sat)
+                if foh_delay and k < K:
+                    u_ramp = 0.0
+                    if started:
+                        # the command's state part at t_k - D and t_k+1 - D (<= t_k: already
+                        # known), linear between grid points (indices and weights precomputed);
+                        # the held (noise, reference) part is kept from t_k - D
+                        j = fe_j[k]
+                        s_end = smooth_hist[j]
+                        w = fe_w[k]
+                        if w:
+                            s_end += w * (smooth_hist[j + 1] - s_end)
+                        w = fs_w[k]
+                        if w:
+                            j = fs_j[k]
+                            s0 = smooth_hist[j]
+                            u = s0 + w * (smooth_hist[j + 1] - s0) + cmd_const_l[j] + off
+                            if sat is not None:
+                                u = min(max(u, -sat), sat)
+                        u_fin = s_end + cmd_const_l[dptr] + off
+                        if sat is not None:
+                            u_fin = min(max(u_fin, -sat), sat)
+                        u_ramp = u_fin - u
             # ---- nonlinear generalized forces (App. A.2)
             F = None
             if nonlin:            # Coriolis and centrifugal parts (zero while the hub is locked)
@@ -555,10 +619,14 @@ class _Sim:
             if G1 is not None:
                 ramp[:] = 0.0
                 if openl:
-                    ramp[IU] = u_open[k + 1] - u_open[k]
+                    ramp[IU] = u_end[k + 1] - u_open[k]
+                elif foh_delay:
+                    ramp[IU] = u_ramp
                 if nonlin and F_prev is not None and not lock:
                     ramp[IF:IF + n] = F - F_prev
-                znew += G1 @ ramp
+                    znew += G1 @ ramp
+                elif ramp[IU] != 0.0:           # only the amplifier input ramps
+                    znew += G1[:, IU] * ramp[IU]
             if nonlin:
                 F_prev = None if lock else F.copy()
             if lock:
@@ -636,7 +704,7 @@ class _Sim:
             s = lo + (hi - lo) * flo / (flo - fhi)
         zs = zs.copy()
         zs[n] = 0.0
-        us = u + ramp[IU] * s / hk if self.open else u
+        us = u + ramp[IU] * s / hk if self.ramp_u else u
         if self.mode == "linear":
             us = amp_input_linear(zs, kidx)
         ta = tau_app(zs, us, F)
@@ -674,7 +742,7 @@ class _Sim:
                 L += 2 ** (J - j)
         y[n] = 0.0
         s_frac = L / 2 ** J
-        us = float(y[N + IU]) if self.open else u
+        us = float(y[N + IU]) if self.ramp_u else u
         if self.mode == "linear":
             us = amp_input_linear(y[:N], kidx)
         ta = tau_app(y[:N], us, F)
