@@ -29,3 +29,30 @@ def test_a_failing_part_makes_exit_1_and_the_table_names_it(tmp_path, monkeypatc
     assert main(["study", "--only", "model", "--out", str(tmp_path)]) == 1
     table = (tmp_path / "summary.md").read_text()
     assert "**FAIL**" in table and "failed: model" in table
+
+
+def test_a_part_that_raises_is_a_fail_row(tmp_path, monkeypatch):
+    """An exception in a part is that part's failure (exit 1, FAIL row naming it), not a
+    traceback that loses the summary table."""
+    import beamnlp.commands.study as study
+
+    def boom(out, quick):
+        raise RuntimeError("model exploded")
+
+    monkeypatch.setattr(study, "_model", boom)
+    assert main(["study", "--only", "model", "--out", str(tmp_path)]) == 1
+    table = (tmp_path / "summary.md").read_text()
+    assert "**FAIL**" in table and "model exploded" in table and "failed: model" in table
+
+
+def test_the_figure_is_read_from_this_runs_files(tmp_path):
+    """The model part's figure comes from the model.json it wrote; a file left from an earlier
+    run is not read as this run's figure."""
+    import time
+    from beamnlp.commands.study import _figure
+    assert main(["study", "--only", "model", "--out", str(tmp_path)]) == 0
+    fig = _figure("model", tmp_path, 0)
+    assert fig.startswith("largest deviation from Table 5.1 ") and fig.endswith(" %")
+    assert "%" in (tmp_path / "summary.md").read_text().split("| model |")[1].split("|")[1]
+    stale = _figure("model", tmp_path, 1, since=time.time() + 10)
+    assert "deviation" not in stale and "not written by this run" in stale

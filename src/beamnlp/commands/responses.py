@@ -3,6 +3,7 @@
 Designs both presets at b = 2.5 with the reference iterator (configs/thesis/), simulates the
 open-loop and closed-loop tip impulse and the 45 deg slew on the linear model, and writes
 report.md (peak and RMS torque), results.json and the figures (Figs. 7.3-7.22 analogues).
+Exit 1 when a design failed (it is not simulated; report and results.json name it).
 """
 from __future__ import annotations
 

@@ -6,13 +6,17 @@ results/robust/ and results/ist/. Each part is also a command of its own. ``--on
 
 Each part has its own goal (``GOALS``); the job ends with a summary table (part, goal, figure,
 pass/fail, time) on stderr and in OUT/summary.md. Exit 0 when every part run met its goal, 1
-when one did not (the table says which).
+when one did not (the table says which). A part that raises is a failed part (its row names
+the exception) and the job goes on; each figure is read from what the part wrote in this run.
 """
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 PARTS = ("model", "thesis", "responses", "compare", "robust", "ist")
 
@@ -62,51 +66,60 @@ def _model(out: Path, quick: bool) -> int:
     lines += ["", "Table 5.1 of the thesis: experimental 13.8, 37.7, 68.9; example 3.35, 21.0, 58.8 rad/s "
               "(undamped, thesis integrals). The exact-integral model converges to the pinned-free beam "
               "14.70, 47.64, 99.40 rad/s (SEED-FACTS.md)."]
+    worst = _table_5_1_deviation(rows)
+    lines += ["", f"Largest relative deviation from Table 5.1: {100 * worst:.2f} % (goal: within 1 %)."]
+    (d / "report.md").write_text("\n".join(lines) + "\n")
+    write_json(d / "model.json", rows)
+    return 0 if worst <= 0.01 else 1
+
+
+def _table_5_1_deviation(rows) -> float:
+    """Largest relative deviation of the undamped thesis-integral frequencies from Table 5.1."""
     errs = []
     for name, ref in TABLE_5_1.items():
         f = rows[f"{name}/thesis3/none"]["frequencies_rad_s"][:3]
         errs += [abs(a - b) / b for a, b in zip(f, ref)]
-    worst = max(errs)
-    lines += ["", f"Largest relative deviation from Table 5.1: {100 * worst:.2f} % (goal: within 1 %)."]
-    (d / "report.md").write_text("\n".join(lines) + "\n")
-    write_json(d / "model.json", rows)
-    _FIGURES["model"] = f"largest deviation from Table 5.1 {100 * worst:.2f} %"
-    return 0 if worst <= 0.01 else 1
+    return max(errs)
 
 
-#: the figure each part reports for the summary (filled by the parts that have one)
-_FIGURES: dict = {}
-
-
-def _figure(part: str, out: Path, rc: int) -> str:
-    """The headline figure of a part, read from what it wrote."""
-    if part in _FIGURES:
-        return _FIGURES.pop(part)
-    if part == "thesis":
-        import json
-        try:
-            from ..reports.thesis import goal
-            return goal(json.loads((out / "thesis" / "results.json").read_text()))[1]
-        except (OSError, ValueError, KeyError):
-            return "no results.json"
+def _figure(part: str, out: Path, rc: int, since: float | None = None) -> str:
+    """The headline figure of a part, read from what it wrote (files older than ``since``, a
+    ``time.time()`` stamp, were not written by this run and are not read)."""
     import json
     d = out / part
+
+    def load(name):
+        p = d / name
+        if since is not None and p.is_file() and p.stat().st_mtime < since:
+            raise OSError(f"{p} not written by this run")
+        return json.loads(p.read_text())
+
+    if part == "thesis":
+        try:
+            from ..reports.thesis import goal
+            return goal(load("results.json"))[1]
+        except (OSError, ValueError, KeyError):
+            return "no results.json from this run"
     try:
+        if part == "model":
+            return f"largest deviation from Table 5.1 {100 * _table_5_1_deviation(load('model.json')):.2f} %"
         if part == "robust":
-            r = json.loads((d / "results.json").read_text())["design"]
+            r = load("results.json")["design"]
             return f"robust design {r['status']}, PI {r['pi']:.4g}"
         if part == "compare":
-            r = json.loads((d / "results.json").read_text())
+            r = load("results.json")
             return f"{len(r['sweep'])} cases x {', '.join(r['solvers'])}"
         if part == "ist":
-            r = json.loads((d / "calibration.json").read_text())["calibration"]
+            r = load("calibration.json")["calibration"]
             return f"calibration {r.get('status')}"
         if part == "responses":
-            r = json.loads((d / "results.json").read_text())
+            r = load("results.json")
             return f"slew peak torque ratio example/experimental {r['slew_peak_torque_ratio_example_over_experimental']:.3g}"
     except (OSError, ValueError, KeyError, TypeError):
         pass
-    return f"exit {rc}, report {'written' if (d / 'report.md').is_file() else 'missing'}"
+    rep = d / "report.md"
+    fresh = rep.is_file() and (since is None or rep.stat().st_mtime >= since)
+    return f"exit {rc}, report {'written' if fresh else 'not written by this run'}"
 
 
 def summary_table(rows) -> str:
@@ -137,21 +150,24 @@ def run(args) -> int:
     records = []
     for part in parts:
         t0 = time.perf_counter()
+        since = time.time() - 1.0          # file mtimes: a second of slack for coarse clocks
         print(f"== {part} ==", file=sys.stderr)
-        if part == "model":
-            rc = _model(out, args.quick)
-        else:
-            try:
+        error = None
+        try:
+            if part == "model":
+                rc = _model(out, args.quick)
+            else:
                 mod = importlib.import_module(f"beamnlp.commands.{part}")
-            except ModuleNotFoundError:
-                print(f"   {part}: not available in this build, skipped", file=sys.stderr)
-                continue
-            p = argparse.ArgumentParser(prog=f"beamnlp {part}")
-            mod.add_arguments(p)
-            rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
+                p = argparse.ArgumentParser(prog=f"beamnlp {part}")
+                mod.add_arguments(p)
+                rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
+        except Exception as exc:  # a part that raises has failed; the others still run
+            log.exception("part %s raised", part)
+            rc, error = 1, f"{type(exc).__name__}: {exc}"
         dt = time.perf_counter() - t0
         print(f"   {part}: exit {rc} in {dt:.1f} s", file=sys.stderr)
-        records.append({"part": part, "goal": GOALS[part], "figure": _figure(part, out, rc),
+        fig = f"raised {error}" if error else _figure(part, out, rc, since)
+        records.append({"part": part, "goal": GOALS[part], "figure": fig.replace("|", "/"),
                         "passed": rc == 0, "exit": rc, "time_s": dt})
     table = summary_table(records)
     failed = [r["part"] for r in records if not r["passed"]]

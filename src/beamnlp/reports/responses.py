@@ -83,6 +83,7 @@ def run_study(out: Path, configs: Path = Path("configs/thesis"), log=None) -> in
              "slew: 45° from rest, r = G_th G_pot θ_ref.", ""]
     table = ["| preset | design | status | manoeuvre | peak torque (lb in) | RMS torque (lb in) | "
              "θ at end (deg) | max abs ST1 (V) |", "|---|---|---|---|---|---|---|---|"]
+    failed = []                   # designs that did not end optimal/feasible (not simulated)
     for preset_name in PRESETS:
         entry = {"designs": {}}
         designs = []
@@ -91,6 +92,8 @@ def run_study(out: Path, configs: Path = Path("configs/thesis"), log=None) -> in
             res = solve(pr, "reference")
             log(f"   {preset_name} {label}: {res.status}, PI {res.pi:.4g}")
             designs.append((label, pr, res))
+            if not res.success:
+                failed.append(f"{preset_name} {label}: {res.status} ({res.message})")
         plant = designs[0][1].loop.plant
         open_imp = _run(plant, preset_name, None, "impulse", 5.0)
         _plot(out / f"{preset_name}_impulse_open.png", [("open loop", open_imp)],
@@ -136,6 +139,9 @@ def run_study(out: Path, configs: Path = Path("configs/thesis"), log=None) -> in
         for f in ("impulse_open", "impulse", "slew"):
             if (out / f"{p}_{f}.png").exists():
                 lines += [f"![{p} {f}]({p}_{f}.png)", ""]
+    if failed:
+        lines += ["**Not simulated** (the design failed): " + "; ".join(failed), ""]
+    results["failed_designs"] = failed
     (out / "report.md").write_text("\n".join(lines) + "\n")
     write_json(out / "results.json", results)
-    return 0
+    return 1 if failed else 0
