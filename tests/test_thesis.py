@@ -121,3 +121,23 @@ def test_example_tables_reproduce_with_fitted_strain_scale(study):
     assert all(b < 0 for b in fit["beta"])                     # opposite sign to our pinned gauges
     unscaled = T.table_rms("example", [1.0, 1.0, 1.0])
     assert unscaled > 10 * fit["rms_relative_error"]
+
+
+def test_the_study_recheck_covers_the_window_and_the_floor(study):
+    """The study's own recheck (``T.recheck``) checks the whole thesis set, not only max Re: a
+    design that meets Re but not a stricter floor or a window it is outside of fails it."""
+    _, _, S = study
+    g = S["presets"]["experimental"]["min_norm"]["gains"]
+    p = T.make_problem("experimental", S["b"], "gain_norm")
+    rc = T.recheck(p, g)
+    assert rc["meets_constraint"] and rc["lowest_pair_imag"] >= p.min_imag_lowest - 1e-6
+    assert rc["estimator_eigs_in_window"] >= 3
+    p.min_imag_lowest = rc["lowest_pair_imag"] + 1.0
+    assert not T.recheck(p, g)["meets_constraint"]
+    p = T.make_problem("experimental", S["b"], "gain_norm")
+    p.estimator_window = (-34.0, -20.0)
+    assert T.recheck(p, g)["max_real"] <= -S["b"] and not T.recheck(p, g)["meets_constraint"]
+    # IPOPT's runs are among the claims the study rechecks
+    for d in S["presets"]["experimental"]["ipopt"].values():
+        if d["status"] in ("optimal", "feasible"):
+            assert d["recheck"]["meets_constraint"]

@@ -113,7 +113,7 @@ def ipopt_runs(name: str, min_norm_gains: dict | None, quick: bool = False) -> d
         r = solve(p, **opts)
         out[key] = {"status": r.status, "reason": r.message, "pi": r.pi, "gain_norm": r.gain_norm,
                     "max_real": r.max_real, "wall_time_s": r.wall_time_s, "gains": r.gains,
-                    "recheck": r.extra.get("recheck")}
+                    "recheck": recheck(p, r.gains) if r.gains and None not in r.gains.values() else None}
     return out
 
 
@@ -141,13 +141,36 @@ def fmt_eigs(ev, digits=3) -> str:
     return ", ".join(out)
 
 
-def recheck(problem, gains: dict) -> dict:
-    """Independent recheck: eigenvalues of loop.A(G) by numpy, nothing from the solver."""
+def recheck(problem, gains: dict, tol: float = 1e-6) -> dict:
+    """Independent recheck: eigenvalues and eigenvectors of loop.A(G) by numpy, nothing from the
+    solver. ``meets_constraint``: max Re lambda <= max_real + tol; with an estimator window, at least one
+    eigenvalue per estimator has more than half of its participation |left_k right_k| in the
+    estimator states and its real part in the window (SPEC.md section 2); with min_imag_lowest,
+    the lowest oscillatory pair that is not estimator-dominated (share <= 1/2) has |Im| >= it."""
     G = _gvec(problem, gains)
-    ev = np.linalg.eigvals(problem.loop.A(G))
+    loop = problem.loop
+    ev, V = np.linalg.eig(loop.A(G))
     mr = float(np.max(ev.real))
-    return {"max_real": mr, "meets_constraint": bool(mr <= problem.max_real),
-            "eigenvalues": eig_list(ev)}
+    ok = bool(mr <= problem.max_real + tol)       # tol: the feasibility tolerance of every solver (1e-6)
+    out = {"max_real": mr, "eigenvalues": eig_list(ev)}
+    if problem.estimator_window is not None or problem.min_imag_lowest is not None:
+        part = np.abs(np.linalg.inv(V).T * V)            # (state k, eigenvalue j): |left_jk right_kj|
+        sl = loop.estimator_state_slice()
+        share = part[sl].sum(axis=0) / part.sum(axis=0)
+        upper = ev.imag >= -1e-9 * np.maximum(1.0, np.abs(ev))     # one of each conjugate pair
+        est = upper & (share > 0.5)
+        if problem.estimator_window is not None:
+            lo, hi = problem.estimator_window
+            inwin = est & (ev.real >= lo - tol) & (ev.real <= hi + tol)
+            out["estimator_eigs_in_window"] = int(np.sum(inwin))
+            ok = ok and int(np.sum(inwin)) >= sl.stop - sl.start
+        if problem.min_imag_lowest is not None:
+            osc = upper & ~est & (ev.imag > 1e-9 * np.maximum(1.0, np.abs(ev)))
+            low = float(np.min(ev.imag[osc])) if np.any(osc) else 0.0
+            out["lowest_pair_imag"] = low
+            ok = ok and low >= problem.min_imag_lowest - tol
+    out["meets_constraint"] = ok
+    return out
 
 
 def sensitivity_table(problem, gains: dict) -> dict:
@@ -483,10 +506,14 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
                 feas_claims.append(d["recheck"]["meets_constraint"])
         for row in S["sweep"][name]:
             if row["status"] in ("optimal", "feasible"):
-                feas_claims.append(bool(row["recheck_max_real"] is not None and row["recheck_max_real"] <= -row["b"]))
+                feas_claims.append(bool(row["feasible"]))
     for key, d in S["chapter8"].items():
         if d["status"] in ("optimal", "feasible"):
             feas_claims.append(d["recheck"]["meets_constraint"])
+    for P in S["presets"].values():
+        for d in (P.get("ipopt") or {}).values():
+            if d["status"] in ("optimal", "feasible"):
+                feas_claims.append(bool(d["recheck"] and d["recheck"]["meets_constraint"]))
     for rows in (S.get("start_sensitivity") or {}).values():
         for d in rows:
             if d["status"] in ("optimal", "feasible"):
