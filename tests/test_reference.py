@@ -332,3 +332,23 @@ def test_floor_row_is_a_constraint_of_the_reference():
     assert res0.extra["recheck"].get("lowest_pair_imag") is None
     ev = np.array([complex(a, b) for a, b in res0.eigenvalues])
     assert ev[ev.imag > 1e-9].imag.min() < 0.8
+
+
+def test_chapter8_partial_config_carries_the_window_and_is_designed():
+    """The Ch. 8 partial structure with the whole set: its single estimator pole keeps more than
+    half of its participation in the estimator state by the share rows; without them stage one
+    stalls riding share 1/2 (measured: eps 0.91, estimator eigenvalue -35.0, share 0.500)."""
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/chapter8_partial_small.yaml")
+    assert p.estimator_window == (-55.0, -35.0) and p.min_imag_lowest == 0.8
+    res = solve(p)
+    assert res.status in ("optimal", "feasible"), res.message
+    G = p.loop.gains_vector(res.gains)
+    lam, V = np.linalg.eig(p.loop.A(G))
+    part = np.abs(np.linalg.inv(V).T * V)
+    sl = p.loop.estimator_state_slice()
+    share = part[sl].sum(axis=0) / part.sum(axis=0)
+    est = (share > 0.5) & (lam.real >= -55 - 1e-6) & (lam.real <= -35 + 1e-6)
+    assert est.sum() >= 1 and lam.real.max() <= -2.5 + 1e-6
+    off = solve(p, share_rows=False)
+    assert off.status == "infeasible" and "share <= 1/2" in off.message

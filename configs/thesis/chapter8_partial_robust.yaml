@@ -6,8 +6,8 @@ controller:
   structure: partial
 constraints:
   max_real: -2.5
-  min_imag_lowest: 0.8   # below the lowest published pair, 0.94 (Table 7.7); no estimator_window: with it
-                         # the only estimator pole mixes with a plant mode at -35 and stage one stalls
+  estimator_window: [-55, -35]   # the thesis's estimator poles sit at -37 ... -50
+  min_imag_lowest: 0.8   # below the lowest published pair, 0.94 (Table 7.7)
 objective: sensitivity
 solver: reference
 gains:

@@ -15,6 +15,8 @@ Constraint rows (units: 1/s for real parts, rad/s for imaginary parts), on every
   ``min_imag_lowest`` the floor Im >= min_imag_lowest (counted only when violated); without it
   held at its value at the start (an equality row in every correction, met within 2 %), the
   thesis's guard against bifurcation;
+* ``share``: with an estimator window, each estimator eigenvalue's share of participation in
+  the estimator states stays >= 0.51 (the SPEC.md section 2 rule; ``share_rows``);
 * ``pairim``: every other pair keeps Im >= 0.1 x its Im where it was first seen (tracked by
   matching eigenvalues from step to step); a correction that changes the number of complex
   pairs is refused. These two keep pairs off the real axis, the failure the thesis's imaginary
@@ -71,8 +73,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, sensitivity
+from .nlp_model import _share_and_grad
 from .problem import DesignProblem, DesignResult, estimator_eigenvalues, make_result
 
+#: the share rows' bound (``Options.share_rows``): > 1/2 with a margin, as IPOPT's ``nlp.SHARE_MIN``
+SHARE_MIN = 0.51
 #: default estimator window when the problem gives none (the thesis's poles sit at -37 ... -50)
 DEFAULT_WINDOW = (-60.0, -30.0)
 
@@ -143,6 +148,11 @@ class Options:
     #: within one epsilon level, a row once violated stays in the corrections (aimed at its
     #: bound) so that rows on their bounds do not take turns being violated
     sticky_rows: bool = True
+    #: with an estimator window, one row per estimator eigenvalue: its share of participation in
+    #: the estimator states >= ``SHARE_MIN`` (the window rule of SPEC.md section 2, as IPOPT's
+    #: share rows), counted only when violated; without it the iterator can only refuse steps
+    #: that break the rule, and stalls where the path rides share 1/2 (the Ch. 8 partial structure)
+    share_rows: bool = True
     #: split the estimator window into one sub-window per estimator (see ``_subwindows``)
     estimator_split: bool = True
     #: spread equal estimator gains of the start (x 1, 1.125, 1.25 ..) when the start has repeated
@@ -347,6 +357,16 @@ class _Evaluator:
                 ys.append(lam[j].real)
                 lams.append(lam[j] + 1e6 * li)      # offset keeps plants apart when matching
                 grads.append(der.d1[j].real)
+            if li == 0 and est and self.o.share_rows and self.p.estimator_window is not None:
+                dAl = loop.dA(G)
+                for j in est:
+                    v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
+                    kinds.append("share")
+                    ys.append(v)
+                    los.append(SHARE_MIN)
+                    his.append(np.inf)
+                    lams.append(np.nan)
+                    grads.append(g)
             if self.o.pair_floor > 0:
                 # every other oscillatory pair keeps Im >= floor (only counted when violated)
                 jl0 = self._low_pair(spec, est)
@@ -608,8 +628,8 @@ def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
 
 def count_constraints(pt: Point) -> int:
     """Constraints of the thesis's count: one per distinct eigenvalue, plus imag and stiffness rows
-    (the pair floors of ``pair_floor`` are a guard of this implementation, not counted)."""
-    return sum(1 for k in pt.rows.kind if not k.startswith("pairim"))
+    (the pair floors of ``pair_floor`` and the share rows are guards of this implementation, not counted)."""
+    return sum(1 for k in pt.rows.kind if not (k.startswith("pairim") or k == "share"))
 
 
 def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history):
@@ -631,7 +651,9 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
         blo, bhi = R.lo, R.hi
         viol = R.violation(blo, bhi)
         bt = R.aim(opts.margin, blo, bhi)
-        act = (viol > 0) | (np.abs(R.y - bt) <= opts.active_tol) | R.held
+        # active_tol is a distance in 1/s or rad/s: a share row (dimensionless) is held only when violated
+        near = (np.abs(R.y - bt) <= opts.active_tol) & (np.array(R.kind) != "share")
+        act = (viol > 0) | near | R.held
         pi_t = pt.pi * (1.0 - s)
         Q = np.vstack([R.grad[act], pt.pi_grad[None, :]])
         dY = np.concatenate([bt[act] - R.y[act], [pi_t - pt.pi]])

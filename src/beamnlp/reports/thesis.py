@@ -490,10 +490,9 @@ def run_study(out: Path, quick: bool = False, quiet: bool = False) -> dict:
     _log("chapter 8: partial output feedback from the robust gains and from small gains", quiet)
     robust_start = {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES}
     for key, start in (("robust_start", robust_start), ("small_start", None)):
-        # no estimator window here: the partial structure's only estimator pole mixes with a
-        # plant mode at the window's edge (share 0.50) and stage one stalls (measured, see
-        # docs/reference_solver.md); the floor on the lowest pair applies
-        p = make_problem("experimental", B_MAIN, "sensitivity", "partial", start=start, window=False)
+        # the whole set, as configs/thesis/chapter8_*: the single estimator pole keeps its share
+        # > 1/2 by the reference's share rows (without them stage one stalled at share 0.50)
+        p = make_problem("experimental", B_MAIN, "sensitivity", "partial", start=start)
         r = solve(p)
         S["chapter8"][key] = _result_dict(p, r)
         S["chapter8"][key]["start"] = start
