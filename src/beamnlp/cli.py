@@ -53,8 +53,11 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    from .config import reset_inputs
+
     parser, mods = build_parser()
     args = parser.parse_args(argv)
+    reset_inputs()               # the files this run reads (outputs may never be one of them)
     try:
         return int(mods[args.command].run(args) or 0)
     except InputError as exc:
@@ -69,6 +72,10 @@ def main(argv=None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141               # the shell's code for SIGPIPE: the run's own outcome is unknown
+    except OSError as exc:       # e.g. a disk filling up while writing: one line, no traceback
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"beamnlp {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,6 +7,7 @@ preset, gains with unknown names. Readers never write to the input files.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .config import Ctx, as_float, as_float_list, as_str, check_keys, load_yaml
+from .config import Ctx, as_float, as_float_list, as_int, as_str, check_keys, load_yaml, read_text
 from .errors import DataError
 from .loop.closedloop import SHORT, all_gain_names
 from .plant.config import plant_from_config
@@ -76,40 +77,57 @@ class Experiment:
         return self.mask.get(c, np.ones(len(self.t), dtype=bool))
 
 
+#: the longest CSV cell read (characters); a longer one is refused, not parsed
+MAX_CSV_CELL = 1000
+#: at most this many samples per experiment CSV
+MAX_CSV_ROWS = 5_000_000
+
+
 def _read_csv(path: Path):
-    if not path.is_file():
-        raise DataError("data file not found", file=str(path))
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise DataError("empty file: a header row is required", file=str(path), row=1)
-        header = [h.strip() for h in header]
-        if "t" not in header:
-            raise DataError("missing column 't'", file=str(path), row=1)
-        for h in header:
-            if h not in COLUMNS:
-                raise DataError(f"unknown channel {h!r} (allowed: {', '.join(COLUMNS)})",
-                                file=str(path), row=1)
-        if len(set(header)) != len(header):
-            raise DataError("duplicate column", file=str(path), row=1)
-        rows = []
+    path = Path(path)
+    text = read_text(path, what="data file", error=DataError)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise DataError("empty file: a header row is required", file=str(path), row=1)
+    except csv.Error as exc:
+        raise DataError(f"not a readable CSV ({exc})", file=str(path), row=1)
+    header = [h.strip() for h in header]
+    if "t" not in header:
+        raise DataError("missing column 't'", file=str(path), row=1)
+    for h in header:
+        if h not in COLUMNS:
+            shown = h if len(h) <= 40 else h[:37] + "..."
+            raise DataError(f"unknown channel {shown!r} (allowed: {', '.join(COLUMNS)})",
+                            file=str(path), row=1)
+    if len(set(header)) != len(header):
+        raise DataError("duplicate column", file=str(path), row=1)
+    rows = []
+    lineno = 1
+    try:
         for lineno, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue
             if len(row) != len(header):
                 raise DataError(f"expected {len(header)} cells, got {len(row)}", file=str(path), row=lineno)
+            if len(rows) >= MAX_CSV_ROWS:
+                raise DataError(f"more than {MAX_CSV_ROWS} samples", file=str(path), row=lineno)
             vals = []
             for h, cell in zip(header, row):
+                if len(cell) > MAX_CSV_CELL:
+                    raise DataError(f"cell of {len(cell)} characters in column {h!r} (at most "
+                                    f"{MAX_CSV_CELL})", file=str(path), row=lineno)
                 try:
                     v = float(cell)
                 except ValueError:
-                    raise DataError(f"non-numeric cell {cell!r} in column {h!r}", file=str(path), row=lineno)
+                    raise DataError(f"non-numeric cell {cell[:40]!r} in column {h!r}", file=str(path), row=lineno)
                 if not math.isfinite(v):
                     raise DataError(f"NaN or infinite cell in column {h!r}", file=str(path), row=lineno)
                 vals.append(v)
             rows.append((lineno, vals))
+    except csv.Error as exc:     # e.g. a cell beyond csv's own field limit
+        raise DataError(f"not a readable CSV ({exc})", file=str(path), row=lineno + 1)
     if len(rows) < 2:
         raise DataError("needs at least two samples", file=str(path))
     arr = np.array([v for _, v in rows])
@@ -164,15 +182,56 @@ def parse_excluded(excl, xc: Ctx, ns: int) -> dict:
         if not isinstance(ranges, list):
             raise xc.sub(c).error("must be a list of [start_row, stop_row) index pairs")
         for i, pair in enumerate(ranges):
+            pc = xc.sub(c).sub(i)
             if not (isinstance(pair, list) and len(pair) == 2):
-                raise xc.sub(c).sub(i).error("must be [start_row, stop_row)")
-            m[int(pair[0]):int(pair[1])] = False
+                raise pc.error("must be [start_row, stop_row)")
+            a = as_int(pair[0], pc.sub(0), min=0)     # sample indices count from 0, never from the end
+            b = as_int(pair[1], pc.sub(1), min=0)
+            if a > b:
+                raise pc.error(f"must be [start_row, stop_row) with start <= stop, got [{a}, {b}]")
+            if a >= ns and ns:
+                raise pc.error(f"starts at sample {a}; the record has {ns} samples (0 ... {ns - 1})")
+            m[a:b] = False
         mask[c] = m
     return mask
 
 
-def load_experiment(path: str | Path) -> Experiment:
-    """Read and validate an experiment YAML and its CSV."""
+def resolve_data(base: Path, name, ctx: Ctx, allow_outside: bool = False) -> Path:
+    """The file a ``data:`` key names: relative to the config's folder and inside it.
+
+    Absolute paths and ``..`` escapes are refused (ConfigError naming the key) unless
+    ``allow_outside`` (``--allow-outside-data``).
+    """
+    name = as_str(name, ctx)
+    if not name or "\x00" in name:
+        raise ctx.error("must name a CSV file")
+    p = Path(name)
+    target = base / p
+    if allow_outside:
+        return target
+    if p.is_absolute():
+        raise ctx.error(f"absolute path {name!r}: data files are named relative to the config's "
+                        "folder (--allow-outside-data to allow it)")
+    try:
+        inside = target.resolve().is_relative_to(base.resolve())
+    except (OSError, RuntimeError):
+        inside = False
+    if not inside:
+        raise ctx.error(f"{name!r} is outside the config's folder {str(base)!r} "
+                        "(--allow-outside-data to allow it)")
+    return target
+
+
+def check_some_sample_usable(mask: dict, channels, ctx: Ctx) -> None:
+    """ConfigError when ``excluded`` leaves no usable sample on any recorded output channel."""
+    outs = [c for c in CHANNELS if c in channels]
+    if outs and all(c in mask and not np.any(mask[c]) for c in outs):
+        raise ctx.error("every sample of every recorded channel is excluded: nothing to compare")
+
+
+def load_experiment(path: str | Path, *, allow_outside_data: bool = False) -> Experiment:
+    """Read and validate an experiment YAML and its CSV (``data:`` inside the YAML's folder
+    unless ``allow_outside_data``)."""
     path = Path(path)
     ctx = Ctx(path)
     data = load_yaml(path)
@@ -198,12 +257,13 @@ def load_experiment(path: str | Path) -> Experiment:
     ref_deg = as_float(ref.get("theta_deg", 0.0), rc.sub("theta_deg"))
     shaper = as_float(ref.get("shaper_omega_rad_s"), rc.sub("shaper_omega_rad_s"), min=1e-6,
                       allow_none=True)
-    csv_name = as_str(data["data"], ctx.sub("data"))
-    cols = _read_csv(path.parent / csv_name)
+    csv_path = resolve_data(path.parent, data["data"], ctx.sub("data"), allow_outside_data)
+    cols = _read_csv(csv_path)
     t = cols.pop("t")
     if gains is None and "Va" not in cols:
-        raise DataError("open_loop experiments need the logged 'Va' column", file=str(path.parent / csv_name), row=1)
+        raise DataError("open_loop experiments need the logged 'Va' column", file=str(csv_path), row=1)
     mask = parse_excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
+    check_some_sample_usable(mask, cols, ctx.sub("excluded"))
     return Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                       channels=cols, initial=initial, reference_deg=ref_deg, mask=mask,
                       source=path, notes=str(data.get("notes", "")), reference_shaper=shaper)

@@ -1,4 +1,5 @@
-"""Writing JSON results: numpy types converted, non-finite numbers as null, parent dirs made."""
+"""Writing JSON results: numpy types converted, non-finite numbers as null, parent dirs made,
+written to a temporary file and renamed."""
 from __future__ import annotations
 
 import json
@@ -27,7 +28,7 @@ def jsonable(x):
 
 
 def write_json(path, data) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(jsonable(data), indent=1) + "\n")
-    return path
+    """Write ``data`` as JSON to ``path`` through a temporary file and a rename (never half-written)."""
+    from .outputs import write_text_atomic
+
+    return write_text_atomic(path, json.dumps(jsonable(data), indent=1) + "\n")

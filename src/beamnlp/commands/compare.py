@@ -11,15 +11,20 @@ import sys
 
 from ..design.problem import problem_from_config
 from ..errors import InputError
+from ..outputs import check_output_file, count_arg, seed_arg, staged_dir
 from ..reports.compare import SOLVERS, run_comparison, write_report
+
+#: the most random starts per case (``--starts``)
+MAX_STARTS = 1000
 
 
 def add_arguments(p):
     p.add_argument("config", help="design config (beamnlp-design/1): objective, structure, bounds")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--quick", action="store_true", help="small run (for tests)")
-    p.add_argument("--starts", type=int, default=None, help="random starts per case (default 20; quick 2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    p.add_argument("--starts", type=count_arg(MAX_STARTS), default=None,
+                   help=f"random starts per case (default 20; quick 2; at most {MAX_STARTS})")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts")
     p.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated subset of ipopt,reference,scipy")
     p.add_argument("--json", help="also write the results JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -35,11 +40,15 @@ def run(args) -> int:
     n = args.starts if args.starts is not None else (2 if args.quick else 20)
     if n < 0:
         raise InputError("--starts must be >= 0", key="--starts")
-    res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
-                         progress=not args.quiet)
-    path = write_report(res, args.out)
+    if args.json:
+        check_output_file(args.json, "--json")
+    with staged_dir(args.out) as tmp:          # checked now, filled at the end
+        res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
+                             progress=not args.quiet)
+        path = write_report(res, tmp)
     if args.json:
         from ..jsonio import write_json
         write_json(args.json, res)
-    print(f"wrote {path}")
+    from pathlib import Path
+    print(f"wrote {Path(args.out) / path.relative_to(tmp)}")
     return 0

@@ -10,6 +10,7 @@ import sys
 from ..design.problem import SOLVERS, problem_from_config
 from ..design.solvers import solve
 from ..jsonio import write_json
+from ..outputs import check_output_file
 
 
 def add_arguments(p):
@@ -21,6 +22,8 @@ def add_arguments(p):
 
 def run(args) -> int:
     problem = problem_from_config(args.config, args.solver)
+    if args.json:
+        check_output_file(args.json, "--json")
     if not args.quiet:
         print(f"designing {problem.loop.structure.label} structure on {len(problem.loops)} plant(s) "
               f"with {problem.solver}, objective {problem.objective}, max_real {problem.max_real}",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import InputError
+from ..outputs import check_output_file, nonneg_float_arg, seed_arg, staged_dir
 
 
 def add_arguments(p):
@@ -22,9 +23,11 @@ def add_arguments(p):
     p.add_argument("--json", help="also write the result JSON here")
     p.add_argument("--effects", help="comma-separated candidate effects (default: all)")
     p.add_argument("--no-pairs", action="store_true", help="do not try pairs of effects")
-    p.add_argument("--recording-noise", type=float, default=None, metavar="V",
+    p.add_argument("--recording-noise", type=nonneg_float_arg, default=None, metavar="V",
                    help="recording-noise rms (V) instead of estimating it from the data")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sensor-noise Monte Carlo")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the sensor-noise Monte Carlo")
+    p.add_argument("--allow-outside-data", action="store_true",
+                   help="let an experiment's data: name a file outside its folder")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -34,8 +37,10 @@ def run(args) -> int:
     from ..experiment import load_experiment
     from ..reports.diagnosis import check_outputs, input_files, write_report
 
-    fit = [load_experiment(p) for p in args.experiments]
-    hold = [load_experiment(p) for p in args.holdout]
+    allow = getattr(args, "allow_outside_data", False)
+    fit = [load_experiment(p, allow_outside_data=allow) for p in args.experiments]
+    hold = [load_experiment(p, allow_outside_data=allow) for p in args.holdout]
+    _check_experiments(fit + hold)
     include = None
     if args.effects:
         include = tuple(s.strip() for s in args.effects.split(",") if s.strip())
@@ -50,14 +55,20 @@ def run(args) -> int:
     if args.json:
         outs.append(Path(args.json))
     check_outputs(outs, input_files(fit + hold))
+    if args.json:
+        check_output_file(args.json, "--json")
     opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
                    seed=args.seed, progress=None if args.quiet else stderr_progress)
-    try:
-        d = diagnose(fit, hold, options=opts)
-    except DiagnosisError as exc:
-        print(f"beamnlp diagnose: {exc}", file=sys.stderr)
-        return 1
-    res = write_report(d, args.out, args.json)
+    with staged_dir(args.out) as tmp:     # the folder is checked now and written at the end
+        try:
+            d = diagnose(fit, hold, options=opts)
+        except DiagnosisError as exc:
+            print(f"beamnlp diagnose: {exc}", file=sys.stderr)
+            return 1                      # nothing staged: nothing is written
+        res = write_report(d, tmp, None)
+    if args.json:
+        from ..jsonio import write_json
+        write_json(args.json, res)
     g = res["gap"]
     print(f"verdict: {res['verdict']}  ({res['reason']})")
     for eff, p in res["verdict_parameters"].items():
@@ -67,3 +78,17 @@ def run(args) -> int:
     print(f"where: channel {res['where']['channel']}, band {res['where']['band']}, window {res['where']['window']}")
     print(f"report -> {Path(args.out) / 'report.md'}")
     return 0
+
+
+def _check_experiments(exps) -> None:
+    """Exit 2 before any work: an experiment without a recorded output channel, or one whose
+    simulation would exceed the memory budget (beamnlp.sim.config.check_sim_budget)."""
+    from ..config import Ctx
+    from ..sim.config import check_sim_budget
+    from ..sim.engine import DEFAULT_STEP_S
+
+    for e in exps:
+        if not e.outputs:
+            raise InputError("no recorded output channel (Thm, ST1, ST2, ST3) to compare with",
+                             file=str(e.source), key="data")
+        check_sim_budget(e, DEFAULT_STEP_S, None, Ctx(e.source), "data")

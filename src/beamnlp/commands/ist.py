@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import InputError
 from ..jsonio import write_json
 
 DEFAULT_CONFIG = "configs/ist/rig.yaml"
@@ -24,7 +25,17 @@ def add_arguments(p):
 def run(args) -> int:
     from ..reports.ist import load_config, run_study
 
-    cfg = load_config(args.config)
+    from ..outputs import check_output_dir, check_output_file
+
+    cfg = load_config(args.config)      # bad config: exit 2 before --out is touched
+    if not cfg.data_dir.is_dir():
+        raise InputError("folder not found", file=str(cfg.path), key="data_dir")
+    if not cfg.plant_path.is_file():
+        raise InputError(f"plant file not found: {cfg.plant_path}", file=str(cfg.path), key="model.plant")
+    check_output_dir(args.out)
+    if args.json:
+        check_output_file(args.json, "--json")
+    # not staged in a temporary folder: the report records the paths of its own files
     s = run_study(cfg, Path(args.out), diagnose=not args.no_diagnosis)
     cal = s["calibration"]
     print(f"calibration ({cfg.calib_run}): {cal['status']}")

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..config import Ctx, check_keys, load_yaml
 from ..jsonio import write_json
+from ..outputs import FIGURE_TYPES, check_output_file, staged_file
 from ..plant.config import PLANT_KEYS, plant_from_config
 
 #: keys a config may carry beside ``plant``; they belong to the other commands
@@ -42,6 +43,10 @@ def load_plant(path):
 
 def run(args) -> int:
     plant = load_plant(args.config)
+    if args.json:
+        check_output_file(args.json, "--json")
+    if args.rootlocus:
+        check_output_file(args.rootlocus, "--rootlocus", suffixes=FIGURE_TYPES)
     ev = plant.open_loop_eigenvalues()
     freqs = plant.frequencies()
     A, _, _ = plant.state_matrices
@@ -61,6 +66,7 @@ def run(args) -> int:
     if args.rootlocus:
         from ..plant.rootlocus import plot_root_locus
 
-        plot_root_locus(plant, args.rootlocus)
+        with staged_file(args.rootlocus) as tmp:
+            plot_root_locus(plant, tmp)
         print(f"root locus -> {args.rootlocus}", file=sys.stderr)
     return 0

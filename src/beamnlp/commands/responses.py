@@ -16,6 +16,16 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..reports.responses import run_study
+    from ..design.problem import problem_from_config
+    from ..errors import ConfigError
+    from ..outputs import staged_dir
+    from ..reports.responses import DESIGNS, PRESETS, run_study
 
-    return run_study(Path(args.out), Path(args.configs))
+    configs = Path(args.configs)
+    if not configs.is_dir():
+        raise ConfigError("folder not found", file=str(configs), key="--configs")
+    for preset in PRESETS:              # bad configs: exit 2 before --out is touched
+        for _, obj in DESIGNS:
+            problem_from_config(configs / f"{preset}_{obj}.yaml")
+    with staged_dir(args.out) as tmp:   # the report appears only when the study ends
+        return run_study(tmp, configs)

@@ -21,10 +21,19 @@ def run(args) -> int:
     from ..errors import ConfigError
     from ..reports.robust import run_study
 
+    from ..design.problem import problem_from_config
+    from ..outputs import staged_dir
+
     cfg = Path(getattr(args, "config", None) or "configs/robust.yaml")
     if not cfg.is_file():
         raise ConfigError("file not found", file=str(cfg))
     cdir = Path(getattr(args, "configs", None) or cfg.parent)
+    if not cdir.is_dir():
+        raise ConfigError("folder not found", file=str(cdir), key="--configs")
+    problem_from_config(cfg)            # bad config: exit 2 before --out is touched
+    for name in ("experimental.yaml", "partial_min_pi.yaml", "partial_max_stiffness.yaml"):
+        problem_from_config(cdir / name)
     quick = bool(getattr(args, "quick", False))
-    return run_study(Path(args.out), cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
+    with staged_dir(args.out) as tmp:   # the report appears only when the study ends
+        return run_study(tmp, cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
 

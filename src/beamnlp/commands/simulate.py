@@ -17,6 +17,7 @@ import numpy as np
 
 from ..experiment import write_experiment
 from ..jsonio import write_json
+from ..outputs import check_output_file, check_outputs_in, plain_name, seed_arg, staged_dir
 from ..plant.model import CHANNELS
 from ..sim.config import load_sim_config, result_experiment
 from ..sim.effects import effects_to_config
@@ -28,7 +29,9 @@ def add_arguments(p):
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (SPEC.md section 3)")
     p.add_argument("--json", help="write the summary JSON here too")
-    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--seed", type=seed_arg, help="override the config's seed (an integer >= 0)")
+    p.add_argument("--allow-outside-data", action="store_true",
+                   help="let the config's data: name a file outside its folder")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
@@ -126,9 +129,25 @@ def plot_strains(path: Path, setup, res):
 
 
 def run(args) -> int:
-    setup = load_sim_config(args.config, seed=args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if args.experiment:
+        plain_name(args.experiment, "--experiment")
+    setup = load_sim_config(args.config, seed=args.seed,
+                            allow_outside_data=getattr(args, "allow_outside_data", False))
+    final = Path(args.out)
+    names = ["response.csv", "summary.json", "response.png", "strains.png"]
+    if args.experiment:
+        names += [f"{args.experiment}.yaml", f"{args.experiment}.csv"]
+    check_outputs_in(final, names)
+    if args.json:
+        check_output_file(args.json, "--json")
+    with staged_dir(final) as out:
+        rc, s = _run(args, setup, out, final)
+    if args.json:                  # after the folder is in place
+        write_json(args.json, s)
+    return rc
+
+
+def _run(args, setup, out: Path, final: Path) -> int:
     print(f"simulating {setup.experiment.name} ({setup.manoeuvre}, "
           f"{len(setup.experiment.t)} samples)", file=sys.stderr)
     res = setup.run()
@@ -147,17 +166,15 @@ def run(args) -> int:
             exp.plant_spec = str((setup.source.parent / spec).resolve())
         # 17 significant digits: the file reloads to the same floats, so re-simulating it
         # with the same config reproduces it exactly
-        ypath = write_experiment(exp, out, args.experiment, digits=17)
+        ypath = final / write_experiment(exp, out, args.experiment, digits=17).name
         s["experiment"] = str(ypath)
         print(f"experiment -> {ypath}", file=sys.stderr)
     write_json(out / "summary.json", s)
-    if args.json:
-        write_json(args.json, s)
     print(f"peak torque {res.peak_torque:.4g} lb in, rms torque {res.rms_torque:.4g} lb in, "
           f"final theta {s['final_theta_deg']:.4g} deg (reference {setup.experiment.reference_deg:g})")
     if "fit_percent" in s:
         print("fit %: " + ", ".join(f"{c} {v:.2f}" for c, v in s["fit_percent"].items()))
     if diverged:
         print("the response diverged", file=sys.stderr)
-        return 1
-    return 0
+        return 1, s
+    return 0, s

@@ -22,8 +22,13 @@ def add_arguments(p):
 def run(args) -> int:
     from ..reports.thesis import run_study
 
+    from ..outputs import check_output_file, staged_dir
+
     out = Path(getattr(args, "out", None) or "results/thesis")
-    S = run_study(out, quick=bool(getattr(args, "quick", False)), quiet=bool(getattr(args, "quiet", False)))
+    if getattr(args, "json", None):
+        check_output_file(args.json, "--json")
+    with staged_dir(out) as tmp:        # checked now; the report appears only when the study ends
+        S = run_study(tmp, quick=bool(getattr(args, "quick", False)), quiet=bool(getattr(args, "quiet", False)))
     for name, P in S["presets"].items():
         ms = P["min_sens"]
         line = f"{name}: min gain norm {P['min_norm']['status']}, min sensitivity {ms['status']}"

@@ -11,16 +11,49 @@ third of the per-call overhead of ``eval`` with DM conversions.
 """
 from __future__ import annotations
 
+import logging
+
 import casadi as ca
 import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: numerical failures expected at extreme points (non-finite gains, overflowing matrices);
+#: a callback meeting one returns NaN (IPOPT then backs off or stops with a failed status)
+#: and logs one line; anything else is a programming error and propagates
+NUMERICAL_ERRORS = (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError)
+
+
+class _Reporter:
+    """One log line per callback family (a function, its Jacobian and Hessian) and solve."""
+
+    def __init__(self, name):
+        self.name, self.count = name, 0
+
+    def guard(self, x, res_buf, compute):
+        try:
+            out = compute()
+        except NUMERICAL_ERRORS + (ValueError,) as exc:
+            if isinstance(exc, ValueError) and np.all(np.isfinite(x)):
+                raise                    # a ValueError at a finite point is a bug, not numerics
+            self.count += 1
+            if self.count == 1:
+                log.warning("design callback %r: %s at a %s point; returning NaN (the solver "
+                            "backs off or reports the run as failed)", self.name,
+                            type(exc).__name__, "finite" if np.all(np.isfinite(x)) else "non-finite")
+            np.frombuffer(res_buf, dtype=np.float64)[:] = np.nan
+            return 0
+        np.frombuffer(res_buf, dtype=np.float64)[:] = out
+        return 0
 
 
 class _Hessian(ca.Callback):
     """Jacobian of :class:`_Jacobian`: d vec(J) / dx (column-major vec) and d vec(J) / d y = 0."""
 
-    def __init__(self, name, nx, ny, hess, opts=None):
+    def __init__(self, name, nx, ny, hess, opts=None, reporter=None):
         ca.Callback.__init__(self)
         self.nx, self.ny, self.hess = nx, ny, hess
+        self.reporter = reporter or _Reporter(name)
         self.construct(name, dict(opts or {}))
 
     def get_n_in(self):
@@ -44,19 +77,21 @@ class _Hessian(ca.Callback):
     def eval_buffer(self, arg, res):
         # buffers, not DM conversions (about 3x less overhead per call); column-major
         x = np.frombuffer(arg[0], dtype=np.float64).copy()
-        H = np.asarray(self.hess(x), dtype=float).reshape(self.ny, self.nx, self.nx)
-        # row i + ny * k of vec(J) is dy_i/dx_k; column l is d/dx_l
-        out = H.transpose(1, 0, 2).reshape(self.ny * self.nx, self.nx)
-        np.frombuffer(res[0], dtype=np.float64)[:] = out.ravel(order="F")
-        return 0
+
+        def compute():
+            H = np.asarray(self.hess(x), dtype=float).reshape(self.ny, self.nx, self.nx)
+            # row i + ny * k of vec(J) is dy_i/dx_k; column l is d/dx_l
+            return H.transpose(1, 0, 2).reshape(self.ny * self.nx, self.nx).ravel(order="F")
+        return self.reporter.guard(x, res[0], compute)
 
 
 class _Jacobian(ca.Callback):
     """d out / d x of a :class:`NumpyCallback` (inputs: x and the nominal output)."""
 
-    def __init__(self, name, nx, ny, jac, opts=None, hess=None):
+    def __init__(self, name, nx, ny, jac, opts=None, hess=None, reporter=None):
         ca.Callback.__init__(self)
         self.nx, self.ny, self.jac, self.hessfun = nx, ny, jac, hess
+        self.reporter = reporter or _Reporter(name)
         self._hess = None
         self.construct(name, dict(opts or {}))
 
@@ -64,7 +99,7 @@ class _Jacobian(ca.Callback):
         return self.hessfun is not None
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._hess = _Hessian(name, self.nx, self.ny, self.hessfun, opts)
+        self._hess = _Hessian(name, self.nx, self.ny, self.hessfun, opts, self.reporter)
         return self._hess
 
     def get_n_in(self):
@@ -84,9 +119,8 @@ class _Jacobian(ca.Callback):
 
     def eval_buffer(self, arg, res):
         x = np.frombuffer(arg[0], dtype=np.float64).copy()
-        J = np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx)
-        np.frombuffer(res[0], dtype=np.float64)[:] = J.ravel(order="F")
-        return 0
+        return self.reporter.guard(
+            x, res[0], lambda: np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx).ravel(order="F"))
 
 
 class NumpyCallback(ca.Callback):
@@ -101,6 +135,7 @@ class NumpyCallback(ca.Callback):
         ca.Callback.__init__(self)
         self.nx, self.ny, self.fun, self.jacfun, self.hessfun = nx, ny, fun, jac, hess
         self._jac = None
+        self.reporter = _Reporter(name)
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self):
@@ -120,12 +155,11 @@ class NumpyCallback(ca.Callback):
 
     def eval_buffer(self, arg, res):
         x = np.frombuffer(arg[0], dtype=np.float64).copy()
-        np.frombuffer(res[0], dtype=np.float64)[:] = np.asarray(self.fun(x), dtype=float).ravel()
-        return 0
+        return self.reporter.guard(x, res[0], lambda: np.asarray(self.fun(x), dtype=float).ravel())
 
     def has_jacobian(self):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _Jacobian(name, self.nx, self.ny, self.jacfun, opts, self.hessfun)
+        self._jac = _Jacobian(name, self.nx, self.ny, self.jacfun, opts, self.hessfun, self.reporter)
         return self._jac

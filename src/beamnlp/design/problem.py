@@ -280,8 +280,16 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     loops = [ClosedLoop(p, structure) for p in plants]
     cons = data.get("constraints", {}) or {}
     cc = ctx.sub("constraints")
+    # own safety flag (docs/input_safety.md): max_real >= 0 asks for an unstable loop
+    allow_nn = False
+    if isinstance(cons, dict) and "allow_nonnegative_max_real" in cons:
+        cons = dict(cons)
+        allow_nn = as_bool(cons.pop("allow_nonnegative_max_real"), cc.sub("allow_nonnegative_max_real"))
     check_keys(cons, {"max_real", "estimator_window", "min_stiffness", "max_noise_gain"}, cc)
     max_real = as_float(cons.get("max_real", -2.5), cc.sub("max_real"))
+    if max_real >= 0 and not allow_nn:
+        raise cc.sub("max_real").error(f"must be < 0 (a stable loop), got {max_real}; set "
+                                       "constraints.allow_nonnegative_max_real: true to design anyway")
     win = None
     if cons.get("estimator_window") is not None:
         win = tuple(as_float_list(cons["estimator_window"], cc.sub("estimator_window"), 2))
@@ -321,14 +329,14 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     mc = ctx.sub("multistart")
     check_keys(ms, {"count", "seed"}, mc)
     opts = data.get("solver_options", {}) or {}
-    if not isinstance(opts, dict):
-        raise ctx.sub("solver_options").error("must be a mapping")
+    from .options_check import MAX_MULTISTART, MAX_SEED, check_solver_options
+    check_solver_options(opts, ctx.sub("solver_options"))
     return DesignProblem(
         loops=loops, max_real=max_real, estimator_window=win, objective=objective, solver=solver,
         fixed=fixed, bounds=bounds, start=start,
         min_stiffness=as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
         max_noise_gain=as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0,
                                 allow_none=True),
-        multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0),
-        seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0),
+        multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
+        seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED),
         solver_options=opts, source=str(path), prefilter=prefilter)

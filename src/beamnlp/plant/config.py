@@ -27,19 +27,33 @@ from .model import PRESETS, BeamParams, Instruments, MotorParams, Plant, preset
 PLANT_KEYS = {"preset", "damping", "modes", "hub_damping", "modal_zeta", "beam", "motor",
               "instruments", "name"}
 MAX_MODES = 60
+#: plant files naming plant files: at most this many links
+MAX_PLANT_CHAIN = 8
 
 
-def plant_from_config(spec, ctx: Ctx, base_dir: Path | None = None) -> Plant:
-    """Build a Plant from a preset name, a path to a plant YAML, or a mapping."""
+def plant_from_config(spec, ctx: Ctx, base_dir: Path | None = None, _chain: tuple = ()) -> Plant:
+    """Build a Plant from a preset name, a path to a plant YAML, or a mapping.
+
+    A plant file may name another plant file; a chain that comes back to a file already on
+    it (a file naming itself, two naming each other) is a ConfigError naming the chain.
+    """
     if isinstance(spec, str):
         if spec in PRESETS:
             return preset(spec)
         if spec.endswith((".yaml", ".yml")):
             path = Path(spec) if base_dir is None else (base_dir / spec)
+            try:
+                real = path.resolve()
+            except (OSError, RuntimeError):
+                real = path.absolute()
+            if real in _chain or len(_chain) >= MAX_PLANT_CHAIN:
+                names = " -> ".join(str(p) for p in _chain + (real,))
+                raise ctx.error(f"plant files name each other in a cycle (or a chain longer than "
+                                f"{MAX_PLANT_CHAIN}): {names}")
             data = load_yaml(path)
             inner = data.get("plant", data)
             return plant_from_config(inner, Ctx(path, "plant" if "plant" in data else ""),
-                                     path.parent)
+                                     path.parent, _chain + (real,))
         raise ctx.error(f"unknown preset {spec!r} (presets: {', '.join(PRESETS)})")
     check_keys(spec, PLANT_KEYS, ctx)
     name = as_str(spec.get("preset", "experimental"), ctx.sub("preset"))

@@ -35,8 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Ctx, as_bool, as_float, as_int, as_str, check_keys, load_yaml
-from ..experiment import FORMAT, Experiment, parse_excluded, parse_gains, parse_initial, read_csv
+from ..config import Ctx, as_bool, as_float, as_int, as_str, check_keys, load_yaml, read_text
+from ..errors import ConfigError
+from ..experiment import (FORMAT, Experiment, check_some_sample_usable, parse_excluded, parse_gains,
+                          parse_initial, read_csv, resolve_data)
 from ..plant import beam
 from ..plant.config import plant_from_config
 from ..plant.model import THESIS_B, Plant
@@ -50,6 +52,41 @@ SIM_KEYS = {"format", "name", "plant", "controller", "initial", "reference", "da
             "excluded"}
 MANOEUVRES = ("initial", "slew", "impulse")
 DEFAULT_IMPULSE_LB_S = 0.002
+#: a simulation's working memory may not exceed this (bytes); the estimate is checked before
+#: anything is allocated (``check_sim_budget``)
+MAX_SIM_BYTES = 2 * 2**30
+#: the highest control rate of a sampled law (Hz)
+MAX_CONTROL_RATE_HZ = 1e5
+#: the largest seed (numpy's SeedSequence takes any int >= 0; this keeps seeds printable)
+MAX_SEED = 2**63 - 1
+
+
+def estimate_sim_bytes(t, step_s: float, control_rate_hz, n_states: int) -> tuple:
+    """(grid points, bytes) a simulation of sample times ``t`` would allocate, an upper bound:
+    the internal grid has a point every min(step, sample interval, control period) plus the
+    samples, and each point holds about 8 (2 n_states + 16) bytes."""
+    t = np.asarray(t, dtype=float)
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    d = np.diff(t)
+    h = float(step_s)
+    if len(d):
+        h = min(h, float(np.median(d)))
+    if control_rate_hz:
+        h = min(h, 1.0 / float(control_rate_hz))
+    h = max(h, 1e-12)
+    points = span / h + len(t) + (span * float(control_rate_hz) if control_rate_hz else 0.0) + 1
+    return points, points * 8.0 * (2 * n_states + 16)
+
+
+def check_sim_budget(exp: Experiment, step_s: float, control_rate_hz, ctx: Ctx, key: str = "") -> None:
+    """ConfigError (exit 2) with the estimate when a simulation of ``exp`` would exceed MAX_SIM_BYTES."""
+    points, nbytes = estimate_sim_bytes(exp.t, step_s, control_rate_hz, 2 * exp.plant.n + 8)
+    if nbytes > MAX_SIM_BYTES:
+        span = float(exp.t[-1] - exp.t[0])
+        c = ctx.sub(key) if key else ctx
+        raise c.error(f"simulating {span:.6g} s would need about {points:.3g} grid points and "
+                      f"{nbytes / 2**30:.3g} GiB (at most {MAX_SIM_BYTES / 2**30:g} GiB): shorten "
+                      "the record or lower the rates")
 
 
 @dataclass
@@ -106,9 +143,9 @@ def _gains_file(spec, cc: Ctx, base: Path) -> dict:
     if not path.is_file():
         raise fc.error(f"file not found: {path}")
     try:
-        doc = json.loads(path.read_text()) if path.suffix == ".json" else load_yaml(path)
-    except ValueError as exc:
-        raise fc.error(f"not valid JSON: {exc}")
+        doc = json.loads(read_text(path, what="gains file")) if path.suffix == ".json" else load_yaml(path)
+    except (ValueError, RecursionError) as exc:
+        raise fc.error(f"not valid JSON: {str(exc)[:200]}")
     g = doc.get("gains") if isinstance(doc, dict) else None
     if not isinstance(g, dict):
         raise fc.error(f"{path} has no 'gains' mapping")
@@ -131,8 +168,11 @@ def _controller(ctl, cc: Ctx, rounding, base: Path):
     return gains, g2
 
 
-def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
-    """Read a simulation config into a SimSetup (errors name the file and the key)."""
+def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool = False) -> SimSetup:
+    """Read a simulation config into a SimSetup (errors name the file and the key).
+
+    ``data:`` must name a file inside the config's folder unless ``allow_outside_data``; the
+    simulation's memory estimate is checked here (``check_sim_budget``)."""
     path = Path(path)
     ctx = Ctx(path)
     data = load_yaml(path)
@@ -174,10 +214,12 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
 
     crate = data.get("control_rate_hz")
     if crate is not None:
-        crate = as_float(crate, ctx.sub("control_rate_hz"), min=1e-6)
+        crate = as_float(crate, ctx.sub("control_rate_hz"), min=1e-6, max=MAX_CONTROL_RATE_HZ)
     eff = parse_effects(data.get("effects"), ctx.sub("effects"))
-    sd = 0 if data.get("seed") is None else as_int(data["seed"], ctx.sub("seed"), min=0)
+    sd = 0 if data.get("seed") is None else as_int(data["seed"], ctx.sub("seed"), min=0, max=MAX_SEED)
     if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+            raise ConfigError(f"must be an integer in [0, {MAX_SEED}], got {seed!r}", key="--seed")
         sd = int(seed)
     rn = data.get("recording_noise") or {}
     rnc = ctx.sub("recording_noise")
@@ -194,12 +236,13 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
         for k in ("duration_s", "sample_rate_hz"):
             if k in data:
                 raise ctx.sub(k).error("the data file fixes the sample times; drop this key")
-        cols = read_csv(path.parent / as_str(data["data"], ctx.sub("data")))
+        cols = read_csv(resolve_data(path.parent, data["data"], ctx.sub("data"), allow_outside_data))
         t = cols.pop("t")
         channels = cols
         if gains is None and "Va" not in channels:
             raise ctx.sub("data").error("open_loop needs the logged 'Va' column")
         mask = parse_excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
+        check_some_sample_usable(mask, channels, ctx.sub("excluded"))
     else:
         dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
         rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
@@ -214,6 +257,8 @@ def load_sim_config(path, *, seed: int | None = None) -> SimSetup:
     exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                      channels=channels, initial=initial, reference_deg=ref_deg, source=path,
                      mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
+    check_sim_budget(exp, step, crate, ctx, "control_rate_hz" if crate and crate * step > 1
+                     else ("data" if recorded else "duration_s"))
     return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
                     control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
                     source=path, gain_rounding=rounding)
