@@ -97,6 +97,13 @@ def check_output_dir(path, key: str = "--out") -> Path:
     return p
 
 
+def check_file_vs_dir(file, folder, key: str = "--json") -> None:
+    """A file output may not be the output folder itself nor one of its ancestors."""
+    f, d = Path(file).absolute(), Path(folder).absolute()
+    if d == f or f in d.parents:
+        raise InputError(f"{str(file)!r} is the --out folder (or holds it); give another file", key=key)
+
+
 def check_outputs_in(folder, names, key: str = "--out") -> None:
     """None of ``folder/name`` may be an input or an existing folder."""
     for n in names:

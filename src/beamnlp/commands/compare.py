@@ -11,7 +11,7 @@ import sys
 
 from ..design.problem import problem_from_config
 from ..errors import InputError
-from ..outputs import check_output_file, count_arg, seed_arg, staged_dir
+from ..outputs import check_file_vs_dir, check_output_file, count_arg, seed_arg, staged_dir
 from ..reports.compare import SOLVERS, run_comparison, write_report
 
 #: the most random starts per case (``--starts``)
@@ -42,6 +42,7 @@ def run(args) -> int:
         raise InputError("--starts must be >= 0", key="--starts")
     if args.json:
         check_output_file(args.json, "--json")
+        check_file_vs_dir(args.json, args.out)
     with staged_dir(args.out) as tmp:          # checked now, filled at the end
         res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
                              progress=not args.quiet)

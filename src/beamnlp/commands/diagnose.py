@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import InputError
-from ..outputs import check_output_file, nonneg_float_arg, seed_arg, staged_dir
+from ..outputs import check_file_vs_dir, check_output_file, nonneg_float_arg, seed_arg, staged_dir
 
 
 def add_arguments(p):
@@ -57,6 +57,7 @@ def run(args) -> int:
     check_outputs(outs, input_files(fit + hold))
     if args.json:
         check_output_file(args.json, "--json")
+        check_file_vs_dir(args.json, args.out)
     opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
                    seed=args.seed, progress=None if args.quiet else stderr_progress)
     with staged_dir(args.out) as tmp:     # the folder is checked now and written at the end

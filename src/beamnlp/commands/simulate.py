@@ -17,7 +17,7 @@ import numpy as np
 
 from ..experiment import write_experiment
 from ..jsonio import write_json
-from ..outputs import check_output_file, check_outputs_in, plain_name, seed_arg, staged_dir
+from ..outputs import check_file_vs_dir, check_output_file, check_outputs_in, plain_name, seed_arg, staged_dir
 from ..plant.model import CHANNELS
 from ..sim.config import load_sim_config, result_experiment
 from ..sim.effects import effects_to_config
@@ -140,6 +140,7 @@ def run(args) -> int:
     check_outputs_in(final, names)
     if args.json:
         check_output_file(args.json, "--json")
+        check_file_vs_dir(args.json, args.out)
     with staged_dir(final) as out:
         rc, s = _run(args, setup, out, final)
     if args.json:                  # after the folder is in place
