@@ -57,8 +57,11 @@ class Outcome:
     err: str
 
 
-def run_cli(argv, watch: Path, *, limit: float = 60.0, check: bool = True) -> Outcome:
-    """Run ``beamnlp ARGV`` in-process; with ``check``, assert the input-safety contract."""
+def run_cli(argv, watch: Path, *, limit: float = 60.0, check: bool = True, outputs=()) -> Outcome:
+    """Run ``beamnlp ARGV`` in-process; with ``check``, assert the input-safety contract.
+
+    ``outputs``: existing files under ``watch`` that the run was asked to write (a previous
+    result), which may change unless the exit is 2."""
     before = snapshot(watch)
     so, se = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(so), contextlib.redirect_stderr(se), time_limit(limit):
@@ -68,17 +71,19 @@ def run_cli(argv, watch: Path, *, limit: float = 60.0, check: bool = True) -> Ou
             rc = exc.code if isinstance(exc.code, int) else 2
     res = Outcome(rc, so.getvalue(), se.getvalue())
     if check:
-        check_contract(res, before, snapshot(watch), argv)
+        rel = {str(Path(o).relative_to(watch)) for o in outputs}
+        check_contract(res, before, snapshot(watch), argv, rel)
     return res
 
 
-def check_contract(res: Outcome, before: dict, after: dict, argv) -> None:
+def check_contract(res: Outcome, before: dict, after: dict, argv, outputs=frozenset()) -> None:
     ctx = f"argv={argv!r}\nrc={res.rc}\nstderr:\n{res.err[-3000:]}"
     assert res.rc in (0, 1, 2), ctx
     assert "Traceback" not in res.err and "Traceback" not in res.out, ctx
     for k, h in before.items():
         assert k in after, f"input {k} was removed\n{ctx}"
-        assert after[k] == h, f"input {k} was altered\n{ctx}"
+        if res.rc == 2 or k not in outputs:
+            assert after[k] == h, f"input {k} was altered\n{ctx}"
     assert not any(".partial-" in k for k in after), f"staging folder left behind\n{ctx}"
     if res.rc == 2:
         new = sorted(set(after) - set(before))

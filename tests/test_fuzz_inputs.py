@@ -263,6 +263,7 @@ def test_fuzz_cli_arguments(command, json_kind, out_kind, extra, monkeypatch):
     monkeypatch.setattr(core, "diagnose", lambda *a, **k: (_ for _ in ()).throw(core.DiagnosisError("stub")))
     with _workdir() as d:
         d = Path(d)
+        monkeypatch.chdir(d)               # writes into the current folder are watched too
         (d / "afile").write_text("x")
         if command in ("model", "design", "compare"):
             cfg = d / "cfg.yaml"
@@ -283,4 +284,5 @@ def test_fuzz_cli_arguments(command, json_kind, out_kind, extra, monkeypatch):
             argv += [str(_path_kind(d, out_kind, cfg)) if x == "RL" else x for x in e]
         if command == "simulate":
             argv.append("--no-figures")
-        run_cli(argv, d, limit=60)
+        # "afile" stands for a previous result: a file output may replace it (never an input)
+        run_cli(argv, d, limit=60, outputs=[d / "afile"])

@@ -107,6 +107,10 @@ def c_out_under_a_file(d):
     return ["simulate", _short_sim(d), "--out", d / "taken" / "sub", "--no-figures"], 2, ["which is a file"]
 
 
+def c_out_empty(d):
+    return ["simulate", _short_sim(d), "--out", "", "--no-figures"], 2, ["--out", "must not be empty"]
+
+
 def c_json_is_a_folder(d):
     (d / "j").mkdir()
     return ["model", _design(d, "plant: experimental\n"), "--json", d / "j"], 2, ["is a folder"]
@@ -424,3 +428,11 @@ def test_extreme_infeasible_config_prints_no_callback_tracebacks(tmp_path, monke
     assert "Traceback" not in capfd.readouterr().err
     lines = [r for r in caplog.records if r.name == "beamnlp.design.nlp_callbacks"]
     assert 1 <= len(lines) <= 6, [r.getMessage() for r in lines]
+
+
+def test_yaml_12_floats_and_strings_that_stay_strings():
+    from beamnlp.config import parse_yaml
+    d = parse_yaml("a: -1e300\nb: 1e9\nc: .5\nd: 1.0e9\ne: .\nf: 1e\ng: '1e9'\nh: 12\ni: .inf\nj: data.csv\n")
+    assert d["a"] == -1e300 and d["b"] == 1e9 and d["c"] == 0.5 and d["d"] == 1e9
+    assert d["e"] == "." and d["f"] == "1e" and d["g"] == "1e9" and d["j"] == "data.csv"
+    assert d["h"] == 12 and isinstance(d["h"], int) and d["i"] == float("inf")

@@ -59,6 +59,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     reset_inputs()               # the files this run reads (outputs may never be one of them)
     try:
+        for name in ("out", "json", "rootlocus", "config", "configs", "experiment"):
+            if getattr(args, name, None) == "":       # "" would mean the current folder
+                raise InputError("must not be empty", key=f"--{name}")
         return int(mods[args.command].run(args) or 0)
     except InputError as exc:
         print(f"beamnlp {args.command}: {exc}", file=sys.stderr)

@@ -86,7 +86,7 @@ def read_text(path: str | Path, *, what: str = "file", error=ConfigError) -> str
 
 
 # YAML 1.2 floats: PyYAML's 1.1 resolver reads 1e9, -1e300 and 1.0e9 as strings
-_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)?\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+_FLOAT_12 = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?
                         |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
                         |[-+]?\.(?:inf|Inf|INF)
                         |\.(?:nan|NaN|NAN))$""", re.X)
