@@ -12,6 +12,7 @@ import sys
 from ..design.problem import problem_from_config
 from ..errors import InputError
 from ..reports.compare import SOLVERS, run_comparison, write_report
+from . import _executor
 
 
 def add_arguments(p):
@@ -23,6 +24,7 @@ def add_arguments(p):
     p.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated subset of ipopt,reference,scipy")
     p.add_argument("--json", help="also write the results JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
@@ -35,8 +37,9 @@ def run(args) -> int:
     n = args.starts if args.starts is not None else (2 if args.quick else 20)
     if n < 0:
         raise InputError("--starts must be >= 0", key="--starts")
+    workers, scheduler = _executor.settings(args, args.config)
     res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
-                         progress=not args.quiet)
+                         progress=not args.quiet, workers=workers, scheduler=scheduler)
     path = write_report(res, args.out)
     if args.json:
         from ..jsonio import write_json

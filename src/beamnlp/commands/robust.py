@@ -15,6 +15,8 @@ def add_arguments(p):
                    "(default: the robust config's folder)")
     p.add_argument("--out", default="results/robust")
     p.add_argument("--quick", action="store_true", help="one noise seed, no frontier")
+    from . import _executor
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
@@ -26,5 +28,8 @@ def run(args) -> int:
         raise ConfigError("file not found", file=str(cfg))
     cdir = Path(getattr(args, "configs", None) or cfg.parent)
     quick = bool(getattr(args, "quick", False))
-    return run_study(Path(args.out), cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
+    from . import _executor
+    workers, scheduler = _executor.settings(args, cfg)
+    return run_study(Path(args.out), cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3),
+                     workers=workers, scheduler=scheduler)
 

@@ -17,6 +17,8 @@ def add_arguments(p):
     p.add_argument("--out", default="results", help="results folder (default: results)")
     p.add_argument("--only", nargs="+", choices=PARTS, help="run only these parts")
     p.add_argument("--quick", action="store_true", help="reduced sweeps (for a fast check)")
+    from . import _executor
+    _executor.add_arguments(p)       # passed down to the parts that run batches
 
 
 def _model(out: Path, quick: bool) -> int:
@@ -64,6 +66,8 @@ def run(args) -> int:
     import argparse
     import importlib
 
+    from . import _executor
+    _executor.settings(args)         # bad --workers/--scheduler: exit 2 before any part runs
     out = Path(args.out)
     parts = args.only or PARTS
     worst = 0
@@ -80,7 +84,9 @@ def run(args) -> int:
                 continue
             p = argparse.ArgumentParser(prog=f"beamnlp {part}")
             mod.add_arguments(p)
-            rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
+            from . import _executor
+            ex = _executor.argv(args) if part in ("compare", "robust") else []
+            rc = int(mod.run(p.parse_args(_argv(part, out, args.quick) + ex)) or 0)
         print(f"   {part}: exit {rc} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         worst = max(worst, rc)
     return worst

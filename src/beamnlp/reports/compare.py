@@ -61,9 +61,9 @@ def _row(problem: DesignProblem, res) -> dict:
             "gains": res.gains, "eigenvalues": eig0, "message": res.message}
 
 
-def _solve(problem, solver, progress, label):
-    if progress:
-        print(f"compare: {label}: {solver} ...", file=sys.stderr, flush=True)
+def _solve_task(task) -> dict:
+    """One solve of the batch (top level, so that a process pool or Dask can run it)."""
+    problem, solver = task
     from ..design.nlp_threads import single_thread_blas
     from ..errors import InputError
     try:
@@ -72,14 +72,33 @@ def _solve(problem, solver, progress, label):
     except InputError:
         raise
     except Exception as exc:        # a solver crash is a result of the comparison, not a crash of it
-        from ..design.problem import make_result
-        res = make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
-                          status_hint="failed", wall=0.0, iterations=0, message=f"crashed: {exc!r}")
-    row = _row(problem, res)
-    if progress:
-        print(f"compare: {label}: {solver}: {row['status']}, PI {row['pi']:.4g}, "
-              f"max Re {row['max_real_recomputed']:.4g}, {row['wall_time_s']:.2f} s", file=sys.stderr)
-    return row
+        res = _crashed(problem, solver, f"crashed: {exc!r}")
+    return _row(problem, res)
+
+
+def _crashed(problem, solver, message):
+    from ..design.problem import make_result
+    return make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
+                       status_hint="failed", wall=0.0, iterations=0, message=message)
+
+
+def _solve_all(jobs, progress, workers, scheduler) -> list:
+    """Every (problem, solver, label) of ``jobs`` solved as one batch; rows in job order."""
+    from ..errors import InputError
+    from ..executor import TaskError, run_batch
+    rows = run_batch(_solve_task, [(p, s) for p, s, _ in jobs], workers=workers, scheduler=scheduler,
+                     desc="compare", keys=[f"{label}: {s}" for _, s, label in jobs], progress=progress)
+    out = []
+    for (p, s, label), row in zip(jobs, rows):
+        if isinstance(row, TaskError):
+            if isinstance(row.exception, InputError):
+                raise row.exception
+            row = _row(p, _crashed(p, s, f"task failed: {row.error}"))
+        if progress:
+            print(f"compare: {label}: {s}: {row['status']}, PI {row['pi']:.4g}, "
+                  f"max Re {row['max_real_recomputed']:.4g}, {row['wall_time_s']:.2f} s", file=sys.stderr)
+        out.append(row)
+    return out
 
 
 def _on_preset(base: DesignProblem, name: str) -> DesignProblem:
@@ -88,35 +107,48 @@ def _on_preset(base: DesignProblem, name: str) -> DesignProblem:
 
 
 def run_comparison(base: DesignProblem, *, quick=False, n_starts=20, seed=0, solvers=None,
-                   progress=True) -> dict:
+                   progress=True, workers=None, scheduler=None) -> dict:
+    """Every solve of the comparison is one independent task of one batch (``beamnlp.executor``):
+    the random starts are drawn here from ``seed`` before the batch, so a task's inputs do not
+    depend on where or when it runs, and the rows come back in task order."""
     solvers = available_solvers(solvers or SOLVERS)
     out = {"format": "beamnlp-compare/1", "source": base.source, "solvers": solvers,
            "objective": base.objective, "structure": base.loop.structure.label,
            "quick": bool(quick), "seed": seed, "thesis": [], "sweep": [], "starts": []}
     presets = ("experimental",) if quick else ("experimental", "example")
+    jobs = []                            # (problem, solver, label)
+    thesis = []
     for name in presets:
         p = _on_preset(base, name)
         case = {"case": f"{name}, b = 2.5", "plant": name, "b": 2.5, "results": {}}
-        for s in solvers:
-            case["results"][s] = _solve(p, s, progress, case["case"])
-        out["thesis"].append(case)
+        thesis.append((case, [len(jobs) + i for i in range(len(solvers))]))
+        jobs += [(p, s, case["case"]) for s in solvers]
     base0 = replace(base, multistart=0)
+    sweep = []
     for b in (QUICK_SWEEP if quick else SWEEP):
         p = replace(base0, max_real=-b)
         case = {"case": f"config plant, b = {b}", "b": b, "results": {}}
-        for s in solvers:
-            case["results"][s] = _solve(p, s, progress, case["case"])
-        out["sweep"].append(case)
+        sweep.append((case, [len(jobs) + i for i in range(len(solvers))]))
+        jobs += [(p, s, case["case"]) for s in solvers]
+    starts = []
     for name in presets:
         p = _on_preset(base, name)
-        starts = random_starts(p, n_starts, seed)
         summary = {"case": f"{name}, b = 2.5", "plant": name, "n_starts": n_starts, "per_solver": {}}
+        idx = {}
+        gs = random_starts(p, n_starts, seed)
         for s in solvers:
-            rows = []
-            for k, G in enumerate(starts):
-                pk = replace(p, start=p.loop.gains_dict(G))
-                rows.append(_solve(pk, s, progress, f"{name} start {k + 1}/{n_starts}"))
-            summary["per_solver"][s] = _spread(rows)
+            idx[s] = []
+            for k, G in enumerate(gs):
+                idx[s].append(len(jobs))
+                jobs.append((replace(p, start=p.loop.gains_dict(G)), s, f"{name} start {k + 1}/{n_starts}"))
+        starts.append((summary, idx))
+    rows = _solve_all(jobs, progress, workers, scheduler)
+    for group, key in ((thesis, "thesis"), (sweep, "sweep")):
+        for case, ix in group:
+            case["results"] = {s: rows[i] for s, i in zip(solvers, ix)}
+            out[key].append(case)
+    for summary, idx in starts:
+        summary["per_solver"] = {s: _spread([rows[i] for i in idx[s]]) for s in solvers}
         out["starts"].append(summary)
     return out
 
@@ -244,8 +276,9 @@ def write_report(res: dict, out: str | Path) -> Path:
          "Every max Re λ below is recomputed from the returned gains with `numpy.linalg.eigvals`, "
          "independently of every solver; a status of optimal/feasible has passed the design "
          "layer's independent recheck. PI is the normalised sensitivity of SEED-FACTS.md (the "
-         "nominal plant); gain norm is Σ|G_i|. Wall times are measured in this process, one "
-         "solve at a time.", "",
+         "nominal plant); gain norm is Σ|G_i|. Wall times are each solver's own, measured in the "
+         "process that ran the solve; the solves run as one batch (docs/batches.md), so with "
+         "more than one worker they may share the machine.", "",
          "## Thesis cases (b = 2.5)", ""] + _table(res["thesis"], solvers) + [""]
     L += ["## b sweep (the config's plant)", ""] + _table(res["sweep"], solvers) + [""]
     L += ["## Random starts", "",

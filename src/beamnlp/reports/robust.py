@@ -209,27 +209,39 @@ def _mark(ok: bool) -> str:
     return "✓" if ok else "✗"
 
 
+def _frontier_task(task) -> dict:
+    """One frontier point: re-solve with one bound moved, simulate the 45 deg slew (top level)."""
+    problem, key, v = task
+    pr = replace(problem, **{key: v})
+    t0 = time.perf_counter()
+    res = solve(pr, "ipopt")
+    G = pr.loop.gains_vector(res.gains) if res.success else None
+    row = {"vary": key, "value": v, "status": res.status, "pi": res.pi,
+           "stiffness": pr.loop.position_stiffness(G) if G is not None else None,
+           "noise_gain": max(noise_gain(lp, G) for lp in pr.loops) if G is not None else None,
+           "wall_s": time.perf_counter() - t0}
+    if res.success:
+        c = _candidate_from_result(f"{key}={v}", pr, res, "frontier")
+        _, m = simulate_candidate(c, 0.0, 45.0)
+        row.update({"final_error_deg": m.get("final_error_deg"), "va_hf_rms_v": m.get("va_hf_rms_v"),
+                    "settle_theta_s": m.get("settle_theta_s")})
+    return row
+
+
 def frontier(problem: DesignProblem, log, stiffness=(None, 16.0, 32.2, 40.0, 60.0),
-             noise=(None, 60.0, 40.0, 30.0)) -> list:
-    """What each constraint costs: re-solve with one bound moved, the rest as configured."""
-    rows = []
-    for key, values in (("min_stiffness", stiffness), ("max_noise_gain", noise)):
-        for v in values:
-            pr = replace(problem, **{key: v})
-            t0 = time.perf_counter()
-            res = solve(pr, "ipopt")
-            G = pr.loop.gains_vector(res.gains) if res.success else None
-            row = {"vary": key, "value": v, "status": res.status, "pi": res.pi,
-                   "stiffness": pr.loop.position_stiffness(G) if G is not None else None,
-                   "noise_gain": max(noise_gain(lp, G) for lp in pr.loops) if G is not None else None,
-                   "wall_s": time.perf_counter() - t0}
-            if res.success:
-                c = _candidate_from_result(f"{key}={v}", pr, res, "frontier")
-                _, m = simulate_candidate(c, 0.0, 45.0)
-                row.update({"final_error_deg": m.get("final_error_deg"), "va_hf_rms_v": m.get("va_hf_rms_v"),
-                            "settle_theta_s": m.get("settle_theta_s")})
-            log(f"   frontier {key} = {v}: {res.status}, PI {res.pi:.4g}")
-            rows.append(row)
+             noise=(None, 60.0, 40.0, 30.0), workers=None, scheduler=None) -> list:
+    """What each constraint costs: re-solve with one bound moved, the rest as configured (one batch)."""
+    from ..executor import TaskError, run_batch
+
+    tasks = [(problem, key, v) for key, values in (("min_stiffness", stiffness), ("max_noise_gain", noise))
+             for v in values]
+    rows = run_batch(_frontier_task, tasks, workers=workers, scheduler=scheduler, desc="robust frontier",
+                     keys=[f"{k} = {v}" for _, k, v in tasks])
+    for i, ((_, key, v), row) in enumerate(zip(tasks, rows)):
+        if isinstance(row, TaskError):
+            rows[i] = row = {"vary": key, "value": v, "status": "failed", "pi": float("nan"),
+                             "stiffness": None, "noise_gain": None, "wall_s": 0.0, "error": row.error}
+        log(f"   frontier {key} = {v}: {row['status']}, PI {row['pi']:.4g}")
     return rows
 
 
@@ -293,8 +305,31 @@ def _plot_eigs(c: Candidate, path):
     plt.close(fig)
 
 
+def _sim_task(task):
+    """One nonlinear run of the verification batch (top level: a pool or Dask can run it).
+
+    Returns (SimResult or None, metrics); the SimResult only when ``keep`` (it is plotted)."""
+    c, init, ref, seed, effects, keep = task
+    r, m = simulate_candidate(c, init, ref, effects=effects, seed=seed)
+    return (r if keep else None), m
+
+
+def _run_sims(tasks, workers, scheduler, log) -> list:
+    from ..executor import TaskError, run_batch
+
+    keys = [f"{c.label} {init:g}->{ref:g} deg, seed {s}" + (f", hub {e['hub_damping']['c_lb_in_s']}" if e else "")
+            for c, init, ref, s, e, _ in tasks]
+    out = run_batch(_sim_task, tasks, workers=workers, scheduler=scheduler, desc="robust verification",
+                    keys=keys)
+    for i, r in enumerate(out):
+        if isinstance(r, TaskError):     # reported by the executor; here a failed run fails every criterion
+            log(f"   run failed: {r}")
+            out[i] = (None, {"diverged": True, "error": r.error})
+    return out
+
+
 def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False,
-              seeds=(1, 2, 3), log=None) -> int:
+              seeds=(1, 2, 3), log=None, workers=None, scheduler=None) -> int:
     """Design, verify and compare; writes report.md, design.json, results.json and figures."""
     log = log or (lambda s: print(s, file=sys.stderr))
     out.mkdir(parents=True, exist_ok=True)
@@ -329,9 +364,41 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
 
     results = {"config": str(config), "design": res.to_json(), "design_wall_s": design_s,
                "criteria": CRIT, "effects": RIG_EFFECTS, "seeds": list(seeds), "candidates": []}
+    # every nonlinear run below is one task of one batch (beamnlp.executor): (candidate,
+    # manoeuvre, noise seed, hub damping); the noise seed is part of the task, so where and in
+    # which order the runs happen changes nothing; identical runs are done once
+    nseed = 5 if quick else 20
+    hubs = (0.36, 0.72, 1.44)
+    tasks, index = [], {}
+
+    def task(ci, man, s, hub=None):
+        k = (ci, man, s, hub)
+        if k not in index:
+            index[k] = len(tasks)
+            _, init, ref = next(m for m in MANOEUVRES if m[0] == man)
+            eff = None
+            if hub is not None:
+                eff = dict(RIG_EFFECTS)
+                eff["hub_damping"] = {"c_lb_in_s": hub}
+            tasks.append((cands[ci], init, ref, s, eff, hub is None and s == seeds[0]))
+        return index[k]
+
+    for ci in range(len(cands)):
+        for man, _, _ in MANOEUVRES:
+            for s in seeds:
+                task(ci, man, s)
+    if res.success:                       # cands[0] is the robust design
+        for man, _, _ in MANOEUVRES:
+            for s in range(1, nseed + 1):
+                task(0, man, s)
+        for hub in hubs:
+            for man, _, _ in MANOEUVRES:
+                task(0, man, 1, hub)
+    runs = _run_sims(tasks, workers, scheduler, log)
+
     table = []
     runs_by_man = {m[0]: [] for m in MANOEUVRES}
-    for c in cands:
+    for ci, c in enumerate(cands):
         entry = {"label": c.label, "source": c.source, "gains": c.gains, "shaper_omega_rad_s": c.shaper,
                  "law": {"position": list(c.structure.position), "rate": list(c.structure.rate),
                          "lowpass": list(c.structure.lowpass)},
@@ -341,13 +408,13 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
         for man, init, ref in MANOEUVRES:
             per_seed = []
             for s in seeds:
-                r, m = simulate_candidate(c, init, ref, seed=s)
+                r, m = runs[index[(ci, man, s, None)]]
                 per_seed.append(m)
                 if s == seeds[0]:
                     runs_by_man[man].append((c.label, r, m))
             ok = [passes(m) for m in per_seed]
             allok = {k: all(o[k] for o in ok) for k in ok[0]}
-            num = [k for k in per_seed[0] if k != "diverged"]
+            num = [k for k in per_seed[0] if k not in ("diverged", "error")]
             worst = {"diverged": any(m.get("diverged") for m in per_seed)}
             if not worst["diverged"]:
                 worst.update({k: max(m[k] for m in per_seed) for k in num})
@@ -361,9 +428,8 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
     # how often the criteria hold over many noise realisations (the table above is worst-of-3)
     seed_stats = {}
     if res.success:
-        nseed = 5 if quick else 20
         for man, init, ref in MANOEUVRES:
-            oks = [passes(simulate_candidate(robust, init, ref, seed=s)[1]) for s in range(1, nseed + 1)]
+            oks = [passes(runs[index[(0, man, s, None)]][1]) for s in range(1, nseed + 1)]
             seed_stats[man] = {"seeds": nseed, **{k: sum(o[k] for o in oks) for k in oks[0]},
                                "all": sum(all(o.values()) for o in oks)}
         results["robust_seed_statistics"] = seed_stats
@@ -372,22 +438,20 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
     # stability of the robust design in the nonlinear simulator on the hub-damping variants
     variant_runs = []
     if res.success:
-        for hub in (0.36, 0.72, 1.44):
-            eff = dict(RIG_EFFECTS)
-            eff["hub_damping"] = {"c_lb_in_s": hub}
+        for hub in hubs:
             for man, init, ref in MANOEUVRES:
-                _, m = simulate_candidate(robust, init, ref, effects=eff)
+                m = runs[index[(0, man, 1, hub)]][1]
                 variant_runs.append({"hub_damping": hub, "manoeuvre": man, **m, "passes": passes(m)})
         results["robust_hub_variants_sim"] = variant_runs
 
     fr = []
     if res.success and not quick:
         log("frontier:")
-        fr = frontier(problem, log)
+        fr = frontier(problem, log, workers=workers, scheduler=scheduler)
     results["frontier"] = fr
 
     for man, init, ref in MANOEUVRES:
-        _plot_runs(runs_by_man[man], out / f"response_{man}.png",
+        _plot_runs([x for x in runs_by_man[man] if x[1] is not None], out / f"response_{man}.png",
                    f"{man}: exact 6-mode plant, friction+stiction 0.28125 lb in, ±10 V, strain noise, 3-digit gains")
     if res.success:
         _plot_eigs(robust, out / "eigenvalues_robust.png")

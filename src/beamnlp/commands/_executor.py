@@ -1,0 +1,80 @@
+"""``--workers`` / ``--scheduler`` and the configs' ``executor:`` block, for the commands that run batches.
+
+Precedence: the command line, then the config's ``executor: {workers: N, scheduler: ADDRESS}``,
+then the environment (``BEAMNLP_WORKERS``, ``BEAMNLP_DASK_SCHEDULER``), then the default (a
+local process pool of the machine's cores). Bad values are a ConfigError naming the file and
+key (exit 2). See docs/batches.md.
+"""
+from __future__ import annotations
+
+from ..config import Ctx, check_keys, load_yaml
+from ..errors import ConfigError
+from ..executor import MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available
+
+EXECUTOR_KEYS = {"workers", "scheduler"}
+
+
+def _register_design_key():
+    # design configs (compare's and robust's) may carry an executor block; design/problem.py's
+    # list of allowed top-level keys is extended here until it lists "executor" itself
+    from ..design import problem
+
+    if "executor" not in problem.DESIGN_KEYS:
+        problem.DESIGN_KEYS = set(problem.DESIGN_KEYS) | {"executor"}
+
+
+_register_design_key()
+
+
+def add_arguments(p):
+    p.add_argument("--workers", default=None,
+                   help=f"processes for the batches of independent runs (1 = serial, in this process; "
+                        f"at most {MAX_WORKERS}; default: config executor.workers, $BEAMNLP_WORKERS, "
+                        f"else the machine's cores)")
+    p.add_argument("--scheduler", default=None,
+                   help="run the batches on this Dask scheduler (tcp://host:8786; local:N starts a "
+                        "LocalCluster of N workers); needs pip install 'beamnlp[dask]'; "
+                        "default: config executor.scheduler, $BEAMNLP_DASK_SCHEDULER")
+
+
+def from_config(path) -> tuple:
+    """(workers, scheduler) of a config's executor block, (None, None) without one."""
+    if path is None:
+        return None, None
+    data = load_yaml(path)
+    if data.get("executor") is None:
+        return None, None
+    ctx = Ctx(path).sub("executor")
+    ex = check_keys(data["executor"], EXECUTOR_KEYS, ctx)
+    try:
+        return (check_workers(ex.get("workers"), "executor.workers"),
+                check_scheduler(ex.get("scheduler"), "executor.scheduler"))
+    except ExecutorError as exc:
+        raise ConfigError(str(exc), file=str(path), key=exc.key) from None
+
+
+def settings(args, config=None) -> tuple:
+    """(workers, scheduler) for run_batch: CLI > config > (run_batch: env > default)."""
+    try:
+        w = check_workers(getattr(args, "workers", None), "--workers")
+        s = check_scheduler(getattr(args, "scheduler", None), "--scheduler")
+    except ExecutorError as exc:
+        raise ConfigError(str(exc), key=exc.key) from None
+    cw, cs = from_config(config)
+    w = w if w is not None else cw
+    s_key = "--scheduler" if s is not None else "executor.scheduler"
+    s = s if s is not None else cs
+    if s is not None and not dask_available():
+        raise ConfigError("needs Dask, which is not installed: pip install 'beamnlp[dask]'",
+                          file=None if s_key.startswith("--") else str(config), key=s_key)
+    return w, s
+
+
+def argv(args) -> list:
+    """The --workers/--scheduler options of ``args`` again, for a command that runs others (study)."""
+    out = []
+    if getattr(args, "workers", None) is not None:
+        out += ["--workers", str(args.workers)]
+    if getattr(args, "scheduler", None) is not None:
+        out += ["--scheduler", str(args.scheduler)]
+    return out

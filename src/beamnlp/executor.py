@@ -1,0 +1,364 @@
+"""One executor for every batch of independent runs: in-process, a local process pool, or Dask.
+
+``run_batch(fn, tasks)`` calls ``fn(task)`` for every task and returns the results **in task
+order**, wherever they ran:
+
+* ``workers=1``: in this process, one after another (no pool, no pickling);
+* ``workers=N`` (default: the cores this process may use): a local
+  ``concurrent.futures.ProcessPoolExecutor`` of N processes started with ``spawn`` (a fork of
+  a process whose OpenBLAS/CasADi threads are running is not safe), one BLAS thread each;
+* ``scheduler=ADDRESS`` (or ``$BEAMNLP_DASK_SCHEDULER``): the same batch on a
+  ``dask.distributed.Client(ADDRESS)``; ``scheduler="local:N"`` starts a ``LocalCluster`` of N
+  single-threaded worker processes for the batch (tests, benchmarks). Dask is the optional
+  extra ``pip install 'beamnlp[dask]'`` and is imported only here, only then.
+
+Rules every batch follows (docs/batches.md):
+
+* **Seeds come from the task's identity**, never from the order of execution: a task that
+  needs randomness carries its own seed, e.g. ``task_seed(base_seed, key)``.
+* **Faults**: a task that raises does not stop the batch; its slot in the result list holds a
+  ``TaskError`` (key, inputs, error, traceback) and a warning names it. A Dask worker that dies
+  has its tasks re-run by the scheduler. Ctrl-C (KeyboardInterrupt) cancels what is pending,
+  stops the pool's processes and re-raises.
+* **Progress**: a ``tqdm`` bar (done/total, rate, ETA) on stderr when it is a terminal and the
+  batch lasts more than ``PROGRESS_DELAY_S``; otherwise one summary line per batch through
+  ``logging`` (logger ``beamnlp.executor``).
+* A task run inside a worker sees ``BEAMNLP_WORKERS=1``, so a batch nested in a task runs
+  serially instead of oversubscribing the machine.
+
+This module imports nothing from beamnlp: it sits beside the layers as infrastructure.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+
+#: the largest --workers / executor.workers accepted
+MAX_WORKERS = 1024
+ENV_SCHEDULER = "BEAMNLP_DASK_SCHEDULER"
+ENV_WORKERS = "BEAMNLP_WORKERS"
+PROGRESS_DELAY_S = 2.0
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+log = logging.getLogger("beamnlp.executor")
+
+
+class ExecutorError(ValueError):
+    """Bad executor settings; ``key`` names the setting (``--workers``, ``executor.workers`` ...)."""
+
+    def __init__(self, message: str, key: str):
+        super().__init__(message)
+        self.key = key
+
+
+@dataclass
+class TaskError:
+    """The result slot of a task that raised: which task, with what inputs, and why."""
+
+    index: int
+    key: str
+    inputs: str
+    error: str
+    traceback: str = ""
+    exception: BaseException | None = field(default=None, repr=False, compare=False)
+
+    def to_json(self) -> dict:
+        return {"task_error": True, "index": self.index, "key": self.key, "inputs": self.inputs,
+                "error": self.error}
+
+    def __str__(self) -> str:
+        return f"task {self.key} failed: {self.error} (inputs: {self.inputs})"
+
+
+def task_seed(base_seed: int, *key) -> int:
+    """A 32-bit seed from a base seed and a stable task key (strings, ints, floats, tuples).
+
+    The same (base_seed, key) gives the same seed in every process and on every machine;
+    nothing depends on when or where the task runs.
+    """
+    import numpy as np
+
+    h = hashlib.sha256(repr(key).encode()).digest()
+    words = [int.from_bytes(h[i:i + 4], "little") for i in range(0, 16, 4)]
+    return int(np.random.SeedSequence(int(base_seed), spawn_key=words).generate_state(1)[0])
+
+
+# ----------------------------------------------------------------------------- settings
+def check_workers(value, key: str = "--workers"):
+    """None or a positive int <= MAX_WORKERS (bools and floats rejected); ExecutorError otherwise."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise ExecutorError(f"must be a positive integer <= {MAX_WORKERS}, got {value!r}", key)
+    try:
+        n = int(value)
+    except ValueError:
+        raise ExecutorError(f"must be a positive integer <= {MAX_WORKERS}, got {value!r}", key) from None
+    if not 1 <= n <= MAX_WORKERS:
+        raise ExecutorError(f"must be a positive integer <= {MAX_WORKERS}, got {value!r}", key)
+    return n
+
+
+def check_scheduler(value, key: str = "--scheduler"):
+    """None or a non-empty address string ('tcp://host:8786', 'local:N')."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise ExecutorError("must be a Dask scheduler address such as tcp://host:8786 or local:N", key)
+    value = value.strip()
+    if value.startswith("local:"):
+        check_workers(value[6:], key)
+    return value
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def resolve(workers=None, scheduler=None) -> tuple:
+    """(workers, scheduler) after the precedence argument > environment > default."""
+    workers = check_workers(workers)
+    scheduler = check_scheduler(scheduler)
+    if scheduler is None:
+        scheduler = check_scheduler(os.environ.get(ENV_SCHEDULER) or None, ENV_SCHEDULER)
+    if workers is None:
+        workers = check_workers(os.environ.get(ENV_WORKERS) or None, ENV_WORKERS)
+    if workers is None:
+        workers = default_workers()
+    return workers, scheduler
+
+
+def dask_available() -> bool:
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# ----------------------------------------------------------------------------- the workers
+def _init_worker():
+    """Process-pool initializer: one BLAS thread, nested batches serial, Ctrl-C left to the parent."""
+    import signal
+
+    for k in _BLAS_ENV:
+        os.environ[k] = "1"
+    os.environ[ENV_WORKERS] = "1"
+    os.environ.pop(ENV_SCHEDULER, None)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _describe(task, limit=300) -> str:
+    try:
+        s = repr(task)
+    except Exception:  # pragma: no cover
+        s = f"<{type(task).__name__}>"
+    return s if len(s) <= limit else s[:limit] + "..."
+
+
+def _call(fn, task, index, key):
+    """Run one task; an exception becomes a TaskError (inputs and traceback kept)."""
+    nested = os.environ.get(ENV_WORKERS)
+    os.environ[ENV_WORKERS] = "1"
+    try:
+        return fn(task)
+    except Exception as exc:
+        try:
+            import pickle
+
+            pickle.dumps(exc)
+            keep = exc
+        except Exception:
+            keep = None
+        return TaskError(index=index, key=key, inputs=_describe(task), error=f"{type(exc).__name__}: {exc}",
+                         traceback=traceback.format_exc(), exception=keep)
+    finally:
+        if nested is None:
+            os.environ.pop(ENV_WORKERS, None)
+        else:
+            os.environ[ENV_WORKERS] = nested
+
+
+# ----------------------------------------------------------------------------- progress
+class _Progress:
+    def __init__(self, total, desc, enabled):
+        self.total, self.desc, self.done = total, desc, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if enabled and total > 0 and _stderr_is_tty():
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, desc=desc, delay=PROGRESS_DELAY_S, file=sys.stderr,
+                                unit="task", dynamic_ncols=True, leave=False)
+            except ImportError:  # pragma: no cover - tqdm is a dependency
+                self.bar = None
+
+    def update(self):
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self, backend, failed, enabled, interrupted=False):
+        if self.bar is not None:
+            self.bar.close()
+        dt = time.perf_counter() - self.t0
+        rate = self.done / dt if dt > 0 else float("inf")
+        msg = (f"{self.desc}: {self.done}/{self.total} tasks in {dt:.1f} s ({rate:.3g}/s) on {backend}"
+               + (f", {failed} failed" if failed else "") + (", interrupted" if interrupted else ""))
+        _emit(logging.INFO if enabled else logging.DEBUG, msg)
+
+
+def _stderr_is_tty() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except Exception:
+        return False
+
+
+def _emit(level, msg):
+    """Log through 'beamnlp.executor'; if nobody configured logging, one plain line on stderr."""
+    if not logging.getLogger().handlers and not log.handlers:
+        if level >= logging.INFO:
+            print(msg, file=sys.stderr, flush=True)
+        return
+    log.log(level, msg)
+
+
+# ----------------------------------------------------------------------------- the batch
+def run_batch(fn, tasks, *, workers=None, scheduler=None, desc="batch", keys=None, progress=True,
+              on_result=None) -> list:
+    """``[fn(t) for t in tasks]``, run on the chosen backend; results (or TaskError) in task order.
+
+    ``fn`` must be a top-level (picklable) function for the pool and Dask backends. ``keys``
+    (default: the task's index) name the tasks in fault reports. ``on_result(index, result)``
+    is called in this process as each result arrives (in completion order). ``progress=False``
+    silences the bar and the summary line.
+    """
+    tasks = list(tasks)
+    n = len(tasks)
+    keys = [str(k) for k in keys] if keys is not None else [str(i) for i in range(n)]
+    if len(keys) != n:
+        raise ValueError("run_batch: one key per task")
+    workers, scheduler = resolve(workers, scheduler)
+    results = [None] * n
+    if n == 0:
+        return results
+    prog = _Progress(n, desc, progress)
+
+    def got(i, r):
+        results[i] = r
+        prog.update()
+        if isinstance(r, TaskError):
+            _emit(logging.WARNING, f"{desc}: {r}")
+        if on_result is not None:
+            on_result(i, r)
+
+    if scheduler is not None:
+        backend = f"dask {scheduler}"
+        runner = _run_dask
+    elif workers == 1 or n == 1:
+        backend, runner = "1 process (serial)", _run_serial
+    else:
+        w = min(workers, n)
+        backend, runner = f"{w} local processes", _run_pool
+    interrupted = False
+    try:
+        runner(fn, tasks, keys, got, workers=min(workers, n), scheduler=scheduler)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        failed = sum(isinstance(r, TaskError) for r in results)
+        prog.close(backend, failed, progress, interrupted)
+    return results
+
+
+def _run_serial(fn, tasks, keys, got, **_):
+    for i, t in enumerate(tasks):
+        got(i, _call(fn, t, i, keys[i]))
+
+
+def _run_pool(fn, tasks, keys, got, *, workers, **_):
+    import multiprocessing as mp
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_init_worker)
+    futs = {}
+    try:
+        futs = {pool.submit(_call, fn, t, i, keys[i]): i for i, t in enumerate(tasks)}
+        pending = set(futs)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=futs.get):
+                i = futs[f]
+                try:
+                    r = f.result()
+                except Exception as exc:       # the worker died (BrokenProcessPool) or unpicklable result
+                    r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                                  error=f"{type(exc).__name__}: {exc}", exception=None)
+                got(i, r)
+    except BaseException:
+        for f in futs:
+            f.cancel()
+        procs = list(getattr(pool, "_processes", {}).values())
+        for p in procs:                        # running tasks are abandoned, not awaited
+            try:
+                p.terminate()
+            except Exception:  # pragma: no cover
+                pass
+        pool.shutdown(wait=True, cancel_futures=True)
+        for p in procs:
+            p.join(timeout=5)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _dask_client(scheduler):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ExecutorError("needs Dask: pip install 'beamnlp[dask]' (dask[distributed])", "--scheduler") from None
+    if scheduler.startswith("local:"):
+        n = check_workers(scheduler[6:], "--scheduler")
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               env={k: "1" for k in _BLAS_ENV + (ENV_WORKERS,)})
+        return Client(cluster), cluster
+    return Client(scheduler), None
+
+
+def _run_dask(fn, tasks, keys, got, *, scheduler, **_):
+    from dask.distributed import as_completed
+
+    client, cluster = _dask_client(scheduler)
+    futs = []
+    try:
+        futs = client.map(_call, [fn] * len(tasks), tasks, list(range(len(tasks))), keys, pure=False)
+        index = {f.key: i for i, f in enumerate(futs)}
+        for f in as_completed(futs):
+            i = index[f.key]
+            try:
+                r = f.result()
+            except Exception as exc:           # e.g. KilledWorker after too many worker deaths
+                r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                              error=f"{type(exc).__name__}: {exc}", exception=None)
+            got(i, r)
+    except BaseException:
+        try:
+            client.cancel(futs)
+        except Exception:  # pragma: no cover
+            pass
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
