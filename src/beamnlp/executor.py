@@ -30,6 +30,7 @@ This module imports nothing from beamnlp: it sits beside the layers as infrastru
 """
 from __future__ import annotations
 
+import atexit
 import hashlib
 import logging
 import os
@@ -288,12 +289,55 @@ def _run_serial(fn, tasks, keys, got, **_):
         got(i, _call(fn, t, i, keys[i]))
 
 
-def _run_pool(fn, tasks, keys, got, *, workers, **_):
+_POOL = None          # (workers, ProcessPoolExecutor): kept warm between the batches of one process
+
+
+def _get_pool(workers):
+    """The process pool of ``workers`` spawned processes, reused by later batches of this process.
+
+    Spawning a worker and importing numpy, scipy and casadi in it costs a second or more, so
+    the pool outlives the batch (shut down at exit, after a failure or Ctrl-C, or by
+    ``shutdown_pool()``). Workers hold no state between tasks that changes a result."""
+    global _POOL
     import multiprocessing as mp
 
+    if _POOL is not None:
+        w, pool = _POOL
+        if w == workers and not getattr(pool, "_broken", False):
+            return pool
+        shutdown_pool()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                initializer=_init_worker)
+    _POOL = (workers, pool)
+    return pool
+
+
+def shutdown_pool(terminate=False):
+    """Stop the kept pool (``terminate``: kill its processes instead of letting them finish)."""
+    global _POOL
+    if _POOL is None:
+        return
+    _, pool = _POOL
+    _POOL = None
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    if terminate:
+        for p in procs:                        # running tasks are abandoned, not awaited
+            try:
+                p.terminate()
+            except Exception:  # pragma: no cover
+                pass
+    pool.shutdown(wait=True, cancel_futures=True)
+    for p in procs:
+        p.join(timeout=5)
+
+
+atexit.register(shutdown_pool)
+
+
+def _run_pool(fn, tasks, keys, got, *, workers, **_):
+    pool = _get_pool(workers)
     futs = {}
+    broken = False
     try:
         futs = {pool.submit(_call, fn, t, i, keys[i]): i for i, t in enumerate(tasks)}
         pending = set(futs)
@@ -304,23 +348,17 @@ def _run_pool(fn, tasks, keys, got, *, workers, **_):
                 try:
                     r = f.result()
                 except Exception as exc:       # the worker died (BrokenProcessPool) or unpicklable result
+                    broken = True
                     r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
                                   error=f"{type(exc).__name__}: {exc}", exception=None)
                 got(i, r)
     except BaseException:
         for f in futs:
             f.cancel()
-        procs = list(getattr(pool, "_processes", {}).values())
-        for p in procs:                        # running tasks are abandoned, not awaited
-            try:
-                p.terminate()
-            except Exception:  # pragma: no cover
-                pass
-        pool.shutdown(wait=True, cancel_futures=True)
-        for p in procs:
-            p.join(timeout=5)
+        shutdown_pool(terminate=True)
         raise
-    pool.shutdown(wait=True)
+    if broken:
+        shutdown_pool(terminate=True)
 
 
 def _dask_client(scheduler):

@@ -1,0 +1,159 @@
+"""Benchmark: the batches of independent runs on 1 worker, 2 workers and a Dask LocalCluster(2).
+
+    PYTHONPATH=src python benchmarks/bench_batch.py [--repeat N] [--starts N] [--seeds N] [--no-blind]
+
+In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spawn pool, a
+``LocalCluster(n_workers=2)`` started here):
+
+* ``compare``: ``run_comparison`` with ``quick=True`` (the experimental preset's thesis case,
+  one sweep point and ``--starts`` random starts, x 3 solvers), the batch ``beamnlp compare
+  --quick`` runs;
+* ``robust``: the robust verification batch (``reports.robust._sim_task``): the committed
+  robust design (results/robust/design.json) and Table 8.1 x 2 manoeuvres x ``--seeds`` noise
+  seeds, nonlinear simulations on the rig;
+* ``trivial``: 200 tasks that return at once, for the per-task overhead of each backend.
+
+The pool and the cluster are started once before the timed batches (both stay warm between
+batches, as in one ``beamnlp study``); their start-up times are printed separately.
+
+Prints median wall times over ``--repeat`` runs, ratios against 1 worker, a check that the
+results are the same on every backend (wall-time fields stripped), and the projection for
+1000 blind cases on a 64-core Dask cluster: (measured cost of one diagnosis case, the shared
+friction example standing in for a blind case) x 1000 / 64 + 1000 x (per-task overhead on the
+LocalCluster) / 64 + the fixed per-batch overhead on the LocalCluster.
+"""
+import argparse
+import json
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _strip(x):
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items()
+                if not (k in ("wall_time_s", "median_time_s", "wall_s") or (k.startswith("time_") and k.endswith("_s")))}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+def trivial(x):
+    return x
+
+
+def _robust_tasks(n_seeds):
+    from beamnlp.design.problem import problem_from_config
+    from beamnlp.loop.closedloop import Structure
+    from beamnlp.reports.robust import MANOEUVRES, Candidate
+    from beamnlp.reports.thesis import THESIS
+
+    pr = problem_from_config(ROOT / "configs" / "robust.yaml")
+    d = json.loads((ROOT / "results" / "robust" / "design.json").read_text())
+    cands = [Candidate("robust", pr.loop.structure, d["gains"], shaper=pr.prefilter["omega_rad_s"]),
+             Candidate("Table 8.1", Structure.named("full"), dict(THESIS["table_8_1"]))]
+    return [(c, init, ref, s, None, False) for c in cands for _, init, ref in MANOEUVRES
+            for s in range(1, n_seeds + 1)]
+
+
+def _robust_metrics(out):
+    return [m for _, m in out]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--starts", type=int, default=4)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--no-blind", action="store_true", help="skip the one-case diagnosis timing")
+    a = ap.parse_args(argv)
+
+    from dask.distributed import LocalCluster
+
+    from beamnlp.design.problem import problem_from_config
+    from beamnlp.executor import run_batch
+    from beamnlp.reports.compare import run_comparison
+    from beamnlp.reports.robust import _sim_task
+
+    base = problem_from_config(ROOT / "configs" / "experimental.yaml")
+    rtasks = _robust_tasks(a.seeds)
+    t0 = time.perf_counter()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                           env={"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "BEAMNLP_WORKERS": "1"})
+    cluster_start = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_batch(_sim_task, rtasks[:2], workers=2, progress=False)      # spawns the kept pool, imports in it
+    pool_start = time.perf_counter() - t0
+    addr = cluster.scheduler_address
+    import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    backends = (("1 worker", {"workers": 1}), ("2 workers", {"workers": 2}),
+                ("LocalCluster(2)", {"scheduler": addr}))
+    batches = {
+        "compare": (lambda kw: run_comparison(base, quick=True, n_starts=a.starts, progress=False, **kw),
+                    lambda out: out, 3 * (2 + a.starts)),
+        "robust": (lambda kw: run_batch(_sim_task, rtasks, progress=False, **kw), _robust_metrics, len(rtasks)),
+        "trivial": (lambda kw: run_batch(trivial, range(200), progress=False, **kw), lambda out: out, 200),
+    }
+    times = {b: {n: [] for n, _ in backends} for b in batches}
+    same = {}
+    for r in range(a.repeat):
+        for b, (run, key, _) in batches.items():
+            ref = None
+            for name, kw in backends:
+                t0 = time.perf_counter()
+                out = run(kw)
+                times[b][name].append(time.perf_counter() - t0)
+                j = json.dumps(_strip(key(out)))
+                ref = j if ref is None else ref
+                same.setdefault(b, True)
+                same[b] = same[b] and j == ref
+            print(f"repeat {r + 1}/{a.repeat}: {b} done", file=sys.stderr, flush=True)
+    # fixed per-batch overhead on the cluster: one trivial task (connect, submit, gather)
+    one = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        run_batch(trivial, [0], scheduler=addr, progress=False)
+        one.append(time.perf_counter() - t0)
+    cluster.close()
+
+    print(f"bench_batch: medians over {a.repeat} runs; 2 cores shared with other jobs (timings contended)")
+    print(f"start-up, once per process and not in the batch times: LocalCluster(2) {cluster_start:.2f} s; "
+          f"2-process pool incl. imports and 2 warm-up tasks {pool_start:.2f} s")
+    print("| batch | tasks | " + " | ".join(n for n, _ in backends) + " | ratio 2 workers / 1 | ratio LocalCluster / 1 | same results |")
+    print("|---|---|" + "---|" * (len(backends) + 3))
+    med = {b: {n: statistics.median(v) for n, v in times[b].items()} for b in times}
+    for b, (_, _, n) in batches.items():
+        m = med[b]
+        print(f"| {b} | {n} | " + " | ".join(f"{m[name]:.2f} s" for name, _ in backends)
+              + f" | {m['2 workers'] / m['1 worker']:.2f} | {m['LocalCluster(2)'] / m['1 worker']:.2f} | "
+              + ("yes" if same[b] else "NO") + " |")
+    fixed = statistics.median(one)
+    per_task = max(0.0, (med["trivial"]["LocalCluster(2)"] - fixed) / 199)
+    print(f"LocalCluster per-task overhead: {per_task * 1e3:.2f} ms (200 trivial tasks {med['trivial']['LocalCluster(2)']:.2f} s, "
+          f"fixed per batch {fixed:.2f} s)")
+    rob = med["robust"]["1 worker"] / len(rtasks)
+    print(f"robust verification: {rob:.3f} s per simulation task on 1 worker")
+    if not a.no_blind:
+        from beamnlp.diagnosis.core import Options, diagnose
+        from beamnlp.experiment import load_experiment
+
+        ex = ROOT.parent / "shared" / "examples" / "friction"
+        fit, hold = load_experiment(ex / "p45.yaml"), load_experiment(ex / "slew30.yaml")
+        t0 = time.perf_counter()
+        diagnose([fit], [hold], options=Options()).result()
+        case = time.perf_counter() - t0
+        n, cores = 1000, 64
+        proj = case * n / cores + per_task * n / cores + fixed
+        print(f"one diagnosis case (shared friction example, p45 fit, slew30 held out, stand-in for a blind case): {case:.1f} s")
+        print(f"projection, {n} blind cases on a {cores}-core cluster: {case:.1f} s x {n} / {cores} + "
+              f"{per_task * 1e3:.2f} ms x {n} / {cores} + {fixed:.2f} s = {proj:.0f} s ({proj / 60:.1f} min)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,196 @@
+"""beamnlp.executor: the same results everywhere, faults, Ctrl-C, worker loss, settings (issue 16)."""
+import json
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from beamnlp.cli import main
+from beamnlp.executor import (MAX_WORKERS, ExecutorError, TaskError, check_workers, resolve, run_batch,
+                              task_seed)
+
+CONFIG = os.path.join(os.path.dirname(__file__), "..", "configs", "experimental.yaml")
+
+
+# --- task functions (top level: the pool and Dask pickle them) --------------------------
+def seeded_task(task):
+    """Random numbers from the task's own seed, and some BLAS work on them."""
+    base, name, k = task
+    rng = np.random.default_rng(task_seed(base, name, k))
+    A = rng.standard_normal((12, 12))
+    ev = np.sort_complex(np.linalg.eigvals(A))
+    return {"name": name, "k": k, "x": rng.standard_normal(3).tolist(),
+            "ev": [[float(z.real), float(z.imag)] for z in ev], "det": float(np.linalg.det(A))}
+
+
+def flaky_task(x):
+    if x == 3:
+        raise ValueError(f"bad input {x}")
+    return x * x
+
+
+def sleepy_task(x):
+    time.sleep(x[1])
+    return x[0], os.getpid()
+
+
+def marker_task(args):
+    d, i, dt = args
+    time.sleep(dt)
+    open(os.path.join(d, f"done{i}"), "w").close()
+    return os.getpid()
+
+
+def _dask_by_value():
+    cloudpickle = pytest.importorskip("cloudpickle")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+
+TASKS = [(7, name, k) for name in ("a", "b") for k in range(5)]
+
+
+# --- results do not depend on where they ran ---------------------------------------------
+def test_task_seed_is_a_function_of_the_key_only():
+    assert task_seed(0, "a", 1) == task_seed(0, "a", 1)
+    assert len({task_seed(0, "a", k) for k in range(50)} | {task_seed(1, "a", 0)}) == 51
+    assert task_seed(0, ("x", 2.5)) != task_seed(0, ("x", 2.0))
+
+
+def test_same_json_serial_pool_and_dask_local_cluster():
+    serial = json.dumps(run_batch(seeded_task, TASKS, workers=1, progress=False))
+    pool = json.dumps(run_batch(seeded_task, TASKS, workers=2, progress=False))
+    assert serial == pool
+    # reversed task list: each result follows its task, not the position it ran in
+    rev = run_batch(seeded_task, TASKS[::-1], workers=2, progress=False)
+    assert json.dumps(rev[::-1]) == serial
+    distributed = pytest.importorskip("dask.distributed")
+    _dask_by_value()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        dask = json.dumps(run_batch(seeded_task, TASKS, scheduler=cluster.scheduler_address, progress=False))
+    assert dask == serial
+
+
+# --- faults ------------------------------------------------------------------------------
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_task_is_reported_with_its_inputs_and_the_batch_goes_on(workers, caplog):
+    caplog.set_level("WARNING", logger="beamnlp.executor")
+    out = run_batch(flaky_task, range(6), workers=workers, keys=[f"x={i}" for i in range(6)], desc="flaky")
+    assert [r for i, r in enumerate(out) if i != 3] == [0, 1, 4, 16, 25]
+    err = out[3]
+    assert isinstance(err, TaskError) and err.key == "x=3" and err.inputs == "3"
+    assert "ValueError: bad input 3" in err.error and "flaky_task" in err.traceback
+    assert isinstance(err.exception, ValueError)
+    assert "x=3" in caplog.text and "bad input 3" in caplog.text
+    assert json.loads(json.dumps(err.to_json()))["key"] == "x=3"
+
+
+def test_ctrl_c_cancels_pending_tasks_and_stops_the_pool(tmp_path):
+    n = 12
+    seen = []
+
+    def interrupt(i, pid):
+        seen.append(pid)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(marker_task, [(str(tmp_path), i, 0.4) for i in range(n)], workers=2, on_result=interrupt,
+                  progress=False)
+    time.sleep(1.5)          # anything still running would finish and leave its marker now
+    done = len(list(tmp_path.glob("done*")))
+    assert 1 <= done < n
+    with pytest.raises(ProcessLookupError):
+        os.kill(seen[0], 0)  # the worker that ran the first task is gone
+
+
+def test_a_killed_dask_worker_has_its_tasks_rerun():
+    distributed = pytest.importorskip("dask.distributed")
+    _dask_by_value()
+    tasks = [(i, 0.4) for i in range(10)]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            pids = client.run(os.getpid)
+        killed = []
+
+        def kill_other(i, r):
+            if not killed:            # the first result is in: kill the other worker mid-task
+                victim = next(p for p in pids.values() if p != r[1])
+                os.kill(victim, signal.SIGKILL)
+                killed.append(victim)
+
+        out = run_batch(sleepy_task, tasks, scheduler=cluster.scheduler_address, on_result=kill_other,
+                        progress=False)
+    assert killed
+    assert [r[0] for r in out] == list(range(10))          # every task's result arrived, in order
+    assert not any(isinstance(r, TaskError) for r in out)
+
+
+# --- settings ----------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", [0, -1, MAX_WORKERS + 1, "two", 1.5, True])
+def test_bad_workers_are_rejected(bad):
+    with pytest.raises(ExecutorError):
+        check_workers(bad)
+
+
+def test_precedence_argument_over_environment_over_default(monkeypatch):
+    monkeypatch.setenv("BEAMNLP_WORKERS", "3")
+    monkeypatch.delenv("BEAMNLP_DASK_SCHEDULER", raising=False)
+    assert resolve(None, None) == (3, None)
+    assert resolve(2, None) == (2, None)
+    monkeypatch.setenv("BEAMNLP_DASK_SCHEDULER", "tcp://example:8786")
+    assert resolve(1, None) == (1, "tcp://example:8786")
+    monkeypatch.setenv("BEAMNLP_WORKERS", "zero")
+    with pytest.raises(ExecutorError) as e:
+        resolve(None, None)
+    assert e.value.key == "BEAMNLP_WORKERS"
+
+
+@pytest.mark.parametrize("argv,key", [(["--workers", "0"], "--workers"), (["--workers", "x"], "--workers"),
+                                      (["--scheduler", "local:0"], "--scheduler")])
+def test_cli_rejects_bad_executor_options(tmp_path, capsys, argv, key):
+    for cmd in (["compare", CONFIG, "--out", str(tmp_path / "c")], ["robust", "--config", CONFIG,
+                                                                        "--out", str(tmp_path / "r")]):
+        assert main(cmd + argv) == 2
+        err = capsys.readouterr().err
+        assert key in err and "Traceback" not in err
+    assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()
+
+
+def test_config_executor_block_is_checked(tmp_path, capsys):
+    text = open(CONFIG).read()
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text + "\nexecutor: {workers: 0}\n")
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "executor.workers" in err
+    cfg.write_text(text + "\nexecutor: {threads: 2}\n")
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "c")]) == 2
+    assert "executor.threads" in capsys.readouterr().err
+
+
+def test_scheduler_without_dask_is_a_clear_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)      # as if the extra were not installed
+    assert main(["compare", CONFIG, "--out", str(tmp_path / "c"), "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler" in err and "beamnlp[dask]" in err and "Traceback" not in err
+
+
+def test_compare_config_executor_block_runs_and_matches_cli(tmp_path):
+    """A config's executor block is accepted; --workers overrides it; the numbers are the same."""
+    cfg = tmp_path / "ex.yaml"
+    cfg.write_text(open(CONFIG).read() + "\nexecutor: {workers: 2}\n")
+    common = ["--quick", "--starts", "1", "--solvers", "ipopt,scipy", "--quiet"]
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "a")] + common) == 0
+    assert main(["compare", str(cfg), "--out", str(tmp_path / "b"), "--workers", "1"] + common) == 0
+
+    def strip(x):
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if k not in ("wall_time_s", "median_time_s", "source")}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+
+    a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in "ab")
+    assert json.dumps(strip(a)) == json.dumps(strip(b))
