@@ -194,3 +194,24 @@ def test_compare_config_executor_block_runs_and_matches_cli(tmp_path):
 
     a, b = (json.loads((tmp_path / d / "results.json").read_text()) for d in "ab")
     assert json.dumps(strip(a)) == json.dumps(strip(b))
+
+
+def test_study_checks_and_passes_down_the_executor_options(tmp_path, capsys, monkeypatch):
+    import argparse
+
+    from beamnlp.commands import _executor, study
+
+    assert main(["study", "--only", "model", "--out", str(tmp_path / "s"), "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err and not (tmp_path / "s").exists()
+    ns = argparse.Namespace(workers="2", scheduler="local:2")
+    assert _executor.argv(ns) == ["--workers", "2", "--scheduler", "local:2"]
+    seen = {}
+
+    def fake_run(args):
+        seen["workers"], seen["scheduler"] = args.workers, args.scheduler
+        return 0
+
+    from beamnlp.commands import compare
+    monkeypatch.setattr(compare, "run", fake_run)
+    assert main(["study", "--only", "compare", "--out", str(tmp_path / "s"), "--workers", "2"]) == 0
+    assert seen == {"workers": "2", "scheduler": None}
