@@ -171,8 +171,14 @@ def _candidate_from_result(label, problem: DesignProblem, res, source) -> Candid
                      design=res.to_json())
 
 
-def thesis_style_candidates(configs: Path, log) -> list:
-    """The project's min-gain-norm, min-sensitivity (full) and partial designs, and Table 8.1."""
+def _design_task(problem):
+    """One IPOPT design of the study (top level: a pool or Dask can run it); (result, wall s)."""
+    t0 = time.perf_counter()
+    res = solve(problem, "ipopt")
+    return res, time.perf_counter() - t0
+
+
+def _thesis_style_problems(configs: Path) -> list:
     out = []
     for label, cfg, objective in (("min gain norm (full)", "experimental.yaml", "gain_norm"),
                                   ("min sensitivity (full)", "experimental.yaml", None),
@@ -181,17 +187,44 @@ def thesis_style_candidates(configs: Path, log) -> list:
         pr = problem_from_config(configs / cfg)
         if objective:
             pr = replace(pr, objective=objective)
-        t0 = time.perf_counter()
-        res = solve(pr, "ipopt")
+        out.append((label, pr, f"configs/{cfg}"))
+    return out
+
+
+def _solve_designs(problems, workers, scheduler) -> list:
+    """IPOPT on every problem as one batch, (result, wall s) in order."""
+    from ..executor import TaskError, run_batch
+
+    out = run_batch(_design_task, [p for _, p in problems], workers=workers, scheduler=scheduler,
+                    desc="robust designs", keys=[label for label, _ in problems])
+    from ..errors import InputError
+
+    for r in out:                 # every design of the study is needed: a failed task stops it here
+        if isinstance(r, TaskError):
+            if isinstance(r.exception, InputError):
+                raise r.exception
+            raise RuntimeError(f"robust study: design {r}")
+    return out
+
+
+def _thesis_style_from(solved, log) -> list:
+    out = []
+    for (label, pr, cfg), (res, wall) in solved:
         log(f"   {label}: {res.status}, PI {res.pi:.4g}, stiffness "
-            f"{pr.loop.position_stiffness(pr.loop.gains_vector(res.gains)):.3g} lb in/rad, "
-            f"{time.perf_counter() - t0:.1f} s")
+            f"{pr.loop.position_stiffness(pr.loop.gains_vector(res.gains)):.3g} lb in/rad, {wall:.1f} s")
         if res.success:
-            out.append(_candidate_from_result(label, pr, res, f"configs/{cfg}"))
+            out.append(_candidate_from_result(label, pr, res, cfg))
     t81 = dict(THESIS["table_8_1"])
     out.append(Candidate("thesis Table 8.1 'robust' (full)", Structure.named("full"), t81,
                          source="seed Table 8.1"))
     return out
+
+
+def thesis_style_candidates(configs: Path, log, workers=None, scheduler=None) -> list:
+    """The project's min-gain-norm, min-sensitivity (full) and partial designs, and Table 8.1."""
+    probs = _thesis_style_problems(configs)
+    solved = _solve_designs([(label, pr) for label, pr, _ in probs], workers, scheduler)
+    return _thesis_style_from(list(zip(probs, solved)), log)
 
 
 # ---------------------------------------------------------------------------- the study
@@ -336,9 +369,16 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
     t_start = time.perf_counter()
     problem = problem_from_config(config)
     log(f"robust design: {config} ({len(problem.loops)} plants)")
-    t0 = time.perf_counter()
-    res = solve(problem, "ipopt")
-    design_s = time.perf_counter() - t0
+    # the robust design, the thesis-style designs and the integral-action one are independent:
+    # one batch of IPOPT solves (beamnlp.executor)
+    styles = _thesis_style_problems(configs_dir)
+    alt = configs_dir / "robust_integral.yaml"
+    pr_i = problem_from_config(alt) if alt.is_file() and not quick else None
+    jobs = [("robust design", problem)] + [(label, pr) for label, pr, _ in styles]
+    if pr_i is not None:
+        jobs.append(("integral action", pr_i))
+    solved = _solve_designs(jobs, workers, scheduler)
+    res, design_s = solved[0]
     write_json(out / "design.json", res.to_json())
     log(f"   {res.status}: PI {res.pi:.4g}, max Re {res.max_real:.4g}, {design_s:.1f} s")
     if not res.success:
@@ -346,18 +386,14 @@ def run_study(out: Path, config: Path, configs_dir: Path, *, quick: bool = False
     robust = _candidate_from_result("robust (this design)", problem, res, str(config))
     cands = [robust] if res.success else []
     log("thesis-style designs:")
-    cands += thesis_style_candidates(configs_dir, log)
+    cands += _thesis_style_from(list(zip(styles, solved[1:1 + len(styles)])), log)
     noshaper = replace(robust, label="robust gains, step reference (no shaper)", shaper=None)
     if res.success:
         cands.append(noshaper)
-    alt = configs_dir / "robust_integral.yaml"
-    if alt.is_file() and not quick:
+    if pr_i is not None:
         # the other road to a small final error: integral action instead of a stiff loop
-        pr_i = problem_from_config(alt)
-        t0 = time.perf_counter()
-        res_i = solve(pr_i, "ipopt")
-        log(f"   integral action instead of stiffness: {res_i.status}, PI {res_i.pi:.4g}, "
-            f"{time.perf_counter() - t0:.1f} s")
+        res_i, wall_i = solved[-1]
+        log(f"   integral action instead of stiffness: {res_i.status}, PI {res_i.pi:.4g}, {wall_i:.1f} s")
         if res_i.success:
             cands.append(_candidate_from_result("integral action, no stiffness bound", pr_i, res_i,
                                                 str(alt)))
