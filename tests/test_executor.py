@@ -232,3 +232,52 @@ def test_robust_verification_batch_is_the_same_serial_pool_and_local_cluster():
     assert json.dumps([m for _, m in _run_sims(tasks, 2, None, print)]) == ref
     pytest.importorskip("dask.distributed")
     assert json.dumps([m for _, m in _run_sims(tasks, None, "local:2", print)]) == ref
+
+
+SIGINT_SCRIPT = '''
+import os, signal, sys, time
+from beamnlp.executor import run_batch
+def f(args):
+    d, i = args
+    time.sleep(0.5)
+    open(os.path.join(d, "done%d" % i), "w").close()
+    return i
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        run_batch(f, [(sys.argv[1], i) for i in range(40)], workers=2, progress=False)
+    except KeyboardInterrupt:
+        print("interrupted", flush=True)
+        sys.exit(130)
+    sys.exit(0)
+'''
+
+
+def test_sigint_to_the_process_group_stops_the_pool_cleanly(tmp_path):
+    """Ctrl-C as a terminal sends it: SIGINT to the whole group, parent and workers."""
+    import subprocess
+
+    script = tmp_path / "run.py"
+    script.write_text(SIGINT_SCRIPT)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen([sys.executable, str(script), str(marks)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, env=env)
+    t0 = time.time()
+    while not list(marks.iterdir()) and time.time() - t0 < 120 and proc.poll() is None:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in out and "Traceback" not in err
+    assert len(list(marks.iterdir())) < 40
+    left = True
+    for _ in range(100):                 # no worker left behind in the group (the resource tracker
+        try:                             # exits on its own once the parent is gone)
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            left = False
+            break
+        time.sleep(0.1)
+    assert not left
