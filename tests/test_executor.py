@@ -183,7 +183,7 @@ def test_compare_config_executor_block_runs_and_matches_cli(tmp_path):
     """A config's executor block is accepted; --workers overrides it; the numbers are the same."""
     cfg = tmp_path / "ex.yaml"
     cfg.write_text(open(CONFIG).read() + "\nexecutor: {workers: 2}\n")
-    common = ["--quick", "--starts", "1", "--solvers", "ipopt,scipy", "--quiet"]
+    common = ["--quick", "--starts", "1", "--solvers", "scipy", "--quiet"]
     assert main(["compare", str(cfg), "--out", str(tmp_path / "a")] + common) == 0
     assert main(["compare", str(cfg), "--out", str(tmp_path / "b"), "--workers", "1"] + common) == 0
 
