@@ -13,6 +13,7 @@ from ..design.problem import problem_from_config
 from ..errors import InputError
 from ..outputs import check_file_vs_dir, check_output_file, count_arg, seed_arg, staged_dir
 from ..reports.compare import SOLVERS, run_comparison, write_report
+from . import _executor
 
 #: the most random starts per case (``--starts``)
 MAX_STARTS = 1000
@@ -28,6 +29,7 @@ def add_arguments(p):
     p.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated subset of ipopt,reference,scipy")
     p.add_argument("--json", help="also write the results JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
@@ -40,12 +42,13 @@ def run(args) -> int:
     n = args.starts if args.starts is not None else (2 if args.quick else 20)
     if n < 0:
         raise InputError("--starts must be >= 0", key="--starts")
+    workers, scheduler = _executor.settings(args, args.config)
     if args.json:
         check_output_file(args.json, "--json")
         check_file_vs_dir(args.json, args.out)
     with staged_dir(args.out) as tmp:          # checked now, filled at the end
         res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
-                             progress=not args.quiet)
+                             progress=not args.quiet, workers=workers, scheduler=scheduler)
         path = write_report(res, tmp)
     if args.json:
         from ..jsonio import write_json

@@ -15,6 +15,8 @@ def add_arguments(p):
                    "(default: the robust config's folder)")
     p.add_argument("--out", default="results/robust")
     p.add_argument("--quick", action="store_true", help="one noise seed, no frontier")
+    from . import _executor
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
@@ -34,6 +36,9 @@ def run(args) -> int:
     for name in ("experimental.yaml", "partial_min_pi.yaml", "partial_max_stiffness.yaml"):
         problem_from_config(cdir / name)
     quick = bool(getattr(args, "quick", False))
+    from . import _executor
+    workers, scheduler = _executor.settings(args, cfg)
     with staged_dir(args.out) as tmp:   # the report appears only when the study ends
-        return run_study(tmp, cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3))
+        return run_study(tmp, cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3),
+                         workers=workers, scheduler=scheduler)
 

@@ -38,6 +38,8 @@ def add_arguments(p):
     p.add_argument("--out", default="results", help="results folder (default: results)")
     p.add_argument("--only", nargs="+", choices=PARTS, help="run only these parts")
     p.add_argument("--quick", action="store_true", help="reduced sweeps (for a fast check)")
+    from . import _executor
+    _executor.add_arguments(p)       # passed down to the parts that run batches
 
 
 def _model(out: Path, quick: bool) -> int:
@@ -145,6 +147,8 @@ def run(args) -> int:
     import argparse
     import importlib
 
+    from . import _executor
+    _executor.settings(args)         # bad --workers/--scheduler: exit 2 before any part runs
     out = Path(args.out)
     parts = args.only or PARTS
     records = []
@@ -160,7 +164,8 @@ def run(args) -> int:
                 mod = importlib.import_module(f"beamnlp.commands.{part}")
                 p = argparse.ArgumentParser(prog=f"beamnlp {part}")
                 mod.add_arguments(p)
-                rc = int(mod.run(p.parse_args(_argv(part, out, args.quick))) or 0)
+                ex = _executor.argv(args) if part in ("compare", "robust") else []
+                rc = int(mod.run(p.parse_args(_argv(part, out, args.quick) + ex)) or 0)
         except Exception as exc:  # a part that raises has failed; the others still run
             log.exception("part %s raised", part)
             rc, error = 1, f"{type(exc).__name__}: {exc}"

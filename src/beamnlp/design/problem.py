@@ -259,7 +259,8 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
 
 # ---------------------------------------------------------------------- config reader
 DESIGN_KEYS = {"format", "plant", "plants", "controller", "constraints", "objective", "solver",
-               "gains", "multistart", "solver_options", "name"}
+               "gains", "multistart", "solver_options", "name",
+               "executor"}     # read by the commands that run batches (commands/_executor.py)
 
 
 def structure_from_config(spec, ctx: Ctx) -> Structure:
