@@ -25,6 +25,9 @@ def add_arguments(p):
     p.add_argument("--recording-noise", type=float, default=None, metavar="V",
                    help="recording-noise rms (V) instead of estimating it from the data")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor-noise Monte Carlo")
+    p.add_argument("--calibrate", action="store_true",
+                   help="refit the nominal model's input gain, back EMF and per-run input offsets "
+                        "with every model (docs/diagnosis.md)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -51,7 +54,8 @@ def run(args) -> int:
         outs.append(Path(args.json))
     check_outputs(outs, input_files(fit + hold))
     opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
-                   seed=args.seed, progress=None if args.quiet else stderr_progress)
+                   seed=args.seed, calibrate=args.calibrate,
+                   progress=None if args.quiet else stderr_progress)
     try:
         d = diagnose(fit, hold, options=opts)
     except DiagnosisError as exc:
@@ -65,5 +69,9 @@ def run(args) -> int:
     print(f"gap fit {g['fit_before']:.4f} -> {g['fit_after']:.4f}"
           + (f", holdout {g['holdout_before']:.4f} -> {g['holdout_after']:.4f}" if g["holdout_before"] is not None else ""))
     print(f"where: channel {res['where']['channel']}, band {res['where']['band']}, window {res['where']['window']}")
+    u = res.get("unexplained") or {}
+    print(f"explained: {str(res['explained']).lower()} ({res['explained_rule']['rule']})"
+          + ("" if res["explained"] else
+             f"; the rest lies in channel {u.get('channel')}, band {u.get('band')}, window {u.get('window')}"))
     print(f"report -> {Path(args.out) / 'report.md'}")
     return 0

@@ -83,6 +83,10 @@ class Candidate:
         return self.effects(v)[self.effect]
 
 
+#: the friction torque's upper bound in volts of amplifier input it takes to overcome it
+#: (1.2 lb in on the experimental plant's 0.7625 lb in/V; the IST rig's motor is 3.7x stronger)
+FRICTION_VOLTS = 1.2 / 0.7625
+
 #: breakaway / kinetic friction ratio, searched once the kinetic torque is fitted
 STICTION_RATIO = Param("stiction_ratio", 1.0, 2.0)
 
@@ -98,9 +102,12 @@ def catalogue(fit_exps, include=None) -> list:
             va_max = max(va_max, float(np.max(np.abs(e.channels["Va"]))))
     va_max = va_max or 10.0
     n_modes = max(e.plant.n_modes for e in fit_exps)
+    # friction up to FRICTION_VOLTS of amplifier input (1.2 lb in on the experimental plant)
+    b1 = max(float(e.plant.motor.input_gain) for e in fit_exps)
+    f_hi = max(1.2, FRICTION_VOLTS * b1)
     out = [
         Candidate("coulomb_friction", "coulomb_friction", "scalar",
-                  Param("torque_lb_in", 0.0, 1.2, unit="lb in")),
+                  Param("torque_lb_in", 0.0, f_hi, unit="lb in")),
         Candidate("hub_damping", "hub_damping", "scalar",
                   Param("c_lb_in_s", 0.02, 20.0, log=True, unit="lb in s")),
         Candidate("modal_damping", "modal_damping", "scalar",

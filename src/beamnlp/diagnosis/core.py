@@ -37,10 +37,12 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..experiment import gains_for_structure
-from . import metrics, noise, residuals
+from . import calibration, metrics, noise, residuals
 from .candidates import EFFECTS, STICTION_RATIO, Candidate, catalogue
 
 PENALTY = 1e3
+#: ``explained`` needs the judged gap within this multiple of the recording-noise floor
+EXPLAINED_FLOOR = 2.0
 
 
 @dataclass
@@ -60,6 +62,9 @@ class Options:
     stiction: bool = True               # fit a breakaway torque above the kinetic friction torque
     stiction_gain: float = 0.05         # ... kept when it lowers the fit gap by this share
     progress: object = None             # callable(str) or None
+    #: refit the nominal model's calibration nuisances with every model (``Calibration``)
+    calibrate: bool = False
+    calibrate_top: int = 3              # singles whose calibration is refitted after screening
 
 
 @dataclass
@@ -80,6 +85,7 @@ class ModelScore:
     uncertainty: dict = field(default_factory=dict)
     u: dict = field(default_factory=dict)   # unit-interval parameter per member key
     nfev: int = 0
+    cal: object = None                   # the Calibration this model was scored with
 
 
 class DiagnosisError(Exception):
@@ -99,14 +105,19 @@ class Evaluator:
         self.nsim = 0
         self.fit_idx = [i for i, r in enumerate(roles) if r == "fit"]
         self.ho_idx = [i for i, r in enumerate(roles) if r == "holdout"]
+        #: the calibration nuisances every simulation uses (None: the nominal model as given)
+        self.cal = None
 
-    def sim(self, i, effects):
-        k = (i, _key(effects))
+    def sim(self, i, effects, cal=None):
+        cal = self.cal if cal is None else cal
+        k = (i, _key(effects), cal.key(i) if cal is not None else None)
         if k in self.cache:
             return self.cache[k]
         exp = self.exps[i]
         self.nsim += 1
         try:
+            if cal is not None:
+                exp, effects = cal.apply(i, exp, effects)
             res = self.simulate(exp, effects or None, seed=self.opts.seed, noise=False)
             out = {}
             for c in list(exp.outputs) + ["Va"]:
@@ -142,7 +153,7 @@ class Evaluator:
         g = lambda sel, d: metrics.mean_gap([metrics.gap(d[i]) for i in sel if d[i] is not None])  # noqa: E731
         return ModelScore(label, effects, members, nr, ex,
                           g(self.fit_idx, nr), g(self.ho_idx, nr), g(self.fit_idx, ex), g(self.ho_idx, ex),
-                          noise_energy=noise_energy, sims=sims)
+                          noise_energy=noise_energy, sims=sims, cal=self.cal)
 
     def objective(self, effects) -> float:
         """Mean SPEC gap over the fit experiments; a diverged simulation scores PENALTY."""
@@ -199,6 +210,19 @@ class Diagnosis:
                 raise DiagnosisError(f"{e.name}: the nominal simulation failed or diverged")
             self.nominal_sims.append(s)
         self.log(f"nominal simulations done ({len(self.exps)} experiments)")
+        self.uncalibrated = None
+        if o.calibrate:
+            self.uncalibrated = ev.score("uncalibrated", {}, [])
+            n0 = ev.nsim
+            ev.cal = calibration.fit(ev, {})
+            self.log(f"calibrated the nominal model: {json.dumps(ev.cal.to_json(self.exps))} "
+                     f"[{ev.nsim - n0} sims]")
+            self.nominal_sims = []
+            for i, e in enumerate(self.exps):
+                s = ev.sim(i, {})
+                if s is None:
+                    raise DiagnosisError(f"{e.name}: the calibrated nominal simulation failed or diverged")
+                self.nominal_sims.append(s)
         self.analyses = [residuals.analyse_experiment(e, s) for e, s in zip(self.exps, self.nominal_sims)]
         self.where = residuals.where([a for a, r in zip(self.analyses, self.roles) if r == "fit"])
         self.sigmas = []
@@ -216,6 +240,8 @@ class Diagnosis:
                  f"holdout {self.nominal.holdout_gap:.4f}; recording noise "
                  + ", ".join(f"{s * 1e3:.2f} mV" for s in self.sigmas))
         self.cands = catalogue([self.exps[i] for i in ev.fit_idx], o.include)
+        if o.calibrate:        # the per-run offsets of the calibration contain a common one
+            self.cands = [c for c in self.cands if c.effect != "input_offset"]
         self.singles = {}
         self.noise_models = None
         for cand in self.cands:
@@ -227,9 +253,49 @@ class Diagnosis:
             self.singles[cand.key] = sc
             self.log(f"{cand.key:24s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
                      f"holdout {sc.holdout_gap:.4f}  {json.dumps(sc.effects)}  [{sc.nfev} sims]")
+        if o.calibrate:
+            self.recalibrate_singles()
         self.pairs = {}
         self.decide()
+        self.judge()
         return self
+
+    # ------------------------------------------------------------------ calibration
+    def _using(self, cal):
+        ev = self.ev
+
+        class _Ctx:
+            def __enter__(self_):
+                self_.prev = ev.cal
+                ev.cal = cal
+
+            def __exit__(self_, *a):
+                ev.cal = self_.prev
+        return _Ctx()
+
+    def recalibrate_singles(self):
+        """With ``calibrate``: the best ``calibrate_top`` singles (screened at the nominal
+        model's calibration) get their calibration refitted with the effect, the effect's
+        parameter refitted at that calibration, and the calibration refitted once more."""
+        ev, o = self.ev, self.opts
+        top = sorted((s for s in self.singles.values() if self._cand(s.label).kind == "scalar"),
+                     key=lambda s: s.fit_excess)[:o.calibrate_top]
+        for sc in top:
+            n0 = ev.nsim
+            cand = self._cand(sc.label)
+            cal = calibration.fit(ev, sc.effects, start=ev.cal)
+            with self._using(cal):
+                u, v, _ = self.fit_scalar(cand)
+                eff = cand.effects(v)
+            cal = calibration.fit(ev, eff, start=cal)
+            with self._using(cal):
+                new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
+            new.u = {cand.key: u}
+            new.nfev = sc.nfev + ev.nsim - n0
+            self.singles[cand.key] = new
+            self.log(f"{cand.key:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
+                     f"holdout {new.holdout_gap:.4f}  {json.dumps(new.effects)} "
+                     f"{json.dumps(cal.to_json(self.exps))} [{ev.nsim - n0} sims]")
 
     # ------------------------------------------------------------------ fitting
     def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10,
@@ -442,6 +508,16 @@ class Diagnosis:
                 out.append(sc)
         return out
 
+    def _recalibrated(self, sc: ModelScore) -> ModelScore:
+        """``sc`` rescored with its calibration refitted (deterministic models only)."""
+        if "sensor_noise" in sc.effects:
+            return sc
+        cal = calibration.fit(self.ev, sc.effects, start=sc.cal)
+        with self._using(cal):
+            new = self.ev.score(sc.label, sc.effects, sc.members, floors=self.floors)
+        new.u = sc.u
+        return new
+
     # ------------------------------------------------------------------ verdict
     def _improves(self, before, after, ratio, has_sets=True):
         o = self.opts
@@ -478,7 +554,11 @@ class Diagnosis:
             starts = [s for s in ranked if self._cand(s.label).effect != "sensor_noise"][:1 if single_ok else 2]
             for st in starts:
                 n0 = self.ev.nsim
-                for sc in self.forward_pairs(st):
+                with self._using(st.cal):
+                    found = self.forward_pairs(st)
+                if o.calibrate:
+                    found = [self._recalibrated(sc) for sc in found]
+                for sc in found:
                     sc.nfev = self.ev.nsim - n0
                     n0 = self.ev.nsim
                     key = "+".join(sorted(sc.members))
@@ -501,7 +581,55 @@ class Diagnosis:
         if self.verdict_model is nom and not self.reason:
             self.reason = "no candidate removes enough of the gap on both the fit and held-out sets"
         if o.uncertainty and self.verdict_model is not nom:
-            self.verdict_model.uncertainty = self.uncertainty(self.verdict_model)
+            with self._using(self.verdict_model.cal):
+                self.verdict_model.uncertainty = self.uncertainty(self.verdict_model)
+
+    # ------------------------------------------------------------------ explained or not
+    def floor_gap(self, idx) -> float | None:
+        """The recording-noise floor in gap units over experiments ``idx``: the mean over
+        experiments of the mean over channels of sqrt(n_c sigma^2 / ||y_c - mean||^2); None
+        when no experiment has a noise-floor estimate."""
+        vals = []
+        for i in idx:
+            sg = self.sigmas[i]
+            if not (sg and np.isfinite(sg) and sg > 0):
+                return None
+            e = self.exps[i]
+            per = [np.sqrt(np.count_nonzero(e.channel_mask(c)) * sg ** 2 / metrics.channel_energy(e, c))
+                   for c in e.outputs if metrics.channel_energy(e, c) > 0]
+            if per:
+                vals.append(float(np.mean(per)))
+        return float(np.mean(vals)) if vals else None
+
+    def judge(self):
+        """``explained``: the verdict's model brings the judged gap (held-out, or the fit gap
+        without holdouts) to within ``EXPLAINED_FLOOR`` x the recording-noise floor, or, with no
+        floor estimate, to at most half the nominal one. ``unexplained``: where the verdict
+        model's remaining residual lies on the judged experiments (as ``where``)."""
+        ev, vm, nom = self.ev, self.verdict_model, self.nominal
+        idx = ev.ho_idx or ev.fit_idx
+        after = vm.holdout_gap if ev.ho_idx else vm.fit_gap
+        before = nom.holdout_gap if ev.ho_idx else nom.fit_gap
+        fl = self.floor_gap(idx)
+        if fl is not None:
+            ok = bool(after <= EXPLAINED_FLOOR * fl)
+            rule = f"gap {after:.4f} vs {EXPLAINED_FLOOR:g} x noise floor {fl:.4f}"
+        else:
+            ok = bool(after <= 0.5 * before)
+            rule = f"gap {after:.4f} vs half the nominal {before:.4f} (no noise-floor estimate)"
+        self.explained = ok
+        self.explained_rule = {"set": "holdout" if ev.ho_idx else "fit", "gap_after": after,
+                               "gap_before": before, "noise_floor_gap": fl,
+                               "threshold": EXPLAINED_FLOOR * fl if fl is not None else 0.5 * before,
+                               "rule": rule}
+        an = []
+        for i in idx:
+            s = vm.sims[i] if vm.sims and vm.sims[i] is not None else ev.sim(i, self._det_effects(vm), vm.cal)
+            if s is not None:
+                an.append(residuals.analyse_experiment(self.exps[i], s))
+        self.unexplained = residuals.where(an) if an else {}
+        self.log(f"explained: {ok} ({rule}); rest in {self.unexplained.get('channel')}, "
+                 f"{self.unexplained.get('band')}, {self.unexplained.get('window')}")
 
     # ------------------------------------------------------------------ uncertainty
     def uncertainty(self, sc: ModelScore) -> dict:
@@ -565,7 +693,7 @@ class Diagnosis:
         """Per experiment, channel -> (whiteness, input cross-correlation) of ``sc``'s residual."""
         out = []
         for i, e in enumerate(self.exps):
-            s = sc.sims[i] if sc.sims and sc.sims[i] is not None else self.ev.sim(i, self._det_effects(sc))
+            s = sc.sims[i] if sc.sims and sc.sims[i] is not None else self.ev.sim(i, self._det_effects(sc), sc.cal)
             d = {}
             for c in e.outputs:
                 r = np.where(e.channel_mask(c), e.channels[c] - s[c], 0.0) if s is not None else np.zeros(len(e.t))
@@ -603,6 +731,8 @@ class Diagnosis:
                  "simulations": sc.nfev}
             if sc.uncertainty:
                 d["uncertainty"] = sc.uncertainty
+            if self.opts.calibrate and sc.cal is not None:
+                d["calibration"] = sc.cal.to_json(self.exps)
             return d
 
         ranking = [entry(s) for s in self.ranked]
@@ -619,6 +749,15 @@ class Diagnosis:
                 "ranking": ranking,
                 "pairs": pairs,
                 "verdict": verdict,
+                "explained": self.explained,
+                "unexplained": self.unexplained,
+                "explained_rule": self.explained_rule,
+                "calibration": ({"nominal": nom.cal.to_json(self.exps),
+                                 "verdict": vm.cal.to_json(self.exps),
+                                 "uncalibrated_gap": {"fit": self.uncalibrated.fit_gap,
+                                                      "holdout": (self.uncalibrated.holdout_gap
+                                                                  if self.ev.ho_idx else None)}}
+                                if self.opts.calibrate else None),
                 "verdict_parameters": ({self._cand(k).effect: vm.effects[self._cand(k).effect] for k in vm.members}
                                        if vm is not nom else {}),
                 "uncertainty": vm.uncertainty if vm is not nom else {},
