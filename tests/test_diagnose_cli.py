@@ -129,6 +129,14 @@ def test_unknown_effect_option_exits_2(tmp_path, capsys):
     assert rc == 2 and "gremlins" in capsys.readouterr().err
 
 
+def test_bad_min_holdout_reduction_exits_2_and_writes_nothing(tmp_path, capsys):
+    rc = main(["diagnose", str(EXAMPLES / "nominal" / "p45.yaml"), "--out", str(tmp_path / "o"),
+               "--min-holdout-reduction", "1.5", "--calibrate", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--min-holdout-reduction" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_failed_nominal_simulation_exits_1(tmp_path, capsys, monkeypatch):
     import beamnlp.sim
 

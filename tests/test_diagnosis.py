@@ -239,3 +239,41 @@ def test_same_inputs_same_report(base, tmp_path):
     for k in range(2):
         write_report(run(base, {"input_offset": {"volts": 0.1}}), tmp_path / f"r{k}")
     assert (tmp_path / "r0" / "report.md").read_text() == (tmp_path / "r1" / "report.md").read_text()
+
+
+# ---------------------------------------------------------------- explained or not
+def _floor_gap(r):
+    return r["explained_rule"]["noise_floor_gap"]
+
+
+def test_explained_when_the_verdict_reaches_the_noise_floor(base):
+    r = run(base, {"hub_damping": {"c_lb_in_s": 1.9}}).result()
+    assert r["verdict"] == ["hub_damping"]
+    assert r["explained"] is True
+    assert r["gap"]["holdout_after"] <= 2.0 * _floor_gap(r)
+    assert set(r["unexplained"]) >= {"channel", "band", "window"}
+
+
+def test_recording_noise_only_is_explained_by_no_effect(base):
+    r = run(base, None).result()
+    assert r["verdict"] == [] and r["explained"] is True
+
+
+def test_not_explained_when_the_true_effect_is_missing_from_the_candidates(base):
+    # the truth needs both; only one of them may be named: the verdict halves the gap at best,
+    # and what it leaves is far above the noise floor
+    effects = {"hub_damping": {"c_lb_in_s": 2.0}, "input_offset": {"volts": 0.1}}
+    r = run(base, effects, include=("hub_damping", "modal_damping", "sensor_gain")).result()
+    assert r["explained"] is False
+    assert r["gap"]["holdout_after"] > 2.0 * _floor_gap(r)
+    u = r["unexplained"]
+    assert u["channel"] in ("Thm", "ST1", "ST2", "ST3") and u["band"] and u["window"]
+
+
+def test_without_a_noise_floor_the_rule_is_halving(base):
+    # a zero recording-noise setting means no floor estimate: halving the gap decides
+    r = run(base, {"hub_damping": {"c_lb_in_s": 1.9}}, recording_noise=0.0).result()
+    rule = r["explained_rule"]
+    assert rule["noise_floor_gap"] is None
+    assert r["explained"] is (rule["gap_after"] <= 0.5 * rule["gap_before"])
+    assert r["explained"] is True

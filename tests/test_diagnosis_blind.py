@@ -84,3 +84,61 @@ def test_scoring_arithmetic(tmp_path):
     assert s["singles_halved"] == 1 and s["single_holdout_ratio_max"] == pytest.approx(0.75)
     txt = blind.format_score(s)
     assert "3/4" in txt and "confusion matrix" in txt
+
+
+def test_scoring_per_simulator_delays_and_out_of_vocabulary(tmp_path):
+    answers = {"cases": {
+        "c0": {"kind": "single", "verdict": ["time_delay"], "simulator": "ivp",
+               "effects": {"time_delay": {"seconds": 0.008}}},
+        "c1": {"kind": "pair", "verdict": ["coulomb_friction", "time_delay"], "simulator": "engine",
+               "effects": {"time_delay": {"seconds": 0.01}, "coulomb_friction": {"torque_lb_in": 0.2}}},
+        "c2": {"kind": "oov", "verdict": [], "simulator": "ivp", "out_of_vocabulary": True,
+               "effects": {"backlash": {"rad": 0.02}}},
+        "c3": {"kind": "oov", "verdict": [], "simulator": "ivp", "out_of_vocabulary": True,
+               "effects": {"slew_rate_limit": {"volts_per_s": 20.0}}},
+        "c4": {"kind": "oov", "verdict": [], "simulator": "ivp", "out_of_vocabulary": True,
+               "effects": {"mount_resonance": {"freq_hz": 20.0}}}}}
+    p = tmp_path / "ans.json"
+    p.write_text(json.dumps(answers))
+    g = lambda b, a: {"holdout_before": b, "holdout_after": a}  # noqa: E731
+    results = {
+        "c0": {"verdict": ["time_delay"], "gap": g(0.08, 0.01), "explained": True,
+               "verdict_parameters": {"time_delay": {"seconds": 0.009}}},
+        "c1": {"verdict": ["coulomb_friction"], "gap": g(0.5, 0.1), "explained": False,
+               "verdict_parameters": {"coulomb_friction": {"torque_lb_in": 0.2}}},
+        "c2": {"verdict": [], "gap": g(0.1, 0.1), "explained": False},                 # right: not explained
+        "c3": {"verdict": ["actuator_saturation"], "gap": g(0.2, 0.05), "explained": True},  # right: halves
+        "c4": {"verdict": ["modal_damping"], "gap": g(0.2, 0.15), "explained": True}}      # wrong
+    s = blind.score(results, p)
+    assert s["cases"] == 2 and s["right"] == 1                 # the vocabulary cases only
+    assert s["by_simulator"] == {"engine": [0, 1], "ivp": [1, 1]}
+    assert s["out_of_vocabulary"] == {"cases": 3, "right": 2}
+    d = {x["case"]: x for x in s["delay_cases"]}
+    assert d["c0"]["rel_error"] == pytest.approx(0.125) and d["c1"]["fitted_s"] is None
+    txt = blind.format_score(s)
+    assert "simulator ivp: verdict right 1/1" in txt and "out-of-vocabulary" in txt
+
+
+def test_forced_delay_and_out_of_vocabulary_cases_config(tmp_path):
+    with pytest.raises(InputError, match="out_of_vocabulary"):
+        _cfg(tmp_path, out_of_vocabulary=["gremlins"])
+    with pytest.raises(InputError, match="ivp_cases"):
+        _cfg(tmp_path, cases=4, out_of_vocabulary=["backlash"], ivp_cases=0)
+    with pytest.raises(InputError, match="delay_ms"):
+        _cfg(tmp_path, delay_ms=[15, 5])
+
+
+@pytest.mark.slow
+def test_independent_mini_set_delay_and_out_of_vocabulary(tmp_path):
+    """Reduced CI version of the `independent` blind set: a delay alone (5-15 ms) and a
+    backlash case, both made by the second simulator, diagnosed blind."""
+    cfg = _cfg(tmp_path, cases=2, none=0, pairs=0, duration_s=4.0, sample_rate_hz=200.0,
+               delay_ms=[5, 15], delay_alone=1, out_of_vocabulary=["backlash"], ivp_cases=2, seed=11)
+    blind.generate(cfg, tmp_path / "cases", tmp_path / "answers.json")
+    ans = json.loads((tmp_path / "answers.json").read_text())["cases"]
+    assert sorted(v["simulator"] for v in ans.values()) == ["ivp", "ivp"]
+    res = blind.diagnose_all(tmp_path / "cases", tmp_path / "results", progress=None)
+    s = blind.score(res, tmp_path / "answers.json")
+    (d,) = s["delay_cases"]
+    assert d["right"] and d["rel_error"] <= 0.25
+    assert s["out_of_vocabulary"] == {"cases": 1, "right": 1}

@@ -28,6 +28,8 @@ def add_arguments(p):
     p.add_argument("--calibrate", action="store_true",
                    help="refit the nominal model's input gain, back EMF and per-run input offsets "
                         "with every model (docs/diagnosis.md)")
+    p.add_argument("--min-holdout-reduction", type=float, default=None, metavar="R",
+                   help="share of the held-out excess gap an effect must remove (default 0.3)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -47,6 +49,8 @@ def run(args) -> int:
             raise InputError(f"unknown effect {bad[0]!r} (known: {', '.join(EFFECTS)})", key="--effects")
     if args.recording_noise is not None and args.recording_noise < 0:
         raise InputError("must be >= 0", key="--recording-noise")
+    if args.min_holdout_reduction is not None and not 0.0 <= args.min_holdout_reduction < 1.0:
+        raise InputError("must be in [0, 1)", key="--min-holdout-reduction")
     from pathlib import Path
 
     outs = [Path(args.out) / "report.md", Path(args.out) / "diagnosis.json"]
@@ -55,6 +59,8 @@ def run(args) -> int:
     check_outputs(outs, input_files(fit + hold))
     opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
                    seed=args.seed, calibrate=args.calibrate,
+                   **({} if args.min_holdout_reduction is None
+                      else {"min_holdout_reduction": args.min_holdout_reduction}),
                    progress=None if args.quiet else stderr_progress)
     try:
         d = diagnose(fit, hold, options=opts)

@@ -32,7 +32,11 @@ from ..plant.model import CHANNELS, preset
 from .candidates import EFFECTS
 
 CONFIG_KEYS = {"name", "seed", "cases", "none", "pairs", "recording_noise", "duration_s",
-               "sample_rate_hz", "three_experiment_fraction"}
+               "sample_rate_hz", "three_experiment_fraction", "delay_ms", "delay_alone",
+               "delay_friction", "delay_saturation", "out_of_vocabulary", "ivp_cases"}
+
+#: truth-only effects outside the diagnosis vocabulary (run by the second simulator only)
+OUT_OF_VOCABULARY = ("slew_rate_limit", "backlash", "mount_resonance")
 
 #: the slew law of the shared friction example (partial output feedback)
 SLEW_GAINS = {"G_sys": 0.6269307861836689, "G_th": 0.6180812043546424, "G_ST1": 2.407560088031861,
@@ -65,8 +69,16 @@ def _manoeuvre(kind, rng, t):
     raise KeyError(kind)
 
 
-def _size(effect, rng, va_max):
-    """A random size of ``effect`` (SPEC.md section 5 vocabulary) that a record can show."""
+def _size(effect, rng, va_max, delay_ms=(10, 50)):
+    """A random size of ``effect`` (SPEC.md section 5 vocabulary, or a truth-only effect of
+    ``OUT_OF_VOCABULARY``) that a record can show."""
+    if effect == "slew_rate_limit":
+        return {"volts_per_s": round(rng.uniform(15.0, 40.0), 2)}
+    if effect == "backlash":
+        return {"rad": round(rng.uniform(0.01, 0.03), 4)}
+    if effect == "mount_resonance":
+        return {"freq_hz": round(rng.uniform(12.0, 25.0), 2), "zeta": round(rng.uniform(0.03, 0.08), 3),
+                "coupling": round(rng.uniform(0.15, 0.35), 3)}
     if effect == "coulomb_friction":
         tq = rng.uniform(0.08, 0.4)
         return {"torque_lb_in": round(tq, 4), "stiction_lb_in": round(tq * rng.uniform(1.0, 1.3), 4)}
@@ -78,7 +90,9 @@ def _size(effect, rng, va_max):
     if effect == "actuator_saturation":
         return {"volts": round(va_max * rng.uniform(0.3, 0.7), 4)}
     if effect == "time_delay":
-        return {"seconds": int(rng.integers(10, 51)) / 1000.0}
+        if tuple(delay_ms) == (10, 50):        # the dev/eval sets' draw (1 ms lattice)
+            return {"seconds": int(rng.integers(10, 51)) / 1000.0}
+        return {"seconds": round(rng.uniform(*delay_ms) / 1000.0, 5)}   # off the lattice
     if effect == "sensor_noise":
         return {"volts_rms": round(rng.uniform(0.005, 0.03), 4),
                 "hum_60hz_volts": round(rng.uniform(0.0, 0.04) if rng.random() < 0.7 else 0.0, 4)}
@@ -106,20 +120,69 @@ def load_config(path):
            "duration_s": as_float(d.get("duration_s", 8.0), ctx.sub("duration_s"), min=0.5),
            "sample_rate_hz": as_float(d.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1.0),
            "three_experiment_fraction": as_float(d.get("three_experiment_fraction", 0.3),
-                                                 ctx.sub("three_experiment_fraction"), min=0, max=1)}
-    if cfg["none"] + cfg["pairs"] > cfg["cases"]:
-        raise ctx.sub("cases").error("must be at least none + pairs")
+                                                 ctx.sub("three_experiment_fraction"), min=0, max=1),
+           "delay_alone": as_int(d.get("delay_alone", 0), ctx.sub("delay_alone"), min=0),
+           "delay_friction": as_int(d.get("delay_friction", 0), ctx.sub("delay_friction"), min=0),
+           "delay_saturation": as_int(d.get("delay_saturation", 0), ctx.sub("delay_saturation"), min=0),
+           "ivp_cases": as_int(d.get("ivp_cases", 0), ctx.sub("ivp_cases"), min=0)}
+    dm = d.get("delay_ms", [10, 50])
+    if not (isinstance(dm, list) and len(dm) == 2):
+        raise ctx.sub("delay_ms").error("must be [low, high] in ms")
+    cfg["delay_ms"] = [as_float(dm[0], ctx.sub("delay_ms"), min=1.0), as_float(dm[1], ctx.sub("delay_ms"), min=1.0)]
+    if cfg["delay_ms"][1] <= cfg["delay_ms"][0]:
+        raise ctx.sub("delay_ms").error("high must be above low")
+    oov = d.get("out_of_vocabulary", []) or []
+    if not isinstance(oov, list) or any(x not in OUT_OF_VOCABULARY for x in oov):
+        raise ctx.sub("out_of_vocabulary").error(f"must be a list of {', '.join(OUT_OF_VOCABULARY)}")
+    cfg["out_of_vocabulary"] = list(oov)
+    forced = cfg["delay_alone"] + cfg["delay_friction"] + cfg["delay_saturation"] + len(oov)
+    if cfg["none"] + cfg["pairs"] + forced > cfg["cases"]:
+        raise ctx.sub("cases").error("must be at least none + pairs + the delay and out-of-vocabulary cases")
+    if cfg["ivp_cases"] > cfg["cases"] or cfg["ivp_cases"] < len(oov):
+        raise ctx.sub("ivp_cases").error("must be between the out-of-vocabulary cases and cases")
     return cfg
+
+
+def ivp_simulate():
+    """The second simulator (``beamnlp.sim.ivp``), same call as ``simulate_experiment``."""
+    from ..sim import ivp
+
+    return ivp.simulate_experiment_ivp
 
 
 def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
     """Write the cases of ``cfg`` into ``cases_dir`` and their answers into ``answers_path``."""
     if simulate is None:
         from ..sim import simulate_experiment as simulate
+    engine = simulate
     rng = np.random.default_rng(cfg["seed"])
     n, nn, npair = cfg["cases"], cfg["none"], cfg["pairs"]
-    kinds = ["none"] * nn + ["pair"] * npair + ["single"] * (n - nn - npair)
-    rng.shuffle(kinds)
+    forced = ([("forced", ("time_delay",))] * cfg.get("delay_alone", 0)
+              + [("forced", ("coulomb_friction", "time_delay"))] * cfg.get("delay_friction", 0)
+              + [("forced", ("actuator_saturation", "time_delay"))] * cfg.get("delay_saturation", 0)
+              + [("oov", (x,)) for x in cfg.get("out_of_vocabulary", [])])
+    kinds = ["none"] * nn + ["pair"] * npair + ["single"] * (n - nn - npair - len(forced))
+    if forced:
+        kinds = kinds + forced
+        order = rng.permutation(len(kinds))
+        kinds = [kinds[k] for k in order]
+    else:
+        rng.shuffle(kinds)
+    sim_of = ["engine"] * n
+    n_ivp = cfg.get("ivp_cases", 0)
+    if n_ivp:
+        # the out-of-vocabulary cases need the second simulator; every other forced delay case
+        # goes to it too, so that both simulators make delays alone and paired
+        oov_idx = [k for k, kd in enumerate(kinds) if isinstance(kd, tuple) and kd[0] == "oov"]
+        first = list(oov_idx)
+        for fe in sorted({kd[1] for kd in kinds if isinstance(kd, tuple) and kd[0] == "forced"}):
+            first += [k for k, kd in enumerate(kinds) if isinstance(kd, tuple) and kd[1] == fe][::2]
+        first = first[:n_ivp]
+        rest = [k for k in range(n) if k not in first]
+        pick = first + [rest[k] for k in rng.permutation(len(rest))[:n_ivp - len(first)]]
+        for k in pick:
+            sim_of[k] = "ivp"
+    delay_ms = tuple(cfg.get("delay_ms", (10, 50)))
     singles = list(EFFECTS) * (1 + n // len(EFFECTS))
     singles = [singles[k] for k in rng.permutation(len(singles))]
     cases_dir, answers_path = Path(cases_dir), Path(answers_path)
@@ -131,6 +194,10 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
     answers = {}
     for ci, kind in enumerate(kinds):
         name = f"case_{ci:02d}"
+        simulate = engine if sim_of[ci] == "engine" else ivp_simulate()
+        forced_effects = None
+        if isinstance(kind, tuple):
+            kind, forced_effects = kind
         nexp = 3 if rng.random() < cfg["three_experiment_fraction"] else 2
         for attempt in range(MAX_DRAWS):
             kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
@@ -141,14 +208,17 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                                        g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
                                        initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
             va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
-            if kind == "none":
+            if forced_effects is not None:
+                effects = {x: _size(x, rng, va_max, delay_ms) for x in forced_effects}
+            elif kind == "none":
                 effects = {}
             elif kind == "single":
                 eff = singles[-1]
-                effects = {eff: _size(eff, rng, va_max)}
+                effects = {eff: _size(eff, rng, va_max, delay_ms)}
             else:
                 a, b = rng.choice(len(EFFECTS), size=2, replace=False)
-                effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max), EFFECTS[b]: _size(EFFECTS[b], rng, va_max)}
+                effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max, delay_ms),
+                           EFFECTS[b]: _size(EFFECTS[b], rng, va_max, delay_ms)}
             records = []
             for j, e in enumerate(exps):
                 res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
@@ -170,8 +240,10 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
             e.channels = rec
             files.append(write_experiment(e, cdir, e.name).name)
         (cdir / "case.yaml").write_text(yaml.safe_dump({"fit": files[:-1], "holdout": files[-1:]}, sort_keys=False))
-        answers[name] = {"effects": effects, "verdict": sorted(effects), "kind": kind,
-                         "manoeuvres": kinds_m}
+        oov = kind == "oov"
+        answers[name] = {"effects": effects, "verdict": [] if oov else sorted(effects),
+                         "kind": ("single" if len(effects) == 1 else "pair") if kind == "forced" else kind,
+                         "out_of_vocabulary": oov, "simulator": sim_of[ci], "manoeuvres": kinds_m}
     write_json(answers_path, {"config": cfg, "cases": answers})
     return list(answers)
 
@@ -217,8 +289,17 @@ def score(results: dict, answers_path) -> dict:
         g = r["gap"]
         shrink = (g["holdout_after"] / g["holdout_before"]
                   if g.get("holdout_before") not in (None, 0) and g.get("holdout_after") is not None else None)
-        rows.append({"case": name, "kind": ans["kind"], "truth": truth, "verdict": pred,
-                     "right": sorted(pred) == truth,
+        oov = bool(ans.get("out_of_vocabulary"))
+        if oov:
+            # outside the vocabulary: right when the diagnosis says it is not explained, or
+            # names effects that really do halve the held-out gap
+            right = (r.get("explained") is False) or bool(pred and shrink is not None and shrink <= 0.5)
+        else:
+            right = sorted(pred) == truth
+        rows.append({"case": name, "kind": "out_of_vocabulary" if oov else ans["kind"], "truth": truth,
+                     "verdict": pred, "right": right, "explained": r.get("explained"),
+                     "simulator": ans.get("simulator", "engine"),
+                     "truth_effects": sorted(ans["effects"]),
                      "top1": (pred[0] in truth) if pred else (not truth),
                      "holdout_before": g.get("holdout_before"), "holdout_after": g.get("holdout_after"),
                      "holdout_ratio": shrink, "effects": ans["effects"],
@@ -226,17 +307,35 @@ def score(results: dict, answers_path) -> dict:
     labels = ["none"] + list(EFFECTS)
     conf = {a: {b: 0 for b in labels + ["other"]} for a in labels}
     for row in rows:
-        if row["kind"] == "pair":
+        if row["kind"] in ("pair", "out_of_vocabulary"):
             continue
         tr = row["truth"][0] if row["truth"] else "none"
         pr = "none" if not row["verdict"] else (row["verdict"][0] if len(row["verdict"]) == 1 else "other")
         conf[tr][pr] += 1
     singles = [r for r in rows if r["kind"] == "single"]
     ratios = [r["holdout_ratio"] for r in singles if r["holdout_ratio"] is not None]
-    return {"cases": len(rows),
-            "right": sum(r["right"] for r in rows),
-            "accuracy": float(np.mean([r["right"] for r in rows])) if rows else float("nan"),
-            "top1_accuracy": float(np.mean([r["top1"] for r in rows])) if rows else float("nan"),
+    voc = [r for r in rows if r["kind"] != "out_of_vocabulary"]
+    by_sim = {}
+    for sname in sorted({r["simulator"] for r in voc}):
+        sel = [r for r in voc if r["simulator"] == sname]
+        by_sim[sname] = [sum(r["right"] for r in sel), len(sel)]
+    delays = []
+    for r in voc:
+        if "time_delay" in r["truth"]:
+            true_d = (r["effects"].get("time_delay") or {}).get("seconds")
+            if not true_d:
+                continue
+            got = (r["fitted"].get("time_delay") or {}).get("seconds")
+            delays.append({"case": r["case"], "truth": r["truth"], "verdict": r["verdict"], "right": r["right"],
+                           "simulator": r["simulator"], "true_s": true_d, "fitted_s": got,
+                           "rel_error": (abs(got - true_d) / true_d) if got is not None else None})
+    oov = [r for r in rows if r["kind"] == "out_of_vocabulary"]
+    return {"cases": len(voc),
+            "right": sum(r["right"] for r in voc),
+            "accuracy": float(np.mean([r["right"] for r in voc])) if voc else float("nan"),
+            "top1_accuracy": float(np.mean([r["top1"] for r in voc])) if voc else float("nan"),
+            "by_simulator": by_sim, "delay_cases": delays,
+            "out_of_vocabulary": {"cases": len(oov), "right": sum(r["right"] for r in oov)},
             "by_kind": {k: [sum(r["right"] for r in rows if r["kind"] == k),
                             sum(1 for r in rows if r["kind"] == k)] for k in ("none", "single", "pair")},
             "single_holdout_ratio_max": max(ratios) if ratios else None,
@@ -250,6 +349,19 @@ def format_score(s: dict) -> str:
     L = [f"cases: {s['cases']}   verdict right: {s['right']}/{s['cases']} = {100 * s['accuracy']:.1f} %   "
          f"top-1: {100 * s['top1_accuracy']:.1f} %"]
     L.append("by kind (right/total): " + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in s["by_kind"].items()))
+    for sname, (ok, tot) in s.get("by_simulator", {}).items():
+        L.append(f"simulator {sname}: verdict right {ok}/{tot} = {100 * ok / max(tot, 1):.1f} %")
+    if s.get("delay_cases"):
+        L.append("delay cases (true -> fitted delay):")
+        for d in s["delay_cases"]:
+            fe = "-" if d["fitted_s"] is None else f"{1e3 * d['fitted_s']:.1f} ms"
+            er = "-" if d["rel_error"] is None else f"{100 * d['rel_error']:.0f} %"
+            L.append(f"  {d['case']} [{d['simulator']}] {'+'.join(d['truth']):36s} "
+                     f"{'yes' if d['right'] else 'NO ':3s} {1e3 * d['true_s']:.1f} ms -> {fe} (error {er})")
+    o = s.get("out_of_vocabulary", {})
+    if o.get("cases"):
+        L.append(f"out-of-vocabulary cases (right = explained: false, or a named effect halves the held-out gap): "
+                 f"{o['right']}/{o['cases']}")
     L.append(f"single-effect cases with the held-out gap at least halved: {s['singles_halved']}/{s['singles']}"
              f"   (after/before: median {_f(s['single_holdout_ratio_median'])}, worst {_f(s['single_holdout_ratio_max'])})")
     labels = list(s["confusion"])
@@ -258,11 +370,13 @@ def format_score(s: dict) -> str:
     L.append(" " * 20 + " ".join(f"{short[c]:>8s}" for c in labels + ["other"]))
     for a in labels:
         L.append(f"{a:20s}" + " ".join(f"{s['confusion'][a][c]:8d}" for c in labels + ["other"]))
-    L += ["", "all cases:", f"{'case':8s} {'kind':6s} {'ok':3s} {'truth':40s} {'verdict':40s} held-out gap"]
+    L += ["", "all cases:", f"{'case':8s} {'kind':6s} {'sim':6s} {'ok':3s} {'truth':40s} {'verdict':40s} "
+          "held-out gap      explained"]
     for r in s["rows"]:
-        L.append(f"{r['case']:8s} {r['kind']:6s} {'yes' if r['right'] else 'NO':3s} "
-                 f"{'+'.join(r['truth']) or '-':40s} {'+'.join(r['verdict']) or '-':40s} "
-                 f"{_f(r['holdout_before'])} -> {_f(r['holdout_after'])}")
+        tr = "+".join(r.get("truth_effects", r["truth"])) or "-"
+        L.append(f"{r['case']:8s} {r['kind'][:6]:6s} {r.get('simulator', 'engine'):6s} {'yes' if r['right'] else 'NO':3s} "
+                 f"{tr:40s} {'+'.join(r['verdict']) or '-':40s} "
+                 f"{_f(r['holdout_before'])} -> {_f(r['holdout_after'])}  {r.get('explained')}")
     return "\n".join(L)
 
 

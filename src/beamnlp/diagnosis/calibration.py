@@ -81,30 +81,46 @@ def _resid(ev, i, effects, cal):
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def fit(ev, effects: dict, start: Calibration | None = None, max_nfev: int = 25) -> Calibration:
-    """The nuisances of the module docstring for the model ``effects`` (see there)."""
+def fit(ev, effects: dict, start: Calibration | None = None, max_nfev: int = 40, cand=None, u0=None):
+    """The nuisances of the module docstring for the model ``effects`` (see there).
+
+    With ``cand`` (a scalar candidate) and ``u0`` its unit-interval start, the candidate's
+    parameter is fitted jointly with the nuisances (its effect merged into ``effects``), and
+    ``(calibration, u)`` is returned; otherwise the calibration alone.
+    """
     start = start or Calibration()
     emf = any(ev.exps[i].plant.motor.back_emf > 0 for i in ev.fit_idx)
     fit_idx = list(ev.fit_idx)
     nf = len(fit_idx)
+    joint = cand is not None
 
     def unpack(x):
         offs = dict(start.offsets)
         offs.update({i: float(x[1 + k]) for k, i in enumerate(fit_idx)})
-        return Calibration(float(np.exp(x[0])), float(np.exp(x[-1])) if emf else 1.0, offs)
+        return Calibration(float(np.exp(x[0])), float(np.exp(x[1 + nf])) if emf else 1.0, offs)
+
+    def model(x):
+        if not joint:
+            return effects
+        return {**effects, **cand.effects(cand.param.value(float(x[-1])))}
 
     def f(x):
-        cal = unpack(x)
-        return np.concatenate([_resid(ev, i, effects, cal) for i in fit_idx])
+        cal, eff = unpack(x), model(x)
+        return np.concatenate([_resid(ev, i, eff, cal) for i in fit_idx])
 
-    x0 = [np.log(start.gain)] + [start.offsets.get(i, 0.0) for i in fit_idx] + ([np.log(start.back_emf)] if emf else [])
-    xs = [0.1] + [0.02] * nf + ([0.1] if emf else [])
-    r = least_squares(f, np.array(x0, dtype=float), diff_step=1e-3, x_scale=xs, max_nfev=max_nfev)
-    cal = unpack(r.x)
+    x0 = ([np.log(start.gain)] + [start.offsets.get(i, 0.0) for i in fit_idx]
+          + ([np.log(start.back_emf)] if emf else []) + ([float(u0)] if joint else []))
+    xs = [0.1] + [0.02] * nf + ([0.1] if emf else []) + ([0.1] if joint else [])
+    lo = [-3.0] + [-2.0] * nf + ([-3.0] if emf else []) + ([0.0] if joint else [])
+    hi = [3.0] + [2.0] * nf + ([3.0] if emf else []) + ([1.0] if joint else [])
+    x0 = np.clip(np.array(x0, dtype=float), lo, hi)
+    r = least_squares(f, x0, diff_step=1e-3, x_scale=xs, bounds=(lo, hi), max_nfev=max_nfev)
+    cal, eff = unpack(r.x), model(r.x)
     offs = dict(cal.offsets)
     for i in ev.ho_idx:
         def g(x, i=i):
-            return _resid(ev, i, effects, replace(cal, offsets={**offs, i: float(x[0])}))
+            return _resid(ev, i, eff, replace(cal, offsets={**offs, i: float(x[0])}))
         rh = least_squares(g, [start.offsets.get(i, 0.0)], diff_step=1e-3, x_scale=[0.02], max_nfev=max_nfev)
         offs[i] = float(rh.x[0])
-    return replace(cal, offsets=offs)
+    cal = replace(cal, offsets=offs)
+    return (cal, float(r.x[-1])) if joint else cal

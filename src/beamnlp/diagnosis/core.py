@@ -274,20 +274,19 @@ class Diagnosis:
         return _Ctx()
 
     def recalibrate_singles(self):
-        """With ``calibrate``: the best ``calibrate_top`` singles (screened at the nominal
-        model's calibration) get their calibration refitted with the effect, the effect's
-        parameter refitted at that calibration, and the calibration refitted once more."""
+        """With ``calibrate``: the best ``calibrate_top`` scalar singles (screened at the
+        nominal model's calibration) get their parameter refitted jointly with the
+        calibration nuisances (least squares from the screened value), the held-out runs'
+        offsets then refitted with both held."""
         ev, o = self.ev, self.opts
-        top = sorted((s for s in self.singles.values() if self._cand(s.label).kind == "scalar"),
+        top = sorted((s for s in self.singles.values()
+                      if self._cand(s.label).kind == "scalar" and not self._logged_only(self._cand(s.label))),
                      key=lambda s: s.fit_excess)[:o.calibrate_top]
         for sc in top:
             n0 = ev.nsim
             cand = self._cand(sc.label)
-            cal = calibration.fit(ev, sc.effects, start=ev.cal)
-            with self._using(cal):
-                u, v, _ = self.fit_scalar(cand)
-                eff = cand.effects(v)
-            cal = calibration.fit(ev, eff, start=cal)
+            cal, u = calibration.fit(ev, {}, start=ev.cal, cand=cand, u0=sc.u[cand.key])
+            eff = cand.effects(cand.param.value(u))
             with self._using(cal):
                 new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
             new.u = {cand.key: u}
@@ -402,10 +401,22 @@ class Diagnosis:
 
     def _noise_models(self):
         if self.noise_models is None:
-            self.noise_models = [noise.NoiseModel(e, self.simulate, s, self._top(i), seed=self.opts.seed + 17 * i)
+            self.noise_models = [noise.NoiseModel(e, self._simulate_for(i), s, self._top(i),
+                                                  seed=self.opts.seed + 17 * i)
                                  for i, (e, s) in enumerate(zip(self.exps, self.nominal_sims))]
             self.log("sensor-noise Monte Carlo done")
         return self.noise_models
+
+    def _simulate_for(self, i):
+        """The simulator for experiment i with the nominal model's calibration (if any)."""
+        cal = self.ev.cal
+        if cal is None:
+            return self.simulate
+
+        def sim(exp, effects, **kw):
+            exp, effects = cal.apply(i, exp, effects)
+            return self.simulate(exp, effects or None, **kw)
+        return sim
 
     def _top(self, i):
         m = self.analyses[i]["modes_hz"]

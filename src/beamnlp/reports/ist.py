@@ -410,6 +410,20 @@ def diagnosis_json(s: dict, cfg: StudyConfig) -> dict:
     ranking.sort(key=lambda e: (e["holdout_gap_after"], e["fit_gap_after"]))
     g = s.get("diagnosis", {}) or {}
     gen = g.get("result") or {}
+    study = _input_study_json(s, cfg, exps, ranking, nom, after, m, ie, g, gen)
+    if gen:
+        # the rig's diagnosis is the library's (the same as ``beamnlp diagnose`` prints);
+        # the rig-specific input-effect study rides along as a cross-check
+        out = dict(gen)
+        out["method"] = ("beamnlp.diagnosis.core.diagnose with the calibration refitted with every "
+                         "effect (beamnlp diagnose --calibrate); see report.md")
+        out["command"] = g.get("argv")
+        out["input_effect_study"] = study
+        return out
+    return study
+
+
+def _input_study_json(s, cfg, exps, ranking, nom, after, m, ie, g, gen) -> dict:
     return {"format": "beamnlp-diagnosis/1",
             "method": "input-side effects refitted together with the linear model "
                       "(beamnlp.reports.ist.input_effect_study); see report.md",
@@ -429,14 +443,27 @@ def diagnosis_json(s: dict, cfg: StudyConfig) -> dict:
                                  "gap": gen.get("gap")}}
 
 
+def diagnose_command(cfg: StudyConfig, dpaths: dict, out: Path) -> list:
+    """The ``beamnlp diagnose`` command line that gives the same diagnosis as the rig pipeline."""
+    return (["beamnlp", "diagnose"] + [str(dpaths[n]) for n in cfg.diag_fit] + ["--holdout"]
+            + [str(dpaths[n]) for n in cfg.diag_holdout]
+            + ["--calibrate", "--min-holdout-reduction", f"{MIN_HOLDOUT_REDUCTION:g}",
+               "--out", str(out / "diagnosis"), "--json", str(out / GENERIC_JSON)])
+
+
+def diagnosis_options(progress=None):
+    """The diagnosis options of the rig pipeline (``--calibrate --min-holdout-reduction``)."""
+    from ..diagnosis.core import Options
+
+    return Options(calibrate=True, min_holdout_reduction=MIN_HOLDOUT_REDUCTION, progress=progress)
+
+
 def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
-    """``beamnlp diagnose`` on the written experiments (fit and holdout runs from the config)."""
-    try:
-        importlib.import_module("beamnlp.commands.diagnose")
-    except ImportError as exc:
-        progress(f"beamnlp diagnose is not available ({exc}); no diagnosis")
-        return {"status": "not_run", "reason": f"beamnlp diagnose not available: {exc}"}
-    from ..cli import main as cli_main
+    """The diagnosis library (``beamnlp.diagnosis.core.diagnose``, as ``beamnlp diagnose``
+    runs it) on the written experiments, with the nominal model's calibration refitted with
+    every effect; writes ``diagnosis/`` (report, JSON, figures) like the command."""
+    from ..diagnosis.core import DiagnosisError, diagnose
+    from .diagnosis import write_report as write_diagnosis_report
 
     # a channel excluded whole is left out of the diagnosis copy ("not recorded", SPEC 3):
     # the diagnosis scores only usable samples and has nothing to score there
@@ -452,24 +479,17 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
             dpaths[n] = write_experiment(e, out / "experiments" / "diagnosis", n)
         else:
             dpaths[n] = paths[n]
-    argv = (["diagnose"] + [str(dpaths[n]) for n in cfg.diag_fit] + ["--holdout"]
-            + [str(dpaths[n]) for n in cfg.diag_holdout]
-            + ["--out", str(out / "diagnosis"), "--json", str(out / GENERIC_JSON)])
-    progress("running " + " ".join(["beamnlp"] + argv))
-    (out / GENERIC_JSON).unlink(missing_ok=True)
+    argv = diagnose_command(cfg, dpaths, out)
+    progress("diagnosis (as " + " ".join(argv) + ")")
+    fit = [load_experiment(dpaths[n]) for n in cfg.diag_fit]
+    hold = [load_experiment(dpaths[n]) for n in cfg.diag_holdout]
     try:
-        rc = cli_main(argv)
-    except Exception as exc:  # the diagnosis is another module: report its failure, do not hide it
-        progress(f"beamnlp diagnose failed: {type(exc).__name__}: {exc}")
-        return {"status": "failed", "argv": ["beamnlp"] + argv,
-                "reason": f"{type(exc).__name__}: {exc}"}
-    if not (out / GENERIC_JSON).is_file():
-        return {"status": "failed", "exit_code": rc, "argv": ["beamnlp"] + argv,
-                "reason": f"exit code {rc}, no {GENERIC_JSON}"}
-    import json
-
-    d = json.loads((out / GENERIC_JSON).read_text())
-    return {"status": "ran", "exit_code": rc, "argv": ["beamnlp"] + argv, "result": d}
+        d = diagnose(fit, hold, options=diagnosis_options(lambda m: progress("diagnose " + m)))
+    except DiagnosisError as exc:
+        progress(f"diagnosis failed: {exc}")
+        return {"status": "failed", "argv": argv, "reason": str(exc)}
+    res = write_diagnosis_report(d, out / "diagnosis", out / GENERIC_JSON)
+    return {"status": "ran", "argv": argv, "result": res}
 
 
 # ----------------------------------------------------------------------------- report
@@ -556,8 +576,8 @@ def write_report(path: Path, s: dict, cfg: StudyConfig):
     shown = ie["verdict"][0] if ie["verdict"] else ie["best_on_fit_runs"]
     sm = ie["models"][shown]
     a(f"'After' columns: the model with `{shown}` "
-      + ("(the diagnosis's verdict)" if ie["verdict"] else
-         "(the best input model on the fit runs; the diagnosis does NOT name it, see below)")
+      + ("(the rig input-effect study's choice)" if ie["verdict"] else
+         "(the best input model on the fit runs; the input-effect study does NOT name it, see below)")
       + ", linear parameters refitted with it on " + ", ".join(ie["fit_runs"]) + ".\n")
     a("| run | role | fit% Thm | fit% ST1 | fit% Thm after | fit% ST1 after | tip RMSE (deg) | tip RMSE after | θ RMSE (deg) | θ RMSE after | their protocol: ours | ours after | authors' ARMAX |")
     a("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -605,7 +625,7 @@ def summary_paragraph(s: dict) -> str:
     if ie.get("verdict"):
         m = ie["verdict"][0]
         r = ie["models"][m]
-        parts.append(f"Diagnosis: the gap lies in the shaft angle below the bar's first mode; "
+        parts.append(f"The rig input-effect study (linear model refitted with each input map): the gap lies in the shaft angle below the bar's first mode; "
                      f"an input deadband (Coulomb friction) of ±{r['thresholds_v']['deadband_width_v'] / 2:.2f} V "
                      f"with a small input offset that differs from run to run "
                      + ", ".join(f"{n} {v['offset_v'] * 1000:+.0f} mV" for n, v in r['per_run_thresholds_v'].items())
@@ -619,10 +639,22 @@ def summary_paragraph(s: dict) -> str:
     d = s.get("diagnosis") or {}
     if d.get("status") == "ran":
         r = d["result"]
-        parts.append(f"`beamnlp diagnose` (nominal model fixed) verdict: {r.get('verdict') or 'no effect earns its place'}; "
-                     f"gap on the fit runs {_f(r['gap'].get('fit_before'), 3)} → "
+        cal = (r.get("calibration") or {}).get("verdict") or {}
+        vp = r.get("verdict_parameters") or {}
+        par = "; ".join(f"{e} " + ", ".join(f"{k} {v:.3g}" for k, v in p.items() if isinstance(v, float))
+                        for e, p in vp.items())
+        u = r.get("unexplained") or {}
+        parts.append(f"The diagnosis library (`beamnlp diagnose --calibrate`, the same call) names "
+                     f"{r.get('verdict') or 'no effect'}" + (f" ({par})" if par else "")
+                     + f": gap on the fit runs {_f(r['gap'].get('fit_before'), 3)} → "
                      f"{_f(r['gap'].get('fit_after'), 3)}, held out {_f(r['gap'].get('holdout_before'), 3)} → "
-                     f"{_f(r['gap'].get('holdout_after'), 3)}.")
+                     f"{_f(r['gap'].get('holdout_after'), 3)} (against the nominal model with its input gain, "
+                     "back EMF and per-run offsets refitted"
+                     + (f"; with the effect the input gain refits ×{cal.get('input_gain_scale', 1):.3f}, the back EMF "
+                        f"×{cal.get('back_emf_scale', 1):.3f}" if cal else "")
+                     + f"). Explained: {str(r.get('explained')).lower()}"
+                     + ("" if r.get("explained") else
+                        f" — the rest lies in {u.get('channel')}, {u.get('band')}, {u.get('window')}") + ".")
     else:
         parts.append(f"Diagnosis: {d.get('status', 'not run')} ({d.get('reason', '')}).")
     return " ".join(parts) + "\n"
@@ -672,7 +704,7 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
     if ie["verdict"]:
         m = ie["verdict"][0]
         r = ie["models"][m]
-        L.append(f"**Verdict: `{m}`** (SPEC effects {ie['effects']}), reached by the chain "
+        L.append(f"**Input-effect study's choice: `{m}`** (SPEC effects {ie['effects']}), reached by the chain "
                  f"{' → '.join(['linear'] + ie['chain'])}. Deadband half-width "
                  f"{r['thresholds_v']['deadband_width_v'] / 2:.3f} V of amplifier input"
                  + (f" (± {r['std'].get('d', float('nan')):.3f} V, 1σ)" if 'd' in r['std'] else "")
@@ -718,31 +750,46 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
         L.append(f"**Verdict: no input-side effect earns its place on the held-out run.** The best "
                  f"model on the fit runs is `{b}`.\n")
     d = s.get("diagnosis") or {}
-    L.append("### `beamnlp diagnose` (the project's generic diagnosis, nominal model fixed)\n")
-    L.append("The generic diagnosis keeps the calibrated nominal model fixed and fits one effect "
-             "(or a pair) with parameters common to all runs. Two things keep it from this rig's "
-             "answer, and the table above shows both: a deadband at a fixed velocity gain also "
-             "slows the ±1 V motion the gain was calibrated on (the refit raises the gain from "
+    L.append("### The diagnosis library (`beamnlp diagnose --calibrate`)\n")
+    L.append("The general diagnosis with the calibrated nominal model held fixed finds nothing here "
+             "(held-out gap 1.269 → 1.269 before issue 12), for the two reasons the table above "
+             "shows: a deadband at a fixed velocity gain also slows the ±1 V motion the gain was "
+             "calibrated on (the rig refit raises the gain from "
              f"{s['calibration']['values']['velocity_gain']:.2f} to "
              + (f"{ie['models'][ie['verdict'][0]]['params']['velocity_gain']:.2f}" if ie.get("verdict") else "–")
-             + " rad/s/V), and the runs' input offsets differ in sign, so any offset common to all "
-             "runs that helps the fit runs makes the held-out run worse.\n")
+             + " rad/s/V), and the runs' input offsets differ in sign. With `--calibrate` the "
+             "diagnosis refits the input gain, the back EMF and one input offset per run (the "
+             "held-out run's estimated from its own data) with the nominal model and again with "
+             "every effect it tries; the rig pipeline calls the same library function with the "
+             "same options, so `diagnosis.json` here and the command's JSON agree. The held-out "
+             f"criterion is this rig's ({100 * MIN_HOLDOUT_REDUCTION:.0f} % of the held-out excess "
+             "gap, `--min-holdout-reduction`), not the default 30 %: see docs/ist.md.\n")
     if d.get("status") != "ran":
         L.append(f"Status: {d.get('status', 'not run')}. {d.get('reason', '')}\n")
         return "\n".join(L)
     r = d["result"]
-    L.append("Command: `" + " ".join(d["argv"]) + f"` (exit {d['exit_code']}).\n")
+    L.append("Command: `" + " ".join(d["argv"]) + "`.\n")
     L.append(f"Where: `{r.get('where')}`\n")
-    L.append("| effect | parameters | fit gap after | held-out gap after |")
-    L.append("|---|---|---|---|")
-    for e in r.get("ranking", []):
+    L.append("| effect | parameters | fit gap after | held-out gap after | input gain × | back EMF × | offsets (mV) |")
+    L.append("|---|---|---|---|---|---|---|")
+    for e in r.get("ranking", []) + r.get("pairs", []):
+        c = e.get("calibration") or {}
+        offs = ", ".join(f"{n} {1e3 * v:+.1f}" for n, v in (c.get("input_offsets_v") or {}).items())
         L.append(f"| {e['effect']} | {e.get('parameters')} | {_f(e.get('fit_gap_after'), 3)} | "
-                 f"{_f(e.get('holdout_gap_after'), 3)} |")
+                 f"{_f(e.get('holdout_gap_after'), 3)} | {_f(c.get('input_gain_scale'), 3)} | "
+                 f"{_f(c.get('back_emf_scale'), 3)} | {offs} |")
     L.append("")
     g = r.get("gap", {})
+    u = r.get("unexplained") or {}
     L.append(f"Gap (mean NRMSE): fit {_f(g.get('fit_before'), 3)} → {_f(g.get('fit_after'), 3)}, "
-             f"held out {_f(g.get('holdout_before'), 3)} → {_f(g.get('holdout_after'), 3)}. "
-             f"Verdict: {r.get('verdict') or '[] (no effect earns its place)'}.\n")
+             f"held out {_f(g.get('holdout_before'), 3)} → {_f(g.get('holdout_after'), 3)} "
+             f"(uncalibrated nominal: fit {_f((r.get('calibration') or {}).get('uncalibrated_gap', {}).get('fit'), 3)}, "
+             f"held out {_f((r.get('calibration') or {}).get('uncalibrated_gap', {}).get('holdout'), 3)}). "
+             f"Verdict: {r.get('verdict') or '[] (no effect earns its place)'} ({r.get('reason')}). "
+             f"Explained: {str(r.get('explained')).lower()} ({(r.get('explained_rule') or {}).get('rule')})"
+             + ("" if r.get("explained") else
+                f"; what is left lies in channel {u.get('channel')}, band {u.get('band')}, window {u.get('window')}")
+             + ".\n")
     return "\n".join(L)
 
 
