@@ -45,7 +45,8 @@ def run(args) -> int:
               f"half-width {r['thresholds_v']['deadband_width_v'] / 2:.3f} V")
     d = s.get("diagnosis") or {}
     if d.get("status") == "ran":
-        print(f"beamnlp diagnose (nominal fixed) verdict: {d['result'].get('verdict')}")
+        print(f"diagnosis (as beamnlp diagnose --calibrate): verdict {d['result'].get('verdict')}, "
+              f"explained {d['result'].get('explained')}")
     else:
         print(f"beamnlp diagnose: {d.get('status', 'skipped')}")
     print(f"report -> {Path(args.out) / 'report.md'}")

@@ -18,6 +18,7 @@ held-out evaluation set, never used for tuning). Same config, same cases, bit fo
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from pathlib import Path
@@ -30,6 +31,8 @@ from ..experiment import Experiment, load_experiment, write_experiment
 from ..jsonio import write_json
 from ..plant.model import CHANNELS, preset
 from .candidates import EFFECTS
+
+log = logging.getLogger(__name__)
 
 CONFIG_KEYS = {"name", "seed", "cases", "none", "pairs", "recording_noise", "duration_s",
                "sample_rate_hz", "three_experiment_fraction", "delay_ms", "delay_alone",
@@ -220,10 +223,16 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                 effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max, delay_ms),
                            EFFECTS[b]: _size(EFFECTS[b], rng, va_max, delay_ms)}
             records = []
-            for j, e in enumerate(exps):
-                res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
-                               recording_noise=cfg["recording_noise"])
-                records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
+            try:
+                for j, e in enumerate(exps):
+                    res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
+                                   recording_noise=cfg["recording_noise"])
+                    records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
+            except RuntimeError as exc:
+                # the simulator gave up on this draw (e.g. the ivp simulator's event limit on a
+                # chattering stick-slip): draw again, as for a run-away test
+                log.warning("%s: draw %d not simulated (%s); drawing again", name, attempt, exc)
+                continue
             # a test whose true loop runs away past the +-10 V acquisition range would be stopped
             # on a real rig, and one in which the hub never moves (e.g. stuck by friction behind a
             # saturated amplifier) shows nothing to diagnose: draw manoeuvres and sizes again

@@ -652,12 +652,24 @@ def summary_paragraph(s: dict) -> str:
                      "back EMF and per-run offsets refitted"
                      + (f"; with the effect the input gain refits ×{cal.get('input_gain_scale', 1):.3f}, the back EMF "
                         f"×{cal.get('back_emf_scale', 1):.3f}" if cal else "")
-                     + f"). Explained: {str(r.get('explained')).lower()}"
+                     + ")" + _deadband_equivalent(r, s)
+                     + f". Explained: {str(r.get('explained')).lower()}"
                      + ("" if r.get("explained") else
                         f" — the rest lies in {u.get('channel')}, {u.get('band')}, {u.get('window')}") + ".")
     else:
         parts.append(f"Diagnosis: {d.get('status', 'not run')} ({d.get('reason', '')}).")
     return " ".join(parts) + "\n"
+
+
+def _deadband_equivalent(r: dict, s: dict) -> str:
+    """The verdict's hub friction as the input deadband it equals in steady state."""
+    fr = (r.get("verdict_parameters") or {}).get("coulomb_friction")
+    cal = (r.get("calibration") or {}).get("verdict") or {}
+    if not fr:
+        return ""
+    b1 = s["derived"]["input_gain_lb_in_per_v"] * cal.get("input_gain_scale", 1.0)
+    return (f"; the friction torque {fr['torque_lb_in']:.3f} lb in over the refitted input gain "
+            f"{b1:.3f} lb in/V is an input deadband of ±{fr['torque_lb_in'] / b1:.3f} V")
 
 
 def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
@@ -770,6 +782,9 @@ def diagnosis_section(s: dict, cfg: StudyConfig) -> str:
     r = d["result"]
     L.append("Command: `" + " ".join(d["argv"]) + "`.\n")
     L.append(f"Where: `{r.get('where')}`\n")
+    eq = _deadband_equivalent(r, s)
+    if eq:
+        L.append(f"Verdict {r.get('verdict')}{eq}.\n")
     L.append("| effect | parameters | fit gap after | held-out gap after | input gain × | back EMF × | offsets (mV) |")
     L.append("|---|---|---|---|---|---|---|")
     for e in r.get("ranking", []) + r.get("pairs", []):
