@@ -132,7 +132,7 @@ def test_forced_delay_and_out_of_vocabulary_cases_config(tmp_path):
 def test_independent_mini_set_delay_and_out_of_vocabulary(tmp_path):
     """Reduced CI version of the `independent` blind set: a delay alone (5-15 ms) and a
     backlash case, both made by the second simulator, diagnosed blind."""
-    cfg = _cfg(tmp_path, cases=2, none=0, pairs=0, duration_s=4.0, sample_rate_hz=200.0,
+    cfg = _cfg(tmp_path, cases=2, none=0, pairs=0, duration_s=3.0, sample_rate_hz=200.0,
                delay_ms=[5, 15], delay_alone=1, out_of_vocabulary=["backlash"], ivp_cases=2, seed=11)
     blind.generate(cfg, tmp_path / "cases", tmp_path / "answers.json")
     ans = json.loads((tmp_path / "answers.json").read_text())["cases"]

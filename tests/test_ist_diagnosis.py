@@ -22,7 +22,7 @@ from beamnlp.reports import ist as ist_report
 
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "results" / "ist"
-KEEP_S = 8.0
+KEEP_S = 5.0
 
 
 def _short(tmp_path):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -36,7 +37,11 @@ log = logging.getLogger(__name__)
 
 CONFIG_KEYS = {"name", "seed", "cases", "none", "pairs", "recording_noise", "duration_s",
                "sample_rate_hz", "three_experiment_fraction", "delay_ms", "delay_alone",
-               "delay_friction", "delay_saturation", "out_of_vocabulary", "ivp_cases"}
+               "delay_friction", "delay_saturation", "out_of_vocabulary", "ivp_cases",
+               "mount_resonance"}
+
+#: default size ranges of the motor-mount resonance draw (frequency Hz, housing coupling)
+MOUNT_DEFAULT = {"freq_hz": [12.0, 25.0], "coupling": [0.15, 0.35]}
 
 #: truth-only effects outside the diagnosis vocabulary (run by the second simulator only)
 OUT_OF_VOCABULARY = ("slew_rate_limit", "backlash", "mount_resonance")
@@ -72,7 +77,7 @@ def _manoeuvre(kind, rng, t):
     raise KeyError(kind)
 
 
-def _size(effect, rng, va_max, delay_ms=(10, 50)):
+def _size(effect, rng, va_max, delay_ms=(10, 50), mount=None):
     """A random size of ``effect`` (SPEC.md section 5 vocabulary, or a truth-only effect of
     ``OUT_OF_VOCABULARY``) that a record can show."""
     if effect == "slew_rate_limit":
@@ -80,8 +85,9 @@ def _size(effect, rng, va_max, delay_ms=(10, 50)):
     if effect == "backlash":
         return {"rad": round(rng.uniform(0.01, 0.03), 4)}
     if effect == "mount_resonance":
-        return {"freq_hz": round(rng.uniform(12.0, 25.0), 2), "zeta": round(rng.uniform(0.03, 0.08), 3),
-                "coupling": round(rng.uniform(0.15, 0.35), 3)}
+        m = mount or MOUNT_DEFAULT
+        return {"freq_hz": round(rng.uniform(*m["freq_hz"]), 2), "zeta": round(rng.uniform(0.03, 0.08), 3),
+                "coupling": round(rng.uniform(*m["coupling"]), 3)}
     if effect == "coulomb_friction":
         tq = rng.uniform(0.08, 0.4)
         return {"torque_lb_in": round(tq, 4), "stiction_lb_in": round(tq * rng.uniform(1.0, 1.3), 4)}
@@ -134,6 +140,18 @@ def load_config(path):
     cfg["delay_ms"] = [as_float(dm[0], ctx.sub("delay_ms"), min=1.0), as_float(dm[1], ctx.sub("delay_ms"), min=1.0)]
     if cfg["delay_ms"][1] <= cfg["delay_ms"][0]:
         raise ctx.sub("delay_ms").error("high must be above low")
+    mr = d.get("mount_resonance", None) or {}
+    check_keys(mr, set(MOUNT_DEFAULT), ctx.sub("mount_resonance"))
+    cfg["mount_resonance"] = {}
+    for k, dv in MOUNT_DEFAULT.items():
+        v = mr.get(k, dv)
+        c = ctx.sub("mount_resonance").sub(k)
+        if not (isinstance(v, list) and len(v) == 2):
+            raise c.error("must be [low, high]")
+        lo, hi = as_float(v[0], c, min=0.0), as_float(v[1], c, min=0.0)
+        if hi <= lo:
+            raise c.error("high must be above low")
+        cfg["mount_resonance"][k] = [lo, hi]
     oov = d.get("out_of_vocabulary", []) or []
     if not isinstance(oov, list) or any(x not in OUT_OF_VOCABULARY for x in oov):
         raise ctx.sub("out_of_vocabulary").error(f"must be a list of {', '.join(OUT_OF_VOCABULARY)}")
@@ -144,6 +162,31 @@ def load_config(path):
     if cfg["ivp_cases"] > cfg["cases"] or cfg["ivp_cases"] < len(oov):
         raise ctx.sub("ivp_cases").error("must be between the out-of-vocabulary cases and cases")
     return cfg
+
+
+#: wall-clock budget (s) of one ivp simulation in the generator: a draw whose stick-slip
+#: chatters (tens of thousands of events; normal records take ~5-15 s here) is drawn again.
+#: Machine-dependent only for such draws, which would take minutes each.
+SIM_BUDGET_S = 120
+
+
+class _budget:
+    """SIGALRM after ``seconds`` raises TimeoutError in the running simulation (Unix)."""
+
+    def __init__(self, seconds):
+        self.s = seconds if (seconds and hasattr(signal, "SIGALRM")) else None
+
+    def __enter__(self):
+        if self.s:
+            def fire(signum, frame):
+                raise TimeoutError(f"simulation over its {self.s} s budget")
+            self.prev = signal.signal(signal.SIGALRM, fire)
+            signal.alarm(self.s)
+
+    def __exit__(self, *a):
+        if self.s:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, self.prev)
 
 
 def ivp_simulate():
@@ -212,7 +255,7 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
                                        initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
             va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
             if forced_effects is not None:
-                effects = {x: _size(x, rng, va_max, delay_ms) for x in forced_effects}
+                effects = {x: _size(x, rng, va_max, delay_ms, cfg.get("mount_resonance")) for x in forced_effects}
             elif kind == "none":
                 effects = {}
             elif kind == "single":
@@ -225,10 +268,11 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
             records = []
             try:
                 for j, e in enumerate(exps):
-                    res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
-                                   recording_noise=cfg["recording_noise"])
+                    with _budget(SIM_BUDGET_S if sim_of[ci] == "ivp" else None):
+                        res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
+                                       recording_noise=cfg["recording_noise"])
                     records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
-            except RuntimeError as exc:
+            except (RuntimeError, TimeoutError) as exc:
                 # the simulator gave up on this draw (e.g. the ivp simulator's event limit on a
                 # chattering stick-slip): draw again, as for a run-away test
                 log.warning("%s: draw %d not simulated (%s); drawing again", name, attempt, exc)
