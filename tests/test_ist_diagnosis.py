@@ -49,11 +49,13 @@ def test_rig_pipeline_and_command_report_the_same_diagnosis(tmp_path):
     paths = _short(tmp_path)
     cfg = SimpleNamespace(diag_fit=["prbs", "saw"], diag_holdout=["square"])
     out = tmp_path / "rig"
-    d = ist_report.run_diagnosis(cfg, out, paths, progress=lambda m: None)
+    # reduced candidate set (same path, same options on both sides); the full run is results/ist
+    d = ist_report.run_diagnosis(cfg, out, paths, progress=lambda m: None,
+                                 include=("coulomb_friction", "hub_damping"), pairs=False)
     assert d["status"] == "ran"
     rig = d["result"]
     argv = d["argv"][1:]                     # the printed command, without "beamnlp"
-    assert "--calibrate" in argv
+    assert "--calibrate" in argv and "--effects" in argv and "--no-pairs" in argv
     cli_out, cli_json = tmp_path / "cli", tmp_path / "cli.json"
     i = argv.index("--out")
     argv = argv[:i] + ["--out", str(cli_out), "--json", str(cli_json), "--quiet"]

@@ -443,22 +443,25 @@ def _input_study_json(s, cfg, exps, ranking, nom, after, m, ie, g, gen) -> dict:
                                  "gap": gen.get("gap")}}
 
 
-def diagnose_command(cfg: StudyConfig, dpaths: dict, out: Path) -> list:
-    """The ``beamnlp diagnose`` command line that gives the same diagnosis as the rig pipeline."""
+def diagnose_command(cfg: StudyConfig, dpaths: dict, out: Path, include=None, pairs=True) -> list:
+    """The ``beamnlp diagnose`` command line that gives the same diagnosis as the rig pipeline
+    (``include``/``pairs``: a reduced candidate set, for tests)."""
     return (["beamnlp", "diagnose"] + [str(dpaths[n]) for n in cfg.diag_fit] + ["--holdout"]
             + [str(dpaths[n]) for n in cfg.diag_holdout]
-            + ["--calibrate", "--min-holdout-reduction", f"{MIN_HOLDOUT_REDUCTION:g}",
-               "--out", str(out / "diagnosis"), "--json", str(out / GENERIC_JSON)])
+            + ["--calibrate", "--min-holdout-reduction", f"{MIN_HOLDOUT_REDUCTION:g}"]
+            + (["--effects", ",".join(include)] if include else []) + ([] if pairs else ["--no-pairs"])
+            + ["--out", str(out / "diagnosis"), "--json", str(out / GENERIC_JSON)])
 
 
-def diagnosis_options(progress=None):
+def diagnosis_options(progress=None, include=None, pairs=True):
     """The diagnosis options of the rig pipeline (``--calibrate --min-holdout-reduction``)."""
     from ..diagnosis.core import Options
 
-    return Options(calibrate=True, min_holdout_reduction=MIN_HOLDOUT_REDUCTION, progress=progress)
+    return Options(calibrate=True, min_holdout_reduction=MIN_HOLDOUT_REDUCTION, progress=progress,
+                   include=tuple(include) if include else None, pairs=pairs)
 
 
-def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
+def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress, include=None, pairs=True) -> dict:
     """The diagnosis library (``beamnlp.diagnosis.core.diagnose``, as ``beamnlp diagnose``
     runs it) on the written experiments, with the nominal model's calibration refitted with
     every effect; writes ``diagnosis/`` (report, JSON, figures) like the command."""
@@ -479,12 +482,12 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress) -> dict:
             dpaths[n] = write_experiment(e, out / "experiments" / "diagnosis", n)
         else:
             dpaths[n] = paths[n]
-    argv = diagnose_command(cfg, dpaths, out)
+    argv = diagnose_command(cfg, dpaths, out, include, pairs)
     progress("diagnosis (as " + " ".join(argv) + ")")
     fit = [load_experiment(dpaths[n]) for n in cfg.diag_fit]
     hold = [load_experiment(dpaths[n]) for n in cfg.diag_holdout]
     try:
-        d = diagnose(fit, hold, options=diagnosis_options(lambda m: progress("diagnose " + m)))
+        d = diagnose(fit, hold, options=diagnosis_options(lambda m: progress("diagnose " + m), include, pairs))
     except DiagnosisError as exc:
         progress(f"diagnosis failed: {exc}")
         return {"status": "failed", "argv": argv, "reason": str(exc)}
