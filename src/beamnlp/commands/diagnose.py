@@ -28,6 +28,11 @@ def add_arguments(p):
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the sensor-noise Monte Carlo")
     p.add_argument("--allow-outside-data", action="store_true",
                    help="let an experiment's data: name a file outside its folder")
+    p.add_argument("--calibrate", action="store_true",
+                   help="refit the nominal model's input gain, back EMF and per-run input offsets "
+                        "with every model (docs/diagnosis.md)")
+    p.add_argument("--min-holdout-reduction", type=float, default=None, metavar="R",
+                   help="share of the held-out excess gap an effect must remove (default 0.3)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -49,6 +54,8 @@ def run(args) -> int:
             raise InputError(f"unknown effect {bad[0]!r} (known: {', '.join(EFFECTS)})", key="--effects")
     if args.recording_noise is not None and args.recording_noise < 0:
         raise InputError("must be >= 0", key="--recording-noise")
+    if args.min_holdout_reduction is not None and not 0.0 <= args.min_holdout_reduction < 1.0:
+        raise InputError("must be in [0, 1)", key="--min-holdout-reduction")
     from pathlib import Path
 
     outs = [Path(args.out) / "report.md", Path(args.out) / "diagnosis.json"]
@@ -59,7 +66,10 @@ def run(args) -> int:
         check_output_file(args.json, "--json")
         check_file_vs_dir(args.json, args.out)
     opts = Options(pairs=not args.no_pairs, recording_noise=args.recording_noise, include=include,
-                   seed=args.seed, progress=None if args.quiet else stderr_progress)
+                   seed=args.seed, calibrate=args.calibrate,
+                   **({} if args.min_holdout_reduction is None
+                      else {"min_holdout_reduction": args.min_holdout_reduction}),
+                   progress=None if args.quiet else stderr_progress)
     with staged_dir(args.out) as tmp:     # the folder is checked now and written at the end
         try:
             d = diagnose(fit, hold, options=opts)
@@ -77,6 +87,10 @@ def run(args) -> int:
     print(f"gap fit {g['fit_before']:.4f} -> {g['fit_after']:.4f}"
           + (f", holdout {g['holdout_before']:.4f} -> {g['holdout_after']:.4f}" if g["holdout_before"] is not None else ""))
     print(f"where: channel {res['where']['channel']}, band {res['where']['band']}, window {res['where']['window']}")
+    u = res.get("unexplained") or {}
+    print(f"explained: {str(res['explained']).lower()} ({res['explained_rule']['rule']})"
+          + ("" if res["explained"] else
+             f"; the rest lies in channel {u.get('channel')}, band {u.get('band')}, window {u.get('window')}"))
     print(f"report -> {Path(args.out) / 'report.md'}")
     return 0
 
