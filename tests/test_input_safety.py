@@ -415,6 +415,107 @@ def test_staged_output_keeps_other_files(tmp_path, monkeypatch):
     assert res.rc == 0 and (out / "mine.txt").read_text() == "keep" and (out / "summary.json").is_file()
 
 
+# ---------------------------------------------------------------- beamnlp ist, staged
+RIG = ROOT / "configs" / "ist" / "rig.yaml"
+
+
+def _reduced_ist(monkeypatch, keep_s: float = 14.0, nfev: int = 2):
+    """``beamnlp ist`` made cheap: the runs cut at ``keep_s`` (the trim is 9 s), every fit
+    capped at ``nfev`` evaluations, the diagnosis reduced to one effect without pairs (the
+    full run is ``beamnlp ist --out results/ist``). The code paths that write are the real ones."""
+    import functools
+    from dataclasses import replace
+
+    import beamnlp.reports.ist as rist
+    load = rist.ist.load_runs
+
+    def short(d):
+        return {n: replace(r, t=r.t[k], u=r.u[k], pot=r.pot[k], gauge=r.gauge[k])
+                for n, r in load(d).items() for k in [r.t <= keep_s]}
+    monkeypatch.setattr(rist.ist, "load_runs", short)
+    for name in ("calibrate", "fit_input_model"):
+        f = getattr(rist.ist, name)
+        monkeypatch.setattr(rist.ist, name, functools.partial(f, max_nfev=nfev))
+    monkeypatch.setattr(rist, "run_diagnosis", functools.partial(
+        rist.run_diagnosis, include=("coulomb_friction",), pairs=False))
+    return rist
+
+
+def test_ist_failed_run_leaves_no_partial_report(tmp_path, monkeypatch):
+    """``beamnlp ist`` fails after its JSON, experiments and plant are written (a figure call
+    raises): --out is not created, no staging folder is left, the run does not end with 0."""
+    rist = _reduced_ist(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    seen = {}
+
+    def boom(out, *a, **k):
+        seen["written"] = sorted(str(p.relative_to(out)) for p in Path(out).rglob("*") if p.is_file())
+        seen["out"] = Path(out)
+        raise RuntimeError("figure backend failed")
+    monkeypatch.setattr(rist, "all_figures", boom)
+    from beamnlp.cli import main
+    with pytest.raises(RuntimeError, match="figure backend failed"):   # uncaught: exit 1
+        main(["ist", "--config", str(RIG), "--out", "out", "--no-diagnosis"])
+    # the failure came mid-run: a partial report existed, in the staging folder, not in --out
+    assert {"calibration.json", "diagnosis.json", "plant_calibrated.yaml",
+            "experiments/prbs.yaml"} <= set(seen["written"])
+    assert ".partial-" in seen["out"].name and seen["out"].resolve().parent == tmp_path.resolve()
+    assert not seen["out"].exists()
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if ".partial-" in p.name]
+
+
+def test_ist_failed_rerun_keeps_the_previous_report(tmp_path, monkeypatch):
+    """A failed run into a folder that holds an earlier report leaves that report as it was."""
+    rist = _reduced_ist(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "calibration.json").write_text("earlier\n")
+    (out / "report.md").write_text("earlier\n")
+
+    def boom(*a, **k):
+        raise RuntimeError("report writer failed")
+    monkeypatch.setattr(rist, "write_report", boom)
+    from beamnlp.cli import main
+    with pytest.raises(RuntimeError):
+        main(["ist", "--config", str(RIG), "--out", "out", "--no-diagnosis"])
+    assert sorted(p.name for p in out.iterdir()) == ["calibration.json", "report.md"]
+    assert (out / "calibration.json").read_text() == (out / "report.md").read_text() == "earlier\n"
+    assert not [p for p in tmp_path.iterdir() if ".partial-" in p.name]
+
+
+def test_ist_staged_run_records_final_paths(tmp_path, monkeypatch):
+    """Staged, ``beamnlp ist`` still records the paths under --out (as results/ist/diagnosis.json
+    does: ``"source": "results/ist/experiments/prbs.yaml"``), never the staging folder's."""
+    import json
+
+    _reduced_ist(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    res = run_cli(["ist", "--config", RIG, "--out", "rig/out"], tmp_path, limit=240)
+    assert res.rc in (0, 1), res.err          # capped fits may end "failed" (exit 1): still a report
+    out = tmp_path / "rig" / "out"
+    for p in out.rglob("*"):                  # no file names the staging folder
+        if p.suffix in (".json", ".md", ".yaml", ".csv"):
+            assert ".partial-" not in p.read_text(), p
+    assert ".partial-" not in res.out + res.err
+    rig = json.loads((out / "diagnosis.json").read_text())
+    gen = json.loads((out / "diagnosis" / "beamnlp_diagnose.json").read_text())
+    want = {"prbs": "rig/out/experiments/prbs.yaml", "saw": "rig/out/experiments/diagnosis/saw.yaml",
+            "square": "rig/out/experiments/square.yaml"}
+    for d in (rig, gen):
+        assert {e["name"]: e["source"] for e in d["experiments"]} == want
+    for src in want.values():                 # and they name the files that are there now
+        assert (tmp_path / src).is_file()
+    argv = rig["command"]
+    assert argv[:2] == ["beamnlp", "diagnose"] and argv[2] == want["prbs"]
+    assert argv[argv.index("--out") + 1] == "rig/out/diagnosis"
+    assert argv[argv.index("--json") + 1] == "rig/out/diagnosis/beamnlp_diagnose.json"
+    cal = json.loads((out / "calibration.json").read_text())
+    assert cal["diagnosis"]["argv"] == argv
+    assert "Command: `" + " ".join(argv) + "`" in (out / "report.md").read_text()
+
+
 @pytest.mark.slow
 def test_extreme_infeasible_config_prints_no_callback_tracebacks(tmp_path, monkeypatch, caplog, capfd):
     """hub_damping 1e300 drives the NLP to NaN: exit 1, no traceback from the CasADi callbacks,

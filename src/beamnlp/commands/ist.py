@@ -3,7 +3,8 @@
 Reads configs/ist/rig.yaml (the data folder, start-up trim, clipping rule, plant, calibration
 and diagnosis runs), writes OUT/experiments/*.yaml + CSV (SPEC section 3), OUT/plant_calibrated.yaml,
 OUT/calibration.json, OUT/diagnosis.json (SPEC section 4, the rig diagnosis), OUT/diagnosis/ (``beamnlp diagnose``), OUT/report.md
-and figures. Exit 0 when the calibration converged, 1 when it did not (or the diagnosis failed).
+and figures, all written in a staging folder and moved into OUT at the end (a failed run leaves
+no partial report; the recorded paths are those under OUT). Exit 0 when the calibration converged, 1 when it did not (or the diagnosis failed).
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ def add_arguments(p):
 def run(args) -> int:
     from ..reports.ist import load_config, run_study
 
-    from ..outputs import check_output_dir, check_output_file
+    from ..outputs import check_output_dir, check_output_file, staged_dir
 
     cfg = load_config(args.config)      # bad config: exit 2 before --out is touched
     if not cfg.data_dir.is_dir():
@@ -35,8 +36,10 @@ def run(args) -> int:
     check_output_dir(args.out)
     if args.json:
         check_output_file(args.json, "--json")
-    # not staged in a temporary folder: the report records the paths of its own files
-    s = run_study(cfg, Path(args.out), diagnose=not args.no_diagnosis)
+    # staged: the study runs in a temporary folder beside --out, moved into place only when it
+    # ends without an exception; the paths it records are the final ones (``final``)
+    with staged_dir(args.out) as tmp:
+        s = run_study(cfg, tmp, diagnose=not args.no_diagnosis, final=Path(args.out))
     cal = s["calibration"]
     print(f"calibration ({cfg.calib_run}): {cal['status']}")
     for k in cal["free"]:

@@ -105,8 +105,15 @@ def _optional(modname, attr):
 
 # ----------------------------------------------------------------------------- study
 
-def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_progress) -> dict:
-    """Run everything into ``out``; returns the summary (also in calibration.json)."""
+def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_progress,
+              final: Path | None = None) -> dict:
+    """Run everything into ``out``; returns the summary (also in calibration.json).
+
+    ``final``: the folder ``out`` becomes once the caller renames it (``beamnlp ist`` runs in
+    a staging folder, ``outputs.staged_dir``). The paths the results record (the experiments'
+    ``source``, the ``beamnlp diagnose`` command line) are written as they will be there, so
+    the staging folder's name never appears in them. Default: ``out`` itself.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = ist.load_runs(cfg.data_dir)
@@ -205,7 +212,7 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
     # -- diagnosis
     diag = None
     if diagnose:
-        diag = run_diagnosis(cfg, out, paths, progress)
+        diag = run_diagnosis(cfg, out, paths, progress, final=final)
         summary["diagnosis"] = diag
     write_json(out / "calibration.json", summary)
     write_json(out / "diagnosis.json", diagnosis_json(summary, cfg))
@@ -461,12 +468,26 @@ def diagnosis_options(progress=None, include=None, pairs=True):
                    include=tuple(include) if include else None, pairs=pairs)
 
 
-def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress, include=None, pairs=True) -> dict:
+def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress, include=None, pairs=True,
+                  final: Path | None = None) -> dict:
     """The diagnosis library (``beamnlp.diagnosis.core.diagnose``, as ``beamnlp diagnose``
     runs it) on the written experiments, with the nominal model's calibration refitted with
-    every effect; writes ``diagnosis/`` (report, JSON, figures) like the command."""
+    every effect; writes ``diagnosis/`` (report, JSON, figures) like the command.
+
+    ``final``: where ``out`` will be after the caller's rename (see ``run_study``); the
+    command line and the experiments' ``source`` are recorded under it."""
     from ..diagnosis.core import DiagnosisError, diagnose
     from .diagnosis import write_report as write_diagnosis_report
+
+    out = Path(out)
+    shown = out if final is None else Path(final)
+
+    def as_final(p):
+        """``p`` (a file under ``out``) as it will be named under ``final``."""
+        p = Path(p)
+        if final is None or out not in p.parents:
+            return p
+        return shown / p.relative_to(out)
 
     # a channel excluded whole is left out of the diagnosis copy ("not recorded", SPEC 3):
     # the diagnosis scores only usable samples and has nothing to score there
@@ -482,10 +503,10 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, progress, include=No
             dpaths[n] = write_experiment(e, out / "experiments" / "diagnosis", n)
         else:
             dpaths[n] = paths[n]
-    argv = diagnose_command(cfg, dpaths, out, include, pairs)
+    argv = diagnose_command(cfg, {n: as_final(p) for n, p in dpaths.items()}, shown, include, pairs)
     progress("diagnosis (as " + " ".join(argv) + ")")
-    fit = [load_experiment(dpaths[n]) for n in cfg.diag_fit]
-    hold = [load_experiment(dpaths[n]) for n in cfg.diag_holdout]
+    fit = [replace(load_experiment(dpaths[n]), source=as_final(dpaths[n])) for n in cfg.diag_fit]
+    hold = [replace(load_experiment(dpaths[n]), source=as_final(dpaths[n])) for n in cfg.diag_holdout]
     try:
         d = diagnose(fit, hold, options=diagnosis_options(lambda m: progress("diagnose " + m), include, pairs))
     except DiagnosisError as exc:
