@@ -142,3 +142,40 @@ def test_independent_mini_set_delay_and_out_of_vocabulary(tmp_path):
     (d,) = s["delay_cases"]
     assert d["right"] and d["rel_error"] <= 0.25
     assert s["out_of_vocabulary"] == {"cases": 1, "right": 1}
+
+
+def _no_wall(x):
+    if isinstance(x, dict):
+        return {k: _no_wall(v) for k, v in x.items() if k != "wall_time_s"}
+    if isinstance(x, list):
+        return [_no_wall(v) for v in x]
+    return x
+
+
+def test_blind_diagnosis_is_the_same_on_1_and_2_workers_and_a_local_cluster(tmp_path):
+    """Each case is one executor task: identical JSON (wall times aside), in case order, and the
+    same per-case files, whether the cases ran serially, on a 2-process pool or on Dask."""
+    blind.generate(_cfg(tmp_path), tmp_path / "cases", tmp_path / "answers.json")
+    backends = {"1": {"workers": 1}, "2": {"workers": 2}}
+    try:
+        import dask.distributed  # noqa: F401
+        backends["local2"] = {"scheduler": "local:2"}
+    except ImportError:  # pragma: no cover - CI installs the dask extra
+        pass
+    out = {}
+    for name, kw in backends.items():
+        res = blind.diagnose_all(tmp_path / "cases", tmp_path / f"res_{name}", progress=None, **kw)
+        assert list(res) == ["case_00", "case_01", "case_02"]
+        files = {p.stem: _no_wall(json.loads(p.read_text())) for p in sorted((tmp_path / f"res_{name}").iterdir())}
+        assert files == {k: _no_wall(v) for k, v in res.items()}
+        out[name] = json.dumps(_no_wall(res))
+    assert len(set(out.values())) == 1, "results depend on the backend"
+    assert json.loads(out["1"])["case_00"]["case"] == "case_00"
+
+
+def test_a_failing_case_does_not_stop_the_others(tmp_path):
+    blind.generate(_cfg(tmp_path), tmp_path / "cases", tmp_path / "answers.json")
+    (tmp_path / "cases" / "case_01" / "case.yaml").write_text("fit: [missing.yaml]\nholdout: [missing.yaml]\n")
+    with pytest.raises(RuntimeError, match="1 of 3 blind cases failed: task case_01"):
+        blind.diagnose_all(tmp_path / "cases", tmp_path / "res", progress=None, workers=1)
+    assert sorted(p.name for p in (tmp_path / "res").iterdir()) == ["case_00.json", "case_02.json"]

@@ -21,7 +21,7 @@ import json
 import logging
 import math
 import signal
-import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -312,21 +312,46 @@ def run_case(cdir, options=None):
     return diagnose(fit, hold, options=options).result()
 
 
-def diagnose_all(cases_dir, results_dir, options=None, progress=print, only=None) -> dict:
-    """Run the diagnosis on every case (answers unseen); writes results_dir/<case>.json."""
+def _case_task(task):
+    """One blind case as an executor task: (case directory, options) -> its result dict."""
+    cdir, options = task
+    res = run_case(cdir, options)
+    res["case"] = Path(cdir).name
+    return res
+
+
+def diagnose_all(cases_dir, results_dir, options=None, progress=print, only=None, *,
+                 workers=None, scheduler=None) -> dict:
+    """Run the diagnosis on every case (answers unseen); writes results_dir/<case>.json.
+
+    Every case is one independent task of one batch (``beamnlp.executor.run_batch``): serial
+    with ``workers=1``, a local process pool with ``workers=N`` (default: ``$BEAMNLP_WORKERS``,
+    else the machine's cores), a Dask cluster with ``scheduler``. A case's randomness comes from
+    ``options.seed`` only, the same for every case wherever it runs, so the results are those of
+    the serial run, returned in case order. A case that raises does not stop the others: their
+    results are written, then a RuntimeError names the failed cases with their error.
+    """
+    from ..executor import TaskError, run_batch
+
     cases_dir, results_dir = Path(cases_dir), Path(results_dir)
-    out = {}
-    for cdir in sorted(p for p in cases_dir.iterdir() if (p / "case.yaml").is_file()):
-        if only and cdir.name not in only:
-            continue
-        t0 = time.perf_counter()
-        res = run_case(cdir, options)
-        res["case"] = cdir.name
-        write_json(results_dir / f"{cdir.name}.json", res)
-        out[cdir.name] = res
+    cdirs = [p for p in sorted(cases_dir.iterdir()) if (p / "case.yaml").is_file()
+             and not (only and p.name not in only)]
+    if options is not None and options.progress is not None:
+        options = replace(options, progress=None)   # a callable of this process: not for the workers
+
+    def done(i, res):
+        if isinstance(res, TaskError):
+            return
+        write_json(results_dir / f"{cdirs[i].name}.json", res)
         if progress:
-            progress(f"{cdir.name}: verdict {res['verdict']} ({time.perf_counter() - t0:.1f} s)")
-    return out
+            progress(f"{cdirs[i].name}: verdict {res['verdict']} ({res.get('wall_time_s', float('nan')):.1f} s)")
+
+    rows = run_batch(_case_task, [(str(c), options) for c in cdirs], workers=workers, scheduler=scheduler,
+                     desc="blind", keys=[c.name for c in cdirs], progress=bool(progress), on_result=done)
+    failed = [r for r in rows if isinstance(r, TaskError)]
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(rows)} blind cases failed: " + "; ".join(str(r) for r in failed))
+    return {c.name: r for c, r in zip(cdirs, rows)}
 
 
 def score(results: dict, answers_path) -> dict:
