@@ -1,6 +1,7 @@
 """Benchmark: the batches of independent runs on 1 worker, 2 workers and a Dask LocalCluster(2).
 
     PYTHONPATH=src python benchmarks/bench_batch.py [--repeat N] [--starts N] [--seeds N] [--no-blind]
+        [--blind-cases DIR] [--blind-n N] [--only compare,robust,blind,trivial]
 
 In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spawn pool, a
 ``LocalCluster(n_workers=2)`` started here):
@@ -11,6 +12,10 @@ In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spaw
 * ``robust``: the robust verification batch (``reports.robust._sim_task``): the committed
   robust design (results/robust/design.json) and Table 8.1 x 2 manoeuvres x ``--seeds`` noise
   seeds, nonlinear simulations on the rig;
+* ``blind``: ``diagnose_all`` on the first ``--blind-n`` cases of a generated blind set
+  (``--blind-cases``, default results/diagnosis/blind/eval/cases, made by ``python
+  benchmarks/blind/generate.py configs/blind/eval.yaml``), one diagnosis per task; the per-case
+  results go to a temporary folder;
 * ``trivial``: 200 tasks that return at once, for the per-task overhead of each backend.
 
 The pool and the cluster are started once before the timed batches (both stay warm between
@@ -18,14 +23,16 @@ batches, as in one ``beamnlp study``); their start-up times are printed separate
 
 Prints median wall times over ``--repeat`` runs, ratios against 1 worker, a check that the
 results are the same on every backend (wall-time fields stripped), and the projection for
-1000 blind cases on a 64-core Dask cluster: (measured cost of one diagnosis case, the shared
-friction example standing in for a blind case) x 1000 / 64 + 1000 x (per-task overhead on the
+1000 blind cases on a 64-core Dask cluster: (measured cost of one blind case on 1 worker, from
+the ``blind`` batch; with ``--no-blind``, the shared friction example standing in) x 1000 / 64 + 1000 x (per-task overhead on the
 LocalCluster) / 64 + the fixed per-batch overhead on the LocalCluster.
 """
 import argparse
 import json
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -69,12 +76,18 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--starts", type=int, default=4)
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--no-blind", action="store_true", help="skip the one-case diagnosis timing")
+    ap.add_argument("--no-blind", action="store_true", help="skip the blind batch (the projection then times "
+                    "the shared friction example)")
+    ap.add_argument("--blind-cases", default=str(ROOT / "results" / "diagnosis" / "blind" / "eval" / "cases"),
+                    help="a generated blind set's cases folder (read only)")
+    ap.add_argument("--blind-n", type=int, default=4, help="cases of the blind set in the batch")
+    ap.add_argument("--only", default=None, help="comma-separated batches to time (default: all)")
     a = ap.parse_args(argv)
 
     from dask.distributed import LocalCluster
 
     from beamnlp.design.problem import problem_from_config
+    from beamnlp.diagnosis.blind import diagnose_all
     from beamnlp.executor import run_batch
     from beamnlp.reports.compare import run_comparison
     from beamnlp.reports.robust import _sim_task
@@ -99,6 +112,18 @@ def main(argv=None):
         "robust": (lambda kw: run_batch(_sim_task, rtasks, progress=False, **kw), _robust_metrics, len(rtasks)),
         "trivial": (lambda kw: run_batch(trivial, range(200), progress=False, **kw), lambda out: out, 200),
     }
+    tmp = None
+    if not a.no_blind:
+        src = Path(a.blind_cases)
+        names = sorted(p.name for p in src.iterdir() if (p / "case.yaml").is_file())[:a.blind_n]
+        if not names:
+            raise SystemExit(f"bench_batch: no blind cases in {src} (python benchmarks/blind/generate.py "
+                             "configs/blind/eval.yaml)")
+        tmp = Path(tempfile.mkdtemp(prefix="bench_blind_"))
+        batches["blind"] = (lambda kw: diagnose_all(src, tmp / "results", progress=None, only=names, **kw),
+                            lambda out: out, len(names))
+    if a.only:
+        batches = {b: v for b, v in batches.items() if b in a.only.split(",") or b == "trivial"}
     times = {b: {n: [] for n, _ in backends} for b in batches}
     same = {}
     for r in range(a.repeat):
@@ -120,6 +145,8 @@ def main(argv=None):
         run_batch(trivial, [0], scheduler=addr, progress=False)
         one.append(time.perf_counter() - t0)
     cluster.close()
+    if tmp is not None:
+        shutil.rmtree(tmp, ignore_errors=True)
 
     print(f"bench_batch: medians over {a.repeat} runs; 2 cores shared with other jobs (timings contended)")
     print(f"start-up, once per process and not in the batch times: LocalCluster(2) {cluster_start:.2f} s; "
@@ -136,9 +163,20 @@ def main(argv=None):
     per_task = max(0.0, (med["trivial"]["LocalCluster(2)"] - fixed) / 199)
     print(f"LocalCluster per-task overhead: {per_task * 1e3:.2f} ms (200 trivial tasks {med['trivial']['LocalCluster(2)']:.2f} s, "
           f"fixed per batch {fixed:.2f} s)")
-    rob = med["robust"]["1 worker"] / len(rtasks)
-    print(f"robust verification: {rob:.3f} s per simulation task on 1 worker")
-    if not a.no_blind:
+    if "robust" in med:
+        rob = med["robust"]["1 worker"] / len(rtasks)
+        print(f"robust verification: {rob:.3f} s per simulation task on 1 worker")
+    n, cores = 1000, 64
+    if "blind" in med:
+        nb = batches["blind"][2]
+        case = med["blind"]["1 worker"] / nb
+        proj = case * n / cores + per_task * n / cores + fixed
+        print(f"one blind case: {case:.1f} s on 1 worker (median batch of {nb} cases / {nb}); "
+              f"on 2 workers {med['blind']['2 workers'] / nb:.1f} s per case, LocalCluster(2) "
+              f"{med['blind']['LocalCluster(2)'] / nb:.1f} s per case")
+        print(f"projection, {n} blind cases on a {cores}-core cluster: {case:.1f} s x {n} / {cores} + "
+              f"{per_task * 1e3:.2f} ms x {n} / {cores} + {fixed:.2f} s = {proj:.0f} s ({proj / 60:.1f} min)")
+    else:
         from beamnlp.diagnosis.core import Options, diagnose
         from beamnlp.experiment import load_experiment
 
@@ -147,7 +185,6 @@ def main(argv=None):
         t0 = time.perf_counter()
         diagnose([fit], [hold], options=Options()).result()
         case = time.perf_counter() - t0
-        n, cores = 1000, 64
         proj = case * n / cores + per_task * n / cores + fixed
         print(f"one diagnosis case (shared friction example, p45 fit, slew30 held out, stand-in for a blind case): {case:.1f} s")
         print(f"projection, {n} blind cases on a {cores}-core cluster: {case:.1f} s x {n} / {cores} + "
