@@ -5,6 +5,7 @@ Data: configs/ist/data (the rig owners' three runs, MIT licence, copied from
 """
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -255,3 +256,18 @@ def test_study_config_errors_name_the_key(tmp_path):
     from beamnlp.cli import main
 
     assert main(["ist", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_calibration_batch_is_the_same_serial_and_on_two_workers(runs, start_plant):
+    """``beamnlp ist`` runs its FOH and ZOH calibrations as one executor batch: the same
+    CalibrationResult in task order, in this process or on a 2-process pool."""
+    from beamnlp.reports.ist import _batch, _calibrate_task
+
+    exp, _ = ist.run_to_experiment(runs["prbs"], "plant.yaml", start_plant, trim_s=50.0)
+    tasks = [([exp], ist.RigParams(), 2, h) for h in ("foh", "zoh")]
+    one = _batch(_calibrate_task, tasks, ["foh", "zoh"], "test", 1, None)
+    two = _batch(_calibrate_task, tasks, ["foh", "zoh"], "test", 2, None)
+    assert [r.hold for r in one] == ["foh", "zoh"]
+    dump = lambda rs: json.dumps([r.to_json() for r in rs])  # noqa: E731
+    assert dump(one) == dump(two)
+    assert dump(one[:1]) == dump([ist.calibrate([exp], ist.RigParams(), hold="foh")])

@@ -21,6 +21,8 @@ def add_arguments(p):
     p.add_argument("--out", default="results/ist", help="output folder (default results/ist)")
     p.add_argument("--json", help="also write the summary JSON here")
     p.add_argument("--no-diagnosis", action="store_true", help="calibrate and validate only")
+    from . import _executor
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
@@ -28,7 +30,10 @@ def run(args) -> int:
 
     from ..outputs import check_output_dir, check_output_file, staged_dir
 
+    from . import _executor
+
     cfg = load_config(args.config)      # bad config: exit 2 before --out is touched
+    workers, scheduler = _executor.settings(args)   # --workers, --scheduler, then the environment
     if not cfg.data_dir.is_dir():
         raise InputError("folder not found", file=str(cfg.path), key="data_dir")
     if not cfg.plant_path.is_file():
@@ -39,7 +44,8 @@ def run(args) -> int:
     # staged: the study runs in a temporary folder beside --out, moved into place only when it
     # ends without an exception; the paths it records are the final ones (``final``)
     with staged_dir(args.out) as tmp:
-        s = run_study(cfg, tmp, diagnose=not args.no_diagnosis, final=Path(args.out))
+        s = run_study(cfg, tmp, diagnose=not args.no_diagnosis, final=Path(args.out),
+                      workers=workers, scheduler=scheduler)
     cal = s["calibration"]
     print(f"calibration ({cfg.calib_run}): {cal['status']}")
     for k in cal["free"]:

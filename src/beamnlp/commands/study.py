@@ -164,7 +164,7 @@ def run(args) -> int:
                 mod = importlib.import_module(f"beamnlp.commands.{part}")
                 p = argparse.ArgumentParser(prog=f"beamnlp {part}")
                 mod.add_arguments(p)
-                ex = _executor.argv(args) if part in ("compare", "robust") else []
+                ex = _executor.argv(args) if part in ("compare", "robust", "ist") else []
                 rc = int(mod.run(p.parse_args(_argv(part, out, args.quick) + ex)) or 0)
         except Exception as exc:  # a part that raises has failed; the others still run
             log.exception("part %s raised", part)

@@ -105,9 +105,39 @@ def _optional(modname, attr):
 
 # ----------------------------------------------------------------------------- study
 
+def _calibrate_task(task):
+    """Executor task: one calibration (``ist.calibrate``) of (experiments, start, modes, hold)."""
+    exps, start, modes, hold = task
+    return ist.calibrate(exps, start, modes=modes, hold=hold)
+
+
+def _input_fit_task(task):
+    """Executor task: one input model refitted (``ist.fit_input_model``) on the fit runs."""
+    exps, model, start, modes = task
+    return ist.fit_input_model(exps, model, start, modes=modes)
+
+
+def _batch(fn, tasks, keys, desc, workers, scheduler):
+    """``run_batch`` whose failed task re-raises its exception (a calibration has no fallback)."""
+    from ..executor import TaskError, run_batch
+
+    out = run_batch(fn, tasks, workers=workers, scheduler=scheduler, desc=desc, keys=keys)
+    for r in out:
+        if isinstance(r, TaskError):
+            if r.exception is not None:
+                raise r.exception
+            raise RuntimeError(str(r))
+    return out
+
+
 def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_progress,
-              final: Path | None = None) -> dict:
+              final: Path | None = None, workers=None, scheduler=None) -> dict:
     """Run everything into ``out``; returns the summary (also in calibration.json).
+
+    The independent fits (the FOH and ZOH calibrations; the input models' refits) run as
+    batches of ``beamnlp.executor.run_batch`` on ``workers`` / ``scheduler``; each is a
+    deterministic least-squares fit from the same start, so the results do not depend on
+    where they ran.
 
     ``final``: the folder ``out`` becomes once the caller renames it (``beamnlp ist`` runs in
     a staging folder, ``outputs.staged_dir``). The paths the results record (the experiments'
@@ -145,12 +175,13 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         exps[name], load_info[name] = e, info
     # -- calibration
     progress(f"calibrating on {cfg.calib_run} ({len(exps[cfg.calib_run].t)} samples)")
-    cal = ist.calibrate([exps[cfg.calib_run]], start, modes=cfg.modes)
-    progress(f"calibration {cal.status}: cost {cal.cost:.5g}, {cal.nfev} evaluations")
     # systematic check: the rig's D/A holds u over each sample (ZOH); the project's simulator
     # interpolates the logged Va linearly (FOH). The nominal model follows the simulator (the
     # diagnosis uses it); the ZOH calibration shows what the input reconstruction moves.
-    cal_zoh = ist.calibrate([exps[cfg.calib_run]], start, modes=cfg.modes, hold="zoh")
+    # Both calibrations are independent: one batch of two tasks.
+    cal, cal_zoh = _batch(_calibrate_task, [([exps[cfg.calib_run]], start, cfg.modes, h) for h in ("foh", "zoh")],
+                          ["calibration foh", "calibration zoh"], "ist calibration", workers, scheduler)
+    progress(f"calibration {cal.status}: cost {cal.cost:.5g}, {cal.nfev} evaluations")
     zplant = ist.build(cal_zoh.params, cfg.modes)
     zoh_fits = {n: ist.channel_fits(e, ist.simulate(zplant, e, "zoh")) for n, e in exps.items()}
     pcfg = ist.plant_config(cal.params, modes=cfg.modes)
@@ -208,7 +239,8 @@ def run_study(cfg: StudyConfig, out: Path, *, diagnose: bool = True, progress=_p
         "authors": AUTHORS,
     }
     # -- input-side effects, refitted jointly with the linear model (the rig-specific diagnosis)
-    summary["input_effects"], after_sims = input_effect_study(cfg, exps, cal, progress, runs)
+    summary["input_effects"], after_sims = input_effect_study(cfg, exps, cal, progress, runs,
+                                                                 workers=workers, scheduler=scheduler)
     # -- diagnosis
     diag = None
     if diagnose:
@@ -268,8 +300,10 @@ def _gap(exps, sims, names):
     return float(np.mean(vals)) if vals else None
 
 
-def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress, runs=None):
-    """Refit the linear model with each input model on the diagnosis fit runs; score all runs."""
+def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress, runs=None, *, workers=None, scheduler=None):
+    """Refit the linear model with each input model on the diagnosis fit runs; score all runs.
+
+    The refits are independent (each starts from ``cal.params``): one batch, one task per model."""
     models = {}
     nominal = ist.build(cal.params, cfg.modes)
     nom_sims = {n: ist.simulate(nominal, e) for n, e in exps.items()}
@@ -277,8 +311,10 @@ def input_effect_study(cfg: StudyConfig, exps: dict, cal, progress, runs=None):
               "holdout_gap": _gap(exps, nom_sims, cfg.diag_holdout),
               "fit_percent": {n: ist.channel_fits(e, nom_sims[n]) for n, e in exps.items()}}
     all_sims, fits = {}, {}
-    for m in ist.INPUT_MODELS:
-        f = ist.fit_input_model([exps[n] for n in cfg.diag_fit], m, cal.params, modes=cfg.modes)
+    fit_exps = [exps[n] for n in cfg.diag_fit]
+    refits = _batch(_input_fit_task, [(fit_exps, m, cal.params, cfg.modes) for m in ist.INPUT_MODELS],
+                    [f"input model {m}" for m in ist.INPUT_MODELS], "ist input models", workers, scheduler)
+    for m, f in zip(ist.INPUT_MODELS, refits):
         plant = ist.build(f.params, cfg.modes)
         offsets = {}
         if m in ist.PER_RUN:
