@@ -251,6 +251,7 @@ def test_explained_when_the_verdict_reaches_the_noise_floor(base):
     assert r["verdict"] == ["hub_damping"]
     assert r["explained"] is True
     assert r["gap"]["holdout_after"] <= 2.0 * _floor_gap(r)
+    assert f"<= threshold {r['explained_rule']['threshold']:.4f}" in r["explained_rule"]["rule"]
     assert set(r["unexplained"]) >= {"channel", "band", "window"}
 
 
@@ -277,3 +278,22 @@ def test_without_a_noise_floor_the_rule_is_halving(base):
     assert rule["noise_floor_gap"] is None
     assert r["explained"] is (rule["gap_after"] <= 0.5 * rule["gap_before"])
     assert r["explained"] is True
+
+
+def test_explained_rule_text_prints_the_threshold_itself():
+    # "gap 0.0039 vs 2 x noise floor 0.0037" read as if 0.0039 were above the threshold, while the
+    # threshold is 2 x 0.0037 = 0.0074 and the case is explained: the text states the threshold
+    # and the comparison's outcome
+    from beamnlp.diagnosis.core import explained_rule
+
+    ok, thr, text = explained_rule(0.003921, 0.003921, 0.0037134)
+    assert ok is True and thr == pytest.approx(0.0074268)
+    assert "gap 0.0039 <= threshold 0.0074" in text and "2 x noise floor 0.0037" in text
+    ok, thr, text = explained_rule(0.2092, 0.2988, 0.0041274)
+    assert ok is False and "gap 0.2092 > threshold 0.0083" in text
+    # no floor estimate: halving the nominal gap decides
+    ok, thr, text = explained_rule(0.10, 0.30, None)
+    assert ok is True and thr == pytest.approx(0.15)
+    assert "gap 0.1000 <= threshold 0.1500" in text and "no noise-floor estimate" in text
+    ok, _, text = explained_rule(0.20, 0.30, None)
+    assert ok is False and "gap 0.2000 > threshold 0.1500" in text

@@ -45,6 +45,22 @@ PENALTY = 1e3
 EXPLAINED_FLOOR = 2.0
 
 
+def explained_rule(after: float, before: float, floor: float | None):
+    """The explained-or-not rule (docs/diagnosis.md): ``(ok, threshold, text)``. ``ok`` when the
+    judged gap ``after`` is at most ``EXPLAINED_FLOOR`` x the noise floor ``floor``, or, with no
+    floor estimate (None), at most half the nominal gap ``before``. The text prints the
+    threshold itself and the comparison's outcome, so that it cannot be read the wrong way."""
+    if floor is not None:
+        thr = EXPLAINED_FLOOR * floor
+        how = f"{EXPLAINED_FLOOR:g} x noise floor {floor:.4f}"
+    else:
+        thr = 0.5 * before
+        how = f"half the nominal gap {before:.4f}; no noise-floor estimate"
+    ok = bool(after <= thr)
+    rule = f"gap {after:.4f} {'<=' if ok else '>'} threshold {thr:.4f} ({how})"
+    return ok, thr, rule
+
+
 @dataclass
 class Options:
     """Diagnosis settings (defaults were tuned on the blind *dev* set only)."""
@@ -622,17 +638,11 @@ class Diagnosis:
         after = vm.holdout_gap if ev.ho_idx else vm.fit_gap
         before = nom.holdout_gap if ev.ho_idx else nom.fit_gap
         fl = self.floor_gap(idx)
-        if fl is not None:
-            ok = bool(after <= EXPLAINED_FLOOR * fl)
-            rule = f"gap {after:.4f} vs {EXPLAINED_FLOOR:g} x noise floor {fl:.4f}"
-        else:
-            ok = bool(after <= 0.5 * before)
-            rule = f"gap {after:.4f} vs half the nominal {before:.4f} (no noise-floor estimate)"
+        ok, thr, rule = explained_rule(after, before, fl)
         self.explained = ok
         self.explained_rule = {"set": "holdout" if ev.ho_idx else "fit", "gap_after": after,
                                "gap_before": before, "noise_floor_gap": fl,
-                               "threshold": EXPLAINED_FLOOR * fl if fl is not None else 0.5 * before,
-                               "rule": rule}
+                               "threshold": thr, "rule": rule}
         an = []
         for i in idx:
             s = vm.sims[i] if vm.sims and vm.sims[i] is not None else ev.sim(i, self._det_effects(vm), vm.cal)
