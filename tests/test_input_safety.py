@@ -168,6 +168,13 @@ def c_control_rate_1e9(d):
     return ["simulate", _short_sim(d, "control_rate_hz: 1e9\n"), "--out", d / "out"], 2, ["control_rate_hz"]
 
 
+def c_delay_tiny(d):
+    # the internal step is refined to divide the delay: 1e-12 s would be 2e11 grid points
+    # (a 1.46 TiB MemoryError before the memory estimate counted the delay)
+    f = _short_sim(d, "effects: {time_delay: {seconds: 1e-12}}\n")
+    return ["simulate", f, "--out", d / "out"], 2, ["effects.time_delay.seconds", "GiB"]
+
+
 def c_csv_last_t_1e9(d):
     lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:40]
     lines.append("1e9," + ",".join(lines[-1].split(",")[1:]))

@@ -67,10 +67,11 @@ MAX_CONTROL_RATE_HZ = 1e5
 MAX_SEED = 2**63 - 1
 
 
-def estimate_sim_bytes(t, step_s: float, control_rate_hz, n_states: int) -> tuple:
+def estimate_sim_bytes(t, step_s: float, control_rate_hz, n_states: int, delay_s: float = 0.0) -> tuple:
     """(grid points, bytes) a simulation of sample times ``t`` would allocate, an upper bound:
-    the internal grid has a point every min(step, sample interval, control period) plus the
-    samples, and each point holds about 8 (2 n_states + 16) bytes."""
+    the internal grid has a point every min(step, sample interval, control period, delay) (the
+    step is refined so that it divides the delay) plus the samples (twice, for an open-loop
+    delay), and each point holds about 8 (2 n_states + 16) bytes."""
     t = np.asarray(t, dtype=float)
     span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     d = np.diff(t)
@@ -79,20 +80,25 @@ def estimate_sim_bytes(t, step_s: float, control_rate_hz, n_states: int) -> tupl
         h = min(h, float(np.median(d)))
     if control_rate_hz:
         h = min(h, 1.0 / float(control_rate_hz))
+    if delay_s and delay_s > 0:
+        h = min(h, float(delay_s))
     h = max(h, 1e-12)
-    points = span / h + len(t) + (span * float(control_rate_hz) if control_rate_hz else 0.0) + 1
+    points = span / h + 2 * len(t) + (span * float(control_rate_hz) if control_rate_hz else 0.0) + 1
     return points, points * 8.0 * (2 * n_states + 16)
 
 
-def check_sim_budget(exp: Experiment, step_s: float, control_rate_hz, ctx: Ctx, key: str = "") -> None:
+def check_sim_budget(exp: Experiment, step_s: float, control_rate_hz, ctx: Ctx, key: str = "",
+                     delay_s: float = 0.0) -> None:
     """ConfigError (exit 2) with the estimate when a simulation of ``exp`` would exceed MAX_SIM_BYTES."""
-    points, nbytes = estimate_sim_bytes(exp.t, step_s, control_rate_hz, 2 * exp.plant.n + 8)
+    points, nbytes = estimate_sim_bytes(exp.t, step_s, control_rate_hz, 2 * exp.plant.n + 8, delay_s)
     if nbytes > MAX_SIM_BYTES:
         span = float(exp.t[-1] - exp.t[0])
         c = ctx.sub(key) if key else ctx
         raise c.error(f"simulating {span:.6g} s would need about {points:.3g} grid points and "
                       f"{nbytes / 2**30:.3g} GiB (at most {MAX_SIM_BYTES / 2**30:g} GiB): shorten "
-                      "the record or lower the rates")
+                      "the record or lower the rates"
+                      + (" (the internal step divides the delay: lengthen it)" if delay_s and delay_s < step_s
+                         else ""))
 
 
 @dataclass
@@ -288,8 +294,14 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
     exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
                      channels=channels, initial=initial, reference_deg=ref_deg, source=path,
                      mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
-    check_sim_budget(exp, step, crate, ctx, "control_rate_hz" if crate and crate * step > 1
-                     else ("data" if recorded else "duration_s"))
+    delay = float(eff.delay_s or 0.0)
+    if delay > 0 and delay < step and (not crate or delay * crate < 1):
+        budget_key = "effects.time_delay.seconds"
+    elif crate and crate * step > 1:
+        budget_key = "control_rate_hz"
+    else:
+        budget_key = "data" if recorded else "duration_s"
+    check_sim_budget(exp, step, crate, ctx, budget_key, delay_s=delay)
     return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
                     control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
                     source=path, gain_rounding=rounding, integrator=kind, ivp_options=ivp_opts)
