@@ -111,6 +111,15 @@ def c_out_empty(d):
     return ["simulate", _short_sim(d), "--out", "", "--no-figures"], 2, ["--out", "must not be empty"]
 
 
+def c_out_on_proc(d):
+    # /proc passes the permission check for root, and the staging folder then failed with a
+    # message naming the staging folder (".x.partial-..."), not --out
+    if not Path("/proc/self").exists():
+        pytest.skip("no /proc")
+    return ["simulate", _short_sim(d), "--out", "/proc/beamnlp_out", "--no-figures"], 2, \
+        ["--out", "/proc/beamnlp_out'"]
+
+
 def c_json_is_a_folder(d):
     (d / "j").mkdir()
     return ["model", _design(d, "plant: experimental\n"), "--json", d / "j"], 2, ["is a folder"]

@@ -150,7 +150,10 @@ def staged_dir(target, key: str = "--out"):
     target = Path(target)
     check_output_dir(target, key)
     anchor = _existing_ancestor(target.parent if str(target.parent) else Path("."))
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name or 'out'}.partial-", dir=anchor))
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name or 'out'}.partial-", dir=anchor))
+    except OSError as exc:                    # e.g. a pseudo file system (/proc) that root may "write"
+        raise InputError(f"cannot create {str(target)!r} ({exc.strerror or exc})", key=key) from None
     try:
         yield tmp
         _commit(tmp, target, key)
