@@ -274,6 +274,17 @@ def c_max_real_zero(d):
         ["constraints.max_real"]
 
 
+def c_diagnose_holdout_is_a_fit_experiment(d):
+    # the held-out gap was silently the fit gap (exit 0)
+    f = _tiny_exp(d)
+    return ["diagnose", f, "--holdout", f, "--out", d / "out", "--quiet"], 2, ["--holdout", "given twice"]
+
+
+def c_diagnose_fit_experiment_twice(d):
+    f = _tiny_exp(d)
+    return ["diagnose", f, d / "." / "p45.yaml", "--out", d / "out", "--quiet"], 2, ["given twice"]
+
+
 def c_recording_noise_nan(d):
     return ["diagnose", _tiny_exp(d), "--out", d / "out", "--recording-noise", "nan"], 2, ["--recording-noise"]
 

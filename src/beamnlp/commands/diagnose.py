@@ -43,6 +43,7 @@ def run(args) -> int:
     from ..reports.diagnosis import check_outputs, input_files, write_report
 
     allow = getattr(args, "allow_outside_data", False)
+    _check_distinct(args.experiments, args.holdout)
     fit = [load_experiment(p, allow_outside_data=allow) for p in args.experiments]
     hold = [load_experiment(p, allow_outside_data=allow) for p in args.holdout]
     _check_experiments(fit + hold)
@@ -93,6 +94,21 @@ def run(args) -> int:
              f"; the rest lies in channel {u.get('channel')}, band {u.get('band')}, window {u.get('window')}"))
     print(f"report -> {Path(args.out) / 'report.md'}")
     return 0
+
+
+def _check_distinct(fit_paths, hold_paths) -> None:
+    """Each experiment file once: a held-out experiment that is also a fit one (or a file given
+    twice) would make the held-out gap a copy of the fit gap."""
+    import os
+
+    seen = {}
+    for key, paths in (("EXP.yaml", fit_paths), ("--holdout", hold_paths)):
+        for p in paths:
+            r = os.path.realpath(p)
+            if r in seen:
+                raise InputError(f"{str(p)!r} is given twice (also as {seen[r]}); each experiment "
+                                 "is either fitted or held out, once", key=key)
+            seen[r] = key
 
 
 def _check_experiments(exps) -> None:
