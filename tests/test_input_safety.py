@@ -210,6 +210,27 @@ def c_huge_csv_cell(d):
     return ["simulate", f, "--out", d / "out"], 2, ["p45.csv", "row 6"]
 
 
+def _csv_cell(d, cell):
+    lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:61]
+    parts = lines[7].split(",")
+    parts[2] = cell
+    lines[7] = ",".join(parts)
+    return _tiny_exp(d, csv_text="\n".join(lines) + "\n")
+
+
+def c_csv_cell_1e308_diagnose(d):
+    # finite, so it passed the loader; the diagnosis ran to the end and the figures raised an
+    # OverflowError traceback (matplotlib's tick formatter)
+    return ["diagnose", _csv_cell(d, "1e308"), "--out", d / "out", "--quiet"], 2, \
+        ["p45.csv", "row 8", "'Thm'", "beyond"]
+
+
+def c_csv_cell_with_underscore(d):
+    # Python's float() reads "1_000" as 1000
+    return ["simulate", _csv_cell(d, "1_000"), "--out", d / "out", "--no-figures"], 2, \
+        ["p45.csv", "row 8", "non-numeric cell '1_000'"]
+
+
 def c_csv_only_t_va_diagnose(d):
     lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:40]
     f = _tiny_exp(d, csv_text="\n".join(",".join(ln.split(",")[:2]) for ln in lines) + "\n")

@@ -81,6 +81,9 @@ class Experiment:
 MAX_CSV_CELL = 1000
 #: at most this many samples per experiment CSV
 MAX_CSV_ROWS = 5_000_000
+#: the largest magnitude of a CSV cell (volts, seconds): a larger one is a corrupt cell, and
+#: 1e308 overflowed the figures (matplotlib's tick formatter) after the whole diagnosis
+MAX_CSV_ABS = 1e12
 
 
 def _read_csv(path: Path):
@@ -119,11 +122,16 @@ def _read_csv(path: Path):
                     raise DataError(f"cell of {len(cell)} characters in column {h!r} (at most "
                                     f"{MAX_CSV_CELL})", file=str(path), row=lineno)
                 try:
+                    if "_" in cell:          # Python's float() reads "1_000"; a CSV number does not
+                        raise ValueError(cell)
                     v = float(cell)
                 except ValueError:
                     raise DataError(f"non-numeric cell {cell[:40]!r} in column {h!r}", file=str(path), row=lineno)
                 if not math.isfinite(v):
                     raise DataError(f"NaN or infinite cell in column {h!r}", file=str(path), row=lineno)
+                if abs(v) > MAX_CSV_ABS:
+                    raise DataError(f"cell {cell[:40]!r} in column {h!r} is beyond +-{MAX_CSV_ABS:g}",
+                                    file=str(path), row=lineno)
                 vals.append(v)
             rows.append((lineno, vals))
     except csv.Error as exc:     # e.g. a cell beyond csv's own field limit
