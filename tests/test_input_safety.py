@@ -231,6 +231,15 @@ def c_csv_cell_with_underscore(d):
         ["p45.csv", "row 8", "non-numeric cell '1_000'"]
 
 
+def c_diagnose_experiment_name_with_slash(d):
+    # the name became part of a figure's file name: the run failed after the whole diagnosis
+    # (exit 2 naming the staging folder's missing 'traces_00_../..' sub-folder)
+    f = _tiny_exp(d)
+    _w(f, f.read_text().replace("name: p45", "name: ../../a b/c"))
+    assert "name: ../../a b/c" in f.read_text()
+    return ["diagnose", f, "--out", d / "out", "--quiet"], 0, []
+
+
 def c_csv_only_t_va_diagnose(d):
     lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:40]
     f = _tiny_exp(d, csv_text="\n".join(",".join(ln.split(",")[:2]) for ln in lines) + "\n")
@@ -410,6 +419,9 @@ def test_issue17_case(case, tmp_path, monkeypatch):
         assert w in res.err, f"{case}: {w!r} not in\n{res.err}"
     if rc == 2:
         assert not (d / "out").exists()
+    if case == "diagnose_experiment_name_with_slash":
+        figs = sorted(p.name for p in (d / "out" / "figures").iterdir())
+        assert "traces_00_______a_b_c.png" in figs, figs
 
 
 def test_shipped_experiments_still_load():

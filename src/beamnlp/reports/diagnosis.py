@@ -7,6 +7,7 @@ channel / band / window shares of the nominal residual. Nothing is written outsi
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +140,14 @@ def _params(p):
     return ", ".join(parts)
 
 
+def _file_stem(name: str) -> str:
+    """An experiment's ``name`` as part of a file name: letters, digits, ``_ . -`` kept, the rest
+    (``/``, spaces, ...) as ``_``, and no ``..`` (a name is free text; a '/' in it made the figure
+    path a missing folder and failed the run after the whole diagnosis)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", str(name))[:80].replace("..", "__")
+    return stem or "experiment"
+
+
 def write_report(d, out_dir, json_path=None) -> dict:
     """Write the report of a finished ``Diagnosis`` ``d``; returns the JSON dict."""
     out = Path(out_dir)
@@ -150,7 +159,7 @@ def write_report(d, out_dir, json_path=None) -> dict:
     check_outputs(list(figs.glob("*")), input_files(d.exps))
     names = []
     for i, e in enumerate(d.exps):
-        stem = f"{i:02d}_{e.name}"
+        stem = f"{i:02d}_{_file_stem(e.name)}"
         _traces(d, i, figs / f"traces_{stem}.png")
         _spectra(d, i, figs / f"spectra_{stem}.png")
         names.append(stem)
