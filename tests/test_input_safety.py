@@ -240,6 +240,16 @@ def c_diagnose_experiment_name_with_slash(d):
     return ["diagnose", f, "--out", d / "out", "--quiet"], 0, []
 
 
+def c_diagnose_constant_channels(d):
+    # every gap was inf; exit 0 with verdict [coulomb_friction, hub_damping] and "explained: true"
+    lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:61]
+    rows = [r.split(",") for r in lines[1:]]
+    for r in rows:
+        r[2] = "0.25"                       # Thm flat
+    f = _tiny_exp(d, csv_text="\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    return ["diagnose", f, "--out", d / "out", "--quiet"], 2, ["p45.yaml", "'data'", "column 'Thm'", "constant"]
+
+
 def c_csv_only_t_va_diagnose(d):
     lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:40]
     f = _tiny_exp(d, csv_text="\n".join(",".join(ln.split(",")[:2]) for ln in lines) + "\n")

@@ -114,6 +114,8 @@ def _check_distinct(fit_paths, hold_paths) -> None:
 def _check_experiments(exps) -> None:
     """Exit 2 before any work: an experiment without a recorded output channel, or one whose
     simulation would exceed the memory budget (beamnlp.sim.config.check_sim_budget)."""
+    import numpy as np
+
     from ..config import Ctx
     from ..sim.config import check_sim_budget
     from ..sim.engine import DEFAULT_STEP_S
@@ -122,4 +124,12 @@ def _check_experiments(exps) -> None:
         if not e.outputs:
             raise InputError("no recorded output channel (Thm, ST1, ST2, ST3) to compare with",
                              file=str(e.source), key="data")
+        for c in e.outputs:
+            y = np.asarray(e.channels[c])[e.channel_mask(c)]
+            if y.size and float(np.ptp(y)) == 0.0:
+                # the gap is normalised by each channel's variation: a flat channel made every
+                # gap inf, and the verdict then named effects "explaining" inf -> inf
+                raise InputError(f"column {c!r} of the data file is constant over its kept samples "
+                                 "(the gap is normalised by its variation); drop the column or check "
+                                 "the recording", file=str(e.source), key="data")
         check_sim_budget(e, DEFAULT_STEP_S, None, Ctx(e.source), "data")
