@@ -297,3 +297,7 @@ def test_explained_rule_text_prints_the_threshold_itself():
     assert "gap 0.1000 <= threshold 0.1500" in text and "no noise-floor estimate" in text
     ok, _, text = explained_rule(0.20, 0.30, None)
     assert ok is False and "gap 0.2000 > threshold 0.1500" in text
+    # a gap that is inf (a diverged or unnormalisable record) is never explained, even when the
+    # nominal one is inf too (inf <= inf read "explained: true")
+    assert explained_rule(float("inf"), float("inf"), None)[0] is False
+    assert explained_rule(float("nan"), 0.3, 0.01)[0] is False

@@ -56,7 +56,7 @@ def explained_rule(after: float, before: float, floor: float | None):
     else:
         thr = 0.5 * before
         how = f"half the nominal gap {before:.4f}; no noise-floor estimate"
-    ok = bool(after <= thr)
+    ok = bool(np.isfinite(after) and after <= thr)      # an inf gap is never explained
     rule = f"gap {after:.4f} {'<=' if ok else '>'} threshold {thr:.4f} ({how})"
     return ok, thr, rule
 
