@@ -325,6 +325,12 @@ def c_diagnose_fit_experiment_twice(d):
     return ["diagnose", f, d / "." / "p45.yaml", "--out", d / "out", "--quiet"], 2, ["given twice"]
 
 
+def c_recording_noise_huge(d):
+    # an OverflowError traceback from the noise model
+    return ["diagnose", _tiny_exp(d), "--out", d / "out", "--recording-noise", "1e300"], 2, \
+        ["--recording-noise", "<= 100"]
+
+
 def c_recording_noise_nan(d):
     return ["diagnose", _tiny_exp(d), "--out", d / "out", "--recording-noise", "nan"], 2, ["--recording-noise"]
 

@@ -15,6 +15,10 @@ from ..errors import InputError
 from ..outputs import check_file_vs_dir, check_output_file, nonneg_float_arg, seed_arg, staged_dir
 
 
+#: the largest --recording-noise rms (V); the channels are volts (a +-10 V amplifier)
+MAX_RECORDING_NOISE_V = 100.0
+
+
 def add_arguments(p):
     p.add_argument("experiments", nargs="+", metavar="EXP.yaml", help="fit experiments")
     p.add_argument("--holdout", nargs="+", default=[], metavar="EXP.yaml",
@@ -55,6 +59,10 @@ def run(args) -> int:
             raise InputError(f"unknown effect {bad[0]!r} (known: {', '.join(EFFECTS)})", key="--effects")
     if args.recording_noise is not None and args.recording_noise < 0:
         raise InputError("must be >= 0", key="--recording-noise")
+    if args.recording_noise is not None and args.recording_noise > MAX_RECORDING_NOISE_V:
+        # 1e300 overflowed the noise model (OverflowError traceback)
+        raise InputError(f"must be <= {MAX_RECORDING_NOISE_V:g} V (an rms on volt-range channels)",
+                         key="--recording-noise")
     if args.min_holdout_reduction is not None and not 0.0 <= args.min_holdout_reduction < 1.0:
         raise InputError("must be in [0, 1)", key="--min-holdout-reduction")
     from pathlib import Path
