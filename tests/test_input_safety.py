@@ -111,6 +111,15 @@ def c_out_empty(d):
     return ["simulate", _short_sim(d), "--out", "", "--no-figures"], 2, ["--out", "must not be empty"]
 
 
+def c_out_on_proc(d):
+    # /proc passes the permission check for root, and the staging folder then failed with a
+    # message naming the staging folder (".x.partial-..."), not --out
+    if not Path("/proc/self").exists():
+        pytest.skip("no /proc")
+    return ["simulate", _short_sim(d), "--out", "/proc/beamnlp_out", "--no-figures"], 2, \
+        ["--out", "/proc/beamnlp_out'"]
+
+
 def c_json_is_a_folder(d):
     (d / "j").mkdir()
     return ["model", _design(d, "plant: experimental\n"), "--json", d / "j"], 2, ["is a folder"]
@@ -168,6 +177,13 @@ def c_control_rate_1e9(d):
     return ["simulate", _short_sim(d, "control_rate_hz: 1e9\n"), "--out", d / "out"], 2, ["control_rate_hz"]
 
 
+def c_delay_tiny(d):
+    # the internal step is refined to divide the delay: 1e-12 s would be 2e11 grid points
+    # (a 1.46 TiB MemoryError before the memory estimate counted the delay)
+    f = _short_sim(d, "effects: {time_delay: {seconds: 1e-12}}\n")
+    return ["simulate", f, "--out", d / "out"], 2, ["effects.time_delay.seconds", "GiB"]
+
+
 def c_csv_last_t_1e9(d):
     lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:40]
     lines.append("1e9," + ",".join(lines[-1].split(",")[1:]))
@@ -192,6 +208,46 @@ def c_huge_csv_cell(d):
     lines[5] = "1" * 200_000 + "," + ",".join(lines[5].split(",")[1:])
     f = _tiny_exp(d, csv_text="\n".join(lines) + "\n")
     return ["simulate", f, "--out", d / "out"], 2, ["p45.csv", "row 6"]
+
+
+def _csv_cell(d, cell):
+    lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:61]
+    parts = lines[7].split(",")
+    parts[2] = cell
+    lines[7] = ",".join(parts)
+    return _tiny_exp(d, csv_text="\n".join(lines) + "\n")
+
+
+def c_csv_cell_1e308_diagnose(d):
+    # finite, so it passed the loader; the diagnosis ran to the end and the figures raised an
+    # OverflowError traceback (matplotlib's tick formatter)
+    return ["diagnose", _csv_cell(d, "1e308"), "--out", d / "out", "--quiet"], 2, \
+        ["p45.csv", "row 8", "'Thm'", "beyond"]
+
+
+def c_csv_cell_with_underscore(d):
+    # Python's float() reads "1_000" as 1000
+    return ["simulate", _csv_cell(d, "1_000"), "--out", d / "out", "--no-figures"], 2, \
+        ["p45.csv", "row 8", "non-numeric cell '1_000'"]
+
+
+def c_diagnose_experiment_name_with_slash(d):
+    # the name became part of a figure's file name: the run failed after the whole diagnosis
+    # (exit 2 naming the staging folder's missing 'traces_00_../..' sub-folder)
+    f = _tiny_exp(d)
+    _w(f, f.read_text().replace("name: p45", "name: ../../a b/c"))
+    assert "name: ../../a b/c" in f.read_text()
+    return ["diagnose", f, "--out", d / "out", "--quiet"], 0, []
+
+
+def c_diagnose_constant_channels(d):
+    # every gap was inf; exit 0 with verdict [coulomb_friction, hub_damping] and "explained: true"
+    lines = (EXP_DIR / "p45.csv").read_text().splitlines()[:61]
+    rows = [r.split(",") for r in lines[1:]]
+    for r in rows:
+        r[2] = "0.25"                       # Thm flat
+    f = _tiny_exp(d, csv_text="\n".join([lines[0]] + [",".join(r) for r in rows]) + "\n")
+    return ["diagnose", f, "--out", d / "out", "--quiet"], 2, ["p45.yaml", "'data'", "column 'Thm'", "constant"]
 
 
 def c_csv_only_t_va_diagnose(d):
@@ -256,6 +312,23 @@ def c_max_real_positive(d):
 def c_max_real_zero(d):
     return ["design", _design(d, "plant: experimental\nconstraints: {max_real: 0}\n"), "--quiet"], 2, \
         ["constraints.max_real"]
+
+
+def c_diagnose_holdout_is_a_fit_experiment(d):
+    # the held-out gap was silently the fit gap (exit 0)
+    f = _tiny_exp(d)
+    return ["diagnose", f, "--holdout", f, "--out", d / "out", "--quiet"], 2, ["--holdout", "given twice"]
+
+
+def c_diagnose_fit_experiment_twice(d):
+    f = _tiny_exp(d)
+    return ["diagnose", f, d / "." / "p45.yaml", "--out", d / "out", "--quiet"], 2, ["given twice"]
+
+
+def c_recording_noise_huge(d):
+    # an OverflowError traceback from the noise model
+    return ["diagnose", _tiny_exp(d), "--out", d / "out", "--recording-noise", "1e300"], 2, \
+        ["--recording-noise", "<= 100"]
 
 
 def c_recording_noise_nan(d):
@@ -362,6 +435,9 @@ def test_issue17_case(case, tmp_path, monkeypatch):
         assert w in res.err, f"{case}: {w!r} not in\n{res.err}"
     if rc == 2:
         assert not (d / "out").exists()
+    if case == "diagnose_experiment_name_with_slash":
+        figs = sorted(p.name for p in (d / "out" / "figures").iterdir())
+        assert "traces_00_______a_b_c.png" in figs, figs
 
 
 def test_shipped_experiments_still_load():

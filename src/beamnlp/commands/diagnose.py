@@ -15,6 +15,10 @@ from ..errors import InputError
 from ..outputs import check_file_vs_dir, check_output_file, nonneg_float_arg, seed_arg, staged_dir
 
 
+#: the largest --recording-noise rms (V); the channels are volts (a +-10 V amplifier)
+MAX_RECORDING_NOISE_V = 100.0
+
+
 def add_arguments(p):
     p.add_argument("experiments", nargs="+", metavar="EXP.yaml", help="fit experiments")
     p.add_argument("--holdout", nargs="+", default=[], metavar="EXP.yaml",
@@ -43,6 +47,7 @@ def run(args) -> int:
     from ..reports.diagnosis import check_outputs, input_files, write_report
 
     allow = getattr(args, "allow_outside_data", False)
+    _check_distinct(args.experiments, args.holdout)
     fit = [load_experiment(p, allow_outside_data=allow) for p in args.experiments]
     hold = [load_experiment(p, allow_outside_data=allow) for p in args.holdout]
     _check_experiments(fit + hold)
@@ -54,6 +59,10 @@ def run(args) -> int:
             raise InputError(f"unknown effect {bad[0]!r} (known: {', '.join(EFFECTS)})", key="--effects")
     if args.recording_noise is not None and args.recording_noise < 0:
         raise InputError("must be >= 0", key="--recording-noise")
+    if args.recording_noise is not None and args.recording_noise > MAX_RECORDING_NOISE_V:
+        # 1e300 overflowed the noise model (OverflowError traceback)
+        raise InputError(f"must be <= {MAX_RECORDING_NOISE_V:g} V (an rms on volt-range channels)",
+                         key="--recording-noise")
     if args.min_holdout_reduction is not None and not 0.0 <= args.min_holdout_reduction < 1.0:
         raise InputError("must be in [0, 1)", key="--min-holdout-reduction")
     from pathlib import Path
@@ -95,9 +104,26 @@ def run(args) -> int:
     return 0
 
 
+def _check_distinct(fit_paths, hold_paths) -> None:
+    """Each experiment file once: a held-out experiment that is also a fit one (or a file given
+    twice) would make the held-out gap a copy of the fit gap."""
+    import os
+
+    seen = {}
+    for key, paths in (("EXP.yaml", fit_paths), ("--holdout", hold_paths)):
+        for p in paths:
+            r = os.path.realpath(p)
+            if r in seen:
+                raise InputError(f"{str(p)!r} is given twice (also as {seen[r]}); each experiment "
+                                 "is either fitted or held out, once", key=key)
+            seen[r] = key
+
+
 def _check_experiments(exps) -> None:
     """Exit 2 before any work: an experiment without a recorded output channel, or one whose
     simulation would exceed the memory budget (beamnlp.sim.config.check_sim_budget)."""
+    import numpy as np
+
     from ..config import Ctx
     from ..sim.config import check_sim_budget
     from ..sim.engine import DEFAULT_STEP_S
@@ -106,4 +132,12 @@ def _check_experiments(exps) -> None:
         if not e.outputs:
             raise InputError("no recorded output channel (Thm, ST1, ST2, ST3) to compare with",
                              file=str(e.source), key="data")
+        for c in e.outputs:
+            y = np.asarray(e.channels[c])[e.channel_mask(c)]
+            if y.size and float(np.ptp(y)) == 0.0:
+                # the gap is normalised by each channel's variation: a flat channel made every
+                # gap inf, and the verdict then named effects "explaining" inf -> inf
+                raise InputError(f"column {c!r} of the data file is constant over its kept samples "
+                                 "(the gap is normalised by its variation); drop the column or check "
+                                 "the recording", file=str(e.source), key="data")
         check_sim_budget(e, DEFAULT_STEP_S, None, Ctx(e.source), "data")
