@@ -54,6 +54,19 @@ SAMPLE_TO_SAMPLE = True
 EVENT_BITS = 14
 
 
+def recorded_channels(va, m, rec_noise, rng) -> dict:
+    """The logged record: "Va" and each instrument channel of ``m`` (samples x 4, in CHANNELS
+    order), with white recording noise of ``rec_noise`` V rms drawn from ``rng`` channel by
+    channel (the same draws in every simulator that calls this)."""
+    channels = {"Va": va}
+    for i, c in enumerate(CHANNELS):
+        y = m[:, i]
+        if rec_noise > 0:
+            y = y + rec_noise * rng.standard_normal(len(y))
+        channels[c] = y
+    return channels
+
+
 @dataclass
 class SimResult:
     """A simulated record on the experiment's sample times.
@@ -641,12 +654,7 @@ class _Sim:
                     theta_lock = znew[0]
             z = znew
 
-        channels = {"Va": out_va}
-        for i, c in enumerate(CHANNELS):
-            y = out_m[:, i]
-            if self.rec_noise > 0:
-                y = y + self.rec_noise * self.rec_rng.standard_normal(ns)
-            channels[c] = y
+        channels = recorded_channels(out_va, out_m, self.rec_noise, self.rec_rng)
         info = {"law": "open_loop" if self.open else ("sampled" if self.sampled else "continuous"),
                 "integration": self.mode, "step_s": h, "steps": K,
                 "sample_to_sample": self.coarse,

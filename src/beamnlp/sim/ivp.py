@@ -37,10 +37,9 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..plant.model import CHANNELS
 from .blas import single_thread_blas
 from .effects import Effects, parse_effects
-from .engine import DEFAULT_STEP_S, STICK_VELOCITY, SimResult, _Sim
+from .engine import DEFAULT_STEP_S, STICK_VELOCITY, SimResult, _Sim, recorded_channels
 
 log = logging.getLogger(__name__)
 
@@ -824,12 +823,7 @@ class _IVP:
                     out_stuck[i] = True
                 else:
                     out_f[i] = -self.fk * mode["d"]
-        channels = {"Va": out_va}
-        for i, ch in enumerate(CHANNELS):
-            y = out_m[:, i]
-            if b.rec_noise > 0:
-                y = y + b.rec_noise * b.rec_rng.standard_normal(ns)
-            channels[ch] = y
+        channels = recorded_channels(out_va, out_m, b.rec_noise, b.rec_rng)
         p = self.p
         law = self.law
         info = {"integrator": "ivp", "method": self.method, "rtol": self.rtol, "atol": self.atol,
