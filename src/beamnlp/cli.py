@@ -1,16 +1,25 @@
-"""The ``beamnlp`` command line (SPEC.md section 1).
+"""The ``beamnlp`` command line (docs/formats.md, section 1).
 
 Exit codes: 0 success; 1 the run completed but failed its goal; 2 bad input (one message on
 stderr naming the file and key or row, no traceback). Each subcommand lives in its own module
 ``beamnlp.commands.<name>`` exposing ``add_arguments(parser)`` and ``run(args) -> int``.
+
+Logging: ``main`` sets the one handler (stderr) for the ``beamnlp`` loggers. By default info
+lines and progress show; ``-q/--quiet`` shows only warnings and errors (no progress bars);
+``-v/--verbose`` adds debug lines with the logger's name. Both are global flags, accepted
+before or after the subcommand (``beamnlp -q design C`` or ``beamnlp design C --quiet``).
+Results printed on stdout are not affected.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from .errors import InputError
+
+log = logging.getLogger("beamnlp.cli")
 
 COMMANDS = {
     "study": "the main job: every report on the default configs into results/",
@@ -29,13 +38,32 @@ COMMANDS = {
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's own errors: exit 2 with one line
-        self.print_usage(sys.stderr)
-        print(f"beamnlp: error: {message}", file=sys.stderr)
+        self.print_usage(sys.stderr)     # before logging is set up: argparse's own channel
+        sys.stderr.write(f"beamnlp: error: {message}\n")
         raise SystemExit(2)
 
 
+def _add_verbosity(p, top: bool):
+    """-q/--quiet and -v/--verbose; on a subcommand only the long forms it lacks (some commands
+    had their own --quiet already: it keeps its meaning and also quiets the logging)."""
+    have = p._option_string_actions
+    q = ["-q", "--quiet"] if top else ["--quiet"]
+    v = ["-v", "--verbose"] if top else ["--verbose"]
+    if "--quiet" not in have:
+        p.add_argument(*q, dest="global_quiet" if top else "quiet", action="store_true",
+                       default=False if top else argparse.SUPPRESS,
+                       help="only warnings and errors on stderr (no info lines, no progress)")
+    if "--verbose" not in have:
+        p.add_argument(*v, dest="global_verbose" if top else "verbose", action="store_true",
+                       default=False if top else argparse.SUPPRESS,
+                       help="also debug lines on stderr, with the logger's name")
+
+
 def build_parser():
-    parser = _Parser(prog="beamnlp", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="beamnlp", description=__doc__.splitlines()[0],
+                     epilog="Formats, configs and presets: docs/formats.md and docs/presets.md; "
+                            "the default configs ship with the package (beamnlp.configs_path).")
+    _add_verbosity(parser, top=True)
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     sub.required = True
     mods = {}
@@ -48,15 +76,83 @@ def build_parser():
             raise
         p = sub.add_parser(name, help=help_, description=(mod.__doc__ or help_).strip().splitlines()[0])
         mod.add_arguments(p)
+        _add_verbosity(p, top=False)
         mods[name] = mod
     return parser, mods
 
 
-def main(argv=None) -> int:
-    from .config import reset_inputs
+class _StderrHandler(logging.StreamHandler):
+    """A handler on whatever ``sys.stderr`` is when a record is emitted (tests swap it)."""
 
+    def __init__(self):
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):  # StreamHandler.__init__ assigns it; the property always wins
+        pass
+
+
+_HANDLER: _StderrHandler | None = None
+
+
+def _level(args) -> int:
+    quiet = bool(getattr(args, "global_quiet", False) or getattr(args, "quiet", False))
+    verbose = bool(getattr(args, "global_verbose", False) or getattr(args, "verbose", False))
+    if quiet and verbose:
+        raise InputError("choose one of --quiet and --verbose")
+    args.quiet = quiet               # the commands that read args.quiet see the global flag too
+    args.verbose = verbose
+    return logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO
+
+
+def _setup_logging(level: int):
+    """Install the one stderr handler for this run; returns the state to restore (or None when
+    an outer ``main`` already installed it)."""
+    global _HANDLER
+    if _HANDLER is not None:
+        return None
+    _HANDLER = _StderrHandler()
+    fmt = "%(levelname)s %(name)s: %(message)s" if level <= logging.DEBUG else "%(message)s"
+    _HANDLER.setFormatter(logging.Formatter(fmt))
+    pkg = logging.getLogger("beamnlp")
+    saved = pkg.level
+    pkg.setLevel(level)
+    pkg.addHandler(_HANDLER)
+    return saved
+
+
+def _restore_logging(saved):
+    global _HANDLER
+    if saved is None:
+        return
+    pkg = logging.getLogger("beamnlp")
+    pkg.removeHandler(_HANDLER)
+    pkg.setLevel(saved)
+    _HANDLER = None
+
+
+def main(argv=None) -> int:
     parser, mods = build_parser()
     args = parser.parse_args(argv)
+    try:
+        level = _level(args)
+    except InputError as exc:
+        sys.stderr.write(f"beamnlp: error: {exc}\n")
+        return 2
+    saved = _setup_logging(level)
+    try:
+        return _run(args, mods)
+    finally:
+        _restore_logging(saved)
+
+
+def _run(args, mods) -> int:
+    from .config import reset_inputs
+
     reset_inputs()               # the files this run reads (outputs may never be one of them)
     try:
         for name in ("out", "json", "rootlocus", "config", "configs", "experiment"):
@@ -64,10 +160,10 @@ def main(argv=None) -> int:
                 raise InputError("must not be empty", key=f"--{name}")
         return int(mods[args.command].run(args) or 0)
     except InputError as exc:
-        print(f"beamnlp {args.command}: {exc}", file=sys.stderr)
+        log.error("beamnlp %s: %s", args.command, exc)
         return 2
     except KeyboardInterrupt:
-        print("beamnlp: interrupted", file=sys.stderr)
+        log.error("beamnlp: interrupted")
         return 130
     except BrokenPipeError:      # output piped into e.g. `head`: stop quietly
         import os
@@ -77,8 +173,12 @@ def main(argv=None) -> int:
         return 141               # the shell's code for SIGPIPE: the run's own outcome is unknown
     except OSError as exc:       # e.g. a disk filling up while writing: one line, no traceback
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        print(f"beamnlp {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
+        log.error("beamnlp %s: %s%s", args.command, where, exc.strerror or exc)
         return 2
+    except Exception as exc:     # not bad input: a bug. Say so, then let the traceback show it.
+        log.error("beamnlp %s: internal error (%s: %s); this is a bug in beamnlp, please report "
+                  "it with the traceback below", args.command, type(exc).__name__, exc)
+        raise
 
 
 if __name__ == "__main__":  # pragma: no cover

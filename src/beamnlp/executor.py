@@ -195,7 +195,7 @@ class _Progress:
         self.total, self.desc, self.done = total, desc, 0
         self.t0 = time.perf_counter()
         self.bar = None
-        if enabled and total > 0 and _stderr_is_tty():
+        if enabled and total > 0 and _stderr_is_tty() and _info_shown():
             try:
                 from tqdm import tqdm
 
@@ -226,9 +226,15 @@ def _stderr_is_tty() -> bool:
         return False
 
 
+def _info_shown() -> bool:
+    """Info lines (and so progress bars) show: nobody configured logging, or it lets INFO through
+    (``beamnlp --quiet`` sets the 'beamnlp' loggers to WARNING)."""
+    return not log.hasHandlers() or log.isEnabledFor(logging.INFO)
+
+
 def _emit(level, msg):
     """Log through 'beamnlp.executor'; if nobody configured logging, one plain line on stderr."""
-    if not logging.getLogger().handlers and not log.handlers:
+    if not log.hasHandlers():
         if level >= logging.INFO:
             print(msg, file=sys.stderr, flush=True)
         return

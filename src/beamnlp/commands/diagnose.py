@@ -9,10 +9,12 @@ simulation failed), 2 for bad input.
 """
 from __future__ import annotations
 
-import sys
+import logging
 
 from ..errors import InputError
 from ..outputs import check_file_vs_dir, check_output_file, nonneg_float_arg, seed_arg, staged_dir
+
+log = logging.getLogger(__name__)
 
 
 #: the largest --recording-noise rms (V); the channels are volts (a +-10 V amplifier)
@@ -42,7 +44,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..diagnosis.candidates import EFFECTS
-    from ..diagnosis.core import DiagnosisError, Options, diagnose, stderr_progress
+    from ..diagnosis.core import DiagnosisError, Options, diagnose
     from ..experiment import load_experiment
     from ..reports.diagnosis import check_outputs, input_files, write_report
 
@@ -78,12 +80,12 @@ def run(args) -> int:
                    seed=args.seed, calibrate=args.calibrate,
                    **({} if args.min_holdout_reduction is None
                       else {"min_holdout_reduction": args.min_holdout_reduction}),
-                   progress=None if args.quiet else stderr_progress)
+                   progress=None if args.quiet else log.info)
     with staged_dir(args.out) as tmp:     # the folder is checked now and written at the end
         try:
             d = diagnose(fit, hold, options=opts)
         except DiagnosisError as exc:
-            print(f"beamnlp diagnose: {exc}", file=sys.stderr)
+            log.error("beamnlp diagnose: %s", exc)
             return 1                      # nothing staged: nothing is written
         res = write_report(d, tmp, None)
     if args.json:

@@ -6,7 +6,7 @@ term K_T K_B / R_a from 0 to infinity (the seed's Fig. 5.2).
 """
 from __future__ import annotations
 
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,8 @@ from ..config import Ctx, check_keys, load_yaml
 from ..jsonio import write_json
 from ..outputs import FIGURE_TYPES, check_output_file, staged_file
 from ..plant.config import PLANT_KEYS, plant_from_config
+
+log = logging.getLogger(__name__)
 
 #: keys a config may carry beside ``plant``; they belong to the other commands
 OTHER_KEYS = {"format", "name", "plants", "controller", "constraints", "objective", "solver",
@@ -68,5 +70,5 @@ def run(args) -> int:
 
         with staged_file(args.rootlocus) as tmp:
             plot_root_locus(plant, tmp)
-        print(f"root locus -> {args.rootlocus}", file=sys.stderr)
+        log.info("root locus -> %s", args.rootlocus)
     return 0

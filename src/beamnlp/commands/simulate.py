@@ -10,7 +10,7 @@ Exit code 1 if the response diverged (non-finite or beyond 1e6).
 from __future__ import annotations
 
 import csv
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,8 @@ from ..errors import ConfigError
 from ..sim.config import INTEGRATORS, load_sim_config, result_experiment
 from ..sim.effects import effects_to_config
 from ..sim.engine import fit_percent
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
@@ -161,8 +163,8 @@ def run(args) -> int:
 
 
 def _run(args, setup, out: Path, final: Path) -> int:
-    print(f"simulating {setup.experiment.name} ({setup.manoeuvre}, "
-          f"{len(setup.experiment.t)} samples)", file=sys.stderr)
+    log.info("simulating %s (%s, %d samples)", setup.experiment.name, setup.manoeuvre,
+             len(setup.experiment.t))
     res = setup.run()
     finite = all(np.all(np.isfinite(v)) for v in res.channels.values()) and np.all(np.isfinite(res.states))
     diverged = (not finite) or float(np.max(np.abs(res.states))) > 1e6
@@ -181,13 +183,13 @@ def _run(args, setup, out: Path, final: Path) -> int:
         # with the same config reproduces it exactly
         ypath = final / write_experiment(exp, out, args.experiment, digits=17).name
         s["experiment"] = str(ypath)
-        print(f"experiment -> {ypath}", file=sys.stderr)
+        log.info("experiment -> %s", ypath)
     write_json(out / "summary.json", s)
     print(f"peak torque {res.peak_torque:.4g} lb in, rms torque {res.rms_torque:.4g} lb in, "
           f"final theta {s['final_theta_deg']:.4g} deg (reference {setup.experiment.reference_deg:g})")
     if "fit_percent" in s:
         print("fit %: " + ", ".join(f"{c} {v:.2f}" for c, v in s["fit_percent"].items()))
     if diverged:
-        print("the response diverged", file=sys.stderr)
+        log.warning("the response diverged")
         return 1, s
     return 0, s

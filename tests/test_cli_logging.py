@@ -1,0 +1,85 @@
+"""Logging from the command line: one handler set in cli.main, -q/--quiet and -v/--verbose."""
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from beamnlp import cli, executor
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = str(ROOT / "configs" / "experimental.yaml")
+
+
+def _model(tmp_path, *flags, before=()):
+    png = tmp_path / "rl.png"
+    return [*before, "model", CFG, "--rootlocus", str(png), *flags]
+
+
+@pytest.mark.parametrize("argv_kind", ["before", "after"])
+def test_quiet_silences_info_lines_before_or_after_the_subcommand(tmp_path, capsys, argv_kind):
+    argv = _model(tmp_path, before=["--quiet"]) if argv_kind == "before" else _model(tmp_path, "--quiet")
+    assert cli.main(argv) == 0
+    out, err = capsys.readouterr()
+    assert "frequencies (rad/s)" in out          # results on stdout are not affected
+    assert "root locus ->" not in err and err == ""
+
+
+def test_default_shows_info_and_verbose_adds_logger_names(tmp_path, capsys):
+    assert cli.main(_model(tmp_path)) == 0
+    err = capsys.readouterr().err
+    assert err.strip() == f"root locus -> {tmp_path / 'rl.png'}"
+    (tmp_path / "rl.png").unlink()
+    assert cli.main(_model(tmp_path, before=["-v"])) == 0
+    assert "INFO beamnlp.commands.model: root locus ->" in capsys.readouterr().err
+
+
+def test_quiet_and_verbose_together_is_bad_input(capsys):
+    assert cli.main(["-q", "model", CFG, "--verbose"]) == 2
+    assert capsys.readouterr().err.strip() == "beamnlp: error: choose one of --quiet and --verbose"
+
+
+def test_the_handler_is_removed_after_main(tmp_path, capsys):
+    cli.main(_model(tmp_path, "--quiet"))
+    pkg = logging.getLogger("beamnlp")
+    assert cli._HANDLER is None and not any(isinstance(h, cli._StderrHandler) for h in pkg.handlers)
+
+
+def test_exit_2_message_reaches_stderr_as_one_line_even_quiet():
+    r = subprocess.run([sys.executable, "-m", "beamnlp", "-q", "model", "no/such.yaml"],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert r.returncode == 2
+    assert r.stderr.strip() == "beamnlp model: no/such.yaml: config file not found"
+    assert r.stdout == ""
+
+
+def test_an_internal_bug_surfaces_as_a_bug(monkeypatch, capsys):
+    from beamnlp.commands import model
+
+    def broken(args):
+        raise ZeroDivisionError("a simulated bug")
+
+    monkeypatch.setattr(model, "run", broken)
+    with pytest.raises(ZeroDivisionError):
+        cli.main(["-q", "model", CFG])
+    err = capsys.readouterr().err
+    assert "internal error (ZeroDivisionError: a simulated bug)" in err and "please report" in err
+
+
+def test_quiet_turns_off_the_executor_progress_and_its_summary_line(capsys):
+    saved = cli._setup_logging(logging.WARNING)
+    try:
+        assert not executor._info_shown()
+        assert executor.run_batch(abs, [-1, -2], workers=1, desc="quiet batch") == [1, 2]
+    finally:
+        cli._restore_logging(saved)
+    assert "quiet batch" not in capsys.readouterr().err
+    saved = cli._setup_logging(logging.INFO)
+    try:
+        assert executor._info_shown()
+        executor.run_batch(abs, [-1, -2], workers=1, desc="loud batch")
+    finally:
+        cli._restore_logging(saved)
+    assert "loud batch: 2/2 tasks" in capsys.readouterr().err
