@@ -294,6 +294,11 @@ def structure_from_config(spec, ctx: Ctx) -> Structure:
 
 
 def problem_from_config(path: str | Path, solver_override: str | None = None) -> DesignProblem:
+    """A ``DesignProblem`` from a design config (docs/formats.md, section 2).
+
+    ``solver_override`` replaces the config's ``solver``. Raises ``ConfigError`` (exit 2 on
+    the command line) naming the file and key for any bad value or unknown key.
+    """
     path = Path(path)
     data = load_yaml(path)
     ctx = Ctx(path)

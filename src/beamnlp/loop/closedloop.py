@@ -1,6 +1,6 @@
 """The thesis's closed loop: direct output feedback with rate estimators (Ch. 3).
 
-Control law (SEED-FACTS.md):
+Control law (docs/presets.md):
 
     V_a = G_sys (r - sum_j GP_j m_j - sum_j GV_j w_j),         m = T q
     w_j' = g0_j (m_j' - g2 w_j)       (rate estimator on measurement j, w_j ~ m_j'/g2)
@@ -21,6 +21,21 @@ import numpy as np
 from ..plant.model import CHANNELS, Plant
 
 SHORT = {"Thm": "th", "ST1": "ST1", "ST2": "ST2", "ST3": "ST3"}
+STRUCTURES = ("full", "partial", "position")
+
+
+class GainNameError(KeyError, ValueError):
+    """A gain name the closed loop does not have; the message lists the valid ones.
+
+    A ``KeyError`` (as before) and a ``ValueError``; ``str()`` is the plain message.
+    """
+
+    def __init__(self, name, valid, what="gain"):
+        self.name, self.valid = name, tuple(valid)
+        super().__init__(f"unknown {what} {name!r}; valid: {', '.join(self.valid)}")
+
+    def __str__(self):
+        return str(self.args[0])
 
 
 @dataclass(frozen=True)
@@ -41,13 +56,32 @@ class Structure:
 
     @classmethod
     def named(cls, name: str, g2: float = 10.0) -> "Structure":
+        """One of the thesis's structures by name.
+
+        Parameters
+        ----------
+        name : {"full", "partial", "position"}
+            ``full``: 11 gains (position gains on all four channels, estimators on Thm, ST2,
+            ST3); ``partial``: 7 gains (no strain-rate estimators); ``position``: G_sys, G_th.
+        g2 : float, optional
+            The estimators' fixed g2 (10 in the thesis).
+
+        Returns
+        -------
+        Structure
+
+        Raises
+        ------
+        GainNameError
+            For another name (a ``KeyError``); the message lists the valid names.
+        """
         if name == "full":
             return cls(CHANNELS, ("Thm", "ST2", "ST3"), g2)
         if name == "partial":
             return cls(CHANNELS, ("Thm",), g2)
         if name == "position":
             return cls(("Thm",), (), g2)
-        raise KeyError(name)
+        raise GainNameError(name, STRUCTURES, what="structure")
 
     @property
     def gain_names(self) -> tuple:
@@ -81,7 +115,7 @@ class Structure:
 
 
 def all_gain_names() -> tuple:
-    """Every gain name the law of SEED-FACTS.md knows (for reading experiment files)."""
+    """Every gain name the thesis's law (docs/presets.md) knows (for reading experiment files)."""
     s = Structure(CHANNELS, CHANNELS, integral=True)
     return s.gain_names
 
@@ -206,16 +240,42 @@ class ClosedLoop:
 
     # ------------------------------------------------------------------ helpers
     def gains_vector(self, gains: dict) -> np.ndarray:
-        """Gain vector from a name->value mapping; absent gains are 0, G_sys defaults to 1."""
+        """Gain vector (ordered as ``names``) from a name -> value mapping.
+
+        Parameters
+        ----------
+        gains : mapping of str to float
+            Gains by name (``self.names``); absent gains are 0, ``G_sys`` defaults to 1.
+            A design's ``result.gains`` can be passed as it is.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(n_gains,)``.
+
+        Raises
+        ------
+        GainNameError
+            For a name this structure does not have (a ``KeyError`` and ``ValueError``); the
+            message lists the valid names.
+
+        Examples
+        --------
+        >>> from beamnlp.plant import preset
+        >>> loop = ClosedLoop(preset("experimental"), Structure.named("partial"))
+        >>> loop.gains_vector({"G_th": 1.8})
+        array([1. , 1.8, 0. , 0. , 0. , 0. , 0. ])
+        """
         G = np.zeros(self.n_gains)
         G[0] = 1.0
         for k, v in gains.items():
             if k not in self.names:
-                raise KeyError(k)
+                raise GainNameError(k, self.names)
             G[self.names.index(k)] = v
         return G
 
     def gains_dict(self, G) -> dict:
+        """Name -> value mapping of a gain vector (the inverse of ``gains_vector``)."""
         return {k: float(v) for k, v in zip(self.names, G)}
 
     def position_stiffness(self, G) -> float:
@@ -226,7 +286,7 @@ class ClosedLoop:
         return float(self.plant.B[0] * G[0] * G[self.i_pos[j]] * self.plant.T[0, 0])
 
     def reference_input(self, G, theta_ref_rad: float) -> float:
-        """r = G_th G_pot theta_ref (SEED-FACTS): zero steady-state error without friction."""
+        """r = G_th G_pot theta_ref (docs/presets.md): zero steady-state error without friction."""
         if "Thm" not in self.structure.position:
             return 0.0
         j = self.structure.position.index("Thm")

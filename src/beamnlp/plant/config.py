@@ -1,6 +1,6 @@
-"""Plant configs (SPEC.md section 5): a preset name or a mapping.
+"""Plant configs (docs/formats.md, section 5): a preset name or a mapping.
 
-Accepted keys of the mapping (SPEC.md, then the project's own):
+Accepted keys of the mapping (docs/formats.md, then the project's own):
 
 ```yaml
 plant:

@@ -26,7 +26,7 @@ THESIS_BETA_L = (1.8751, 4.6941, 7.8548)
 #: App. B final tuned damping in the tabulated modal coordinates (lb s/in) and the hub's
 THESIS_MODAL_C = (0.0005, 0.00008, 0.00003)
 THESIS_HUB_C = 0.72
-#: modal damping ratios equivalent to THESIS_MODAL_C (SEED-FACTS)
+#: modal damping ratios equivalent to THESIS_MODAL_C (docs/presets.md)
 THESIS_ZETA = (0.0131, 0.00064, 0.000083)
 
 
@@ -246,16 +246,47 @@ def _modal_zetas(count, beta_l, zeta=None) -> np.ndarray:
 
 
 def preset(name: str, **kw) -> Plant:
-    """The pinned presets of SEED-FACTS.md: ``experimental`` (torque) or ``example`` (voltage)."""
+    """One of the pinned presets (docs/presets.md).
+
+    Parameters
+    ----------
+    name : {"experimental", "example"}
+        ``experimental``: the torque-driven rig (B1 = 0.7625 lb in/V, no back EMF);
+        ``example``: the voltage-driven system with the back EMF exaggerated to 100.
+    **kw
+        Passed to ``build_plant`` (e.g. ``integrals="exact", count=6``, ``damping="none"``).
+
+    Returns
+    -------
+    Plant
+
+    Raises
+    ------
+    KeyError
+        For another name; the message lists the presets.
+
+    Examples
+    --------
+    >>> p = preset("experimental")
+    >>> [round(f, 2) for f in p.frequencies()]
+    [14.11, 36.45, 66.32]
+    """
     if name == "experimental":
         motor = MotorParams(drive="torque", input_gain=2.0 * 6.1 / 16.0, back_emf=0.0)
     elif name == "example":
         # B1 = G_A K_T / R_a with R_a = 1.02552; back EMF exaggerated to 100 (Ch. 2)
         motor = MotorParams(drive="voltage", input_gain=2.0 * 6.1 / 16.0 / 1.02552, back_emf=100.0)
     else:
-        raise KeyError(name)
+        raise UnknownPresetError(name)
     kw.setdefault("motor", motor)
     return build_plant(name, **kw)
 
 
 PRESETS = ("experimental", "example")
+
+
+class UnknownPresetError(KeyError, ValueError):
+    """A preset name other than ``PRESETS``; ``str()`` lists the valid ones."""
+
+    def __str__(self):
+        return f"unknown preset {self.args[0]!r}; valid: {', '.join(PRESETS)}"

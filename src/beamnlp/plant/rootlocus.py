@@ -28,6 +28,7 @@ def root_locus(plant: Plant, values=None):
 
 
 def plot_root_locus(plant: Plant, path, values=None):
+    """Draw ``root_locus(plant, values)`` into the figure file ``path`` (Fig. 5.2; whole and zoomed)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -28,17 +28,22 @@ c_k[m] = Ã_k[m, i] / (lambda_i - lambda_m) (m != i, 0 for m = i), and
 (differentiate A v = lambda v three times and multiply by the left eigenvector). They give
 the exact Hessian of the PI (``sensitivity(..., hessian=True)``).
 
-Sensitivity matrix (SEED-FACTS.md, Table 7.3): S[i, j] = (G_i / Re lambda_j) d Re lambda_j / dG_i,
+Sensitivity matrix (docs/presets.md, Table 7.3): S[i, j] = (G_i / Re lambda_j) d Re lambda_j / dG_i,
 j over the distinct eigenvalues with each conjugate pair counted once; PI = sum S^2.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 #: relative separation below which two eigenvalues count as repeated
 REPEAT_TOL = 1e-7
+
+
+class NonFinitePIWarning(RuntimeWarning):
+    """``analyse`` found PI = nan or inf; the message names the cause (``Sensitivity.reason``)."""
 
 
 @dataclass
@@ -184,6 +189,32 @@ class Sensitivity:
     eig_index: np.ndarray       # which eigenvalues the columns are
     repeated: list
     hess: np.ndarray | None = None   # d2PI/dG2 (n_gains, n_gains), exact (third derivatives)
+    #: why PI is not finite (None when it is): repeated eigenvalues, a zero real part, ...
+    reason: str | None = None
+
+
+def _fmt(z) -> str:
+    z = complex(z)
+    return f"{z.real:.4g}" if z.imag == 0 else f"{z.real:.4g}{z.imag:+.4g}j"
+
+
+def nonfinite_reason(G, spec: Spectrum) -> str:
+    """Why the PI of gains ``G`` with spectrum ``spec`` is not finite, in one sentence."""
+    G = np.asarray(G, dtype=float)
+    if not np.all(np.isfinite(G)):
+        return "some gains are not finite"
+    if not np.all(np.isfinite(spec.values)):
+        return "the closed-loop matrix has non-finite eigenvalues"
+    causes = []
+    if spec.repeated:
+        pairs = ", ".join(f"{_fmt(spec.values[i])} (#{i}) = {_fmt(spec.values[m])} (#{m})"
+                          for i, m in spec.repeated)
+        causes.append(f"repeated eigenvalues {pairs}: their derivatives do not exist")
+    zero = [i for i in spec.distinct if spec.values[i].real == 0.0]
+    if zero:
+        causes.append("eigenvalues with zero real part (" + ", ".join(_fmt(spec.values[i]) for i in zero)
+                      + "): S divides by Re(lambda)")
+    return "; ".join(causes) or "the eigenvalue derivatives are not finite (an ill-conditioned eigenbasis)"
 
 
 def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=None) -> Sensitivity:
@@ -230,13 +261,62 @@ def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=N
             hess = 2.0 * H
         else:
             hess = None
-        return Sensitivity(S, pi, grad, idx, list(spec.repeated), hess)
-    return Sensitivity(S, pi, grad, idx, list(spec.repeated))
+        return Sensitivity(S, pi, grad, idx, list(spec.repeated), hess,
+                           None if np.isfinite(pi) else nonfinite_reason(G, spec))
+    return Sensitivity(S, pi, grad, idx, list(spec.repeated),
+                       reason=None if np.isfinite(pi) else nonfinite_reason(G, spec))
 
 
-def analyse(loop, G, second: bool = True):
-    """Spectrum, derivatives and sensitivity of a ClosedLoop at gains G (convenience)."""
+def analyse(loop, G, second: bool = True, warn: bool = True):
+    """Spectrum, eigenvalue derivatives and sensitivity of a closed loop at one gain vector.
+
+    Parameters
+    ----------
+    loop : beamnlp.loop.ClosedLoop
+        The plant and control structure.
+    G : array_like
+        Gains ordered as ``loop.names`` (``loop.gains_vector(mapping)`` builds it).
+    second : bool, optional
+        Also the second eigenvalue derivatives and the PI's gradient (default True).
+    warn : bool, optional
+        Warn (``NonFinitePIWarning``) when PI is not finite, naming the cause (default True).
+
+    Returns
+    -------
+    spec : Spectrum
+        Eigenvalues ``spec.values`` (ordered by real part), right/left eigenvectors,
+        ``spec.repeated`` index pairs, ``spec.max_real``.
+    der : Derivatives
+        ``der.d1[i, k]`` = d lambda_i / dG_k and ``der.d2[i, k, l]`` (None unless ``second``).
+    sens : Sensitivity
+        ``sens.S`` the normalised sensitivity matrix, ``sens.pi`` = sum S^2, ``sens.grad`` =
+        dPI/dG (None unless ``second``), ``sens.reason`` when PI is not finite.
+
+    Warns
+    -----
+    NonFinitePIWarning
+        PI is nan or inf: repeated eigenvalues (e.g. zero estimator gains: each leaves its
+        estimator state at lambda = 0), a zero real part, or non-finite gains.
+
+    Examples
+    --------
+    >>> from beamnlp.plant import preset
+    >>> from beamnlp.loop import ClosedLoop, Structure
+    >>> loop = ClosedLoop(preset("experimental"), Structure.named("position"))
+    >>> spec, der, sens = analyse(loop, loop.gains_vector({"G_th": 1.8}))
+    >>> bool(spec.max_real < 0)
+    True
+    """
     spec = eigen(loop.A(G))
     der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=second)
     sens = sensitivity(G, spec, der, gradient=second)
+    if sens.reason is not None:
+        zero = [loop.names[i] for i in np.concatenate([loop.i_est, loop.i_lp]).astype(int)
+                if float(np.asarray(G, dtype=float)[i]) == 0.0]
+        if zero:
+            sens.reason += (f" (zero filter gains {', '.join(zero)}: each leaves its filter state at"
+                            " lambda = 0; give them values, e.g. a design's, or use a structure"
+                            " without those filters)")
+        if warn:
+            warnings.warn(f"PI is not finite: {sens.reason}", NonFinitePIWarning, stacklevel=2)
     return spec, der, sens
