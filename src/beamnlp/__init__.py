@@ -9,6 +9,8 @@ Functions
 ---------
 configs_path
     Path of a default config shipped with the package (``configs_path("experimental.yaml")``).
+default_config
+    A command's default config: ``configs/<name>`` in a checkout's root, else the packaged path.
 preset
     The pinned plants ``"experimental"`` and ``"example"`` (``beamnlp.plant.preset``).
 analyse
@@ -94,6 +96,31 @@ def configs_path(name: str = "") -> Path:
     return CONFIGS_DIR / rel
 
 
+def default_config(name: str) -> str:
+    """A command's default config: ``configs/<name>``, from any working directory.
+
+    Parameters
+    ----------
+    name : str
+        A path inside the configs folder, e.g. ``"ist/rig.yaml"``.
+
+    Returns
+    -------
+    str
+        The relative ``configs/<name>`` when the working directory's ``configs/`` is the
+        packaged one (a checkout's root, so reports name the config as they always did),
+        otherwise the absolute ``configs_path(name)``.
+    """
+    packaged = configs_path(name)
+    local = Path("configs") / name
+    try:
+        if local.exists() and packaged.exists() and local.samefile(packaged):
+            return str(local)
+    except OSError:
+        pass
+    return str(packaged)
+
+
 _EXPORTS = {
     "preset": ".plant", "ClosedLoop": ".loop", "Structure": ".loop", "analyse": ".spectral",
     "problem_from_config": ".design", "solve": ".design",
@@ -101,5 +128,5 @@ _EXPORTS = {
 }
 __getattr__, __dir__ = lazy(__name__, _EXPORTS)
 
-__all__ = ["__version__", "configs_path", "CONFIGS_DIR", "InputError", "ConfigError", "DataError",
+__all__ = ["__version__", "configs_path", "default_config", "CONFIGS_DIR", "InputError", "ConfigError", "DataError",
            *_EXPORTS]

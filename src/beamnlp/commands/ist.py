@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .. import default_config
 from ..errors import InputError
 from ..jsonio import write_json
 
@@ -17,7 +18,7 @@ DEFAULT_CONFIG = "configs/ist/rig.yaml"
 
 
 def add_arguments(p):
-    p.add_argument("--config", default=DEFAULT_CONFIG, help=f"study config (default {DEFAULT_CONFIG})")
+    p.add_argument("--config", default=default_config("ist/rig.yaml"), help=f"study config (default {DEFAULT_CONFIG})")
     p.add_argument("--out", default="results/ist", help="output folder (default results/ist)")
     p.add_argument("--json", help="also write the summary JSON here")
     p.add_argument("--no-diagnosis", action="store_true", help="calibrate and validate only")

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .. import default_config
+
 
 def add_arguments(p):
     p.add_argument("--out", default="results/responses")
-    p.add_argument("--configs", default="configs/thesis", help="folder of the thesis design configs")
+    p.add_argument("--configs", default=default_config("thesis"), help="folder of the thesis design configs")
     p.add_argument("--quick", action="store_true", help="(same run; accepted for the study driver)")
 
 

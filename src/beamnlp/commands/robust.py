@@ -8,9 +8,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .. import default_config
+
 
 def add_arguments(p):
-    p.add_argument("--config", default="configs/robust.yaml", help="robust design config")
+    p.add_argument("--config", default=default_config("robust.yaml"), help="robust design config")
     p.add_argument("--configs", default=None, help="folder of the thesis-style design configs "
                    "(default: the robust config's folder)")
     p.add_argument("--out", default="results/robust")
@@ -26,7 +28,7 @@ def run(args) -> int:
     from ..design.problem import problem_from_config
     from ..outputs import staged_dir
 
-    cfg = Path(getattr(args, "config", None) or "configs/robust.yaml")
+    cfg = Path(getattr(args, "config", None) or default_config("robust.yaml"))
     if not cfg.is_file():
         raise ConfigError("file not found", file=str(cfg))
     cdir = Path(getattr(args, "configs", None) or cfg.parent)

@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from .. import default_config
+
 log = logging.getLogger(__name__)
 
 PARTS = ("model", "thesis", "responses", "compare", "robust", "ist")
@@ -137,7 +139,7 @@ def _argv(part: str, out: Path, quick: bool) -> list:
     """The part's own command line, as the README documents it."""
     q = ["--quick"] if quick else []
     return {"thesis": ["--out", str(out / "thesis")] + q,
-            "compare": ["configs/experimental.yaml", "--out", str(out / "compare")] + q,
+            "compare": [default_config("experimental.yaml"), "--out", str(out / "compare")] + q,
             "responses": ["--out", str(out / "responses")],
             "robust": ["--out", str(out / "robust")] + q,
             "ist": ["--out", str(out / "ist")] + (["--no-diagnosis"] if quick else [])}[part]
