@@ -7,7 +7,7 @@ from beamnlp.plant.model import preset
 
 
 def test_table_5_1_experimental_undamped():
-    """Table 5.1 / SEED-FACTS: 13.81, 37.74, 68.90 rad/s to 0.01 rad/s."""
+    """Table 5.1 / docs/presets.md: 13.81, 37.74, 68.90 rad/s to 0.01 rad/s."""
     f = preset("experimental", damping="none").frequencies()
     np.testing.assert_allclose(f, [13.81, 37.74, 68.90], atol=0.01)
 
@@ -23,7 +23,7 @@ def test_table_5_1_example_undamped():
     (6, [14.70, 47.64, 99.43, 170.2, 261.0, 611.7]),
 ])
 def test_exact_integrals_frequencies(count, expected):
-    """SEED-FACTS: exact integrals, undamped, torque-driven, to 0.1 %."""
+    """docs/presets.md: exact integrals, undamped, torque-driven, to 0.1 %."""
     f = preset("experimental", damping="none", integrals="exact", count=count).frequencies()
     np.testing.assert_allclose(f, expected, rtol=1e-3)
 
@@ -77,7 +77,7 @@ def test_naive_form_cancels_catastrophically():
 
 
 def test_pinned_instrumentation_rows():
-    """SEED-FACTS's T rows (V per unit modal amplitude) and the pot gain 10/pi."""
+    """docs/presets.md's T rows (V per unit modal amplitude) and the pot gain 10/pi."""
     T = preset("experimental").T
     np.testing.assert_allclose(T[0, 0], 10 / np.pi)
     np.testing.assert_allclose(T[1, 1:], [0.7545, 3.4086, 9.7285], atol=2e-4)
@@ -104,7 +104,7 @@ def test_hub_inertia_and_coupling():
     assert p.M[0, 0] == pytest.approx(6.9e-5 * 44.5 ** 3 / 3)
     assert p.M[0, 0] == pytest.approx(2.02679, rel=1e-5)
     pe = preset("experimental", integrals="exact", count=3)
-    # alpha_1 = -0.5688 L^2 per unit psi; times sqrt(1.855) = -0.7747 L^2 (SEED-FACTS)
+    # alpha_1 = -0.5688 L^2 per unit psi; times sqrt(1.855) = -0.7747 L^2 (docs/presets.md)
     assert pe.M[0, 1] / 6.9e-5 / 44.5 ** 2 * np.sqrt(1.855) == pytest.approx(-0.7747, abs=1e-4)
 
 

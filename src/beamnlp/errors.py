@@ -24,4 +24,4 @@ class ConfigError(InputError):
 
 
 class DataError(InputError):
-    """A malformed experiment file (SPEC.md section 3)."""
+    """A malformed experiment file (docs/formats.md, section 3)."""

@@ -1,4 +1,4 @@
-"""Experiment files (SPEC.md section 3, ``beamnlp-experiment/1``): a YAML and the CSV it names.
+"""Experiment files (docs/formats.md, section 3, ``beamnlp-experiment/1``): a YAML and the CSV it names.
 
 Readers reject, with one message naming the file and the row or key: a missing or
 non-monotonic ``t``, NaN or non-numeric cells, unknown channels, a missing CSV, an unknown

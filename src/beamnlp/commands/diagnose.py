@@ -1,4 +1,4 @@
-"""Sim-to-real gap diagnosis of experiment files (SPEC.md sections 1 and 4).
+"""Sim-to-real gap diagnosis of experiment files (docs/formats.md, sections 1 and 4).
 
 ``beamnlp diagnose EXP.yaml... [--holdout EXP.yaml...] --out DIR [--json F]``: simulates each
 experiment with its nominal model, locates the residual (channel, band, window), fits every

@@ -1,4 +1,4 @@
-"""Open-loop analysis of the plant in CONFIG: eigenvalues, frequencies, matrices (SPEC.md section 1).
+"""Open-loop analysis of the plant in CONFIG: eigenvalues, frequencies, matrices (docs/formats.md, section 1).
 
 CONFIG is any beamnlp config with a ``plant`` key (design, simulation or experiment file),
 or a plant YAML itself. ``--rootlocus FIG`` also draws the eigenvalues against the back-EMF

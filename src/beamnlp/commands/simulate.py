@@ -1,10 +1,10 @@
-"""Time response of a simulation config (SPEC.md section 5) into --out DIR.
+"""Time response of a simulation config (docs/formats.md, section 5) into --out DIR.
 
 Writes DIR/response.csv (t, Va, Thm, ST1, ST2, ST3, theta_deg, torque_lb_in, friction_lb_in,
 stuck), DIR/response.png (angle, strain outputs, motor torque, like the seed's Figs.
 7.5-7.22), DIR/strains.png (one panel per gauge, like Figs. 7.3, 7.4, 7.14), DIR/summary.json; with ``--experiment NAME`` also NAME.yaml + NAME.csv in the
-experiment format (SPEC.md section 3). When the config names a ``data`` file the recorded
-channels are drawn too and the fit% of every channel is reported (SPEC.md section 4).
+experiment format (docs/formats.md, section 3). When the config names a ``data`` file the recorded
+channels are drawn too and the fit% of every channel is reported (docs/formats.md, section 4).
 Exit code 1 if the response diverged (non-finite or beyond 1e6).
 """
 from __future__ import annotations
@@ -28,9 +28,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
-    p.add_argument("config", help="simulation config (SPEC.md section 5) or an experiment YAML")
+    p.add_argument("config", help="simulation config (docs/formats.md, section 5) or an experiment YAML")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (SPEC.md section 3)")
+    p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (docs/formats.md, section 3)")
     p.add_argument("--json", help="write the summary JSON here too")
     p.add_argument("--seed", type=seed_arg, help="override the config's seed (an integer >= 0)")
     p.add_argument("--allow-outside-data", action="store_true",
