@@ -60,7 +60,9 @@ def _add_verbosity(p, top: bool):
 
 
 def build_parser():
-    parser = _Parser(prog="beamnlp", description=__doc__.splitlines()[0],
+    parser = _Parser(prog="beamnlp", description="Gain design, simulation and sim-to-real diagnosis "
+                     "of a flexible beam on a DC servo motor. Exit codes: 0 success, 1 the run failed "
+                     "its goal, 2 bad input.",
                      epilog="Formats, configs and presets: docs/formats.md and docs/presets.md; "
                             "the default configs ship with the package (beamnlp.configs_path).")
     _add_verbosity(parser, top=True)
