@@ -33,9 +33,10 @@ def test_every_exported_name_resolves_and_is_documented(name):
 
 def _readme_snippet() -> str:
     text = (ROOT / "README.md").read_text()
-    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert len(blocks) == 1, "the README has one Python snippet"
-    return blocks[0]
+    # the snippet announced as the one this test runs
+    m = re.search(r"tests/test_api\.py.*?```python\n(.*?)```", text, flags=re.S)
+    assert m, "README: the Python snippet after the mention of tests/test_api.py"
+    return m.group(1)
 
 
 def test_the_readme_snippet_prints_a_finite_pi_for_a_stable_controller():
