@@ -83,3 +83,16 @@ def test_quiet_turns_off_the_executor_progress_and_its_summary_line(capsys):
     finally:
         cli._restore_logging(saved)
     assert "loud batch: 2/2 tasks" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("level, bar", [(logging.INFO, True), (logging.DEBUG, True), (logging.WARNING, False)])
+def test_the_progress_bar_follows_the_level_on_a_terminal(monkeypatch, level, bar):
+    monkeypatch.setattr(executor, "_stderr_is_tty", lambda: True)
+    saved = cli._setup_logging(level)
+    try:
+        p = executor._Progress(3, "bar test", enabled=True)
+        assert (p.bar is not None) is bar
+        if p.bar is not None:
+            p.bar.close()
+    finally:
+        cli._restore_logging(saved)

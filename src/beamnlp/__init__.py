@@ -61,6 +61,8 @@ __version__ = "0.1.0"
 #: the default configs: ``src/beamnlp/configs`` (a link to the repository's ``configs/`` in a
 #: checkout, real files in an installed wheel)
 CONFIGS_DIR = (Path(__file__).parent / "configs").resolve()
+if not CONFIGS_DIR.is_dir():         # a checkout without symlinks (git core.symlinks=false): src/../configs
+    CONFIGS_DIR = (Path(__file__).parent / ".." / ".." / "configs").resolve()
 
 
 def configs_path(name: str = "") -> Path:
