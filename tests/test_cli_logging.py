@@ -96,3 +96,16 @@ def test_the_progress_bar_follows_the_level_on_a_terminal(monkeypatch, level, ba
             p.bar.close()
     finally:
         cli._restore_logging(saved)
+
+
+def test_python_warnings_are_one_line_through_the_handler(monkeypatch, capsys):
+    from beamnlp.commands import model
+
+    def warns(args):
+        import warnings
+        warnings.warn("something to know", RuntimeWarning)
+        return 0
+
+    monkeypatch.setattr(model, "run", warns)
+    assert cli.main(["-q", "model", CFG]) == 0
+    assert capsys.readouterr().err == "warning: something to know (RuntimeWarning)\n"

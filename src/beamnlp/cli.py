@@ -16,6 +16,7 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 
 from .errors import InputError
 
@@ -124,7 +125,14 @@ def _setup_logging(level: int):
     saved = pkg.level
     pkg.setLevel(level)
     pkg.addHandler(_HANDLER)
+    saved = (saved, warnings.showwarning)
+    warnings.showwarning = _warning_line
     return saved
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None):
+    """Python warnings as one line through the handler (shown with --quiet too)."""
+    logging.getLogger("beamnlp.warnings").warning("warning: %s (%s)", message, category.__name__)
 
 
 def _restore_logging(saved):
@@ -133,7 +141,8 @@ def _restore_logging(saved):
         return
     pkg = logging.getLogger("beamnlp")
     pkg.removeHandler(_HANDLER)
-    pkg.setLevel(saved)
+    pkg.setLevel(saved[0])
+    warnings.showwarning = saved[1]
     _HANDLER = None
 
 

@@ -33,6 +33,7 @@ j over the distinct eigenvalues with each conjugate pair counted once; PI = sum 
 """
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 
@@ -217,6 +218,17 @@ def nonfinite_reason(G, spec: Spectrum) -> str:
     return "; ".join(causes) or "the eigenvalue derivatives are not finite (an ill-conditioned eigenbasis)"
 
 
+def _named_not_floating_point_noise(fn):
+    """numpy's divide/invalid/overflow warnings off: a non-finite PI is reported by its cause
+    (``Sensitivity.reason``, and ``analyse``'s warning) instead."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kw):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return fn(*args, **kw)
+    return wrapper
+
+
+@_named_not_floating_point_noise
 def sensitivity(G, spec: Spectrum, der: Derivatives, gradient: bool = True, d3=None) -> Sensitivity:
     """S[i, j] = (G_i / Re lambda_j) d Re lambda_j/dG_i and PI = sum S^2, with dPI/dG.
 
