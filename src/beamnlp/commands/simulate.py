@@ -1,16 +1,16 @@
-"""Time response of a simulation config (SPEC.md section 5) into --out DIR.
+"""Time response of a simulation config (docs/formats.md, section 5) into --out DIR.
 
 Writes DIR/response.csv (t, Va, Thm, ST1, ST2, ST3, theta_deg, torque_lb_in, friction_lb_in,
 stuck), DIR/response.png (angle, strain outputs, motor torque, like the seed's Figs.
 7.5-7.22), DIR/strains.png (one panel per gauge, like Figs. 7.3, 7.4, 7.14), DIR/summary.json; with ``--experiment NAME`` also NAME.yaml + NAME.csv in the
-experiment format (SPEC.md section 3). When the config names a ``data`` file the recorded
-channels are drawn too and the fit% of every channel is reported (SPEC.md section 4).
+experiment format (docs/formats.md, section 3). When the config names a ``data`` file the recorded
+channels are drawn too and the fit% of every channel is reported (docs/formats.md, section 4).
 Exit code 1 if the response diverged (non-finite or beyond 1e6).
 """
 from __future__ import annotations
 
 import csv
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +24,13 @@ from ..sim.config import INTEGRATORS, load_sim_config, result_experiment
 from ..sim.effects import effects_to_config
 from ..sim.engine import fit_percent
 
+log = logging.getLogger(__name__)
+
 
 def add_arguments(p):
-    p.add_argument("config", help="simulation config (SPEC.md section 5) or an experiment YAML")
+    p.add_argument("config", help="simulation config (docs/formats.md, section 5) or an experiment YAML")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (SPEC.md section 3)")
+    p.add_argument("--experiment", metavar="NAME", help="also write NAME.yaml + NAME.csv (docs/formats.md, section 3)")
     p.add_argument("--json", help="write the summary JSON here too")
     p.add_argument("--seed", type=seed_arg, help="override the config's seed (an integer >= 0)")
     p.add_argument("--allow-outside-data", action="store_true",
@@ -161,8 +163,8 @@ def run(args) -> int:
 
 
 def _run(args, setup, out: Path, final: Path) -> int:
-    print(f"simulating {setup.experiment.name} ({setup.manoeuvre}, "
-          f"{len(setup.experiment.t)} samples)", file=sys.stderr)
+    log.info("simulating %s (%s, %d samples)", setup.experiment.name, setup.manoeuvre,
+             len(setup.experiment.t))
     res = setup.run()
     finite = all(np.all(np.isfinite(v)) for v in res.channels.values()) and np.all(np.isfinite(res.states))
     diverged = (not finite) or float(np.max(np.abs(res.states))) > 1e6
@@ -181,13 +183,13 @@ def _run(args, setup, out: Path, final: Path) -> int:
         # with the same config reproduces it exactly
         ypath = final / write_experiment(exp, out, args.experiment, digits=17).name
         s["experiment"] = str(ypath)
-        print(f"experiment -> {ypath}", file=sys.stderr)
+        log.info("experiment -> %s", ypath)
     write_json(out / "summary.json", s)
     print(f"peak torque {res.peak_torque:.4g} lb in, rms torque {res.rms_torque:.4g} lb in, "
           f"final theta {s['final_theta_deg']:.4g} deg (reference {setup.experiment.reference_deg:g})")
     if "fit_percent" in s:
         print("fit %: " + ", ".join(f"{c} {v:.2f}" for c, v in s["fit_percent"].items()))
     if diverged:
-        print("the response diverged", file=sys.stderr)
+        log.warning("the response diverged")
         return 1, s
     return 0, s
