@@ -9,12 +9,19 @@ and the gap of an experiment is the mean NRMSE over its recorded output channels
 A model with a stochastic effect predicts E_c, the energy (V^2 summed over samples) its
 noise adds to channel c; its NRMSE is sqrt(max(0, ||y_c - yhat_c||^2 - E_c)) / ||y_c - mean||.
 
+The formulas are written once, in ``beamnlp.metrics`` (this module computes the experiment-level,
+noise-corrected values from them).
+
 The diagnosis also uses an *excess* gap: the same with the recording-noise energy
 n_c sigma_rec^2 subtracted too, so that a gap made only of recording noise reads ~0.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from ..metrics import fit_from_nrmse, nrmse_from_energies
+from ..metrics import fit_percent as fit_percent_of_arrays  # noqa: F401  (the one implementation)
+from ..metrics import nrmse as nrmse_of_arrays  # noqa: F401
 
 
 def channel_energy(exp, c: str) -> float:
@@ -48,14 +55,16 @@ def nrmse(exp, sim_channels: dict, noise_energy: dict | None = None,
             e -= noise_energy.get(c, 0.0)
         if floor_energy:
             e -= floor_energy.get(c, 0.0)
-        den = channel_energy(exp, c)
-        out[c] = float(np.sqrt(max(0.0, e) / den)) if den > 0 else float("nan")
+        out[c] = nrmse_from_energies(e, channel_energy(exp, c))
     return out
 
 
 def fit_percent(nr: dict) -> dict:
-    """fit% = 100 (1 - NRMSE) per channel."""
-    return {c: 100.0 * (1.0 - v) for c, v in nr.items()}
+    """fit% = 100 (1 - NRMSE) per channel, from ``nrmse``'s dict (``beamnlp.metrics.fit_from_nrmse``).
+
+    The fit% of two arrays is ``beamnlp.metrics.fit_percent`` (re-exported here as
+    ``fit_percent_of_arrays``; ``nrmse_of_arrays`` likewise)."""
+    return {c: fit_from_nrmse(v) for c, v in nr.items()}
 
 
 def gap(nr: dict) -> float:

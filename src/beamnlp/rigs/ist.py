@@ -10,7 +10,8 @@ owners (``../shared/data/ist-flexible-joint/README.md``). This module
 * maps the identifiable parameters of the linear model (``RigParams``) to a plant config of
   ``beamnlp.plant.config`` (``plant_config``) and back;
 * simulates the linear plant open loop with the logged input held over each sample
-  (``simulate_linear``: exact zero-order-hold discretisation of ``Plant.state_matrices``);
+  (``simulate_linear``: the exact discretisation ``beamnlp.sim.discrete.discretise`` of
+  ``Plant.state_matrices``; the fit metrics are ``beamnlp.metrics``);
 * calibrates the parameters by simulation-error minimisation (``calibrate``).
 
 Units are the project's: lb, in, s, rad, V. Sign conventions: u > 0 turns the shaft towards
@@ -26,14 +27,15 @@ from pathlib import Path
 
 import numpy as np
 import scipy.io
-import scipy.linalg
 from scipy.optimize import least_squares
 
 from ..errors import DataError, InputError
 from ..experiment import Experiment
+from ..metrics import fit_percent, nrmse  # noqa: F401  (rigs.ist.nrmse: used by the rig study)
 from ..plant import beam
 from ..plant.config import plant_from_config
 from ..config import Ctx
+from ..sim.discrete import discretise
 
 #: bar length (README: 38.54 cm), in
 LENGTH_IN = 38.54 / 2.54
@@ -315,13 +317,8 @@ def simulate_linear(plant, t: np.ndarray, u: np.ndarray, q0=None, qdot0=None, *,
     if np.max(np.abs(np.diff(t) - dt)) > 1e-6 * max(dt, 1.0):
         raise InputError("simulate_linear needs uniformly sampled data")
     ns = A.shape[0]
-    # augmented exponential: [x, u, du] with u' = du / dt over the step (du = 0 for a ZOH)
-    big = np.zeros((ns + 2, ns + 2))
-    big[:ns, :ns] = A * dt
-    big[:ns, ns] = b * dt
-    big[ns, ns + 1] = 1.0
-    e = scipy.linalg.expm(big)
-    Ad, g0, g1 = e[:ns, :ns], e[:ns, ns], e[:ns, ns + 1]
+    # exact discretisation of [x, u, du] with u' = du / dt over the step (du = 0 for a ZOH)
+    Ad, g0, g1 = discretise(A, b, dt, foh=True)
     u = np.asarray(u, dtype=float)
     du = np.zeros_like(u)
     if hold == "foh":
@@ -346,22 +343,7 @@ def simulate(plant, exp: Experiment, hold: str = "foh") -> dict:
 
 
 # ----------------------------------------------------------------------------- metrics
-
-def nrmse(y, yhat, mask=None) -> float:
-    """||y - yhat|| / ||y - mean(y)|| over the usable samples (SPEC section 4)."""
-    y, yhat = np.asarray(y), np.asarray(yhat)
-    if mask is not None:
-        y, yhat = y[mask], yhat[mask]
-    if y.size < 2:
-        return float("nan")
-    den = np.linalg.norm(y - y.mean())
-    return float(np.linalg.norm(y - yhat) / den) if den > 0 else float("nan")
-
-
-def fit_percent(y, yhat, mask=None) -> float:
-    """100 (1 - NRMSE) (SPEC section 4); NaN when no usable samples are left."""
-    return 100.0 * (1.0 - nrmse(y, yhat, mask))
-
+# nrmse and fit_percent: beamnlp.metrics (imported above; one implementation for every layer)
 
 def tip_angle_deg(thm, st1):
     """Tip angle y = theta + alpha (deg) from pot and gauge volts (README constants)."""

@@ -40,8 +40,10 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..loop.closedloop import SHORT
+from ..metrics import fit_percent  # noqa: F401  (re-exported: beamnlp.sim.fit_percent)
 from ..plant.model import CHANNELS, Plant
 from .blas import single_thread_blas
+from .discrete import discretise
 from .effects import Effects, parse_effects
 from .truth import map_coordinates, measurement_matrix, true_plant
 
@@ -266,16 +268,7 @@ class _Sim:
     def _disc(self, kind: str, h: float):
         """(Phi, Gamma0, Gamma1) of the exact ZOH (and FOH ramp) discretization over h."""
         A, Bm = self.cont[kind]
-        N, nv = self.N, self.nv
-        foh = self.foh
-        size = N + nv * (2 if foh else 1)
-        E = np.zeros((size, size))
-        E[:N, :N] = A * h
-        E[:N, N:N + nv] = Bm * h
-        if foh:
-            E[N:N + nv, N + nv:] = np.eye(nv)
-        X = expm(E)
-        return X[:N, :N], X[:N, N:N + nv], (X[:N, N + nv:] if foh else None)
+        return discretise(A, Bm, h, self.foh)
 
     def _disc_cached(self, kind, key, h):
         k = (kind, key)
@@ -777,13 +770,3 @@ class _Sim:
             out[n] = 0.0
         _ = s_frac
         return out, lock, dn, ev
-
-
-def fit_percent(y, yhat) -> float:
-    """SPEC.md section 4: 100 (1 - ||y - yhat|| / ||y - mean(y)||)."""
-    y = np.asarray(y, dtype=float)
-    yhat = np.asarray(yhat, dtype=float)
-    den = np.linalg.norm(y - y.mean())
-    if den == 0:
-        return float("nan")
-    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den))
