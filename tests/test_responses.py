@@ -21,7 +21,7 @@ def test_responses_report(tmp_path):
 def test_a_failed_design_makes_the_part_fail(tmp_path, monkeypatch):
     """The part's goal is that every thesis design is found and simulated: a failed design is
     exit 1 and named in the report (it used to be skipped silently with exit 0)."""
-    import beamnlp.reports.responses as R
+    import beamnlp.studies.responses as R
     from beamnlp.design.problem import make_result
 
     real = R.solve

@@ -20,13 +20,15 @@ def run(args) -> int:
     from ..design.problem import problem_from_config
     from ..errors import ConfigError
     from ..outputs import staged_dir
-    from ..reports.responses import DESIGNS, PRESETS, run_study
+    from ..reports import responses as report
+    from ..studies import responses as study
 
     configs = Path(args.configs)
     if not configs.is_dir():
         raise ConfigError("folder not found", file=str(configs), key="--configs")
-    for preset in PRESETS:              # bad configs: exit 2 before --out is touched
-        for _, obj in DESIGNS:
-            problem_from_config(configs / f"{preset}_{obj}.yaml")
+    for path in study.config_paths(configs):     # bad configs: exit 2 before --out is touched
+        problem_from_config(path)
+    result = study.run(configs)
     with staged_dir(args.out) as tmp:   # the report appears only when the study ends
-        return run_study(tmp, configs)
+        report.write(result, tmp)
+    return 0 if result.passed else 1

@@ -1,46 +1,18 @@
-"""The thesis's manoeuvres for its own kind of designs (Figs. 7.3-7.22 analogues).
+"""The thesis's manoeuvres report (Figs. 7.3-7.22 analogues): renders a ``ResponsesResult``.
 
-For each preset the minimum-gain-norm and minimum-sensitivity designs at b = 2.5 are made
-with the reference iterator (the thesis's method, configs/thesis/), then simulated on the
-linear model:
-
-- the impulse (an impulse at the beam tip, i.e. initial velocities that excite every mode),
-  open loop (Figs. 7.3, 7.14) and closed loop (Figs. 7.4-7.7, 7.15-7.18);
-- the 45 deg slewing manoeuvre from rest (Figs. 7.8-7.11, 7.19-7.22).
-
-The report tabulates peak and RMS motor torque, to set against the thesis's conclusion 6 (the
-torque-controlled system needs about five times less torque than the voltage-controlled one).
+``write(result, out)`` writes report.md (peak and RMS torque per design and manoeuvre, set
+against the thesis's conclusion 6), results.json and the figures. The computations are
+``beamnlp.studies.responses``.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from ..design.problem import problem_from_config
-from ..design.solvers import solve
-from ..experiment import Experiment
 from ..jsonio import write_json
 from ..plant.model import CHANNELS
-from ..sim import simulate_experiment
-from ..sim.config import DEFAULT_IMPULSE_LB_S, impulse_velocity
-
-PRESETS = ("example", "experimental")
-DESIGNS = (("min gain norm", "gain_norm"), ("min sensitivity", "sensitivity"))
-
-
-def _run(plant, plant_name, gains, manoeuvre, duration, rate=500.0):
-    t = np.arange(0.0, duration + 1e-9, 1.0 / rate)
-    initial, ref = {}, 0.0
-    if manoeuvre == "impulse":
-        initial = {"qdot": [float(v) for v in impulse_velocity(plant, DEFAULT_IMPULSE_LB_S)]}
-    else:
-        ref = 45.0
-    channels = {} if gains is not None else {"Va": np.zeros_like(t)}
-    e = Experiment(name=manoeuvre, plant=plant, plant_spec=plant_name, gains=gains, g2=10.0, t=t,
-                   channels=channels, initial=initial, reference_deg=ref)
-    return simulate_experiment(e)
+from ..studies.responses import PRESETS, ResponsesResult
 
 
 def _plot(path, runs, title):
@@ -72,76 +44,83 @@ def _plot(path, runs, title):
     plt.close(fig)
 
 
-def run_study(out: Path, configs: Path = Path("configs/thesis"), log=None) -> int:
-    log = log or (lambda s: print(s, file=sys.stderr))
-    out.mkdir(parents=True, exist_ok=True)
-    results = {"impulse_tip_lb_s": DEFAULT_IMPULSE_LB_S, "presets": {}}
+def figures(result: ResponsesResult, out: Path) -> list:
+    """The open-loop impulse and the closed-loop impulse and slew of each preset."""
+    files = []
+    for name, p in result.presets.items():
+        f = out / f"{name}_impulse_open.png"
+        _plot(f, [("open loop", p.open_impulse)],
+              f"{name}: open-loop response to the tip impulse (Figs. 7.3 / 7.14)")
+        files.append(f)
+        for man in ("impulse", "slew"):
+            runs = [(f"{d.label} (PI {d.pi:.3g})", d.traces[man]) for d in p.simulated()]
+            if runs:
+                f = out / f"{name}_{man}.png"
+                _plot(f, runs, f"{name}: closed-loop {man} (min gain norm vs min sensitivity)")
+                files.append(f)
+    return files
+
+
+def _table(result: ResponsesResult) -> list:
+    L = ["| preset | design | status | manoeuvre | peak torque (lb in) | RMS torque (lb in) | "
+         "θ at end (deg) | max abs ST1 (V) |", "|---|---|---|---|---|---|---|---|"]
+    for name, p in result.presets.items():
+        for man in ("impulse", "slew"):
+            for d in p.simulated():
+                m = d.runs[man]
+                L.append(f"| {name} | {d.label} | {d.status} | {man} | {m.peak_torque_lb_in:.4g} | "
+                         f"{m.rms_torque_lb_in:.4g} | {m.theta_end_deg:.3g} | {m.max_abs_st1_v:.3g} |")
+    return L
+
+
+def _torque_ratio(result: ResponsesResult) -> list:
+    ratio = result.slew_peak_torque_ratio
+    if ratio is None:
+        return []
+    L = [f"Peak slew torque, example / experimental: **{ratio:.3g}**; the thesis's conclusion 6 says "
+         f"about {result.thesis_torque_ratio:g} (the torque-controlled system needs about "
+         f"{_times(result.thesis_torque_ratio)} times less torque). The motor torque "
+         f"here includes the back-EMF term (-{result.back_emf_lb_in_s['example']:g} θ' lb in on the example "
+         f"system), which the exaggerated K_T K_B / R_a = {result.back_emf_lb_in_s['example']:g} makes "
+         "dominant during the slew."]
+    for name in PRESETS:
+        p = result.presets[name]
+        if len(p.simulated()) == 2:
+            a, b = (result.slew_peak_torque(name, k) for k in ("min gain norm", "min sensitivity"))
+            L.append(f"- {name}: peak slew torque min sensitivity / min gain norm = {b / a:.3g} "
+                     "(the thesis found no significant difference).")
+    return L
+
+
+def _times(x: float) -> str:
+    words = {2: "two", 3: "three", 4: "four", 5: "five", 10: "ten"}
+    return words.get(int(x), f"{x:g}") if float(x).is_integer() else f"{x:g}"
+
+
+def report(result: ResponsesResult, out: Path) -> str:
+    """report.md's text (``out``: where the figures are)."""
     lines = ["# The thesis's manoeuvres for its designs (Figs. 7.3-7.22 analogues)", "",
              "Generated by `beamnlp responses --out results/responses`. Designs: the reference iterator "
-             "at b = 2.5, full output feedback (configs/thesis/); linear model, no unmodelled effects. "
-             f"Impulse: {DEFAULT_IMPULSE_LB_S} lb s at the tip (initial velocities exciting every mode); "
-             "slew: 45° from rest, r = G_th G_pot θ_ref.", ""]
-    table = ["| preset | design | status | manoeuvre | peak torque (lb in) | RMS torque (lb in) | "
-             "θ at end (deg) | max abs ST1 (V) |", "|---|---|---|---|---|---|---|---|"]
-    failed = []                   # designs that did not end optimal/feasible (not simulated)
-    for preset_name in PRESETS:
-        entry = {"designs": {}}
-        designs = []
-        for label, obj in DESIGNS:
-            pr = problem_from_config(configs / f"{preset_name}_{obj}.yaml")
-            res = solve(pr, "reference")
-            log(f"   {preset_name} {label}: {res.status}, PI {res.pi:.4g}")
-            designs.append((label, pr, res))
-            if not res.success:
-                failed.append(f"{preset_name} {label}: {res.status} ({res.message})")
-        plant = designs[0][1].loop.plant
-        open_imp = _run(plant, preset_name, None, "impulse", 5.0)
-        _plot(out / f"{preset_name}_impulse_open.png", [("open loop", open_imp)],
-              f"{preset_name}: open-loop response to the tip impulse (Figs. 7.3 / 7.14)")
-        for man, dur in (("impulse", 5.0), ("slew", 6.0)):
-            runs = []
-            for label, pr, res in designs:
-                if not res.success:
-                    continue
-                r = _run(plant, preset_name, res.gains, man, dur)
-                runs.append((f"{label} (PI {res.pi:.3g})", r))
-                m = {"peak_torque_lb_in": r.peak_torque, "rms_torque_lb_in": r.rms_torque,
-                     "theta_end_deg": float(np.degrees(r.theta[-1])),
-                     "max_abs_st1_v": float(np.max(np.abs(r.channels["ST1"])))}
-                entry["designs"].setdefault(label, {"status": res.status, "pi": res.pi,
-                                                    "gains": res.gains})[man] = m
-                table.append(f"| {preset_name} | {label} | {res.status} | {man} | {m['peak_torque_lb_in']:.4g} | "
-                             f"{m['rms_torque_lb_in']:.4g} | {m['theta_end_deg']:.3g} | {m['max_abs_st1_v']:.3g} |")
-            if runs:
-                _plot(out / f"{preset_name}_{man}.png", runs,
-                      f"{preset_name}: closed-loop {man} (min gain norm vs min sensitivity)")
-        results["presets"][preset_name] = entry
-    lines += table + [""]
-    try:
-        pk = {p: max(d["slew"]["peak_torque_lb_in"] for d in results["presets"][p]["designs"].values())
-              for p in PRESETS}
-        ratio = pk["example"] / pk["experimental"]
-        results["slew_peak_torque_ratio_example_over_experimental"] = ratio
-        lines.append(f"Peak slew torque, example / experimental: **{ratio:.3g}**; the thesis's conclusion 6 says "
-                     "about 5 (the torque-controlled system needs about five times less torque). The motor torque "
-                     "here includes the back-EMF term (-100 θ' lb in on the example system), which the exaggerated "
-                     "K_T K_B / R_a = 100 makes dominant during the slew.")
-        for p in PRESETS:
-            d = results["presets"][p]["designs"]
-            if len(d) == 2:
-                a, b = (d[k]["slew"]["peak_torque_lb_in"] for k in ("min gain norm", "min sensitivity"))
-                lines.append(f"- {p}: peak slew torque min sensitivity / min gain norm = {b / a:.3g} "
-                             "(the thesis found no significant difference).")
-    except (KeyError, ValueError, ZeroDivisionError):
-        pass
+             f"at b = {-result.max_real:g}, full output feedback ({result.configs.as_posix()}/); linear model, "
+             f"no unmodelled effects. Impulse: {result.impulse_tip_lb_s} lb s at the tip (initial velocities "
+             f"exciting every mode); slew: {result.slew_deg:g}° from rest, r = G_th G_pot θ_ref.", ""]
+    lines += _table(result) + [""]
+    lines += _torque_ratio(result)
     lines.append("")
     for p in PRESETS:
         for f in ("impulse_open", "impulse", "slew"):
             if (out / f"{p}_{f}.png").exists():
                 lines += [f"![{p} {f}]({p}_{f}.png)", ""]
-    if failed:
-        lines += ["**Not simulated** (the design failed): " + "; ".join(failed), ""]
-    results["failed_designs"] = failed
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-    write_json(out / "results.json", results)
-    return 1 if failed else 0
+    if result.failed_designs:
+        lines += ["**Not simulated** (the design failed): " + "; ".join(result.failed_designs), ""]
+    return "\n".join(lines) + "\n"
+
+
+def write(result: ResponsesResult, out: Path) -> list:
+    """report.md, results.json and the figures into ``out``; the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = figures(result, out)
+    (out / "report.md").write_text(report(result, out))
+    write_json(out / "results.json", result.to_json())
+    return files + [out / "report.md", out / "results.json"]
