@@ -9,7 +9,7 @@ In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spaw
 * ``compare``: ``run_comparison`` with ``quick=True`` (the experimental preset's thesis case,
   one sweep point and ``--starts`` random starts, x 3 solvers), the batch ``beamnlp compare
   --quick`` runs;
-* ``robust``: the robust verification batch (``reports.robust._sim_task``): the committed
+* ``robust``: the robust verification batch (``studies.robust._sim_task``): the committed
   robust design (results/robust/design.json) and Table 8.1 x 2 manoeuvres x ``--seeds`` noise
   seeds, nonlinear simulations on the rig;
 * ``blind``: ``diagnose_all`` on the first ``--blind-n`` cases of a generated blind set
@@ -56,8 +56,8 @@ def trivial(x):
 def _robust_tasks(n_seeds):
     from beamnlp.design.problem import problem_from_config
     from beamnlp.loop.closedloop import Structure
-    from beamnlp.reports.robust import MANOEUVRES, Candidate
-    from beamnlp.reports.thesis import THESIS
+    from beamnlp.studies.robust import MANOEUVRES, Candidate
+    from beamnlp.studies.thesis_published import THESIS
 
     pr = problem_from_config(ROOT / "configs" / "robust.yaml")
     d = json.loads((ROOT / "results" / "robust" / "design.json").read_text())
@@ -90,7 +90,7 @@ def main(argv=None):
     from beamnlp.diagnosis.blind import diagnose_all
     from beamnlp.executor import run_batch
     from beamnlp.reports.compare import run_comparison
-    from beamnlp.reports.robust import _sim_task
+    from beamnlp.studies.robust import _sim_task
 
     base = problem_from_config(ROOT / "configs" / "experimental.yaml")
     rtasks = _robust_tasks(a.seeds)

@@ -220,18 +220,18 @@ def test_study_checks_and_passes_down_the_executor_options(tmp_path, capsys, mon
 def test_robust_verification_batch_is_the_same_serial_pool_and_local_cluster():
     """The robust study's simulation tasks (Table 8.1, both manoeuvres, two noise seeds)."""
     from beamnlp.loop.closedloop import Structure
-    from beamnlp.reports.robust import MANOEUVRES, Candidate, _run_sims, simulate_candidate
-    from beamnlp.reports.thesis import THESIS
+    from beamnlp.studies.robust import MANOEUVRES, Candidate, _run_sims, simulate_candidate
+    from beamnlp.studies.thesis_published import THESIS
 
     c = Candidate("Table 8.1", Structure.named("full"), dict(THESIS["table_8_1"]))
     tasks = [(c, init, ref, s, None, False) for _, init, ref in MANOEUVRES for s in (1, 2)]
-    serial = _run_sims(tasks, 1, None, print)
+    serial = _run_sims(tasks, 1, None)
     assert json.dumps(serial[1][1]) == json.dumps(simulate_candidate(c, *tasks[1][1:3], seed=2)[1])
     assert json.dumps(serial[0][1]) != json.dumps(serial[1][1])       # the seed is in the task
     ref = json.dumps([m for _, m in serial])
-    assert json.dumps([m for _, m in _run_sims(tasks, 2, None, print)]) == ref
+    assert json.dumps([m for _, m in _run_sims(tasks, 2, None)]) == ref
     pytest.importorskip("dask.distributed")
-    assert json.dumps([m for _, m in _run_sims(tasks, None, "local:2", print)]) == ref
+    assert json.dumps([m for _, m in _run_sims(tasks, None, "local:2")]) == ref
 
 
 SIGINT_SCRIPT = '''

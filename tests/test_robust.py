@@ -9,7 +9,7 @@ from beamnlp.design.problem import problem_from_config
 from beamnlp.design.solvers import solve
 from beamnlp.loop.closedloop import ClosedLoop
 from beamnlp.plant.model import preset
-from beamnlp.reports.robust import (VARIANTS, Candidate, _hf_rms, _settle, passes, round3,
+from beamnlp.studies.robust import (VARIANTS, Candidate, _hf_rms, _settle, passes, round3,
                                     simulate_candidate)
 
 

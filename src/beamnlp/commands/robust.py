@@ -1,4 +1,4 @@
-"""The deadband- and noise-robust design study (issue 8) into --out DIR (default results/robust).
+"""The deadband- and noise-robust design study into --out DIR (default results/robust).
 
 Designs configs/robust.yaml with IPOPT, verifies it and the thesis-style designs in the
 nonlinear simulator on the rig, maps the frontier, and writes report.md, design.json,
@@ -20,11 +20,13 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..errors import ConfigError
-    from ..reports.robust import run_study
-
     from ..design.problem import problem_from_config
+    from ..errors import ConfigError
     from ..outputs import staged_dir
+    from ..reports import robust as report
+    from ..studies import ExecutorSettings
+    from ..studies import robust as study
+    from . import _executor
 
     cfg = Path(getattr(args, "config", None) or "configs/robust.yaml")
     if not cfg.is_file():
@@ -35,10 +37,9 @@ def run(args) -> int:
     problem_from_config(cfg)            # bad config: exit 2 before --out is touched
     for name in ("experimental.yaml", "partial_min_pi.yaml", "partial_max_stiffness.yaml"):
         problem_from_config(cdir / name)
-    quick = bool(getattr(args, "quick", False))
-    from . import _executor
     workers, scheduler = _executor.settings(args, cfg)
+    result = study.run(cfg, configs=cdir, quick=bool(getattr(args, "quick", False)),
+                       executor=ExecutorSettings(workers, scheduler))
     with staged_dir(args.out) as tmp:   # the report appears only when the study ends
-        return run_study(tmp, cfg, cdir, quick=quick, seeds=(1,) if quick else (1, 2, 3),
-                         workers=workers, scheduler=scheduler)
-
+        report.write(result, tmp)
+    return 0 if result.passed else 1

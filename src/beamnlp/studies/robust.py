@@ -1,0 +1,614 @@
+"""The design the thesis could not reach: deadband- and noise-robust at once (the study).
+
+The robust law (configs/robust.yaml; README "The robust law"):
+
+    V_a = G_sys (r(t) - G_th Thm - sum_c G_c x_c - G_thdot w_th)
+    x_c' = G_lp_c (m_c - x_c)            c = ST1, ST2, ST3  (first-order low-pass per gauge)
+    w_th' = G_est_th (Thm' - g2 w_th)      (the thesis's rate estimator, on the pot only)
+    r(t) = G_th G_pot theta_f(t),  theta_f = omega^3/(s + omega)^3 theta_ref, from theta(0)
+
+No strain-rate estimator (the thesis's noise instability), strain fed back only through
+low-passes (a strictly proper noise path to V_a), a stiff position loop (the deadband
+f / stiffness <= 0.5 deg) and a reference shaper so that the stiff loop does not saturate the
+amplifier on large manoeuvres. The gains come from one multi-model NLP (IPOPT): every
+eigenvalue of every plant variant left of -2.5, stiffness bound, noise H2 bound, then the
+minimum PI on the nominal plant.
+
+Verification runs the nonlinear simulator on the exact 6-mode plant with Coulomb friction
+and stiction, saturation, strain noise with 60 Hz hum and gains rounded to three significant
+digits, and the same for the thesis-style designs, so that the trade-off is visible.
+
+``run(config)`` returns a ``RobustResult``; ``beamnlp.reports.robust.write`` renders it.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from ..design.nlp_noise import noise_gain
+from ..design.problem import DesignProblem, problem_from_config
+from ..design.solvers import solve
+from ..experiment import Experiment
+from ..loop.closedloop import ClosedLoop, Structure, thesis_law_equivalent
+from ..plant.model import preset
+from ..sim import simulate_experiment
+from ..sim.config import round_sig
+from . import ExecutorSettings
+from .thesis_published import THESIS
+
+log = logging.getLogger(__name__)
+
+#: the rig as issue 8 specifies it (SPEC.md section 5 vocabulary)
+RIG_EFFECTS = {"coulomb_friction": {"torque_lb_in": 0.28125},
+               "actuator_saturation": {"volts": 10.0},
+               "sensor_noise": {"volts_rms": 0.02, "hum_60hz_volts": 0.03},
+               "unmodelled_modes": {"count": 6}}
+MANOEUVRES = (("slew45", 0.0, 45.0), ("init20", 20.0, 0.0))
+DURATION_S = 8.0
+SAMPLE_S = 0.001
+#: the acceptance criteria of issue 8
+CRIT = {"final_error_deg": 0.5, "limit_cycle_deg": 0.2, "settle_s": 5.0, "va_hf_rms": 0.05,
+        "va_peak": 10.0}
+#: plant variants the design must be stable on: (label, preset kwargs)
+VARIANTS = (("thesis integrals, hub 0.72", {}),
+            ("exact 6 modes, hub 0.72", {"integrals": "exact", "count": 6}),
+            ("thesis integrals, hub 0.36", {"hub_damping": 0.36}),
+            ("thesis integrals, hub 1.44", {"hub_damping": 1.44}),
+            ("exact 6 modes, hub 0.36", {"integrals": "exact", "count": 6, "hub_damping": 0.36}),
+            ("exact 6 modes, hub 1.44", {"integrals": "exact", "count": 6, "hub_damping": 1.44}))
+
+
+#: the split frequency (Hz) of the V_a noise criterion and of the settling judged on ST1
+HF_SPLIT_HZ = 20.0
+#: the window (s) at the end of a run over which the limit cycle (theta range) is measured
+LAST_WINDOW_S = 2.0
+#: the hub dampings (lb in s) of the nonlinear check on the plant variants
+HUB_DAMPINGS = (0.36, 0.72, 1.44)
+
+
+def round3(x: float) -> float:
+    """Three significant digits, as the analog computer's pots were set."""
+    return round_sig(x, 3)
+
+
+@dataclass
+class Candidate:
+    """One controller to verify: its law, gains (named) and optional reference shaper."""
+
+    label: str
+    structure: Structure
+    gains: dict
+    shaper: float | None = None
+    source: str = ""
+    design: dict = field(default_factory=dict)
+
+    def vector(self, loop: ClosedLoop, rounded: bool) -> np.ndarray:
+        G = loop.gains_vector(self.gains)
+        return np.array([round3(v) for v in G]) if rounded else G
+
+    def sim_gains(self, rounded: bool = True) -> dict:
+        """Gains of the thesis's law that implement this controller exactly (for the simulator)."""
+        loop = ClosedLoop(preset("experimental"), self.structure)
+        G = self.vector(loop, rounded)
+        eq = thesis_law_equivalent(self.structure, G)
+        if eq is None:
+            raise ValueError(f"{self.label}: no thesis-law equivalent for the simulator")
+        return {k: float(v) for k, v in eq[1].items()}
+
+
+def _hf_rms(x: np.ndarray, dt: float, f0: float = HF_SPLIT_HZ) -> float:
+    """RMS of the part of x above f0 Hz (FFT brick-wall high-pass over the whole record)."""
+    F = np.fft.rfft(x - np.mean(x))
+    f = np.fft.rfftfreq(len(x), dt)
+    F[f < f0] = 0.0
+    return float(np.sqrt(np.mean(np.fft.irfft(F, len(x)) ** 2)))
+
+
+def _settle(t, y, target, band):
+    """Last time |y - target| > band (0 if never outside)."""
+    out = np.flatnonzero(np.abs(y - target) > band)
+    if len(out) == 0:
+        return 0.0
+    if out[-1] == len(t) - 1:
+        return float("inf")
+    return float(t[out[-1] + 1])
+
+
+def simulate_candidate(c: Candidate, init_deg: float, ref_deg: float, *, effects=None, seed=1,
+                       duration=DURATION_S, plant_kwargs=None):
+    """One nonlinear run of a candidate (gains rounded); returns (SimResult, metrics)."""
+    t = np.arange(0.0, duration + 1e-9, SAMPLE_S)
+    plant = preset("experimental", **(plant_kwargs or {}))
+    e = Experiment(name=c.label, plant=plant, plant_spec="experimental", gains=c.sim_gains(True),
+                   g2=c.structure.g2, t=t, channels={}, initial={"theta_deg": init_deg},
+                   reference_deg=ref_deg, reference_shaper=c.shaper)
+    res = simulate_experiment(e, RIG_EFFECTS if effects is None else effects, seed=seed)
+    th = np.degrees(res.theta)
+    if not np.all(np.isfinite(th)):
+        return res, {"diverged": True}
+    amp = abs(ref_deg - init_deg)
+    n = res.plant.n
+    st1_raw = res.states[:, :n] @ res.plant.T[1]      # root strain of the beam, noise-free gauge (V)
+    # the noise-driven jitter above 20 Hz is the noise criterion's business (the same 20 Hz
+    # split the V_a criterion uses); settling is judged on the vibration below it
+    st1 = sosfiltfilt(butter(4, HF_SPLIT_HZ, fs=1.0 / SAMPLE_S, output="sos"), st1_raw)
+    pk = float(np.max(np.abs(st1))) or 1.0
+    va = res.channels["Va"]
+    last = th[t >= duration - LAST_WINDOW_S]
+    m = {"diverged": False,
+         "final_error_deg": float(abs(th[-1] - ref_deg)),
+         "limit_cycle_deg": float(np.ptp(last)),
+         "settle_theta_s": _settle(t, th, ref_deg, max(0.02 * amp, 0.5)),
+         "settle_st1_s": _settle(t, st1, 0.0, 0.02 * pk),
+         "settle_st1_raw_s": _settle(t, st1_raw, 0.0, 0.02 * float(np.max(np.abs(st1_raw)))),
+         "peak_torque_lb_in": res.peak_torque,
+         "rms_torque_lb_in": res.rms_torque,
+         "va_peak_v": float(np.max(np.abs(va))),
+         "va_hf_rms_v": _hf_rms(va, SAMPLE_S),
+         "stuck_s": float(res.info.get("stuck_time_s", 0.0))}
+    return res, m
+
+
+def passes(m: dict) -> dict:
+    """Which acceptance criteria a run meets."""
+    if m.get("diverged"):
+        return {k: False for k in ("final", "limit_cycle", "settle", "noise", "amplifier")}
+    return {"final": m["final_error_deg"] <= CRIT["final_error_deg"],
+            "limit_cycle": m["limit_cycle_deg"] < CRIT["limit_cycle_deg"],
+            "settle": m["settle_theta_s"] <= CRIT["settle_s"] and m["settle_st1_s"] <= CRIT["settle_s"],
+            "noise": m["va_hf_rms_v"] < CRIT["va_hf_rms"],
+            "amplifier": m["va_peak_v"] <= CRIT["va_peak"]}
+
+
+def eigen_check(c: Candidate, max_real: float = -2.5) -> list:
+    """Max Re lambda of the candidate (exact and rounded gains) on every plant variant."""
+    rows = []
+    for label, kw in VARIANTS:
+        loop = ClosedLoop(preset("experimental", **kw), c.structure)
+        mr = [float(np.max(np.linalg.eigvals(loop.A(c.vector(loop, r))).real)) for r in (False, True)]
+        nz = noise_gain(loop, c.vector(loop, False))
+        rows.append({"plant": label, "max_real": mr[0], "max_real_rounded": mr[1],
+                     "meets": mr[0] <= max_real + 1e-6, "noise_gain": float(nz)})
+    return rows
+
+
+def _candidate_from_result(label, problem: DesignProblem, res, source) -> Candidate:
+    return Candidate(label=label, structure=problem.loop.structure, gains=dict(res.gains),
+                     shaper=(problem.prefilter or {}).get("omega_rad_s"), source=source,
+                     design=res.to_json())
+
+
+def _design_task(problem):
+    """One IPOPT design of the study (top level: a pool or Dask can run it); (result, wall s)."""
+    t0 = time.perf_counter()
+    res = solve(problem, "ipopt")
+    return res, time.perf_counter() - t0
+
+
+def _thesis_style_problems(configs: Path) -> list:
+    out = []
+    for label, cfg, objective in (("min gain norm (full)", "experimental.yaml", "gain_norm"),
+                                  ("min sensitivity (full)", "experimental.yaml", None),
+                                  ("min PI (partial)", "partial_min_pi.yaml", None),
+                                  ("max stiffness (partial)", "partial_max_stiffness.yaml", None)):
+        pr = problem_from_config(configs / cfg)
+        if objective:
+            pr = replace(pr, objective=objective)
+        out.append((label, pr, f"configs/{cfg}"))
+    return out
+
+
+def _solve_designs(problems, workers, scheduler) -> list:
+    """IPOPT on every problem as one batch, (result, wall s) in order."""
+    from ..executor import TaskError, run_batch
+
+    out = run_batch(_design_task, [p for _, p in problems], workers=workers, scheduler=scheduler,
+                    desc="robust designs", keys=[label for label, _ in problems])
+    from ..errors import InputError
+
+    for r in out:                 # every design of the study is needed: a failed task stops it here
+        if isinstance(r, TaskError):
+            if isinstance(r.exception, InputError):
+                raise r.exception
+            raise RuntimeError(f"robust study: design {r}")
+    return out
+
+
+def _thesis_style_from(solved) -> list:
+    out = []
+    for (label, pr, cfg), (res, wall) in solved:
+        log.info("   %s: %s, PI %.4g, stiffness %.3g lb in/rad, %.1f s", label, res.status, res.pi,
+                 pr.loop.position_stiffness(pr.loop.gains_vector(res.gains)), wall)
+        if res.success:
+            out.append(_candidate_from_result(label, pr, res, cfg))
+    t81 = dict(THESIS["table_8_1"])
+    out.append(Candidate("thesis Table 8.1 'robust' (full)", Structure.named("full"), t81,
+                         source="seed Table 8.1"))
+    return out
+
+
+def thesis_style_candidates(configs: Path, workers=None, scheduler=None) -> list:
+    """The project's min-gain-norm, min-sensitivity (full) and partial designs, and Table 8.1."""
+    probs = _thesis_style_problems(configs)
+    solved = _solve_designs([(label, pr) for label, pr, _ in probs], workers, scheduler)
+    return _thesis_style_from(list(zip(probs, solved)))
+
+
+def _frontier_task(task) -> dict:
+    """One frontier point: re-solve with one bound moved, simulate the 45 deg slew (top level)."""
+    problem, key, v = task
+    pr = replace(problem, **{key: v})
+    t0 = time.perf_counter()
+    res = solve(pr, "ipopt")
+    G = pr.loop.gains_vector(res.gains) if res.success else None
+    row = {"vary": key, "value": v, "status": res.status, "pi": res.pi,
+           "stiffness": pr.loop.position_stiffness(G) if G is not None else None,
+           "noise_gain": max(noise_gain(lp, G) for lp in pr.loops) if G is not None else None,
+           "wall_s": time.perf_counter() - t0}
+    if res.success:
+        c = _candidate_from_result(f"{key}={v}", pr, res, "frontier")
+        _, m = simulate_candidate(c, 0.0, 45.0)
+        row.update({"final_error_deg": m.get("final_error_deg"), "va_hf_rms_v": m.get("va_hf_rms_v"),
+                    "settle_theta_s": m.get("settle_theta_s")})
+    return row
+
+
+def frontier(problem: DesignProblem, stiffness=(None, 16.0, 32.2, 40.0, 60.0),
+             noise=(None, 60.0, 40.0, 30.0), workers=None, scheduler=None) -> list:
+    """What each constraint costs: re-solve with one bound moved, the rest as configured (one batch)."""
+    from ..executor import TaskError, run_batch
+
+    tasks = [(problem, key, v) for key, values in (("min_stiffness", stiffness), ("max_noise_gain", noise))
+             for v in values]
+    rows = run_batch(_frontier_task, tasks, workers=workers, scheduler=scheduler, desc="robust frontier",
+                     keys=[f"{k} = {v}" for _, k, v in tasks])
+    for i, ((_, key, v), row) in enumerate(zip(tasks, rows)):
+        if isinstance(row, TaskError):
+            rows[i] = row = {"vary": key, "value": v, "status": "failed", "pi": float("nan"),
+                             "stiffness": None, "noise_gain": None, "wall_s": 0.0, "error": row.error}
+        log.info("   frontier %s = %s: %s, PI %.4g", key, v, row["status"], row["pi"])
+    return rows
+
+
+def _sim_task(task):
+    """One nonlinear run of the verification batch (top level: a pool or Dask can run it).
+
+    Returns (SimResult or None, metrics); the SimResult only when ``keep`` (it is plotted)."""
+    c, init, ref, seed, effects, keep = task
+    r, m = simulate_candidate(c, init, ref, effects=effects, seed=seed)
+    return (r if keep else None), m
+
+
+def _run_sims(tasks, workers, scheduler) -> list:
+    from ..executor import TaskError, run_batch
+
+    keys = [f"{c.label} {init:g}->{ref:g} deg, seed {s}" + (f", hub {e['hub_damping']['c_lb_in_s']}" if e else "")
+            for c, init, ref, s, e, _ in tasks]
+    out = run_batch(_sim_task, tasks, workers=workers, scheduler=scheduler, desc="robust verification",
+                    keys=keys)
+    for i, r in enumerate(out):
+        if isinstance(r, TaskError):     # reported by the executor; here a failed run fails every criterion
+            log.warning("   run failed: %s", r)
+            out[i] = (None, {"diverged": True, "error": r.error})
+    return out
+
+
+
+# ---------------------------------------------------------------------------- the result
+@dataclass
+class ManoeuvreVerdict:
+    """One candidate on one manoeuvre over the noise seeds: the worst metrics, each seed's
+    metrics (``simulate_candidate``'s record) and which criteria hold on every seed."""
+
+    worst_over_seeds: dict
+    per_seed: list
+    passes: dict
+
+    @property
+    def ok(self) -> bool:
+        return all(self.passes.values())
+
+    def failed(self) -> list:
+        return [k for k, v in self.passes.items() if not v]
+
+    def to_json(self) -> dict:
+        return {"worst_over_seeds": self.worst_over_seeds, "per_seed": self.per_seed, "passes": self.passes}
+
+
+@dataclass
+class CandidateResult:
+    """A verified controller: its law and gains, the eigenvalue check on every plant variant,
+    the nonlinear runs per manoeuvre; ``candidate`` and ``traces`` (the first seed's SimResult
+    per manoeuvre, for the figures) stay out of the JSON."""
+
+    candidate: Candidate
+    eigen_check: list
+    runs: dict
+    stiffness_lb_in_per_rad: float
+    traces: dict = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return self.candidate.label
+
+    @property
+    def eig_ok_all_variants(self) -> bool:
+        return all(r["meets"] for r in self.eigen_check)
+
+    @property
+    def eig_ok_required(self) -> bool:
+        return all(r["meets"] for r in self.eigen_check[:4])
+
+    @property
+    def meets_every_criterion(self) -> bool:
+        return all(v.ok for v in self.runs.values())
+
+    def failed(self) -> list:
+        """The criteria missed on some manoeuvre, sorted."""
+        return sorted({k for v in self.runs.values() for k in v.failed()})
+
+    def to_json(self) -> dict:
+        c = self.candidate
+        return {"label": c.label, "source": c.source, "gains": c.gains, "shaper_omega_rad_s": c.shaper,
+                "law": {"position": list(c.structure.position), "rate": list(c.structure.rate),
+                        "lowpass": list(c.structure.lowpass)},
+                "eigen_check": self.eigen_check, "runs": {m: v.to_json() for m, v in self.runs.items()},
+                "stiffness_lb_in_per_rad": self.stiffness_lb_in_per_rad,
+                "eig_ok_all_variants": self.eig_ok_all_variants, "eig_ok_required": self.eig_ok_required}
+
+
+@dataclass(frozen=True)
+class SeedStatistics:
+    """On how many of ``seeds`` independent noise realisations each criterion holds."""
+
+    seeds: int
+    counts: dict
+    all: int
+
+    def short(self) -> list:
+        """(criterion, count) of the criteria that do not hold on every seed."""
+        return [(k, v) for k, v in self.counts.items() if v < self.seeds]
+
+    def to_json(self) -> dict:
+        return {"seeds": self.seeds, **self.counts, "all": self.all}
+
+
+@dataclass(frozen=True)
+class HubVariantRun:
+    """The robust design in the nonlinear simulator with the hub damping changed."""
+
+    hub_damping: float
+    manoeuvre: str
+    metrics: dict
+    passes: dict
+
+    def to_json(self) -> dict:
+        return {"hub_damping": self.hub_damping, "manoeuvre": self.manoeuvre, **self.metrics,
+                "passes": self.passes}
+
+
+@dataclass(frozen=True)
+class FrontierRow:
+    """One frontier point: the robust problem re-solved with one bound moved (``row``: the
+    task's record, see ``_frontier_task``)."""
+
+    row: dict
+
+    def get(self, key, default=None):
+        return self.row.get(key, default)
+
+    def __getitem__(self, key):
+        return self.row[key]
+
+    def to_json(self) -> dict:
+        return self.row
+
+
+@dataclass
+class RobustResult:
+    """Everything ``beamnlp robust`` reports."""
+
+    config: str
+    design: object                  # the robust DesignResult
+    design_wall_s: float
+    seeds: tuple
+    candidates: list
+    robust: Candidate | None
+    max_real: float
+    seed_statistics: dict | None = None
+    hub_variants: list | None = None
+    frontier: list = field(default_factory=list)
+    wall_s: float = 0.0
+    quick: bool = False
+    criteria: dict = field(default_factory=lambda: dict(CRIT))
+    effects: dict = field(default_factory=lambda: dict(RIG_EFFECTS))
+
+    @property
+    def robust_candidate(self) -> CandidateResult | None:
+        """The robust design's verification (None when it did not solve)."""
+        c = self.candidates[0] if self.candidates else None
+        return c if c is not None and self.design.success and c.candidate is self.robust else None
+
+    @property
+    def passed(self) -> bool:
+        """The robust design solved, meets every criterion on every manoeuvre (worst over the
+        seeds) and is left of max_real on every plant variant."""
+        r = self.robust_candidate
+        return bool(r is not None and r.meets_every_criterion and r.eig_ok_all_variants)
+
+    def to_json(self) -> dict:
+        d = {"config": self.config, "design": self.design.to_json(), "design_wall_s": self.design_wall_s,
+             "criteria": self.criteria, "effects": self.effects, "seeds": list(self.seeds),
+             "candidates": [c.to_json() for c in self.candidates]}
+        if self.seed_statistics is not None:
+            d["robust_seed_statistics"] = {m: s.to_json() for m, s in self.seed_statistics.items()}
+        if self.hub_variants is not None:
+            d["robust_hub_variants_sim"] = [v.to_json() for v in self.hub_variants]
+        d["frontier"] = [r.to_json() for r in self.frontier]
+        d["wall_s"] = self.wall_s
+        return d
+
+
+# ---------------------------------------------------------------------------- the study
+@dataclass
+class _Designs:
+    problem: DesignProblem
+    res: object
+    design_s: float
+    robust: Candidate
+    candidates: list
+
+
+def _designs(config: Path, configs_dir: Path, quick: bool, ex: ExecutorSettings) -> _Designs:
+    """The robust design, the thesis-style ones and the integral-action one: one batch of IPOPT."""
+    problem = problem_from_config(config)
+    log.info("robust design: %s (%d plants)", config, len(problem.loops))
+    styles = _thesis_style_problems(configs_dir)
+    alt = configs_dir / "robust_integral.yaml"
+    pr_i = problem_from_config(alt) if alt.is_file() and not quick else None
+    jobs = [("robust design", problem)] + [(label, pr) for label, pr, _ in styles]
+    if pr_i is not None:
+        jobs.append(("integral action", pr_i))
+    solved = _solve_designs(jobs, ex.workers, ex.scheduler)
+    res, design_s = solved[0]
+    log.info("   %s: PI %.4g, max Re %.4g, %.1f s", res.status, res.pi, res.max_real, design_s)
+    if not res.success:
+        log.warning("   the robust design failed; see design.json")
+    robust = _candidate_from_result("robust (this design)", problem, res, str(config))
+    cands = [robust] if res.success else []
+    log.info("thesis-style designs:")
+    cands += _thesis_style_from(list(zip(styles, solved[1:1 + len(styles)])))
+    if res.success:
+        cands.append(replace(robust, label="robust gains, step reference (no shaper)", shaper=None))
+    if pr_i is not None:
+        # the other road to a small final error: integral action instead of a stiff loop
+        res_i, wall_i = solved[-1]
+        log.info("   integral action instead of stiffness: %s, PI %.4g, %.1f s", res_i.status, res_i.pi, wall_i)
+        if res_i.success:
+            cands.append(_candidate_from_result("integral action, no stiffness bound", pr_i, res_i, str(alt)))
+    return _Designs(problem, res, design_s, robust, cands)
+
+
+class _Tasks:
+    """The verification runs as one batch: (candidate, manoeuvre, noise seed, hub damping);
+    the noise seed is part of the task, so where and in which order the runs happen changes
+    nothing; identical runs are done once."""
+
+    def __init__(self, cands, seeds):
+        self.cands, self.seeds, self.tasks, self.index = cands, tuple(seeds), [], {}
+
+    def add(self, ci, man, s, hub=None) -> int:
+        k = (ci, man, s, hub)
+        if k not in self.index:
+            self.index[k] = len(self.tasks)
+            _, init, ref = next(m for m in MANOEUVRES if m[0] == man)
+            eff = None
+            if hub is not None:
+                eff = dict(RIG_EFFECTS)
+                eff["hub_damping"] = {"c_lb_in_s": hub}
+            self.tasks.append((self.cands[ci], init, ref, s, eff, hub is None and s == self.seeds[0]))
+        return self.index[k]
+
+    def run(self, ex: ExecutorSettings):
+        self.runs = _run_sims(self.tasks, ex.workers, ex.scheduler)
+
+    def get(self, ci, man, s, hub=None):
+        return self.runs[self.index[(ci, man, s, hub)]]
+
+
+def _verification_tasks(cands, seeds, nseed, robust_ok) -> _Tasks:
+    T = _Tasks(cands, seeds)
+    for ci in range(len(cands)):
+        for man, _, _ in MANOEUVRES:
+            for s in seeds:
+                T.add(ci, man, s)
+    if robust_ok:                       # cands[0] is the robust design
+        for man, _, _ in MANOEUVRES:
+            for s in range(1, nseed + 1):
+                T.add(0, man, s)
+        for hub in HUB_DAMPINGS:
+            for man, _, _ in MANOEUVRES:
+                T.add(0, man, 1, hub)
+    return T
+
+
+def _verdict(per_seed: list) -> ManoeuvreVerdict:
+    ok = [passes(m) for m in per_seed]
+    allok = {k: all(o[k] for o in ok) for k in ok[0]}
+    num = [k for k in per_seed[0] if k not in ("diverged", "error")]
+    worst = {"diverged": any(m.get("diverged") for m in per_seed)}
+    if not worst["diverged"]:
+        worst.update({k: max(m[k] for m in per_seed) for k in num})
+    return ManoeuvreVerdict(worst, per_seed, allok)
+
+
+def _candidate_result(ci: int, c: Candidate, T: _Tasks) -> CandidateResult:
+    loop0 = ClosedLoop(preset("experimental"), c.structure)
+    out = CandidateResult(c, eigen_check(c), {}, loop0.position_stiffness(c.vector(loop0, False)))
+    for man, _, _ in MANOEUVRES:
+        per_seed = []
+        for s in T.seeds:
+            r, m = T.get(ci, man, s)
+            per_seed.append(m)
+            if s == T.seeds[0]:
+                out.traces[man] = (r, m)
+        out.runs[man] = _verdict(per_seed)
+    log.info("   verified %s", c.label)
+    return out
+
+
+def _seed_statistics(T: _Tasks, nseed: int) -> dict:
+    """How often the criteria hold for the robust design over many noise realisations."""
+    out = {}
+    for man, _, _ in MANOEUVRES:
+        oks = [passes(T.get(0, man, s)[1]) for s in range(1, nseed + 1)]
+        out[man] = SeedStatistics(nseed, {k: sum(o[k] for o in oks) for k in oks[0]},
+                                  sum(all(o.values()) for o in oks))
+    log.info("   noise-seed statistics: %s", {m: s.to_json() for m, s in out.items()})
+    return out
+
+
+def _hub_variants(T: _Tasks) -> list:
+    """The robust design in the nonlinear simulator on the hub-damping variants."""
+    out = []
+    for hub in HUB_DAMPINGS:
+        for man, _, _ in MANOEUVRES:
+            m = T.get(0, man, 1, hub)[1]
+            out.append(HubVariantRun(hub, man, m, passes(m)))
+    return out
+
+
+def run(config_path=Path("configs/robust.yaml"), *, configs=None, quick: bool = False, seeds=None,
+        executor=None, progress=True) -> RobustResult:
+    """Design ``config_path`` with IPOPT, verify it and the thesis-style designs (from the folder
+    ``configs``, default the config's) in the nonlinear simulator, map the frontier.
+
+    ``seeds``: the noise seeds of the verification table (default (1, 2, 3), (1,) with ``quick``)."""
+    ex = ExecutorSettings.of(executor)
+    t_start = time.perf_counter()
+    config = Path(config_path)
+    configs_dir = Path(configs) if configs is not None else config.parent
+    seeds = tuple(seeds) if seeds is not None else ((1,) if quick else (1, 2, 3))
+    D = _designs(config, configs_dir, quick, ex)
+    ok = bool(D.res.success)
+    nseed = 5 if quick else 20
+    T = _verification_tasks(D.candidates, seeds, nseed, ok)
+    T.run(ex)
+    cands = [_candidate_result(ci, c, T) for ci, c in enumerate(D.candidates)]
+    result = RobustResult(str(config), D.res, D.design_s, seeds, cands, D.robust if ok else None,
+                          D.problem.max_real, quick=quick)
+    if ok:
+        result.seed_statistics = _seed_statistics(T, nseed)
+        result.hub_variants = _hub_variants(T)
+        if not quick:
+            log.info("frontier:")
+            result.frontier = [FrontierRow(r) for r in frontier(D.problem, workers=ex.workers,
+                                                                 scheduler=ex.scheduler)]
+    result.wall_s = time.perf_counter() - t_start
+    log.info("robust study done in %.0f s", result.wall_s)
+    return result
