@@ -297,7 +297,7 @@ def test_thesis_configs_use_the_full_set_and_are_designed(name):
 def test_thesis_set_from_small_starts(name):
     """Reduced version of the study's start check: 3 of the 5 small starts (both stages)."""
     from beamnlp.design.problem import problem_from_config
-    from beamnlp.reports.thesis import FULL_NAMES
+    from beamnlp.studies.thesis import FULL_NAMES
     ok = 0
     for gth in (0.05, 0.2, 0.5):
         p = problem_from_config(f"configs/thesis/{name}.yaml")

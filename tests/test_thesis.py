@@ -9,7 +9,7 @@ import pytest
 from beamnlp.cli import main
 from beamnlp.loop.closedloop import ClosedLoop, Structure
 from beamnlp.plant.model import preset
-from beamnlp.reports import thesis as T
+from beamnlp.studies import thesis as T
 
 
 @pytest.fixture(scope="module")

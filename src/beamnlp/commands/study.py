@@ -98,7 +98,7 @@ def _figure(part: str, out: Path, rc: int, since: float | None = None) -> str:
 
     if part == "thesis":
         try:
-            from ..reports.thesis import goal
+            from ..studies.thesis import goal
             return goal(load("results.json"))[1]
         except (OSError, ValueError, KeyError):
             return "no results.json from this run"

@@ -27,3 +27,22 @@ class ExecutorSettings:
     def of(cls, executor) -> "ExecutorSettings":
         """``executor`` as settings (None: the defaults)."""
         return executor if isinstance(executor, cls) else cls()
+
+
+def executor_from_config(path, data: dict) -> ExecutorSettings:
+    """The ``executor: {workers, scheduler}`` block of a study config (``data``, read from
+    ``path``), validated by ``beamnlp.executor``'s checks: a bad value is a ConfigError naming
+    the file and key (exit 2). No block: the defaults."""
+    from ..config import Ctx, check_keys
+    from ..errors import ConfigError
+    from ..executor import ExecutorError, check_scheduler, check_workers
+
+    block = data.get("executor")
+    if block is None:
+        return ExecutorSettings()
+    ex = check_keys(block, {"workers", "scheduler"}, Ctx(path).sub("executor"))
+    try:
+        return ExecutorSettings(check_workers(ex.get("workers"), "executor.workers"),
+                                check_scheduler(ex.get("scheduler"), "executor.scheduler"))
+    except ExecutorError as exc:
+        raise ConfigError(str(exc), file=str(path), key=exc.key) from None

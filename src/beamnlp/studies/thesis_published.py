@@ -44,3 +44,6 @@ THESIS = {
                                        2.232, 2.123, 2.508))),
     "table_8_2": dict(zip(PARTIAL_NAMES, (0.651, 0.4813, 7.979, 30.12, 21.20, 1.798, 3.389))),
 }
+
+#: the PI reduction the thesis's text states for both systems (seed Ch. 7: "a significant 72 %")
+TEXT_PI_REDUCTION_PERCENT = {"example": 72.0, "experimental": 72.0}
