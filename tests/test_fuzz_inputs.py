@@ -215,11 +215,11 @@ class _Reached(Exception):
 @given(data=st.data(), target=st.sampled_from(["rig", "plant"]))
 def test_fuzz_rig_format(data, target, monkeypatch):
     monkeypatch.chdir(ROOT)
-    import beamnlp.reports.ist as rist
+    import beamnlp.studies.ist as sist
 
-    def stub(cfg, out, **k):
+    def stub(cfg, **k):
         raise _Reached()
-    monkeypatch.setattr(rist, "run_study", stub)
+    monkeypatch.setattr(sist, "run", stub)
     rig = yaml.safe_load((ROOT / "configs" / "ist" / "rig.yaml").read_text())
     rig["data_dir"] = str(ROOT / "configs" / "ist" / "data")
     plant = yaml.safe_load((ROOT / "configs" / "ist" / "plant.yaml").read_text())

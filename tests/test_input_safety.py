@@ -503,6 +503,7 @@ def _reduced_ist(monkeypatch, keep_s: float = 14.0, nfev: int = 2):
     from dataclasses import replace
 
     import beamnlp.reports.ist as rist
+    import beamnlp.studies.ist as sist
     load = rist.ist.load_runs
 
     def short(d):
@@ -512,8 +513,8 @@ def _reduced_ist(monkeypatch, keep_s: float = 14.0, nfev: int = 2):
     for name in ("calibrate", "fit_input_model"):
         f = getattr(rist.ist, name)
         monkeypatch.setattr(rist.ist, name, functools.partial(f, max_nfev=nfev))
-    monkeypatch.setattr(rist, "run_diagnosis", functools.partial(
-        rist.run_diagnosis, include=("coulomb_friction",), pairs=False))
+    monkeypatch.setattr(sist, "run_diagnosis", functools.partial(
+        sist.run_diagnosis, include=("coulomb_friction",), pairs=False))
     return rist
 
 

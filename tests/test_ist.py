@@ -241,7 +241,7 @@ def test_deadband_with_run_offsets_recovered(runs):
 
 def test_study_config_errors_name_the_key(tmp_path):
     from beamnlp.errors import ConfigError
-    from beamnlp.reports.ist import load_config
+    from beamnlp.studies.ist import load_config
 
     good = load_config(ROOT / "configs" / "ist" / "rig.yaml")
     assert good.calib_run == "prbs" and good.diag_holdout == ["square"]
@@ -258,10 +258,32 @@ def test_study_config_errors_name_the_key(tmp_path):
     assert main(["ist", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
 
 
+def test_study_config_executor_block(tmp_path, capsys):
+    """``executor:`` in the rig config, as in the other studies' configs (docs/batches.md):
+    read into the config, and a bad value is exit 2 naming the key, nothing written."""
+    from beamnlp.cli import main
+    from beamnlp.errors import ConfigError
+    from beamnlp.studies import ExecutorSettings
+    from beamnlp.studies.ist import load_config
+
+    assert load_config(ROOT / "configs" / "ist" / "rig.yaml").executor == ExecutorSettings()
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"data_dir: {ROOT / 'configs' / 'ist' / 'data'}\nexecutor: {{workers: 2}}\n")
+    assert load_config(cfg).executor == ExecutorSettings(workers=2)
+    for block, key in (("{workers: two}", "executor.workers"), ("{workers: 0}", "executor.workers"),
+                       ("{threads: 2}", "executor.threads"), ("{scheduler: 5}", "executor.scheduler")):
+        cfg.write_text(f"data_dir: {ROOT / 'configs' / 'ist' / 'data'}\nexecutor: {block}\n")
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            load_config(cfg)
+        capsys.readouterr()
+        assert main(["ist", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+        assert key in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
 def test_calibration_batch_is_the_same_serial_and_on_two_workers(runs, start_plant):
     """``beamnlp ist`` runs its FOH and ZOH calibrations as one executor batch: the same
     CalibrationResult in task order, in this process or on a 2-process pool."""
-    from beamnlp.reports.ist import _batch, _calibrate_task
+    from beamnlp.studies.ist import _batch, _calibrate_task
 
     exp, _ = ist.run_to_experiment(runs["prbs"], "plant.yaml", start_plant, trim_s=50.0)
     tasks = [([exp], ist.RigParams(), 2, h) for h in ("foh", "zoh")]

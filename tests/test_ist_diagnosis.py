@@ -19,6 +19,7 @@ import pytest
 from beamnlp.cli import main
 from beamnlp.experiment import load_experiment, write_experiment
 from beamnlp.reports import ist as ist_report
+from beamnlp.studies import ist as ist_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RES = ROOT / "results" / "ist"
@@ -40,8 +41,11 @@ def _short(tmp_path):
 
 
 def test_rig_pipeline_calls_the_library_not_the_cli():
-    src = inspect.getsource(ist_report)
-    assert "cli_main" not in src and "from ..cli" not in src
+    for mod in (ist_study, ist_report):
+        src = inspect.getsource(mod)
+        assert "cli_main" not in src and "from ..cli" not in src and "from ..commands" not in src
+    assert "from ..reports" not in inspect.getsource(ist_study)        # no import runs back up
+    assert "diagnose(fit, hold" in inspect.getsource(ist_study.run_diagnosis)
 
 
 @pytest.mark.slow
@@ -50,11 +54,10 @@ def test_rig_pipeline_and_command_report_the_same_diagnosis(tmp_path):
     cfg = SimpleNamespace(diag_fit=["prbs", "saw"], diag_holdout=["square"])
     out = tmp_path / "rig"
     # reduced candidate set (same path, same options on both sides); the full run is results/ist
-    d = ist_report.run_diagnosis(cfg, out, paths, progress=lambda m: None,
-                                 include=("coulomb_friction", "hub_damping"), pairs=False)
-    assert d["status"] == "ran"
-    rig = d["result"]
-    argv = d["argv"][1:]                     # the printed command, without "beamnlp"
+    d = ist_study.run_diagnosis(cfg, out, paths, include=("coulomb_friction", "hub_damping"), pairs=False)
+    assert d.status == "ran"
+    rig = d.result
+    argv = d.argv[1:]                        # the printed command, without "beamnlp"
     assert "--calibrate" in argv and "--effects" in argv and "--no-pairs" in argv
     cli_out, cli_json = tmp_path / "cli", tmp_path / "cli.json"
     i = argv.index("--out")

@@ -20,7 +20,7 @@ def test_study_ends_with_a_summary_table(tmp_path, capsys):
     table = (tmp_path / "summary.md").read_text()
     assert "| part | goal | figure | result | time (s) |" in table
     assert "| model | Table 5.1" in table and "| pass |" in table
-    assert "every part met its goal" in capsys.readouterr().err
+    assert "every part met its goal" in capsys.readouterr().out        # the job's result, on stdout
 
 
 def test_a_failing_part_makes_exit_1_and_the_table_names_it(tmp_path, monkeypatch):

@@ -19,3 +19,5 @@ calibration:
 diagnosis:
   fit: [prbs, saw]          # saw: the only run whose input sweeps amplitude (deadband visible)
   holdout: [square]         # square: its slow drift tests any sign asymmetry fitted elsewhere
+# executor:                 # where the calibration and input-model batches run (docs/batches.md);
+#   workers: 2              # default: --workers/--scheduler, then $BEAMNLP_WORKERS, else the cores

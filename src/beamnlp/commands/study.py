@@ -5,14 +5,13 @@ configs: results/model/ (open-loop analysis and root locus), results/thesis/, re
 results/robust/ and results/ist/. Each part is also a command of its own. ``--only`` picks parts.
 
 Each part has its own goal (``GOALS``); the job ends with a summary table (part, goal, figure,
-pass/fail, time) on stderr and in OUT/summary.md. Exit 0 when every part run met its goal, 1
+pass/fail, time) on stdout and in OUT/summary.md (progress goes to the log, stderr). Exit 0 when every part run met its goal, 1
 when one did not (the table says which). A part that raises is a failed part (its row names
 the exception) and the job goes on; each figure is read from what the part wrote in this run.
 """
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -147,6 +146,8 @@ def run(args) -> int:
     import argparse
     import importlib
 
+    from ..diagnosis.core import DiagnosisError
+    from ..errors import InputError
     from . import _executor
     _executor.settings(args)         # bad --workers/--scheduler: exit 2 before any part runs
     out = Path(args.out)
@@ -155,7 +156,7 @@ def run(args) -> int:
     for part in parts:
         t0 = time.perf_counter()
         since = time.time() - 1.0          # file mtimes: a second of slack for coarse clocks
-        print(f"== {part} ==", file=sys.stderr)
+        log.info("== %s ==", part)
         error = None
         try:
             if part == "model":
@@ -166,11 +167,13 @@ def run(args) -> int:
                 mod.add_arguments(p)
                 ex = _executor.argv(args) if part in ("compare", "robust", "ist") else []
                 rc = int(mod.run(p.parse_args(_argv(part, out, args.quick) + ex)) or 0)
-        except Exception as exc:  # a part that raises has failed; the others still run
+        except (InputError, DiagnosisError, RuntimeError, ValueError, ArithmeticError, OSError) as exc:
+            # a part that fails this way has failed (its row names it); the others still run. A
+            # programming error (TypeError, AttributeError, KeyError, ...) surfaces as the bug it is
             log.exception("part %s raised", part)
             rc, error = 1, f"{type(exc).__name__}: {exc}"
         dt = time.perf_counter() - t0
-        print(f"   {part}: exit {rc} in {dt:.1f} s", file=sys.stderr)
+        log.info("   %s: exit %d in %.1f s", part, rc, dt)
         fig = f"raised {error}" if error else _figure(part, out, rc, since)
         records.append({"part": part, "goal": GOALS[part], "figure": fig.replace("|", "/"),
                         "passed": rc == 0, "exit": rc, "time_s": dt})
@@ -179,5 +182,5 @@ def run(args) -> int:
     verdict = ("every part met its goal" if not failed else f"failed: {', '.join(failed)}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text("# Main job summary\n\n" + table + f"\n{verdict}\n")
-    print("\n" + table + verdict, file=sys.stderr)
+    print("\n" + table + verdict)      # the job's result (stdout); progress went to the log
     return 1 if failed else 0

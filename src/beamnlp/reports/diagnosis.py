@@ -46,10 +46,10 @@ def input_files(exps) -> list:
 
         try:
             d = yaml.safe_load(Path(e.source).read_text()) or {}
-            if "data" in d:
-                out.append(Path(e.source).parent / str(d["data"]))
-        except Exception:  # the loader has already validated it; this is only a guard list
-            pass
+        except (OSError, UnicodeDecodeError, yaml.YAMLError):  # the loader validated it; a guard list only
+            continue
+        if isinstance(d, dict) and "data" in d:
+            out.append(Path(e.source).parent / str(d["data"]))
     return out
 
 
@@ -148,12 +148,8 @@ def _file_stem(name: str) -> str:
     return stem or "experiment"
 
 
-def write_report(d, out_dir, json_path=None) -> dict:
-    """Write the report of a finished ``Diagnosis`` ``d``; returns the JSON dict."""
-    out = Path(out_dir)
-    res = d.result()
-    files = [out / "report.md", out / "diagnosis.json"] + ([Path(json_path)] if json_path else [])
-    check_outputs(files, input_files(d.exps))
+def _figures(d, res, out: Path) -> list:
+    """The traces and residual spectra of every experiment and the shares; their file stems."""
     figs = out / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     check_outputs(list(figs.glob("*")), input_files(d.exps))
@@ -164,7 +160,10 @@ def write_report(d, out_dir, json_path=None) -> dict:
         _spectra(d, i, figs / f"spectra_{stem}.png")
         names.append(stem)
     _shares(res["where"], figs / "shares.png")
+    return names
 
+
+def _verdict_section(res) -> list:
     g = res["gap"]
     L = ["# Sim-to-real gap diagnosis", ""]
     verdict = ", ".join(res["verdict"]) or "none (verdict: [])"
@@ -181,9 +180,13 @@ def write_report(d, out_dir, json_path=None) -> dict:
             for k, v in p.items():
                 se = res["uncertainty"].get(f"{eff}.{k}")
                 L.append(f"- {eff}.{k} = {_fmt(v)}" + (f" ± {_fmt(se, 2)}" if se is not None else ""))
-    L += ["", "## Experiments", "",
-          "| experiment | role | channel | fit % before | fit % after | recording noise (mV rms) |",
-          "|---|---|---|---|---|---|"]
+    return L
+
+
+def _experiments_section(res) -> list:
+    L = ["", "## Experiments", "",
+         "| experiment | role | channel | fit % before | fit % after | recording noise (mV rms) |",
+         "|---|---|---|---|---|---|"]
     for x in res["experiments"]:
         for c in x["fit_percent_before"]:
             L.append(f"| {x['name']} | {x['role']} | {c} | {x['fit_percent_before'][c]:.2f} | "
@@ -195,11 +198,15 @@ def write_report(d, out_dir, json_path=None) -> dict:
     bd = res["where"]["breakdown"]
     for key in ("channel", "band", "window"):
         L.append(f"- by {key}: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in bd[key].items()))
-    L += ["", "Residual tests, nominal model → corrected model: whiteness by Ljung-Box over 50 lags "
-          "at 5 % (share of ACF lags outside ±1.96/√N), cross-correlation with Va against the "
-          "family-wise bound over ±50 lags.", "",
-          "| experiment | channel | white? | ACF lags outside | Va-correlated? | max abs CCF |",
-          "|---|---|---|---|---|---|"]
+    return L
+
+
+def _residual_tests_section(d) -> list:
+    L = ["", "Residual tests, nominal model → corrected model: whiteness by Ljung-Box over 50 lags "
+         "at 5 % (share of ACF lags outside ±1.96/√N), cross-correlation with Va against the "
+         "family-wise bound over ±50 lags.", "",
+         "| experiment | channel | white? | ACF lags outside | Va-correlated? | max abs CCF |",
+         "|---|---|---|---|---|---|"]
     after = d.residual_tests(d.verdict_model)
     for i, a in enumerate(d.analyses):
         for c, info in a["channels"].items():
@@ -210,11 +217,16 @@ def write_report(d, out_dir, json_path=None) -> dict:
                      f"{100 * w['fraction_outside']:.0f} % → {100 * w2['fraction_outside']:.0f} % | "
                      f"{yn(xc.get('correlated'))} → {yn(xc2.get('correlated'))} | "
                      f"{_fmt(xc.get('max_abs'), 3)} → {_fmt(xc2.get('max_abs'), 3)} |")
-    L += ["", "## Candidate effects", "",
-          "Each candidate fitted on the fit experiments; gaps are the SPEC gap (mean NRMSE) and "
-          "the excess gap (recording-noise energy removed).", "",
-          "| rank | effect | parameters | fit gap | held-out gap | fit excess | held-out excess | sims |",
-          "|---|---|---|---|---|---|---|---|"]
+    return L
+
+
+def _candidates_section(res, names) -> list:
+    g = res["gap"]
+    L = ["", "## Candidate effects", "",
+         "Each candidate fitted on the fit experiments; gaps are the SPEC gap (mean NRMSE) and "
+         "the excess gap (recording-noise energy removed).", "",
+         "| rank | effect | parameters | fit gap | held-out gap | fit excess | held-out excess | sims |",
+         "|---|---|---|---|---|---|---|---|"]
     for k, r in enumerate(res["ranking"] + res["pairs"], 1):
         L.append(f"| {k} | {r['effect']} | {_params(r['parameters'])} | {_fmt(r['fit_gap_after'])} | "
                  f"{_fmt(r['holdout_gap_after'])} | {_fmt(r['fit_excess_gap_after'])} | "
@@ -228,6 +240,18 @@ def write_report(d, out_dir, json_path=None) -> dict:
           "## Traces and residual spectra", ""]
     for stem in names:
         L += [f"![traces](figures/traces_{stem}.png)", "", f"![spectra](figures/spectra_{stem}.png)", ""]
+    return L
+
+
+def write_report(d, out_dir, json_path=None) -> dict:
+    """Write the report of a finished ``Diagnosis`` ``d``; returns the JSON dict."""
+    out = Path(out_dir)
+    res = d.result()
+    files = [out / "report.md", out / "diagnosis.json"] + ([Path(json_path)] if json_path else [])
+    check_outputs(files, input_files(d.exps))
+    names = _figures(d, res, out)
+    L = (_verdict_section(res) + _experiments_section(res) + _residual_tests_section(d)
+         + _candidates_section(res, names))
     (out / "report.md").write_text("\n".join(L) + "\n")
     write_json(out / "diagnosis.json", res)
     if json_path:

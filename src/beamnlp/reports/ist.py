@@ -12,7 +12,7 @@ import numpy as np
 
 from ..jsonio import write_json
 from ..rigs import ist
-from ..studies.ist import GENERIC_JSON, MIN_HOLDOUT_REDUCTION, IstResult
+from ..studies.ist import AUTHORS_TRIM_S, GENERIC_JSON, MIN_HOLDOUT_REDUCTION, IstResult
 from .diagnosis import write_report as write_diagnosis_report
 
 
@@ -274,7 +274,7 @@ def _data_section(R: IstResult) -> list:
                  f"{info['excluded_samples']}" + (" (whole channel)" if info["whole_channel_excluded"] else "") + " |")
     L.append("")
     L.append(f"Start-up trim: **{t.trim_s:g} s** (the rule gives {t.rule_s:g} s; the rig's authors "
-             f"dropped {R.authors['trim_s']:g} s). In the square run the shaft speed of each half period (u = ±1 V) "
+             f"dropped {AUTHORS_TRIM_S:g} s). In the square run the shaft speed of each half period (u = ±1 V) "
              f"creeps up for the first seconds (warm-up of the gearbox friction); the trim is the first whole second "
              f"after which every half period's speed stays within {100 * cfg.trim_tolerance:g} % of its sign's "
              f"median over the second half of the run (figure `trim.png`). Every run is cut there, t is "
@@ -358,7 +358,7 @@ def _validation_section(R: IstResult) -> list:
                  f"{_f((sm.authors_protocol_rmse_deg or {}).get(n))} | {aus} |")
     L.append("")
     L.append("'Their protocol' columns: the tip-angle RMSE (deg) computed as the authors' "
-             f"`cross_validation.m` does (from t = {R.authors['trim_s']:g} s, model started at rest, compared "
+             f"`cross_validation.m` does (from t = {AUTHORS_TRIM_S:g} s, model started at rest, compared "
              "with y − y(0), the square run's input mean removed, the sawtooth's clipped gauge volts kept), so "
              "that the last three columns compare like with like. Their models were estimated on the square "
              "run, ours on the PRBS run: their PRBS number is a cross-validation, ours is not; on the "

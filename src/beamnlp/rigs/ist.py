@@ -22,6 +22,8 @@ lags behind a positively accelerated shaft.
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -81,7 +83,8 @@ def read_run(path: str | Path, name: str | None = None) -> RawRun:
         raise DataError("data file not found", file=str(path))
     try:
         d = scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
-    except Exception as exc:  # scipy raises several types for a bad file
+    except (OSError, ValueError, TypeError, KeyError, IndexError, EOFError, NotImplementedError,
+            struct.error, zlib.error, scipy.io.matlab.MatReadError) as exc:  # what scipy raises for a bad or truncated file
         raise DataError(f"not a readable MATLAB file ({exc})", file=str(path))
     if "ScopeData" not in d:
         raise DataError("no 'ScopeData' struct", file=str(path), key="ScopeData")

@@ -153,6 +153,8 @@ def _batch(fn, tasks, keys, desc, workers, scheduler):
 
 
 
+#: the start of the records the rig's authors scored (their cross_validation.m: data from t = 10 s)
+AUTHORS_TRIM_S = 10.0
 #: what the rig's authors reported (README; their cross_validation.m: RMSE of y in deg,
 #: models estimated on the square run, data from t = 10 s, simulation from rest)
 AUTHORS = {"model": "ARMAX, 3 to 8 poles, estimated on the square (or PRBS) run",
