@@ -293,3 +293,11 @@ def test_calibration_batch_is_the_same_serial_and_on_two_workers(runs, start_pla
     dump = lambda rs: json.dumps([r.to_json() for r in rs])  # noqa: E731
     assert dump(one) == dump(two)
     assert dump(one[:1]) == dump([ist.calibrate([exp], ist.RigParams(), hold="foh")])
+
+
+def test_report_says_offsets_differ_only_when_they_do():
+    from beamnlp.reports.ist import _offsets_differ, _signs_differ
+
+    assert _offsets_differ({"prbs": 0.012, "saw": -0.004}) and _signs_differ({"prbs": 0.012, "saw": -0.004})
+    assert not _offsets_differ({"prbs": 0.0121, "saw": 0.0119})          # the same as printed (+12 mV)
+    assert _offsets_differ({"prbs": 0.012, "saw": 0.020}) and not _signs_differ({"prbs": 0.012, "saw": 0.020})

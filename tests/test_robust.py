@@ -66,3 +66,22 @@ def test_position_only_min_norm_law_sticks_in_the_deadband():
     _, m = simulate_candidate(c, 20.0, 0.0, seed=1, duration=20.0)
     # stiffness 0.7625 * 4.075 * 0.1048 * 10/pi = 1.04 lb in/rad: f/k = 15.5 deg of deadband
     assert not m["diverged"] and m["final_error_deg"] > 5.0 and m["limit_cycle_deg"] == 0.0
+
+
+def test_summary_says_what_the_seed_table_says():
+    """The summary's claim over the table's seeds is qualified by the many-seed statistics:
+    a criterion that misses on some seeds is named with its count (it used to say 'meets
+    every criterion' beside a table showing init20 settling in 19 of 20)."""
+    from types import SimpleNamespace
+
+    from beamnlp.reports.robust import _seed_caveat
+    from beamnlp.studies.robust import SeedStatistics
+
+    full = {"final": 20, "limit_cycle": 20, "settle": 20, "noise": 20, "amplifier": 20}
+    R = SimpleNamespace(seed_statistics={"slew45": SeedStatistics(20, dict(full), 20),
+                                         "init20": SeedStatistics(20, dict(full, settle=19), 19)})
+    text = _seed_caveat(R)
+    assert "init20 settle on 19 of 20" in text and "slew45" not in text
+    R.seed_statistics["init20"] = SeedStatistics(20, dict(full), 20)
+    assert "every criterion holds on every seed" in _seed_caveat(R)
+    assert _seed_caveat(SimpleNamespace(seed_statistics=None)) == ""

@@ -306,8 +306,11 @@ def _start_section(R: ThesisResult) -> list:
 
 def _sweep_section(R: ThesisResult) -> list:
     L = ["## Sweep of b (Figs. 7.1, 7.2, 7.12, 7.13 analogues)", "",
-         "Minimum-gain-norm solutions from small gains for each b. 'met' = status optimal/feasible "
-         "and the independent recheck max Re λ ≤ −b.", ""]
+         "Minimum-gain-norm solutions for each b, from small gains and by continuation from the "
+         "neighbouring b's solutions (`beamnlp.design.sweep`: a point is solved again from a neighbour's "
+         "solution when that is better, and a tighter b's solution is kept for a looser b when it is "
+         "better there), so the reported gain norm never gets worse as b loosens. 'met' = status "
+         "optimal/feasible and the independent recheck max Re λ ≤ −b.", ""]
     for name, rows in R.sweep.items():
         L += [f"**{name}**", "", "| b | status | gain norm | PI | max Re λ (recheck) | corrections | s |",
               "|---|---|---|---|---|---|---|"]
@@ -315,6 +318,10 @@ def _sweep_section(R: ThesisResult) -> list:
             L.append(f"| {r.b:.2f} | {r.status}{'' if r.feasible or r.status not in ('optimal', 'feasible') else ' (recheck FAILED)'} | "
                      f"{_g(r.gain_norm)} | {_g(r.pi)} | {_g(r.recheck_max_real, 5)} | {r.iterations} | "
                      f"{r.wall_time_s:.2f} |")
+        moved = [f"b = {r.b:.2f} {r.started_from.replace('value -', 'b = ')}" for r in rows
+                 if r.started_from != "own start"]
+        if moved:
+            L.append("\nStarted from a neighbour: " + "; ".join(moved) + ".")
         for r in rows:
             if not r.feasible:
                 L.append(f"\nb = {r.b:.2f}: {r.reason}")

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +23,7 @@ from ..design.solvers import solve
 from ..loop.closedloop import ClosedLoop, Structure
 from ..plant.model import preset
 from ..spectral.eigen import analyse
+from . import ExecutorSettings
 from .thesis_published import FULL_NAMES, PARTIAL_NAMES, TEXT_PI_REDUCTION_PERCENT, THESIS  # noqa: F401
 from .thesis_types import (BridgeFit, BridgeFitStudy, BridgeSet, Checks, DesignRecord, IpoptRun,
                            LocalPiCheck, PresetChecks, PresetStudy, PublishedEval, ScaledBridges,
@@ -405,18 +404,25 @@ def preset_study(name: str, quick: bool) -> PresetStudy:
     return P
 
 
-def sweep_b(name: str, values) -> list:
-    """The sweep of b (Figs. 7.1/7.2 and 7.12/7.13): minimum gain norm from small gains for
-    each b. (One call: ``design.sweep.sweep`` with continuation can replace it.)"""
+def sweep_b(name: str, values, executor=None) -> list:
+    """The sweep of b (Figs. 7.1/7.2 and 7.12/7.13): minimum gain norm for each b, from small
+    gains and by continuation from the neighbouring b's solutions (``design.sweep.sweep``), so
+    the reported min gain norm never gets worse as b loosens; each point rechecked at its b."""
+    from ..design.sweep import sweep
+
+    ex = ExecutorSettings.of(executor)
+    res = sweep(make_problem(name, values[0], "gain_norm"), "max_real", [-float(b) for b in values],
+                solver="reference", executor=(ex.workers, ex.scheduler))
     rows = []
-    for b in values:
+    for b, pt in zip(values, res.points):
+        r = pt.result
         p = make_problem(name, b, "gain_norm")
-        r = solve(p)
         rc = recheck(p, r.gains) if None not in r.gains.values() else None
         rows.append(SweepRow(float(b), r.status, r.message, r.gain_norm, r.pi, r.max_real, r.iterations,
                              r.wall_time_s, rc["max_real"] if rc else None,
-                             bool(r.success and rc and rc["meets_constraint"])))
-        log.info("%s: sweep b = %.2f: %s, gain norm %.4g, PI %.4g", name, b, r.status, r.gain_norm, r.pi)
+                             bool(r.success and rc and rc["meets_constraint"]), pt.started_from))
+        log.info("%s: sweep b = %.2f: %s, gain norm %.4g, PI %.4g (%s)", name, b, r.status, r.gain_norm, r.pi,
+                 pt.started_from)
     return rows
 
 
@@ -491,7 +497,7 @@ def run(config_path=None, *, quick: bool = False, executor=None, progress=True) 
     presets, sweep = {}, {}
     for name in ("example", "experimental"):
         presets[name] = preset_study(name, quick)
-        sweep[name] = sweep_b(name, SWEEP_QUICK if quick else SWEEP_FULL)
+        sweep[name] = sweep_b(name, SWEEP_QUICK if quick else SWEEP_FULL, executor)
     published = published_evaluations()
     starts = None
     if not quick:

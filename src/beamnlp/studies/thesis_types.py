@@ -153,6 +153,9 @@ class SweepRow:
     wall_time_s: float
     recheck_max_real: float | None
     feasible: bool
+    #: where the answer started (``design.sweep``): "own start", "from value -2.25" (a
+    #: neighbour's solution as start) or "solution of value -2.75" (a tighter b's solution)
+    started_from: str = "own start"
 
     def to_json(self) -> dict:
         return asdict(self)
