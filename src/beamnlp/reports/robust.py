@@ -249,8 +249,9 @@ def _frontier_section(R: RobustResult) -> list:
          "| constraint | value | status | PI | stiffness (lb in/rad) | noise gain | slew final err (°) | V_a > 20 Hz (V) |",
          "|---|---|---|---|---|---|---|---|"]
     for r in R.frontier:
-        L.append(f"| {r['vary']} | {_fmt(r['value'])} | {r['status']} | {_fmt(r['pi'], 4)} | {_fmt(r['stiffness'])} | "
-                 f"{_fmt(r['noise_gain'])} | {_fmt(r.get('final_error_deg'))} | {_fmt(r.get('va_hf_rms_v'))} |")
+        s = r.slew or {}
+        L.append(f"| {r.vary} | {_fmt(r.value)} | {r.status} | {_fmt(r.pi, 4)} | {_fmt(r.stiffness)} | "
+                 f"{_fmt(r.noise_gain)} | {_fmt(s.get('final_error_deg'))} | {_fmt(s.get('va_hf_rms_v'))} |")
     return L
 
 

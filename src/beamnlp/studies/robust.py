@@ -394,19 +394,34 @@ class HubVariantRun:
 
 @dataclass(frozen=True)
 class FrontierRow:
-    """One frontier point: the robust problem re-solved with one bound moved (``row``: the
-    task's record, see ``_frontier_task``)."""
+    """One frontier point: the robust problem re-solved with one bound ``vary`` moved to
+    ``value`` (None: removed); ``slew``: the 45 deg slew's final error, V_a above the split
+    and settling time when the design solved; ``error``: a failed task's message."""
 
-    row: dict
+    vary: str
+    value: float | None
+    status: str
+    pi: float
+    stiffness: float | None
+    noise_gain: float | None
+    wall_s: float
+    slew: dict | None = None
+    error: str | None = None
 
-    def get(self, key, default=None):
-        return self.row.get(key, default)
-
-    def __getitem__(self, key):
-        return self.row[key]
+    @classmethod
+    def of(cls, row: dict) -> "FrontierRow":
+        """From ``_frontier_task``'s record (the executor's transport)."""
+        slew = {k: row[k] for k in ("final_error_deg", "va_hf_rms_v", "settle_theta_s") if k in row} or None
+        return cls(row["vary"], row["value"], row["status"], row["pi"], row["stiffness"], row["noise_gain"],
+                   row["wall_s"], slew, row.get("error"))
 
     def to_json(self) -> dict:
-        return self.row
+        d = {"vary": self.vary, "value": self.value, "status": self.status, "pi": self.pi,
+             "stiffness": self.stiffness, "noise_gain": self.noise_gain, "wall_s": self.wall_s}
+        if self.error is not None:
+            d["error"] = self.error
+        d.update(self.slew or {})
+        return d
 
 
 @dataclass
@@ -607,8 +622,8 @@ def run(config_path=Path("configs/robust.yaml"), *, configs=None, quick: bool = 
         result.hub_variants = _hub_variants(T)
         if not quick:
             log.info("frontier:")
-            result.frontier = [FrontierRow(r) for r in frontier(D.problem, workers=ex.workers,
-                                                                 scheduler=ex.scheduler)]
+            result.frontier = [FrontierRow.of(r) for r in frontier(D.problem, workers=ex.workers,
+                                                                    scheduler=ex.scheduler)]
     result.wall_s = time.perf_counter() - t_start
     log.info("robust study done in %.0f s", result.wall_s)
     return result
