@@ -34,6 +34,8 @@ def run(args) -> int:
           f"{res.iterations} iterations, {res.wall_time_s:.3f} s")
     for k, v in res.gains.items():
         print(f"  {k:10s} {v:.6g}" if v is not None else f"  {k:10s} -")
+    if res.bound_active:
+        print(f"on a gain bound: {', '.join(res.bound_active)} (the bound, not the constraints, sets it)")
     if args.json:
         d = res.to_json()
         write_json(args.json, d)

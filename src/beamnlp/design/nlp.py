@@ -231,6 +231,14 @@ class _Builder:
             parts.append(cb(x))
             lbg.append(problem.min_imag_lowest)
             ubg.append(np.inf)
+        # --- peak |V_a| along a named manoeuvre (constraints.peak_command, design/nlp_peak.py)
+        if problem.peak_command is not None and not minimise_max_real and objective != "penalty":
+            from .nlp_peak import peak_rows
+            rows, lo_pk, hi_pk, fpk = peak_rows(problem, G, G0)
+            self.keep.append(fpk)
+            parts.append(rows)
+            lbg += lo_pk
+            ubg += hi_pk
         # --- stiffness
         stiff = self._stiffness_symbolic(G)
         if problem.min_stiffness is not None and stiff is not None and not minimise_max_real \

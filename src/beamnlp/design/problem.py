@@ -14,6 +14,7 @@ constraints:
   min_imag_lowest: 3.0           # the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s)
   min_stiffness: 1.0             # own: B1 G_sys G_th G_pot >= this (lb in / rad)
   max_noise_gain: 0.1            # own: H2 gain from strain noise to V_a (V per V/sqrt(Hz))
+  peak_command: {manoeuvre: slew, v_max: 10.0}   # own: |V_a| <= v_max in that response (nlp_peak.py)
 objective: sensitivity           # sensitivity | gain_norm | stiffness (own: maximise stiffness)
 solver: ipopt                    # ipopt | reference | scipy
 gains:                           # own
@@ -66,6 +67,8 @@ class DesignProblem:
     source: str | None = None           # the config file, for reports
     #: reference shaper outside the loop (``controller.prefilter``), see loop/prefilter.py
     prefilter: dict | None = None
+    #: |V_a| <= v_max along a named manoeuvre's linear response (``nlp_peak.parse_peak_command``)
+    peak_command: dict | None = None
 
     @property
     def loop(self) -> ClosedLoop:
@@ -120,6 +123,8 @@ class DesignResult:
     function_evaluations: int = 0
     history: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    #: gains on one of their bounds (``active_bounds``): the bound, not the design, sets them
+    bound_active: list = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -181,6 +186,15 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         details["noise_gain"] = ng
         if max(ng) > problem.max_noise_gain * (1 + 1e-6) + tol:
             ok = False
+    if problem.peak_command is not None:
+        from .nlp_peak import peak_command_v
+
+        pc = problem.peak_command
+        details["peak_command_v"] = pk = peak_command_v(problem.loop, G, pc)
+        details["peak_command_v_fine"] = peak_command_v(problem.loop, G, pc, refine=10)
+        if pk > pc["v_max"] * (1 + 1e-6) + tol:
+            ok = False
+            details.setdefault("violated", []).append("peak_command")
     return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
 
 
@@ -215,6 +229,22 @@ def lowest_pair_imag(spec, exclude=()) -> float:
     ims = [abs(lam[j].imag) for j in spec.distinct
            if j not in exclude and abs(lam[j].imag) > 1e-9 * max(1.0, abs(lam[j]))]
     return float(min(ims)) if ims else 0.0
+
+
+def active_bounds(problem: DesignProblem, G, gain_bound=None, rtol: float = 1e-4) -> list:
+    """Names of the free gains within rtol (relative to max(1, |bound|)) of a bound: the
+    configured ones, the estimators' 1e-3 floor, and |G| <= gain_bound where none is configured."""
+    lo, hi = problem.bounds_arrays()
+    out = []
+    for i, k in enumerate(problem.names):
+        if k in problem.fixed or not np.isfinite(G[i]):
+            continue
+        l, h = lo[i], hi[i]
+        if gain_bound is not None and k not in problem.bounds:
+            l, h = max(l, -gain_bound), min(h, gain_bound)
+        if any(np.isfinite(b) and abs(G[i] - b) <= rtol * max(1.0, abs(b)) for b in (l, h)):
+            out.append(k)
+    return out
 
 
 def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wall: float,
@@ -254,7 +284,8 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
         eigenvalues=[[float(e.real), float(e.imag)] for e in ev],
         max_real=mr, pi=float(pi), gain_norm=gain_norm(G) if finite else float("nan"),
         wall_time_s=float(wall), iterations=int(iterations), message=message,
-        function_evaluations=int(nfev), history=list(history or []), extra=ex)
+        function_evaluations=int(nfev), history=list(history or []), extra=ex,
+        bound_active=active_bounds(problem, G, ex.get("gain_bound")) if finite else [])
 
 
 # ---------------------------------------------------------------------- config reader
@@ -322,7 +353,8 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     if isinstance(cons, dict) and "allow_nonnegative_max_real" in cons:
         cons = dict(cons)
         allow_nn = as_bool(cons.pop("allow_nonnegative_max_real"), cc.sub("allow_nonnegative_max_real"))
-    check_keys(cons, {"max_real", "estimator_window", "min_imag_lowest", "min_stiffness", "max_noise_gain"}, cc)
+    check_keys(cons, {"max_real", "estimator_window", "min_imag_lowest", "min_stiffness", "max_noise_gain",
+                      "peak_command"}, cc)
     max_real = as_float(cons.get("max_real", -2.5), cc.sub("max_real"))
     if max_real >= 0 and not allow_nn:
         raise cc.sub("max_real").error(f"must be < 0 (a stable loop), got {max_real}; set "
@@ -379,4 +411,12 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
                                 allow_none=True),
         multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
         seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED),
-        solver_options=opts, source=str(path), prefilter=prefilter)
+        solver_options=opts, source=str(path), prefilter=prefilter,
+        peak_command=_peak_command(cons.get("peak_command"), cc.sub("peak_command")))
+
+
+def _peak_command(spec, ctx):
+    if spec is None:
+        return None
+    from .nlp_peak import parse_peak_command
+    return parse_peak_command(spec, ctx)

@@ -742,6 +742,10 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
         return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0,
                            message="max_noise_gain is not supported by the reference iterator")
+    if problem.peak_command is not None:
+        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0,
+                           message="peak_command is not supported by the reference iterator (use ipopt)")
     free, w, lo, hi = _free_and_weights(problem, opts)
     ev = _Evaluator(problem, opts)
     G0 = np.clip(problem.start_vector(), lo, hi)

@@ -165,6 +165,10 @@ def _solve(problem: DesignProblem, **options):
     gb = None if gb is None else float(gb)
     phase1 = bool(opts.get("phase1", True))
     obj = problem.objective
+    if problem.peak_command is not None:
+        return make_result(problem, problem.start_vector(), solver="scipy", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0,
+                           message="peak_command is not supported by the scipy solver (use ipopt)")
     free, G0, sys_fixed = free_gains(problem, obj)
     m = NLPModel(problem, free, G0, float(opts.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S)))
     lo, hi = _bounds(problem, gb)
