@@ -1,14 +1,25 @@
 """Benchmarks of the IPOPT design (not tests: nothing here asserts on time).
 
-1. The experimental min-PI design at b = 2.5 (configs/experimental.yaml): IPOPT against the
-   reference iterator in the same process, median of repeated runs, and the ratio.
-   Targets of issue 4: IPOPT < 0.5 s median, >= 20x faster than the reference.
-2. One IPOPT design (min PI, b = 2.5, full structure, experimental motor) as the exact-integral
-   model grows from 3 to 20 modes: state dimension, time per design, status, and the fitted
-   growth exponent of time against state dimension (log-log least squares).
+Issue 14's speed rows, as medians of ``--repeats`` runs in one process (every solve under
+single-threaded BLAS, as ``nlp.solve`` runs itself), each through the public API so that it
+measures whatever the default path is:
 
-Usage: python benchmarks/bench_design.py [--repeats 5] [--modes 3,4,6,8,10,14,20]
-       [--skip-modes] [--formulations] [--pi-hessian-starts 9]
+1. the default design of configs/experimental.yaml and configs/example.yaml:
+   ``solvers.solve(problem_from_config(cfg))`` (multistart included when the default has one);
+   target <= 2 s;
+2. an 11-point sweep of b = 1.0 ... 3.5 on configs/experimental.yaml with continuation
+   (``beamnlp.design.sweep.sweep`` when it exists; 'n/a' otherwise); target <= 5 s;
+3. the exact-integral 20-mode design (experimental motor, the constraint set of
+   configs/experimental.yaml); target <= 3 s, ending ``optimal``;
+4. the growth table for 3, 6, 10, 15, 20 modes: time per design, status, iterations, ms per
+   iteration, and the fitted time ~ N^k (N = closed-loop state dimension, log-log least
+   squares).
+
+Every row prints IPOPT's own time (its algorithm and CasADi's glue) beside the time in the
+function evaluations (the numpy callbacks), from the result's ``extra``.
+
+Usage: python benchmarks/bench_design.py [--repeats 3] [--modes 3,6,10,15,20] [--skip-modes]
+       [--skip-sweep] [--reference] [--formulations] [--pi-hessian-starts 9]
 """
 from __future__ import annotations
 
@@ -27,6 +38,7 @@ from beamnlp.loop.closedloop import ClosedLoop
 from beamnlp.plant.model import preset
 
 ROOT = Path(__file__).resolve().parents[1]
+SWEEP_B = [1.0 + 0.25 * i for i in range(11)]
 
 
 def _median_time(problem, solver, repeats):
@@ -41,46 +53,93 @@ def _median_time(problem, solver, repeats):
     return statistics.median(times), res
 
 
-def bench_thesis(repeats: int):
-    p = problem_from_config(ROOT / "configs" / "experimental.yaml")
-    t_ip, r_ip = _median_time(p, "ipopt", repeats)
-    print(f"experimental min-PI, b = 2.5, median of {repeats}:")
-    print(f"  ipopt     {t_ip:8.3f} s  status {r_ip.status:9s} PI {r_ip.pi:9.4g}  max Re {r_ip.max_real:.5g}")
-    ex = r_ip.extra
-    print(f"            (last run: {ex['total_iterations']} IPOPT iterations; inside IPOPT "
-          f"{ex['time_ipopt_runs_s']:.3f} s = function evaluations {ex['time_function_evaluations_s']:.3f} s "
-          f"+ IPOPT and CasADi themselves {ex['time_ipopt_itself_s']:.3f} s)")
+def _split(res) -> str:
+    ex = res.extra
+    if "time_ipopt_itself_s" not in ex:
+        return ""
+    return (f"IPOPT itself {ex['time_ipopt_itself_s']:.3f} s, function evaluations "
+            f"{ex['time_function_evaluations_s']:.3f} s, {ex.get('total_iterations', res.iterations)} "
+            f"iterations, {ex.get('starts', 1)} start(s)")
+
+
+def _row(label, t, res, target):
+    ok = "met" if t <= target and res.success else "NOT met"
+    print(f"  {label:34s} {t:8.3f} s  {res.status:9s} PI {res.pi:9.4g}  max Re {res.max_real:.5g}  "
+          f"(target <= {target:g} s: {ok})")
+    sp = _split(res)
+    if sp:
+        print(f"  {'':34s} last run: {sp}")
+
+
+def bench_default(repeats: int, reference: bool = False):
+    print(f"default design (solvers.solve(problem_from_config(cfg))), median of {repeats}:")
+    for cfg in ("experimental", "example"):
+        p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
+        t, r = _median_time(p, p.solver, repeats)
+        _row(f"{cfg} ({p.solver})", t, r, 2.0)
+        if reference:
+            t_ref, r_ref = _median_time(p, "reference", repeats)
+            print(f"  {cfg + ' (reference)':34s} {t_ref:8.3f} s  {r_ref.status:9s} PI {r_ref.pi:9.4g}")
+
+
+def bench_sweep(repeats: int):
     try:
-        t_ref, r_ref = _median_time(p, "reference", repeats)
+        from beamnlp.design.sweep import sweep
     except ImportError:
-        print("  reference not available")
+        print("11-point b sweep with continuation: n/a (beamnlp.design.sweep is not on this branch)")
         return
-    print(f"  reference {t_ref:8.3f} s  status {r_ref.status:9s} PI {r_ref.pi:9.4g}  max Re {r_ref.max_real:.5g}")
-    print(f"  ratio reference / ipopt = {t_ref / t_ip:.2f}x   (target >= 20x; ipopt target < 0.5 s)")
-    print(f"  a 20x ratio allows {1e3 * t_ref / 20:.1f} ms per IPOPT design; IPOPT and CasADi alone, without any "
-          f"function evaluation, took {1e3 * ex['time_ipopt_itself_s']:.1f} ms")
+    p = problem_from_config(ROOT / "configs" / "experimental.yaml")
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        try:
+            out = sweep(p, "max_real", [-b for b in SWEEP_B])
+        except TypeError as exc:
+            print(f"11-point b sweep with continuation: n/a (sweep's signature: {exc})")
+            return
+        times.append(time.perf_counter() - t0)
+    t = statistics.median(times)
+    ok = "met" if t <= 5.0 else "NOT met"
+    print(f"11-point b sweep (b = {SWEEP_B[0]} ... {SWEEP_B[-1]}) with continuation, median of {repeats}: "
+          f"{t:.3f} s (target <= 5 s: {ok})")
+    print(f"  result: {out!r:.300s}")
+
+
+def _modes_problem(base, n):
+    plant = preset("experimental", integrals="exact", count=n)
+    return replace(base, loops=[ClosedLoop(plant, base.loop.structure)])
 
 
 def bench_modes(modes, repeats: int):
     base = problem_from_config(ROOT / "configs" / "experimental.yaml")
-    st = base.loop.structure
+    cons = [k for k, v in (("window", base.estimator_window), ("floor", base.min_imag_lowest)) if v is not None]
     rows = []
-    print("IPOPT min-PI design, exact integrals, b = 2.5:")
-    print("  modes  states  time/design (s)  status     PI        iterations  ms/iteration")
+    print(f"IPOPT min-PI design, exact integrals, b = 2.5, constraints of configs/experimental.yaml "
+          f"({', '.join(cons) or 'max_real only'}), median of {repeats}:")
+    print("  modes  states  time/design (s)  status     PI          iterations  ms/iteration  "
+          "IPOPT itself (s)  function evals (s)")
+    res = {}
     for n in modes:
-        plant = preset("experimental", integrals="exact", count=n)
-        p = replace(base, loops=[ClosedLoop(plant, st)])
+        p = _modes_problem(base, n)
         t, r = _median_time(p, "ipopt", repeats)
         N = p.loop.n_states
-        per = t / max(1, r.iterations)
+        it = r.extra.get("total_iterations", r.iterations)
+        per = t / max(1, it)
         rows.append((N, t, per))
-        print(f"  {n:5d}  {N:6d}  {t:15.3f}  {r.status:9s} {r.pi:9.4g}  {r.iterations:10d}  {1e3 * per:11.2f}",
-              flush=True)
-    N, t, per = np.array(rows).T
-    k = np.polyfit(np.log(N), np.log(t), 1)[0]
-    k1 = np.polyfit(np.log(N), np.log(per), 1)[0]
-    print(f"  fitted growth: time per design ~ N^{k:.2f}, time per iteration ~ N^{k1:.2f} "
-          f"(N = closed-loop state dimension)")
+        res[n] = (t, r)
+        print(f"  {n:5d}  {N:6d}  {t:15.3f}  {r.status:9s} {r.pi:11.4g}  {it:10d}  {1e3 * per:12.2f}  "
+              f"{r.extra.get('time_ipopt_itself_s', float('nan')):16.3f}  "
+              f"{r.extra.get('time_function_evaluations_s', float('nan')):18.3f}", flush=True)
+    if len(rows) >= 2:
+        N, t, per = np.array(rows).T
+        k = np.polyfit(np.log(N), np.log(t), 1)[0]
+        k1 = np.polyfit(np.log(N), np.log(per), 1)[0]
+        print(f"  fitted growth: time per design ~ N^{k:.2f}, time per iteration ~ N^{k1:.2f} "
+              f"(N = closed-loop state dimension)")
+    if 20 in res:
+        t, r = res[20]
+        ok = "met" if t <= 3.0 and r.status == "optimal" else "NOT met"
+        print(f"exact-integral 20-mode design: {t:.3f} s, {r.status} (target <= 3 s, optimal: {ok})")
 
 
 VARIANTS = [
@@ -140,20 +199,24 @@ def bench_pi_hessian(count: int, seed: int = 7):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--modes", default="3,4,6,8,10,14,20")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--modes", default="3,6,10,15,20")
     ap.add_argument("--skip-modes", action="store_true")
+    ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--reference", action="store_true", help="also time the reference iterator")
     ap.add_argument("--formulations", action="store_true", help="also compare the formulation variants")
     ap.add_argument("--pi-hessian-starts", type=int, default=0, metavar="N",
                     help="also compare exact vs Gauss-Newton PI Hessians over N random starts")
     a = ap.parse_args(argv)
-    bench_thesis(a.repeats)
+    bench_default(a.repeats, a.reference)
+    if not a.skip_sweep:
+        bench_sweep(a.repeats)
     if a.formulations:
         bench_formulations()
     if a.pi_hessian_starts:
         bench_pi_hessian(a.pi_hessian_starts)
     if not a.skip_modes:
-        bench_modes([int(m) for m in a.modes.split(",")], max(1, a.repeats // 2))
+        bench_modes([int(m) for m in a.modes.split(",")], a.repeats)
 
 
 if __name__ == "__main__":

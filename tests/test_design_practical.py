@@ -176,3 +176,20 @@ def test_peak_constrained_design_meets_the_bound_where_the_unconstrained_does_no
         peak = np.max(np.abs(_ivp_command(q.loop, G, pc, t)))
         assert (peak <= pc["v_max"] * (1 + 1e-3)) == below, (res.status, peak)
     assert r.extra["recheck"]["peak_command_v"] <= pc["v_max"] * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("objective", ["sensitivity", "gain_norm"])
+def test_exact_share_hessian_against_finite_differences(objective):
+    """The share rows' exact Hessian (eigenvector second derivatives) against central
+    differences of their exact gradients; gain_norm leaves G_sys free, so d2A enters too."""
+    from beamnlp.design import nlp
+    p = replace(problem_from_config(CONFIGS / "experimental.yaml"), objective=objective)
+    b = nlp._Builder(p, objective, "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3)
+    m = b.model
+    G = p.loop.gains_vector(dict(GAINS, G_sys=1.3 if objective == "gain_norm" else 1.0))
+    x = G[m.free]
+    m.reset_tracking()
+    m.eig_jac(x)
+    H, Hf = m.share_hess(x), m.share_hess_fd(x)
+    assert H.shape == (3, len(x), len(x)) and np.max(np.abs(H)) > 1e-2
+    assert np.max(np.abs(H - Hf)) < 1e-6 * np.max(np.abs(H))

@@ -22,8 +22,6 @@ import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
-import os
-_CENTRAL = os.environ.get('SHC', '1') == '1'
 
 
 def _clusters(lam, tol=1e-6):
@@ -75,6 +73,63 @@ def _share_and_grad(spec, j, est_slice, dA):
     da = np.real(np.conj(pi)[None, :] * dpi) / np.maximum(a, 1e-300)[None, :]
     dE, dT = da[:, mask].sum(axis=1), da.sum(axis=1)
     return E / T, (dE * T - E * dT) / T ** 2
+
+
+def _share_hessian(spec, j, est_slice, dA, d2A_pairs=()):
+    """Exact (nx, nx) Hessian of the share s_j of ``_share_and_grad`` from the second
+    derivatives of the right and left eigenvectors (second-order perturbation in the modal
+    basis, the expansion ``spectral.eigen.third_derivatives`` uses; A is quadratic in the
+    gains, d2A_pairs the nonzero d2A/dx_k dx_l as (k, l, matrix) in the free-gain numbering).
+
+    v(x) = v_j + sum_{m != j} c_m(x) v_m and w(x) = w_j + sum_{m != j} e_m(x) w_m are smooth
+    eigenvector families (their own-mode coefficient is held); the share is invariant to the
+    scaling of either, so any such family gives its derivatives. With At_k = W dA_k V:
+      c_k[m] = At_k[m, j] / (lam_j - lam_m),  e_k[m] = At_k[j, m] / (lam_j - lam_m),
+      c_kl[m] = (At_kl[m, j] + (At_k c_l)[m] + (At_l c_k)[m] - lam_k c_l[m] - lam_l c_k[m]) / (lam_j - lam_m),
+      e_kl[m] = (At_kl[j, m] + (e_l At_k)[m] + (e_k At_l)[m] - lam_k e_l[m] - lam_l e_k[m]) / (lam_j - lam_m),
+    pi = w * v (elementwise), a = |pi|, s = E / T with E the sum of a over the estimator states."""
+    lam, V, W = spec.values, spec.right, spec.left
+    N, p = len(lam), dA.shape[0]
+    At = W[None] @ dA @ V[None]                                 # (p, N, N)
+    Akl = np.zeros((p, p, N, N), dtype=complex)
+    for k, l, M in d2A_pairs:
+        T = W @ M @ V
+        Akl[k, l] += T
+        if k != l:
+            Akl[l, k] += T
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv = 1.0 / (lam[j] - lam)
+        inv[j] = 0.0
+        l1 = At[:, j, j]                                        # (p,) d lam_j
+        c = At[:, :, j] * inv[None, :]                          # (p, N)
+        e = At[:, j, :] * inv[None, :]
+        Ac = np.einsum("kmn,ln->klm", At, c)                    # (At_k c_l)[m]
+        eA = np.einsum("ln,knm->klm", e, At)                    # (e_l At_k)[m]
+        ckl = (Akl[:, :, :, j] + Ac + Ac.transpose(1, 0, 2)
+               - l1[:, None, None] * c[None, :, :] - l1[None, :, None] * c[:, None, :]) * inv
+        ekl = (Akl[:, :, j, :] + eA + eA.transpose(1, 0, 2)
+               - l1[:, None, None] * e[None, :, :] - l1[None, :, None] * e[:, None, :]) * inv
+        v, w = V[:, j], W[j]
+        dv, dw = c @ V.T, e @ W                                  # (p, N)
+        d2v = ckl @ V.T                                          # (p, p, N)
+        d2w = ekl @ W
+        pi = w * v
+        dpi = dw * v[None] + w[None] * dv
+        d2pi = (d2w * v[None, None] + dw[:, None] * dv[None] + dw[None] * dv[:, None]
+                + w[None, None] * d2v)
+        a = np.maximum(np.abs(pi), 1e-300)
+        re1 = np.real(np.conj(pi)[None] * dpi)                  # (p, N) = a * da
+        da = re1 / a
+        d2a = (np.real(np.conj(dpi)[:, None] * dpi[None]) + np.real(np.conj(pi)[None, None] * d2pi)) / a \
+            - re1[:, None] * re1[None] / a ** 3
+    mask = np.zeros(N, dtype=bool)
+    mask[est_slice] = True
+    E, T = a[mask].sum(), a.sum()
+    dE, dT = da[:, mask].sum(axis=1), da.sum(axis=1)
+    d2E, d2T = d2a[:, :, mask].sum(axis=2), d2a.sum(axis=2)
+    H = d2E / T - (np.outer(dE, dT) + np.outer(dT, dE)) / T ** 2 - E * d2T / T ** 2 \
+        + 2.0 * E * np.outer(dT, dT) / T ** 3
+    return np.real(0.5 * (H + H.T))
 
 
 class NLPModel:
@@ -371,46 +426,44 @@ class NLPModel:
             self._cache["share"] = (np.array(vals), np.array(jac).reshape(len(vals), self.nx))
         return self._cache["share"]
 
-    #: share rows above this get a zero Hessian (``share_hess``): far from their bound 0.51 their
-    #: IPOPT multipliers vanish, so the term drops out of the Lagrangian's Hessian
-    import os as _os
-    SHARE_HESS_BELOW = float(_os.environ.get('SHB', '0.6'))
+    def share_hess(self, x):
+        """(n_est, nx, nx): exact Hessians of ``share_rows`` (``_share_hessian``).
 
-    def share_hess(self, x, h=1e-6):
-        """(n_est, nx, nx): forward differences of the exact share gradients (the eigenvalue
-        nearest to each estimator eigenvalue at x is followed), outside the point cache, for the
-        rows within reach of their bound (share < ``SHARE_HESS_BELOW``); 0 for the others.
-
-        An inactive inequality's multiplier is 0 at the solution, so dropping its Hessian keeps
-        Newton's local convergence; the difference Hessian of every row at every iteration cost
-        2 nx eigen-decompositions and 2 nx n_est eigenvector derivatives, 9.1 s of a 12.8 s
-        experimental design with the thesis's window (profiled), for rows that were mostly inactive."""
+        They used to be central differences of the exact gradients: 2 nx eigen-decompositions
+        and 2 nx n_est eigenvector derivatives per Hessian, 9.1 s of a 12.8 s experimental
+        design with the thesis's window and 35 s of an 80 s 20-mode one (profiled); the exact
+        form is a few (nx, nx, N) products."""
         G, specs = self._spectra(x)
-        vals, g0 = self.share_rows(x)
-        out = np.zeros((len(vals), self.nx, self.nx))
-        near = [r for r in range(len(vals)) if vals[r] < self.SHARE_HESS_BELOW]
-        if not near:
-            return out
-        slots = self._est_slots(x)
-        lam0 = [specs[0].values[int(self._cache["order"][0][slots[r]])] for r in near]
+        self.share_rows(x)
         lp = self.loops[0]
-        x = np.asarray(x, dtype=float)
+        dA = self._dA(lp, G)[self.free]
+        pos = {int(k): i for i, k in enumerate(self.free)}
+        pairs = [(pos[k], pos[l], M) for k, l, M in lp.d2A_pairs() if k in pos and l in pos]
+        order = self._cache["order"][0]
+        out = [_share_hessian(specs[0], int(order[sl]), lp.estimator_state_slice(), dA, pairs)
+               for sl in self._est_slots(x)]
+        return np.nan_to_num(np.array(out).reshape(len(out), self.nx, self.nx))
+
+    def share_hess_fd(self, x, h=1e-6):
+        """Central differences of the exact share gradients (the eigenvalue nearest to each
+        estimator eigenvalue at x is followed): the check of ``share_hess``."""
+        G, specs = self._spectra(x)
+        self.share_rows(x)
+        lam0 = [specs[0].values[int(self._cache["order"][0][sl])] for sl in self._est_slots(x)]
+        lp = self.loops[0]
+        out = np.zeros((len(lam0), self.nx, self.nx))
         for k in range(self.nx):
             e = np.zeros(self.nx)
             e[k] = h * max(1.0, abs(x[k]))
             gs = []
-            for sgn in ((1.0, -1.0) if _CENTRAL else (1.0,)):
-                Gk = self.embed(x + sgn * e)
+            for sgn in (1.0, -1.0):
+                Gk = self.embed(np.asarray(x, dtype=float) + sgn * e)
                 spk = eigen(lp.A(Gk))
                 dA = lp.dA(Gk)[self.free]
-                gs.append(np.array([_share_and_grad(spk, int(np.argmin(np.abs(spk.values - l0))),
-                                   lp.estimator_state_slice(), dA)[1] for l0 in lam0]))
-            if _CENTRAL:
-                out[near, :, k] = (gs[0] - gs[1]) / (2 * e[k])
-            else:
-                out[near, :, k] = (gs[0] - g0[near]) / e[k]
-        out = 0.5 * (out + out.transpose(0, 2, 1))
-        return np.nan_to_num(out)
+                gs.append([_share_and_grad(spk, int(np.argmin(np.abs(spk.values - l0))),
+                                           lp.estimator_state_slice(), dA)[1] for l0 in lam0])
+            out[:, :, k] = (np.array(gs[0]) - np.array(gs[1])) / (2 * e[k])
+        return 0.5 * (out + out.transpose(0, 2, 1))
 
     @staticmethod
     def window_bounds(window, n):

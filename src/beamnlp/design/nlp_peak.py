@@ -43,6 +43,9 @@ DEFAULT_THETA_DEG = {"slew": 45.0, "initial": 20.0}
 FINE_SPAN_S = 0.05
 FINE_FACTOR = 10
 TAYLOR_ORDER = 6
+#: the NLP's rows stop this far (relative) inside v_max, so that IPOPT's constraint tolerance
+#: (~1e-8) cannot leave the returned design a hair above it (measured: 10.00000005 V without)
+V_MARGIN = 1e-6
 #: at most this many samples (rows); more is refused in the config (the NLP grows with them)
 MAX_SAMPLES = 5000
 
@@ -187,7 +190,8 @@ def peak_rows(problem, G_sym, G0):
     f = response_function(problem.loop, pc, G0)
     rows = f(ca.vertcat(*G_sym))
     k = int(rows.numel())
-    return rows, [-pc["v_max"]] * k, [pc["v_max"]] * k, f
+    v = pc["v_max"] * (1.0 - V_MARGIN)
+    return rows, [-v] * k, [v] * k, f
 
 
 def response(loop, G, pc: dict, refine: int = 1):
