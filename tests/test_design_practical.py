@@ -53,15 +53,23 @@ def test_active_bounds_names_the_gain_on_its_bound():
     assert "G_est_ST2" in active_bounds(q, G, 100.0)
 
 
-def test_result_json_names_a_binding_bound():
+def test_result_json_and_summary_name_a_binding_bound(tmp_path, capsys):
     """The old default (no window, no floor): min PI drives G_est_th onto the bound 100
-    (estimator poles towards -1000); the result names it, the thesis set does not bind."""
-    p = problem_from_config(CONFIGS / "experimental.yaml")
-    r = solve(replace(p, estimator_window=None, min_imag_lowest=None), "ipopt")
-    assert r.success
-    G = p.loop.gains_vector(r.gains)
-    on = [k for k, v in zip(p.names, G) if k != "G_sys" and abs(abs(v) - 100.0) <= 1e-2]
-    assert on and r.to_json()["bound_active"] == on
+    (estimator poles towards -1000); the JSON names it and the summary says so."""
+    text = (CONFIGS / "experimental.yaml").read_text()
+    cfg = tmp_path / "old.yaml"
+    cfg.write_text("\n".join(ln for ln in text.splitlines()
+                             if not ln.strip().startswith(("estimator_window", "min_imag_lowest"))) + "\n")
+    out = tmp_path / "r.json"
+    assert main(["design", str(cfg), "--json", str(out), "--quiet"]) == 0
+    d = json.loads(out.read_text())
+    p = problem_from_config(cfg)
+    assert p.estimator_window is None and p.min_imag_lowest is None
+    on = [k for k, v in d["gains"].items() if k != "G_sys" and abs(abs(v) - 100.0) <= 1e-2]
+    assert on and d["bound_active"] == on
+    G = p.loop.gains_vector(d["gains"])
+    assert np.max(np.linalg.eigvals(p.loop.A(G)).real) <= p.max_real + 1e-6
+    assert f"on a gain bound: {', '.join(on)}" in capsys.readouterr().out
 
 
 def _pc(**kw):
@@ -166,8 +174,9 @@ def test_peak_constrained_design_meets_the_bound_where_the_unconstrained_does_no
     p = problem_from_config(CONFIGS / "experimental_vmax.yaml")
     pc = _pc(v_max=4.0, horizon_s=0.5, step_s=0.01)
     q = replace(p, estimator_window=None, min_imag_lowest=None, peak_command=pc, start=GAINS)
-    r = solve(q, "ipopt", max_iter=150)
-    r0 = solve(replace(q, peak_command=None), "ipopt", max_iter=150)
+    opts = {"max_iter": 80, "strategy": "exact-first", "fallback": False}     # one IPOPT run each
+    r = solve(q, "ipopt", **opts)
+    r0 = solve(replace(q, peak_command=None), "ipopt", **opts)
     assert r.success and r0.success
     t = nlp_peak.sample_times(pc, refine=10)
     for res, below in ((r, True), (r0, False)):
