@@ -11,3 +11,8 @@ constraints:
   min_imag_lowest: 0.8   # below the lowest published pair, 0.94 (Table 7.7)
 objective: sensitivity
 solver: ipopt
+# Phase 1 (push every Re(lambda) 0.2 inside, ignoring the window, share and floor rows) hurts
+# this set: from the default start IPOPT ended feasible at PI 4.3e4 with it and optimal at
+# PI 27.41 without (the reference iterator: 32.45); from 6 starts 1 against 3 certified
+# (docs/nlp.md, "Practical designs"). On configs/example.yaml phase 1 helps, so it keeps it.
+solver_options: {phase1: false}
