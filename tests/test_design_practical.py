@@ -59,7 +59,7 @@ def test_result_json_and_summary_name_a_binding_bound(tmp_path, capsys):
     text = (CONFIGS / "experimental.yaml").read_text()
     cfg = tmp_path / "old.yaml"
     cfg.write_text("\n".join(ln for ln in text.splitlines()
-                             if not ln.strip().startswith(("estimator_window", "min_imag_lowest"))) + "\n")
+                             if not ln.strip().startswith(("estimator_window", "min_imag_lowest", "solver_options"))) + "\n")
     out = tmp_path / "r.json"
     assert main(["design", str(cfg), "--json", str(out), "--quiet"]) == 0
     d = json.loads(out.read_text())
