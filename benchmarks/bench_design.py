@@ -115,7 +115,7 @@ def bench_modes(modes, repeats: int):
     cons = [k for k, v in (("window", base.estimator_window), ("floor", base.min_imag_lowest)) if v is not None]
     rows = []
     print(f"IPOPT min-PI design, exact integrals, b = 2.5, constraints of configs/experimental.yaml "
-          f"({', '.join(cons) or 'max_real only'}), median of {repeats}:")
+          f"({', '.join(cons) or 'max_real only'}; solver_options {base.solver_options or {}}), median of {repeats}:")
     print("  modes  states  time/design (s)  status     PI          iterations  ms/iteration  "
           "IPOPT itself (s)  function evals (s)")
     res = {}
