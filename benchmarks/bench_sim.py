@@ -120,9 +120,7 @@ def main(argv=None):
     from beamnlp.sim.engine import _Sim
     from beamnlp.sim.effects import parse_effects
 
-    s = _Sim(exp, parse_effects(EFFECTS), 0, 0.0, False, 1e-3, None)
-    s._grid()
-    s._noise()
+    s = _Sim(exp, parse_effects(EFFECTS), 0, 0.0, False, 1e-3, None)   # its grid and noise
     if a.baseline_repeat > 0:
         t_base, sol = median_time(lambda: baseline(exp, s.grid, s.noise), a.baseline_repeat)
     else:                          # --baseline-repeat 0: skip the (slow) baseline

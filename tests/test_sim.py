@@ -39,14 +39,11 @@ def make_exp(gains=None, *, plant=None, duration=10.0, rate=200.0, theta0=0.0, r
 # ----------------------------------------------------------------------------- exactness
 @pytest.mark.parametrize("fine", [False, True], ids=["sample-to-sample", "1ms-grid"])
 @pytest.mark.parametrize("gains", [SLEW_GAINS, FULL_GAINS], ids=["partial", "full"])
-def test_linear_slew_matches_matrix_exponential(gains, fine, monkeypatch):
+def test_linear_slew_matches_matrix_exponential(gains, fine):
     """Must show: a 10 s 45 deg slew agrees with expm(A t) of ClosedLoop.A to 1e-8 (relative),
     both stepping sample to sample and on the 1 ms internal grid that nonlinear runs use."""
-    from beamnlp.sim import engine
-
-    monkeypatch.setattr(engine, "SAMPLE_TO_SAMPLE", not fine)
     exp = make_exp(gains, ref=45.0)
-    res = simulate_experiment(exp)
+    res = simulate_experiment(exp, sample_to_sample=not fine)
     assert res.info["sample_to_sample"] is (not fine)
     assert res.info["steps"] == (10000 if fine else 2000)
     pos, rate = gains_for_structure(gains)
@@ -69,15 +66,13 @@ def test_linear_slew_matches_matrix_exponential(gains, fine, monkeypatch):
 
 
 @pytest.mark.parametrize("fine", [False, True])
-def test_open_loop_first_order_hold_is_exact(fine, monkeypatch):
+def test_open_loop_first_order_hold_is_exact(fine):
     """A ramp of Va is interpolated exactly: compare with the augmented-expm solution."""
-    from beamnlp.sim import engine
-
-    monkeypatch.setattr(engine, "SAMPLE_TO_SAMPLE", not fine)
     plant = preset("experimental")
     t = np.arange(201) / 100.0
     va = 0.3 * t
-    res = simulate_experiment(make_exp(None, plant=plant, duration=2.0, rate=100.0, va=va))
+    res = simulate_experiment(make_exp(None, plant=plant, duration=2.0, rate=100.0, va=va),
+                              sample_to_sample=not fine)
     A, bvec, _ = plant.state_matrices
     N = len(A)
     E = np.zeros((N + 2, N + 2))

@@ -48,8 +48,6 @@ from .truth import map_coordinates, measurement_matrix, true_plant
 DEFAULT_STEP_S = 1e-3
 #: |theta'| (rad/s) below which a slipping hub under a sub-breakaway torque is at rest
 STICK_VELOCITY = 1e-6
-#: linear runs step from sample to sample (exact); False forces the internal grid (tests)
-SAMPLE_TO_SAMPLE = True
 #: events inside a step are located to h / 2**EVENT_BITS
 EVENT_BITS = 14
 
@@ -147,7 +145,8 @@ IU, IT, IR, IN, IO, IF = 0, 1, 2, 3, 7, 8
 
 def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
                         recording_noise: float = 0.0, nonlinear: bool = False,
-                        step_s: float = DEFAULT_STEP_S, control_rate_hz: float | None = None):
+                        step_s: float = DEFAULT_STEP_S, control_rate_hz: float | None = None,
+                        sample_to_sample: bool = True):
     """Simulate ``exp`` (an ``Experiment``) on its sample times ``exp.t``.
 
     Parameters
@@ -163,6 +162,8 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     nonlinear : add App. A.2's q_i^2 and q_i theta' terms (signs from Lagrange's equations).
     step_s : largest internal step (s).
     control_rate_hz : None = continuous-time law; a rate = the law sampled with a ZOH.
+    sample_to_sample : a linear run (no friction, noise, nonlinear terms or shaper) steps from
+        sample to sample, which is exact; False forces the internal grid of ``step_s`` (tests).
     """
     eff = parse_effects(effects)
     if eff.truth_only:
@@ -171,11 +172,82 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
     if not noise:
         eff = eff.without_noise()
     with single_thread_blas():
-        return _Sim(exp, eff, seed, recording_noise, nonlinear, step_s, control_rate_hz).run()
+        return _Sim(exp, eff, seed, recording_noise, nonlinear, step_s, control_rate_hz,
+                    sample_to_sample).run()
+
+
+@dataclass(slots=True)
+class _State:
+    """What changes from step to step: the state vector and the hub's stick-slip state."""
+
+    z: np.ndarray                 # [q, q', xi (estimators), x_I (integrator)]
+    lock: bool = False            # the hub is stuck
+    d: float = 0.0                # slip direction, sign(theta')
+    theta_lock: float = 0.0       # the stuck hub's angle
+    dptr: int = 0                 # grid index of t_k - D (the delayed command)
+    held: float = 0.0             # sampled law: the held command
+    xi_d: np.ndarray | None = None    # sampled law: the estimators' state
+    m_prev: np.ndarray | None = None  # sampled law: the last measured rate channels
+    xI_d: float = 0.0             # sampled law: the integrator state
+    F_prev: np.ndarray | None = None  # the nonlinear forces of the last step
+    stuck_steps: int = 0
+    events: dict = field(default_factory=lambda: {"stick": 0, "breakaway": 0, "reversal": 0})
+
+
+@dataclass(slots=True)
+class _Inputs:
+    """The state-independent inputs on the grid (plain lists: indexed every step)."""
+
+    grid: list
+    dts: list
+    keys: list                    # step / h (rounded): the discretization cache key
+    std: list                     # the step is the standard h
+    V: np.ndarray | None = None   # (K+1, nv): the input vector of each step (noise, r, offset preset)
+    cmd_const: list | None = None     # V_cmd - kz . z (reference and noise parts)
+    smooth: list | None = None        # kz . z at every grid point (the command's state part)
+    est: tuple | None = None      # sampled law: the estimator's ramp-invariant coefficients
+    r_grid: list | None = None
+    is_ctrl: list | None = None
+    u_open: list | None = None    # open loop: u at the start and at the end of each step
+    u_end: list | None = None
+    va_log: list | None = None
+    fs_j: list | None = None      # FOH delay: t_k - D and t_k+1 - D on the grid (index, weight)
+    fs_w: list | None = None
+    fe_j: list | None = None
+    fe_w: list | None = None
+    ramp: np.ndarray | None = None
+    disc_slip: tuple | None = None    # (Phi, Gamma0, Gamma1) of the standard step
+    disc_lock: tuple | None = None
+
+
+class _Record:
+    """The logged record: per grid point (command, input, friction, stuck) and the state at
+    every sample (the step's state vector itself: it is not changed once recorded)."""
+
+    __slots__ = ("rec_at", "at", "z", "cmd", "u", "f", "stuck")
+
+    def __init__(self, sim, K1):
+        ns = len(sim.sample_idx)
+        rec_at = np.full(K1, -1)
+        # several samples could map to one grid point only if samples are closer than tol
+        rec_at[sim.sample_idx] = np.arange(ns)
+        ks = np.flatnonzero(rec_at >= 0)
+        self.rec_at, self.at = rec_at.tolist(), (ks, rec_at[ks])
+        self.z = [None] * ns
+        self.cmd, self.u, self.f, self.stuck = [0.0] * K1, [0.0] * K1, [0.0] * K1, [False] * K1
+
+    def store(self, k, st, u, tau_f):
+        self.u[k] = u
+        self.f[k] = tau_f
+        self.stuck[k] = st.lock
+        j = self.rec_at[k]
+        if j >= 0:
+            self.z[j] = st.z
 
 
 class _Sim:
-    def __init__(self, exp, eff: Effects, seed, recording_noise, nonlinear, step_s, control_rate_hz):
+    def __init__(self, exp, eff: Effects, seed, recording_noise, nonlinear, step_s, control_rate_hz,
+                 sample_to_sample=True):
         self.exp, self.eff, self.seed = exp, eff, int(seed)
         self.rec_noise = float(recording_noise)
         self.nonlinear = bool(nonlinear)
@@ -227,6 +299,21 @@ class _Sim:
         self.ramp_u = self.open or self.foh_delay
         self.foh = self.open or self.nonlinear or self.foh_delay
         self._cache = {}
+        self.Kmat, self.Cmat, self.Bvec = np.asarray(p.K), np.asarray(p.C), np.asarray(p.B)
+        self.mass = p.beam.mass_per_length
+        self.beta = np.asarray(p.phi2, dtype=float) if p.phi2 is not None else np.zeros(n - 1)
+        # tau_app = tz . z + tb u + wlock . F  (the torque the locked hub must resist)
+        self.tz = np.zeros(self.N)
+        self.tz[:n] = -self.wlock @ self.Kmat
+        self.tz[n:2 * n] = -self.wlock @ self.Cmat
+        self.tb = float(self.wlock @ self.Bvec)
+        self.kz = None                  # V_cmd = kz . z + cmd_const[k] (continuous law)
+        if self.mode in ("linear", "split"):
+            self.kz = np.zeros(self.N)
+            self.kz[:n] = self.law.Kq
+            self.kz[2 * n:] = self.law.Kxi
+        self._grid(sample_to_sample)    # h, grid, sample_idx, is_ctrl, coarse
+        self._noise()                   # noise, rec_rng
 
     # ----------------------------------------------------------------- matrices
     def _continuous(self, Minv):
@@ -308,7 +395,8 @@ class _Sim:
         return self._cache[key]
 
     # ----------------------------------------------------------------- grid
-    def _grid(self):
+    def _grid(self, sample_to_sample: bool):
+        """The internal grid: step h, grid points, the grid index of every sample, control instants."""
         t = np.asarray(self.exp.t, dtype=float)
         t0, tend = t[0], t[-1]
         hmax = self.step_s
@@ -317,10 +405,10 @@ class _Sim:
         # a linear run (no events, no held nonlinear inputs) is exact for any step: step from
         # sample to sample
         shaped = getattr(self.exp, "reference_shaper", None) is not None and not self.open
-        self.coarse = SAMPLE_TO_SAMPLE and (not e.friction and not e.noisy and not self.nonlinear
-                       and not shaped
-                       and (self.mode == "linear"
-                            or (self.open and D == 0 and e.saturation_volts is None)))
+        self.coarse = sample_to_sample and (not e.friction and not e.noisy and not self.nonlinear
+                                            and not shaped
+                                            and (self.mode == "linear"
+                                                 or (self.open and D == 0 and e.saturation_volts is None)))
         if self.sampled:
             base_p = self.Tc
         elif D > 0 and self.mode != "open":
@@ -361,6 +449,7 @@ class _Sim:
 
     # ----------------------------------------------------------------- noise
     def _noise(self):
+        """Sensor noise on the grid (white and hum, strain channels) and the recording-noise stream."""
         K1 = len(self.grid)
         ss = np.random.SeedSequence(self.seed)
         s_white, s_hum, s_rec = ss.spawn(3)
@@ -376,38 +465,67 @@ class _Sim:
 
     # ----------------------------------------------------------------- run
     def run(self) -> SimResult:
-        self._grid()
-        self._noise()
-        n, N, nv = self.n, self.N, self.nv
-        eff, law, p = self.eff, self.law, self.plant
-        grid, h = self.grid, self.h
-        K = len(grid) - 1
-        dts = np.diff(grid)
-        keys = np.round(dts / h, 6)
-        fric = eff.friction
-        f_k, f_s = eff.friction_lb_in, eff.stiction_lb_in
-        sat = eff.saturation_volts
-        off = eff.offset_volts
-        D = eff.delay_s
-        tol = 1e-6 * h
-        Kmat, Cmat, Bvec = np.asarray(p.K), np.asarray(p.C), np.asarray(p.B)
-        mass = p.beam.mass_per_length
-        beta = np.asarray(p.phi2, dtype=float) if p.phi2 is not None else np.zeros(n - 1)
+        """Step the state over the grid (``_step``); the record on the experiment's samples."""
+        inp = self._inputs()
+        st = self._initial_state()
+        rec = _Record(self, len(self.grid))
+        for k in range(len(self.grid)):
+            self._step(k, st, inp, rec)
+        return self._result(st, rec)
 
-        z = np.zeros(N)
+    def _initial_state(self) -> "_State":
+        n, law = self.n, self.law
+        z = np.zeros(self.N)
         z[:2 * n] = self.x0
         if self.ctrl_states:                 # w(0) = 0  =>  xi(0) = -g0 m(0)
             m0 = self.Tm @ z[:n] + self.noise[0]
             z[2 * n:2 * n + law.nr] = -law.g0 * m0[law.rate]
-        xi_d = m_prev = None
-        xI_d = 0.0                           # the sampled law's integrator state
+        st = _State(z=z)
+        if self.eff.friction:
+            if self.x0[n] != 0.0:
+                st.d = float(np.sign(self.x0[n]))
+            else:
+                st.lock = True
+                st.theta_lock = z[0]
+        return st
+
+    def _inputs(self) -> "_Inputs":
+        """Everything about the inputs that does not depend on the state, per grid point."""
+        grid, law, eff = self.grid, self.law, self.eff
+        K = len(grid) - 1
+        D, off, sat = eff.delay_s, eff.offset_volts, eff.saturation_volts
+        tol = 1e-6 * self.h
+        dts = np.diff(grid)
+        keys = np.round(dts / self.h, 6)
+        inp = _Inputs(grid=grid.tolist(), dts=dts.tolist(), keys=keys.tolist(), std=(keys == 1.0).tolist())
+        # the input vector of every step (held over it): the noise, the reference and the offset
+        # are known in advance; the amplifier input, the friction torque and the nonlinear
+        # forces are set at each step
+        V = np.zeros((K + 1, self.nv))
+        V[:, IN:IN + 4] = self.noise
+        V[:, IO] = off
+        r_grid = self._reference(grid)
+        if r_grid is not None:   # the linear part holds r at each step's midpoint (second-order accurate)
+            V[:, IR] = self._reference(np.concatenate([0.5 * (grid[:-1] + grid[1:]), grid[-1:]]))
+        elif law is not None:
+            r_grid = np.full(K + 1, law.r)
+            V[:, IR] = r_grid[0]
+        inp.V = V
+        inp.ramp = np.zeros(self.nv)
+        inp.disc_slip = self._disc_cached("slip", 1.0, self.h)
+        if eff.friction:
+            inp.disc_lock = self._disc_cached("lock", 1.0, self.h)
+        if self.mode in ("linear", "split"):          # V_cmd = kz . z + cmd_const[k]
+            inp.cmd_const = (law.Gs * r_grid + self.noise @ law.Kn).tolist()
+            inp.smooth = [0.0] * (K + 1)
         if self.sampled:
             # the analog estimator discretized ramp-invariantly (exact for m linear between
             # control instants): xi_k = a xi_k-1 + c0 m_k-1 + c1 (m_k - m_k-1)
             lt = law.lam * self.Tc
             a_d = np.exp(-lt)
-            c0 = -(1.0 - a_d) * law.g0
-            c1 = -law.g0 * (1.0 - (1.0 - a_d) / np.where(lt > 0, lt, 1.0))
+            inp.est = (a_d, -(1.0 - a_d) * law.g0, -law.g0 * (1.0 - (1.0 - a_d) / np.where(lt > 0, lt, 1.0)))
+            inp.r_grid = r_grid.tolist()
+            inp.is_ctrl = self.is_ctrl.tolist()
         if self.open:
             texp = np.asarray(self.exp.t, dtype=float)
             va = np.asarray(self.exp.channels["Va"], dtype=float)
@@ -421,254 +539,232 @@ class _Sim:
             if sat is not None:
                 u_open = np.clip(u_open, -sat, sat)
                 u_end = np.clip(u_end, -sat, sat)
-            va_log = np.interp(grid, texp, va)
-
-        ns = len(self.sample_idx)
-        rec_at = np.full(K + 1, -1)
-        # several samples could map to one grid point only if samples are closer than tol
-        rec_at[self.sample_idx] = np.arange(ns)
-        out_m = np.zeros((ns, 4))
-        out_va = np.zeros(ns)
-        out_x = np.zeros((ns, 2 * n))
-        out_u = np.zeros(ns)
-        out_f = np.zeros(ns)
-        out_stuck = np.zeros(ns, dtype=bool)
-
-        cmd_hist = np.zeros(K + 1)
-        smooth_hist = np.zeros(K + 1)           # the state part kz . z of the command
-        u_ramp = 0.0
-        dptr = 0
-        held = 0.0
-        v = np.zeros(nv)
-        r_grid = self._reference(grid)
-        shaped = r_grid is not None
-        if shaped:     # the linear part holds r at each step's midpoint (second-order accurate)
-            r_mid = self._reference(np.concatenate([0.5 * (grid[:-1] + grid[1:]), grid[-1:]]))
-        elif law is not None:
-            r_grid = np.full(K + 1, law.r)
-        v[IR] = r_grid[0] if law is not None else 0.0
-        v[IO] = off
-        lock = False
-        d = 0.0
-        events = {"stick": 0, "breakaway": 0, "reversal": 0}
-        stuck_steps = 0
-        theta_lock = 0.0
-
-        # tau_app = tz . z + tb u + wlock . F  (the torque the locked hub must resist)
-        tz = np.zeros(N)
-        tz[:n] = -self.wlock @ Kmat
-        tz[n:2 * n] = -self.wlock @ Cmat
-        tb = float(self.wlock @ Bvec)
-
-        def tau_app(zz, u, F):
-            ta = float(tz @ zz) + tb * u
-            if F is not None:
-                ta += float(self.wlock @ F)
-            return ta
-
-        cmd_state = self.mode in ("linear", "split")
-        if cmd_state:          # V_cmd = kz . z + cmd_const[k]
-            kz = np.zeros(N)
-            kz[:n] = law.Kq
-            kz[2 * n:] = law.Kxi
-            cmd_const = law.Gs * r_grid + self.noise @ law.Kn
-
-        def amp_input_linear(zz, nk_index):
-            return float(kz @ zz) + cmd_const[nk_index] + off
-
-        if fric:
-            if self.x0[n] != 0.0:
-                d = float(np.sign(self.x0[n]))
-            else:
-                lock = True
-                theta_lock = z[0]
-
-        linear, openl, sampled, nonlin = self.mode == "linear", self.open, self.sampled, self.nonlinear
-        foh_delay = self.foh_delay
-        if foh_delay:
+            inp.u_open, inp.u_end = u_open.tolist(), u_end.tolist()
+            inp.va_log = np.interp(grid, texp, va).tolist()
+        if self.foh_delay:
             # where t_k - D and t_k+1 - D fall on the grid: index j and weight w of
             # (1 - w) g_j + w g_j+1 (w = 0 on a grid point, the usual case)
-            def _locate(tq):
+            def locate(tq):
                 j = np.clip(np.searchsorted(grid, tq + tol, side="right") - 1, 0, K)
                 jn = np.minimum(j + 1, K)
                 span = grid[jn] - grid[j]
                 w = np.where((grid[j] < tq - tol) & (span > 0), (tq - grid[j]) / np.where(span > 0, span, 1.0), 0.0)
                 return j.tolist(), w.tolist()
 
-            fs_j, fs_w = _locate(grid - D)
-            fe_j, fe_w = _locate(np.concatenate([grid[1:], grid[-1:]]) - D)
-            cmd_const_l = cmd_const.tolist()
-            smooth_hist = [0.0] * (K + 1)
-        std = keys == 1.0
-        P_slip, G_slip, G1_slip = self._disc_cached("slip", 1.0, h)
-        P_lock, G_lock, G1_lock = self._disc_cached("lock", 1.0, h) if fric else (None, None, None)
-        noise = self.noise
-        Tm = self.Tm
-        ramp = np.zeros(nv)
-        F_prev = None
-        for k in range(K + 1):
-            nk = noise[k]
-            # ---- the command at t_k
-            if cmd_state:
-                smooth_hist[k] = float(kz @ z)
-                vcmd = smooth_hist[k] + cmd_const[k]
-            elif sampled:
-                if self.is_ctrl[k]:
-                    m = self.Tm @ z[:n] + nk
-                    mr = m[law.rate]
-                    if xi_d is None:            # w(0) = 0
-                        xi_d = -law.g0 * mr
-                    else:
-                        xi_d = a_d * xi_d + c0 * m_prev + c1 * (mr - m_prev)
-                    m_prev = mr
-                    wv = xi_d + law.g0 * mr
-                    held = law.Gs * (r_grid[k] - law.GP @ m - law.GV @ wv)
-                    if law.ni:
-                        held += law.Gs * law.Gint * xI_d
-                        xI_d += self.Tc * (r_grid[k] / law.GP[0] - m[0])
-                vcmd = held
-            else:
-                vcmd = va_log[k]
-            cmd_hist[k] = vcmd
-            # ---- the amplifier input over [t_k, t_k+1)
-            if linear:
-                u = vcmd + off
-            elif openl:
-                u = u_open[k]
-            else:
-                tk = grid[k] - D
-                while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
-                    dptr += 1
-                # zero pre-history: before t0 + D the amplifier has been commanded nothing
-                started = grid[0] <= tk + tol
-                ud = cmd_hist[dptr] if started else 0.0
-                u = ud + off
-                if sat is not None:
-                    u = min(max(u, -sat), sat)
-                if foh_delay and k < K:
-                    u_ramp = 0.0
-                    if started:
-                        # the command's state part at t_k - D and t_k+1 - D (<= t_k: already
-                        # known), linear between grid points (indices and weights precomputed);
-                        # the held (noise, reference) part is kept from t_k - D
-                        j = fe_j[k]
-                        s_end = smooth_hist[j]
-                        w = fe_w[k]
-                        if w:
-                            s_end += w * (smooth_hist[j + 1] - s_end)
-                        w = fs_w[k]
-                        if w:
-                            j = fs_j[k]
-                            s0 = smooth_hist[j]
-                            u = s0 + w * (smooth_hist[j + 1] - s0) + cmd_const_l[j] + off
-                            if sat is not None:
-                                u = min(max(u, -sat), sat)
-                        u_fin = s_end + cmd_const_l[dptr] + off
-                        if sat is not None:
-                            u_fin = min(max(u_fin, -sat), sat)
-                        u_ramp = u_fin - u
-            # ---- nonlinear generalized forces (App. A.2)
-            F = None
-            if nonlin:            # Coriolis and centrifugal parts (zero while the hub is locked)
-                qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
-                F = np.zeros(n)
-                F[0] = -2 * mass * np.sum(beta * qm * qdm) * thd
-                F[1:] = mass * beta * qm * thd * thd
-            # ---- friction state at t_k
-            tau_f = 0.0
-            if fric:
-                if lock:
-                    ta = tau_app(z, u, F)
-                    if abs(ta) > f_s:
-                        lock = False
-                        d = 1.0 if ta > 0 else -1.0
-                        events["breakaway"] += 1
-                        tau_f = -f_k * d
-                    else:
-                        tau_f = -ta
-                elif abs(z[n]) < STICK_VELOCITY and abs(tau_app(z, u, F)) <= f_s:
-                    # Karnopp: a hub that has come to rest (an overdamped approach never changes
-                    # sign) under a torque below breakaway sticks instead of creeping forever
-                    lock = True
-                    z[n] = 0.0
-                    theta_lock = z[0]
-                    events["stick"] += 1
-                    tau_f = -tau_app(z, u, F)
-                else:
-                    tau_f = -f_k * d
-            if nonlin:
-                if not lock:
-                    # the hub inertia m sum(beta q^2) theta'' with the theta'' of this instant:
-                    # (M + dJ e0 e0') q'' = Q  =>  theta'' = theta''_M / (1 + dJ Minv_00)
-                    dJ = mass * np.sum(beta * z[1:n] ** 2)
-                    Q = -Kmat @ z[:n] - Cmat @ z[n:2 * n] + Bvec * u + F
-                    Q[0] += tau_f
-                    thdd = float(self.Minv[0] @ Q) / (1.0 + dJ * self.Minv[0, 0])
-                    F[0] -= dJ * thdd
-                v[IF:IF + n] = F
-            # ---- record
-            j = rec_at[k]
-            if j >= 0:
-                out_m[j] = Tm @ z[:n] + nk
-                out_va[j] = vcmd
-                out_x[j] = z[:2 * n]
-                out_u[j] = u
-                out_f[j] = tau_f
-                out_stuck[j] = lock
-            if k == K:
-                break
-            # ---- advance
-            v[IU] = u
-            v[IN:IN + 4] = nk
-            if shaped:
-                v[IR] = r_mid[k]
-            v[IT] = 0.0 if lock else tau_f
-            hk = dts[k]
-            if std[k]:
-                Phi, G0, G1 = (P_lock, G_lock, G1_lock) if lock else (P_slip, G_slip, G1_slip)
-            else:
-                Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", keys[k], hk)
-            znew = Phi @ z + G0 @ v
-            if G1 is not None:
-                ramp[:] = 0.0
-                if openl:
-                    ramp[IU] = u_end[k + 1] - u_open[k]
-                elif foh_delay:
-                    ramp[IU] = u_ramp
-                if nonlin and F_prev is not None and not lock:
-                    ramp[IF:IF + n] = F - F_prev
-                    znew += G1 @ ramp
-                elif ramp[IU] != 0.0:           # only the amplifier input ramps
-                    znew += G1[:, IU] * ramp[IU]
-            if nonlin:
-                F_prev = None if lock else F.copy()
-            if lock:
-                znew[0] = theta_lock
-                znew[n] = 0.0
-                stuck_steps += 1
-            elif fric and d * znew[n] < 0.0:
-                znew, lock, d, ev = self._event(z, znew, v, hk, d, ramp, k, u, F, tau_app,
-                                                amp_input_linear)
-                events[ev] += 1
-                if lock:
-                    theta_lock = znew[0]
-            z = znew
+            inp.fs_j, inp.fs_w = locate(grid - D)
+            inp.fe_j, inp.fe_w = locate(np.concatenate([grid[1:], grid[-1:]]) - D)
+        return inp
 
+    # ----------------------------------------------------------------- one step
+    def _step(self, k, st, inp, rec):
+        """t_k: the command, the amplifier input, the forces, the record; then advance to t_k+1."""
+        vcmd = self._command(k, st, inp)
+        rec.cmd[k] = vcmd
+        u, u_ramp = self._amp_input(k, vcmd, st, inp, rec)
+        F = self._nonlinear_forces(st.z) if self.nonlinear else None
+        tau_f = self._friction(u, F, st) if self.eff.friction else 0.0
+        vrow = inp.V[k]
+        if self.nonlinear:
+            if not st.lock:
+                self._hub_inertia(st.z, u, F, tau_f)
+            vrow[IF:IF + self.n] = F
+        rec.store(k, st, u, tau_f)
+        if k + 1 < len(self.grid):
+            self._advance(k, st, inp, vrow, u, u_ramp, tau_f, F)
+
+    def _command(self, k, st, inp):
+        """V_cmd at t_k: the law's (continuous, or the sampled law's held value) or the logged Va."""
+        if self.mode in ("linear", "split"):
+            s = float(self.kz @ st.z)
+            inp.smooth[k] = s
+            return s + inp.cmd_const[k]
+        if self.sampled:
+            if inp.is_ctrl[k]:
+                self._sample_law(k, st, inp)
+            return st.held
+        return inp.va_log[k]
+
+    def _sample_law(self, k, st, inp):
+        """A control instant of the sampled law: the estimators' update and the new held command."""
+        law, n = self.law, self.n
+        a_d, c0, c1 = inp.est
+        m = self.Tm @ st.z[:n] + self.noise[k]
+        mr = m[law.rate]
+        if st.xi_d is None:            # w(0) = 0
+            st.xi_d = -law.g0 * mr
+        else:
+            st.xi_d = a_d * st.xi_d + c0 * st.m_prev + c1 * (mr - st.m_prev)
+        st.m_prev = mr
+        wv = st.xi_d + law.g0 * mr
+        r = inp.r_grid[k]
+        st.held = law.Gs * (r - law.GP @ m - law.GV @ wv)
+        if law.ni:
+            st.held += law.Gs * law.Gint * st.xI_d
+            st.xI_d += self.Tc * (r / law.GP[0] - m[0])
+
+    def _amp_input(self, k, vcmd, st, inp, rec):
+        """(u over [t_k, t_k+1), its ramp over the step): sat(V_cmd(t - D) + offset)."""
+        off = self.eff.offset_volts
+        if self.mode == "linear":
+            return vcmd + off, 0.0
+        if self.open:
+            return inp.u_open[k], 0.0
+        sat, tol, grid = self.eff.saturation_volts, 1e-6 * self.h, inp.grid
+        tk = grid[k] - self.eff.delay_s
+        while st.dptr + 1 <= k and grid[st.dptr + 1] <= tk + tol:
+            st.dptr += 1
+        # zero pre-history: before t0 + D the amplifier has been commanded nothing
+        started = grid[0] <= tk + tol
+        u = (rec.cmd[st.dptr] if started else 0.0) + off
+        if sat is not None:
+            u = min(max(u, -sat), sat)
+        if self.foh_delay and k + 1 < len(grid) and started:
+            return self._delayed_ramp(k, st.dptr, u, inp)
+        return u, 0.0
+
+    def _delayed_ramp(self, k, dptr, u, inp):
+        """The continuous law's delayed command over the step: its state part at t_k - D and
+        t_k+1 - D (<= t_k: already known), linear between grid points (indices and weights
+        precomputed); the held (noise, reference) part is kept from t_k - D."""
+        off, sat, smooth = self.eff.offset_volts, self.eff.saturation_volts, inp.smooth
+        j = inp.fe_j[k]
+        s_end = smooth[j]
+        w = inp.fe_w[k]
+        if w:
+            s_end += w * (smooth[j + 1] - s_end)
+        w = inp.fs_w[k]
+        if w:
+            j = inp.fs_j[k]
+            s0 = smooth[j]
+            u = s0 + w * (smooth[j + 1] - s0) + inp.cmd_const[j] + off
+            if sat is not None:
+                u = min(max(u, -sat), sat)
+        u_fin = s_end + inp.cmd_const[dptr] + off
+        if sat is not None:
+            u_fin = min(max(u_fin, -sat), sat)
+        return u, u_fin - u
+
+    def _nonlinear_forces(self, z):
+        """App. A.2's Coriolis and centrifugal generalized forces at z."""
+        n, mass, beta = self.n, self.mass, self.beta
+        qm, qdm, thd = z[1:n], z[n + 1:2 * n], z[n]
+        F = np.zeros(n)
+        F[0] = -2 * mass * np.sum(beta * qm * qdm) * thd
+        F[1:] = mass * beta * qm * thd * thd
+        return F
+
+    def _hub_inertia(self, z, u, F, tau_f):
+        """The hub inertia m sum(beta q^2) theta'' with the theta'' of this instant, into F[0]:
+        (M + dJ e0 e0') q'' = Q  =>  theta'' = theta''_M / (1 + dJ Minv_00)."""
+        n, p = self.n, self.plant
+        dJ = self.mass * np.sum(self.beta * z[1:n] ** 2)
+        Q = -self.Kmat @ z[:n] - self.Cmat @ z[n:2 * n] + self.Bvec * u + F
+        Q[0] += tau_f
+        thdd = float(self.Minv[0] @ Q) / (1.0 + dJ * self.Minv[0, 0])
+        F[0] -= dJ * thdd
+
+    def _friction(self, u, F, st):
+        """The hub friction torque at t_k; updates the stick/slip state (breakaway, Karnopp stick)."""
+        f_k, f_s, n, z = self.eff.friction_lb_in, self.eff.stiction_lb_in, self.n, st.z
+        if st.lock:
+            ta = self.tau_app(z, u, F)
+            if abs(ta) > f_s:
+                st.lock = False
+                st.d = 1.0 if ta > 0 else -1.0
+                st.events["breakaway"] += 1
+                return -f_k * st.d
+            return -ta
+        if abs(z[n]) < STICK_VELOCITY and abs(self.tau_app(z, u, F)) <= f_s:
+            # Karnopp: a hub that has come to rest (an overdamped approach never changes
+            # sign) under a torque below breakaway sticks instead of creeping forever
+            st.lock = True
+            z[n] = 0.0
+            st.theta_lock = z[0]
+            st.events["stick"] += 1
+            return -self.tau_app(z, u, F)
+        return -f_k * st.d
+
+    def tau_app(self, zz, u, F):
+        """The torque the locked hub must resist: tz . z + tb u + wlock . F."""
+        ta = float(self.tz @ zz) + self.tb * u
+        if F is not None:
+            ta += float(self.wlock @ F)
+        return ta
+
+    def amp_input_linear(self, zz, k, cmd_const):
+        return float(self.kz @ zz) + cmd_const[k] + self.eff.offset_volts
+
+    def _advance(self, k, st, inp, v, u, u_ramp, tau_f, F):
+        """z(t_k+1) from z(t_k) over the held inputs ``v`` (exact), then the stick-slip events."""
+        n, z, lock = self.n, st.z, st.lock
+        v[IU] = u
+        v[IT] = 0.0 if lock else tau_f
+        hk = inp.dts[k]
+        if inp.std[k]:
+            Phi, G0, G1 = inp.disc_lock if lock else inp.disc_slip
+        else:
+            Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", inp.keys[k], hk)
+        znew = Phi @ z + G0 @ v
+        ramp = inp.ramp                     # zero unless the inputs ramp over the step
+        if G1 is not None:
+            ru = u_ramp
+            if self.open:
+                ru = inp.u_end[k + 1] - inp.u_open[k]
+            if self.nonlinear and st.F_prev is not None and not lock:
+                ramp = np.zeros(self.nv)
+                ramp[IU] = ru
+                ramp[IF:IF + n] = F - st.F_prev
+                znew += G1 @ ramp
+            elif ru != 0.0:                 # only the amplifier input ramps
+                ramp = np.zeros(self.nv)
+                ramp[IU] = ru
+                znew += G1[:, IU] * ru
+        if self.nonlinear:
+            st.F_prev = None if lock else F.copy()
+        if lock:
+            znew[0] = st.theta_lock
+            znew[n] = 0.0
+            st.stuck_steps += 1
+        elif self.eff.friction and st.d * znew[n] < 0.0:
+            znew, st.lock, st.d, ev = self._event(z, znew, v, hk, st.d, ramp, k, u, F, inp.cmd_const)
+            st.events[ev] += 1
+            if st.lock:
+                st.theta_lock = znew[0]
+        st.z = znew
+
+    def _result(self, st, rec) -> SimResult:
+        p, n, law = self.plant, self.n, self.law
+        ks, js = rec.at
+        out_va = np.zeros(len(self.sample_idx))
+        out_u = np.zeros(len(self.sample_idx))
+        out_f = np.zeros(len(self.sample_idx))
+        out_stuck = np.zeros(len(self.sample_idx), dtype=bool)
+        out_va[js] = np.asarray(rec.cmd, dtype=float)[ks]
+        out_u[js] = np.asarray(rec.u, dtype=float)[ks]
+        out_f[js] = np.asarray(rec.f, dtype=float)[ks]
+        out_stuck[js] = np.asarray(rec.stuck, dtype=bool)[ks]
+        # the measurements m = Tm q + n at the samples: one matrix-vector product per sample
+        # (matmul over a stack of vectors runs the same product as Tm @ z row by row)
+        out_m = np.zeros((len(self.sample_idx), 4))
+        out_x = np.zeros((len(self.sample_idx), 2 * n))
+        if len(js):
+            Z = np.array([rec.z[j] for j in js])
+            out_x[js] = Z[:, :2 * n]
+            out_m[js] = np.matmul(self.Tm, Z[:, :n, None])[:, :, 0] + self.noise[ks]
         channels = recorded_channels(out_va, out_m, self.rec_noise, self.rec_rng)
         info = {"law": "open_loop" if self.open else ("sampled" if self.sampled else "continuous"),
-                "integration": self.mode, "step_s": h, "steps": K,
+                "integration": self.mode, "step_s": self.h, "steps": len(self.grid) - 1,
                 "sample_to_sample": self.coarse,
                 "control_rate_hz": (1.0 / self.Tc) if self.sampled else None,
                 "true_plant": {"name": p.name, "integrals": p.integrals, "modes": p.n_modes},
                 "reference_volts": law.r if law is not None else 0.0,
-                "events": events, "stuck_time_s": stuck_steps * h,
+                "events": st.events, "stuck_time_s": st.stuck_steps * self.h,
                 "seed": self.seed, "recording_noise_volts_rms": self.rec_noise,
                 "nonlinear_beam": self.nonlinear,
                 "discretizations": len(self._cache)}
         return SimResult(t=np.asarray(self.exp.t, dtype=float).copy(), channels=channels,
-                         states=out_x, torque=Bvec[0] * out_u - p.motor.back_emf * out_x[:, n],
-                         friction=out_f, stuck=out_stuck,
-                         plant=p, info=info)
+                         states=out_x, torque=self.Bvec[0] * out_u - p.motor.back_emf * out_x[:, n],
+                         friction=out_f, stuck=out_stuck, plant=p, info=info)
 
     def _reference(self, grid):
         """r(t) on the grid for a shaped reference (held over each step), or None for a step."""
@@ -682,11 +778,11 @@ class _Sim:
         return self.law.GP[0] * self.exp.plant.instruments.pot_gain * th     # r = G_th G_pot theta_f
 
     # ----------------------------------------------------------------- stick-slip event
-    def _event(self, z, znew, v, hk, d, ramp, kidx, u, F, tau_app, amp_input_linear):
+    def _event(self, z, znew, v, hk, d, ramp, kidx, u, F, cmd_const):
         """theta' changed sign inside a slip step: find where, stop the hub, stick or reverse."""
         n = self.n
         if abs(hk - self.h) <= 1e-9 * self.h:
-            return self._event_table(z, v, d, ramp, kidx, u, F, tau_app, amp_input_linear)
+            return self._event_table(z, v, d, ramp, kidx, u, F, cmd_const)
 
         def partial(s, vv, kind, z_start, ramp_part):
             Phi, G0, G1 = self._disc(kind, s)
@@ -714,8 +810,8 @@ class _Sim:
         zs[n] = 0.0
         us = u + ramp[IU] * s / hk if self.ramp_u else u
         if self.mode == "linear":
-            us = amp_input_linear(zs, kidx)
-        ta = tau_app(zs, us, F)
+            us = self.amp_input_linear(zs, kidx, cmd_const)
+        ta = self.tau_app(zs, us, F)
         f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
         rest = hk - s
         vv = v + ramp * (s / hk) if self.foh else v.copy()
@@ -730,7 +826,7 @@ class _Sim:
         out = partial(rest, vv, "slip", zs, ramp * (rest / hk)) if rest > 0 else zs
         return out, False, dn, "reversal"
 
-    def _event_table(self, z, v, d, ramp, kidx, u, F, tau_app, amp_input_linear):
+    def _event_table(self, z, v, d, ramp, kidx, u, F, cmd_const):
         """The standard-step event by binary descent on exact sub-step exponentials.
 
         The state at lo = (sum of bits) h / 2^J is advanced by the products of X[j] (powers
@@ -752,8 +848,8 @@ class _Sim:
         s_frac = L / 2 ** J
         us = float(y[N + IU]) if self.ramp_u else u
         if self.mode == "linear":
-            us = amp_input_linear(y[:N], kidx)
-        ta = tau_app(y[:N], us, F)
+            us = self.amp_input_linear(y[:N], kidx, cmd_const)
+        ta = self.tau_app(y[:N], us, F)
         f_s, f_k = self.eff.stiction_lb_in, self.eff.friction_lb_in
         if abs(ta) <= f_s:
             kind, lock, dn, ev = "lock", True, d, "stick"

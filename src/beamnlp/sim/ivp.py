@@ -93,8 +93,6 @@ class _IVP:
         # the engine's set-up of the same model (true plant, law, x0) and its noise draws
         base_eff = replace(eff, slew_volts_per_s=None, backlash_rad=0.0, mount_hz=None)
         b = _Sim(exp, base_eff, seed, recording_noise, nonlinear, step_s, control_rate_hz)
-        b._grid()
-        b._noise()
         self.base = b
         self.method, self.rtol, self.atol = method, float(rtol), float(atol)
         self.p = p = b.plant
