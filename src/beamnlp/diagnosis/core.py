@@ -260,12 +260,9 @@ class Diagnosis:
             self.cands = [c for c in self.cands if c.effect != "input_offset"]
         self.singles = {}
         self.noise_models = None
-        for cand in self.cands:
-            n0 = ev.nsim
-            sc = self.fit_single(cand)
+        for cand, sc in self.screen():
             if sc is None:
                 continue
-            sc.nfev = ev.nsim - n0
             self.singles[cand.key] = sc
             self.log(f"{cand.key:24s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
                      f"holdout {sc.holdout_gap:.4f}  {json.dumps(sc.effects)}  [{sc.nfev} sims]")
@@ -275,6 +272,81 @@ class Diagnosis:
         self.decide()
         self.judge()
         return self
+
+    # ------------------------------------------------------------------ independent fits
+    def screen(self) -> list:
+        """[(candidate, its single fit or None)] for every candidate, in catalogue order (``_map``)."""
+        return self._map("_single", [(c.key,) for c in self.cands], [c.key for c in self.cands],
+                         "diagnosis singles")
+
+    def _single(self, key):
+        n0 = self.ev.nsim
+        sc = self.fit_single(self._cand(key))
+        if sc is not None:
+            sc.nfev = self.ev.nsim - n0
+        return self._cand(key), sc           # the stiction fit may have replaced the candidate
+
+    def _map(self, method: str, args: list, keys: list, desc: str) -> list:
+        """``[getattr(self, method)(*a) for a in args]`` for fits that are independent of each
+        other (each its own effects, so its own simulations).
+
+        With more than one worker (``beamnlp.executor``) they run as one batch, each task on a
+        copy of this diagnosis; the simulations a task ran are merged back into the cache and
+        counted, so the results and the counts are those of the serial run. Serial with one
+        worker, inside a batch's task (nested batches run serially), or when the simulator
+        cannot be sent to a worker (a closure).
+        """
+        from ..executor import resolve
+
+        workers, scheduler = resolve()
+        if (workers == 1 and scheduler is None) or len(args) < 2 or not self._picklable():
+            return [getattr(self, method)(*a) for a in args]
+        from ..executor import TaskError, run_batch
+
+        ev = self.ev
+        prog, cache = self.opts.progress, ev.cache
+        # each task gets the simulations its fit may meet again: the nominal model's at the
+        # current calibration and those with its own effect (every other entry has another
+        # model's effects, which its fit never simulates)
+        cal = ev.cal
+        nominal = {k: v for k, v in cache.items()
+                   if k[1] == _key({}) and k[2] == (cal.key(k[0]) if cal is not None else None)}
+        tasks = []
+        for key, a in zip(keys, args):
+            effect = self._cand(key).effect
+            own = {k: v for k, v in cache.items() if k[1] != _key({}) and effect in json.loads(k[1])}
+            tasks.append((self, method, a, {**nominal, **own}))
+        ev.cache = {}
+        self.opts.progress = None        # a callable of this process: not for the workers
+        try:
+            rows = run_batch(_copy_task, tasks, desc=desc, keys=keys, progress=False)
+        finally:
+            self.opts.progress, ev.cache = prog, cache
+        out = []
+        for r in rows:
+            if isinstance(r, TaskError):
+                if r.exception is not None:
+                    raise r.exception
+                raise DiagnosisError(f"{desc}: {r}")
+            value, nsim, new_cache, noise_models = r
+            ev.cache.update(new_cache)
+            ev.nsim += nsim
+            if noise_models is not None and self.noise_models is None:
+                self.noise_models = noise_models
+            out.append(value)
+        for value in out:                # a candidate a task replaced (stiction) replaces ours
+            if isinstance(value, tuple) and isinstance(value[0], Candidate):
+                self.cands = [value[0] if c.key == value[0].key else c for c in self.cands]
+        return out
+
+    def _picklable(self) -> bool:
+        import pickle
+
+        try:
+            pickle.dumps(self.simulate)
+        except (pickle.PicklingError, AttributeError, TypeError):
+            return False
+        return True
 
     # ------------------------------------------------------------------ calibration
     def _using(self, cal):
@@ -298,19 +370,26 @@ class Diagnosis:
         top = sorted((s for s in self.singles.values()
                       if self._cand(s.label).kind == "scalar" and not self._logged_only(self._cand(s.label))),
                      key=lambda s: s.fit_excess)[:o.calibrate_top]
-        for sc in top:
-            n0 = ev.nsim
-            cand = self._cand(sc.label)
-            cal, u = calibration.fit(ev, {}, start=ev.cal, cand=cand, u0=sc.u[cand.key])
-            eff = cand.effects(cand.param.value(u))
-            with self._using(cal):
-                new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
-            new.u = {cand.key: u}
-            new.nfev = sc.nfev + ev.nsim - n0
-            self.singles[cand.key] = new
-            self.log(f"{cand.key:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
+        for new, cal, nsim in self._map("_recalibrate", [(sc.label,) for sc in top], [sc.label for sc in top],
+                                        "diagnosis recalibrations"):
+            self.singles[new.label] = new
+            self.log(f"{new.label:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
                      f"holdout {new.holdout_gap:.4f}  {json.dumps(new.effects)} "
-                     f"{json.dumps(cal.to_json(self.exps))} [{ev.nsim - n0} sims]")
+                     f"{json.dumps(cal.to_json(self.exps))} [{nsim} sims]")
+
+    def _recalibrate(self, label):
+        """One single's parameter refitted jointly with the calibration: (score, calibration, sims)."""
+        ev = self.ev
+        sc = self.singles[label]
+        n0 = ev.nsim
+        cand = self._cand(sc.label)
+        cal, u = calibration.fit(ev, {}, start=ev.cal, cand=cand, u0=sc.u[cand.key])
+        eff = cand.effects(cand.param.value(u))
+        with self._using(cal):
+            new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
+        new.u = {cand.key: u}
+        new.nfev = sc.nfev + ev.nsim - n0
+        return new, cal, ev.nsim - n0
 
     # ------------------------------------------------------------------ fitting
     def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10,
@@ -789,6 +868,18 @@ class Diagnosis:
                 "simulations": self.ev.nsim,
                 "wall_time_s": time.perf_counter() - self.t0,
                 "candidates": list(EFFECTS) if self.opts.include is None else list(self.opts.include)}
+
+
+def _copy_task(task):
+    """``Diagnosis._map``'s task: one method call on a copy of the diagnosis; (its value, the
+    simulations it ran, the cache entries they added, the noise models if it built them)."""
+    diag, method, args, cache = task
+    ev = diag.ev
+    ev.cache = cache
+    n0, before = ev.nsim, set(ev.cache)
+    value = getattr(diag, method)(*args)
+    new = {k: v for k, v in ev.cache.items() if k not in before}
+    return value, ev.nsim - n0, new, diag.noise_models
 
 
 def diagnose(fit_exps, holdout_exps=(), simulate=None, options: Options | None = None) -> Diagnosis:
