@@ -125,10 +125,27 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_DEFAULTS = {"workers": None, "scheduler": None}
+
+
+def set_defaults(workers=None, scheduler=None):
+    """The process's default backend, for batches that are not given one (a command sets it
+    from --workers / --scheduler / its config, so that batches deep inside a study, e.g. the
+    diagnosis's, follow the command line). ``None`` leaves the environment and the cores to
+    decide. Inside a batch's task ``BEAMNLP_WORKERS=1`` still wins (nested batches are serial)."""
+    _DEFAULTS["workers"] = check_workers(workers)
+    _DEFAULTS["scheduler"] = check_scheduler(scheduler)
+
+
 def resolve(workers=None, scheduler=None) -> tuple:
-    """(workers, scheduler) after the precedence argument > environment > default."""
+    """(workers, scheduler) after the precedence argument > nested task > set_defaults >
+    environment > default."""
     workers = check_workers(workers)
     scheduler = check_scheduler(scheduler)
+    if workers is None and scheduler is None and os.environ.get(ENV_WORKERS) == "1" and _in_task():
+        return 1, None
+    if workers is None and scheduler is None:
+        workers, scheduler = _DEFAULTS["workers"], _DEFAULTS["scheduler"]
     if scheduler is None:
         scheduler = check_scheduler(os.environ.get(ENV_SCHEDULER) or None, ENV_SCHEDULER)
     if workers is None:
@@ -136,6 +153,14 @@ def resolve(workers=None, scheduler=None) -> tuple:
     if workers is None:
         workers = default_workers()
     return workers, scheduler
+
+
+_TASK_DEPTH = [0]
+
+
+def _in_task() -> bool:
+    """True inside a task that ``_call`` runs (in a worker, or in this process when serial)."""
+    return _TASK_DEPTH[0] > 0
 
 
 def dask_available() -> bool:
@@ -161,7 +186,8 @@ def _init_worker():
 def _describe(task, limit=300) -> str:
     try:
         s = repr(task)
-    except Exception:  # pragma: no cover
+    # a task's own __repr__ may raise anything; the fault report must still be written
+    except Exception:  # noqa: BLE001  # pragma: no cover
         s = f"<{type(task).__name__}>"
     return s if len(s) <= limit else s[:limit] + "..."
 
@@ -170,19 +196,23 @@ def _call(fn, task, index, key):
     """Run one task; an exception becomes a TaskError (inputs and traceback kept)."""
     nested = os.environ.get(ENV_WORKERS)
     os.environ[ENV_WORKERS] = "1"
+    _TASK_DEPTH[0] += 1
     try:
         return fn(task)
-    except Exception as exc:
-        try:
-            import pickle
+    # THE place a task's failure is caught: whatever the task raised (an Exception, not
+    # KeyboardInterrupt/SystemExit) becomes its TaskError, so that one task cannot kill the batch
+    except Exception as exc:  # noqa: BLE001
+        import pickle
 
-            pickle.dumps(exc)
+        try:
+            pickle.dumps(exc)             # kept for the caller only if it can cross processes
             keep = exc
-        except Exception:
+        except (pickle.PicklingError, TypeError, AttributeError, RecursionError):
             keep = None
         return TaskError(index=index, key=key, inputs=_describe(task), error=f"{type(exc).__name__}: {exc}",
                          traceback=traceback.format_exc(), exception=keep)
     finally:
+        _TASK_DEPTH[0] -= 1
         if nested is None:
             os.environ.pop(ENV_WORKERS, None)
         else:
@@ -222,7 +252,7 @@ class _Progress:
 def _stderr_is_tty() -> bool:
     try:
         return sys.stderr.isatty()
-    except Exception:
+    except (AttributeError, ValueError, OSError):   # no stderr, a closed one, a replaced one
         return False
 
 
@@ -312,6 +342,31 @@ def _get_pool(workers):
     return pool
 
 
+def _preload(modules):
+    import importlib
+
+    for m in modules:
+        importlib.import_module(m)
+    return os.getpid()
+
+
+def warm_pool(workers=None, preload=()) -> bool:
+    """Start the kept pool's processes now, without waiting for them (returns at once).
+
+    Spawning a worker and importing numpy, scipy and casadi in it is the one real cost of a
+    local batch (measured: docs/batches.md); once the pool is up, a batch costs milliseconds.
+    A command that will run a batch soon calls this first, so that the workers start and
+    import ``preload`` (module names, e.g. ``("beamnlp.design.nlp",)``) while this process does
+    its own set-up. True if a pool was started or is already up (False: serial or Dask)."""
+    workers, scheduler = resolve(workers)
+    if scheduler is not None or workers == 1:
+        return False
+    pool = _get_pool(workers)
+    for _ in range(workers):
+        pool.submit(_preload, tuple(preload))
+    return True
+
+
 def shutdown_pool(terminate=False):
     """Stop the kept pool (``terminate``: kill its processes instead of letting them finish)."""
     global _POOL
@@ -324,7 +379,7 @@ def shutdown_pool(terminate=False):
         for p in procs:                        # running tasks are abandoned, not awaited
             try:
                 p.terminate()
-            except Exception:  # pragma: no cover
+            except (OSError, AttributeError):  # pragma: no cover - already gone
                 pass
     pool.shutdown(wait=True, cancel_futures=True)
     for p in procs:
@@ -347,7 +402,9 @@ def _run_pool(fn, tasks, keys, got, *, workers, **_):
                 i = futs[f]
                 try:
                     r = f.result()
-                except Exception as exc:       # the worker died (BrokenProcessPool) or unpicklable result
+                # the task's failure outside _call: its worker died (BrokenProcessPool) or its
+                # result could not be sent back (pickling); reported as its TaskError
+                except Exception as exc:  # noqa: BLE001
                     broken = True
                     r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
                                   error=f"{type(exc).__name__}: {exc}", exception=None)
@@ -386,14 +443,16 @@ def _run_dask(fn, tasks, keys, got, *, scheduler, **_):
             i = index[f.key]
             try:
                 r = f.result()
-            except Exception as exc:           # e.g. KilledWorker after too many worker deaths
+            # the task's failure outside _call on the cluster (e.g. KilledWorker after too many
+            # worker deaths, a result that cannot be deserialised): reported as its TaskError
+            except Exception as exc:  # noqa: BLE001
                 r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
                               error=f"{type(exc).__name__}: {exc}", exception=None)
             got(i, r)
     except BaseException:
         try:
             client.cancel(futs)
-        except Exception:  # pragma: no cover
+        except (OSError, RuntimeError, ValueError):  # pragma: no cover - the client is already closing
             pass
         raise
     finally:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from ..config import Ctx, check_keys, load_yaml
 from ..errors import ConfigError
-from ..executor import MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available
+from ..executor import MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available, set_defaults
 
 EXECUTOR_KEYS = {"workers", "scheduler"}
 
@@ -55,6 +55,7 @@ def settings(args, config=None) -> tuple:
     if s is not None and not dask_available():
         raise ConfigError("needs Dask, which is not installed: pip install 'beamnlp[dask]'",
                           file=None if s_key.startswith("--") else str(config), key=s_key)
+    set_defaults(w, s)     # the batches the command runs without being told (e.g. the diagnosis's)
     return w, s
 
 

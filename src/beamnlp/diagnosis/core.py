@@ -29,7 +29,7 @@ Procedure
 from __future__ import annotations
 
 import json
-import sys
+import logging
 import time
 from dataclasses import dataclass, field, replace
 
@@ -37,8 +37,11 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..experiment import gains_for_structure
+from ..sim.engine import SimulationDiverged, SimulationFailed
 from . import calibration, metrics, noise, residuals
 from .candidates import EFFECTS, STICTION_RATIO, Candidate, catalogue
+
+log = logging.getLogger(__name__)
 
 PENALTY = 1e3
 #: ``explained`` needs the judged gap within this multiple of the recording-noise floor
@@ -140,14 +143,16 @@ class Evaluator:
                 if c in res.channels:
                     v = np.asarray(res.channels[c], dtype=float)
                     if v.shape != np.shape(exp.t) or not np.all(np.isfinite(v)) or np.max(np.abs(v)) > 1e6:
-                        raise FloatingPointError("diverged")
+                        raise SimulationDiverged(f"{exp.name}: {c} diverged")
                     out[c] = v
             for c in exp.outputs:
                 if c not in out:
-                    raise KeyError(c)
-        except KeyboardInterrupt:
-            raise
-        except Exception:
+                    raise KeyError(f"{exp.name}: the simulator returned no channel {c}")
+        # what a model that cannot be simulated raises: a diverging run (non-finite or huge
+        # record, numpy's floating-point errors), a singular matrix, the second simulator's
+        # failure; the model then scores PENALTY. Anything else is a bug and surfaces.
+        except (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError,
+                SimulationFailed):
             out = None
         self.cache[k] = out
         return out
@@ -888,4 +893,5 @@ def diagnose(fit_exps, holdout_exps=(), simulate=None, options: Options | None =
 
 
 def stderr_progress(msg):
-    print(msg, file=sys.stderr, flush=True)
+    """The diagnose command's progress: one INFO line per stage (``cli.main`` sets the handler)."""
+    log.info(msg)

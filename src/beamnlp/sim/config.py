@@ -208,8 +208,34 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
         rounding = as_int(data["gain_rounding"], ctx.sub("gain_rounding"), min=1, max=17)
     gains, g2 = _controller(data.get("controller", "open_loop"), ctx.sub("controller"), rounding,
                             path.parent)
-    man = as_str(data.get("manoeuvre", "initial"), ctx.sub("manoeuvre"), MANOEUVRES)
+    man, initial, ref_deg, shaper = _manoeuvre(data, ctx, plant)
+    crate = data.get("control_rate_hz")
+    if crate is not None:
+        crate = as_float(crate, ctx.sub("control_rate_hz"), min=1e-6, max=MAX_CONTROL_RATE_HZ)
+    eff = parse_effects(data.get("effects"), ctx.sub("effects"))
+    sd, rec, nl = _seed_and_noise(data, ctx, seed)
+    step, kind, ivp_opts = _integrator(data, ctx, eff)
+    recorded = "data" in data
+    t, channels, mask = _sample_times(data, ctx, path, gains, allow_outside_data)
+    exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
+                     channels=channels, initial=initial, reference_deg=ref_deg, source=path,
+                     mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
+    delay = float(eff.delay_s or 0.0)
+    if delay > 0 and delay < step and (not crate or delay * crate < 1):
+        budget_key = "effects.time_delay.seconds"
+    elif crate and crate * step > 1:
+        budget_key = "control_rate_hz"
+    else:
+        budget_key = "data" if recorded else "duration_s"
+    check_sim_budget(exp, step, crate, ctx, budget_key, delay_s=delay)
+    return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
+                    control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
+                    source=path, gain_rounding=rounding, integrator=kind, ivp_options=ivp_opts)
 
+
+def _manoeuvre(data, ctx: Ctx, plant) -> tuple:
+    """(manoeuvre, initial state, reference deg, shaper omega or None) of a simulation config."""
+    man = as_str(data.get("manoeuvre", "initial"), ctx.sub("manoeuvre"), MANOEUVRES)
     ic = ctx.sub("initial")
     initial = parse_initial(data.get("initial"), ic, plant)
     imp = data.get("impulse")
@@ -230,13 +256,13 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
     ref_deg = as_float(ref.get("theta_deg", ref_default), rc.sub("theta_deg"))
     shaper = as_float(ref.get("shaper_omega_rad_s"), rc.sub("shaper_omega_rad_s"), min=1e-6,
                       allow_none=True)
-    if man == "slew" and any(initial.get("qdot", [])) :
+    if man == "slew" and any(initial.get("qdot", [])):
         raise ic.sub("qdot").error("a slew starts from rest")
+    return man, initial, ref_deg, shaper
 
-    crate = data.get("control_rate_hz")
-    if crate is not None:
-        crate = as_float(crate, ctx.sub("control_rate_hz"), min=1e-6, max=MAX_CONTROL_RATE_HZ)
-    eff = parse_effects(data.get("effects"), ctx.sub("effects"))
+
+def _seed_and_noise(data, ctx: Ctx, seed) -> tuple:
+    """(seed, recording noise V rms, nonlinear_beam); ``seed`` (--seed) overrides the config's."""
     sd = 0 if data.get("seed") is None else as_int(data["seed"], ctx.sub("seed"), min=0, max=MAX_SEED)
     if seed is not None:
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
@@ -247,6 +273,11 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
     check_keys(rn, {"volts_rms"}, rnc)
     rec = as_float(rn.get("volts_rms", 0.0), rnc.sub("volts_rms"), min=0.0)
     nl = as_bool(data.get("nonlinear_beam", False), ctx.sub("nonlinear_beam"))
+    return sd, rec, nl
+
+
+def _integrator(data, ctx: Ctx, eff) -> tuple:
+    """(step s, integrator kind, solve_ivp options) of the ``integrator:`` block."""
     integ = data.get("integrator") or {}
     itc = ctx.sub("integrator")
     if isinstance(integ, str):
@@ -267,9 +298,12 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
         raise ctx.sub("effects").sub(eff.truth_only[0]).error(
             "a truth-only effect (not in the diagnosis vocabulary): only the second simulator "
             "runs it; set integrator: ivp")
+    return step, kind, ivp_opts
 
-    recorded = "data" in data
-    if recorded:
+
+def _sample_times(data, ctx: Ctx, path: Path, gains, allow_outside_data) -> tuple:
+    """(t, channels, excluded-sample mask): from the ``data:`` file, or duration and rate."""
+    if "data" in data:
         for k in ("duration_s", "sample_rate_hz"):
             if k in data:
                 raise ctx.sub(k).error("the data file fixes the sample times; drop this key")
@@ -280,31 +314,17 @@ def load_sim_config(path, *, seed: int | None = None, allow_outside_data: bool =
             raise ctx.sub("data").error("open_loop needs the logged 'Va' column")
         mask = parse_excluded(data.get("excluded"), ctx.sub("excluded"), len(t))
         check_some_sample_usable(mask, channels, ctx.sub("excluded"))
-    else:
-        dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
-        rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
-        ns = int(math.floor(dur * rate + 1e-9)) + 1
-        if ns > 5_000_000:
-            raise ctx.sub("sample_rate_hz").error(f"{ns} samples is too many")
-        t = np.arange(ns) / rate
-        channels = {} if gains is not None else {"Va": np.zeros(ns)}
-        if data.get("excluded"):
-            raise ctx.sub("excluded").error("only with a data file")
-        mask = {}
-    exp = Experiment(name=name, plant=plant, plant_spec=plant_spec, gains=gains, g2=g2, t=t,
-                     channels=channels, initial=initial, reference_deg=ref_deg, source=path,
-                     mask=mask, notes=str(data.get("notes", "")), reference_shaper=shaper)
-    delay = float(eff.delay_s or 0.0)
-    if delay > 0 and delay < step and (not crate or delay * crate < 1):
-        budget_key = "effects.time_delay.seconds"
-    elif crate and crate * step > 1:
-        budget_key = "control_rate_hz"
-    else:
-        budget_key = "data" if recorded else "duration_s"
-    check_sim_budget(exp, step, crate, ctx, budget_key, delay_s=delay)
-    return SimSetup(experiment=exp, effects=eff, seed=sd, recording_noise=rec, nonlinear=nl,
-                    control_rate_hz=crate, step_s=step, manoeuvre=man, recorded=recorded,
-                    source=path, gain_rounding=rounding, integrator=kind, ivp_options=ivp_opts)
+        return t, channels, mask
+    dur = as_float(data.get("duration_s", 10.0), ctx.sub("duration_s"), min=1e-6, max=1e5)
+    rate = as_float(data.get("sample_rate_hz", 200.0), ctx.sub("sample_rate_hz"), min=1e-3)
+    ns = int(math.floor(dur * rate + 1e-9)) + 1
+    if ns > 5_000_000:
+        raise ctx.sub("sample_rate_hz").error(f"{ns} samples is too many")
+    t = np.arange(ns) / rate
+    channels = {} if gains is not None else {"Va": np.zeros(ns)}
+    if data.get("excluded"):
+        raise ctx.sub("excluded").error("only with a data file")
+    return t, channels, {}
 
 
 def simulate_config(path, *, seed: int | None = None):

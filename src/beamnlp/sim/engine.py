@@ -52,6 +52,16 @@ STICK_VELOCITY = 1e-6
 EVENT_BITS = 14
 
 
+class SimulationDiverged(FloatingPointError):
+    """A run whose record left the range where its numbers mean anything (non-finite, or
+    beyond any rig's volts): what a caller scoring models treats as a diverged model."""
+
+
+class SimulationFailed(RuntimeError):
+    """The integrator could not finish the run (the second simulator's solve_ivp failed, or
+    an event storm): a model that cannot be simulated, not a bug."""
+
+
 def recorded_channels(va, m, rec_noise, rng) -> dict:
     """The logged record: "Va" and each instrument channel of ``m`` (samples x 4, in CHANNELS
     order), with white recording noise of ``rec_noise`` V rms drawn from ``rng`` channel by

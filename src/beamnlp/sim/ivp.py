@@ -39,7 +39,7 @@ from scipy.integrate import solve_ivp
 
 from .blas import single_thread_blas
 from .effects import Effects, parse_effects
-from .engine import DEFAULT_STEP_S, STICK_VELOCITY, SimResult, _Sim, recorded_channels
+from .engine import DEFAULT_STEP_S, STICK_VELOCITY, SimResult, SimulationFailed, _Sim, recorded_channels
 
 log = logging.getLogger(__name__)
 
@@ -732,7 +732,7 @@ class _IVP:
                             rtol=self.rtol, atol=self.atol, dense_output=True,
                             events=[e for e, _ in evs] or None, max_step=max_step)
             if sol.status < 0:
-                raise RuntimeError(f"solve_ivp failed at t = {t:.6g} s: {sol.message}")
+                raise SimulationFailed(f"solve_ivp failed at t = {t:.6g} s: {sol.message}")
             nseg += 1
             if sol.status == 1:                        # a terminal event
                 te = None
@@ -752,7 +752,7 @@ class _IVP:
                 nev += 1
                 zero_len = zero_len + 1 if instant else 0
                 if nev > MAX_EVENTS or zero_len > 100:
-                    raise RuntimeError(f"{nev} events by t = {te:.6g} s, {zero_len} at one "
+                    raise SimulationFailed(f"{nev} events by t = {te:.6g} s, {zero_len} at one "
                                        "instant (chattering)")
                 if self.cont and self.D > 0:
                     heapq.heappush(dyn, te + self.D)
