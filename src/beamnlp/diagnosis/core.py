@@ -282,7 +282,7 @@ class Diagnosis:
     def screen(self) -> list:
         """[(candidate, its single fit or None)] for every candidate, in catalogue order (``_map``)."""
         return self._map("_single", [(c.key,) for c in self.cands], [c.key for c in self.cands],
-                         "diagnosis singles")
+                         "diagnosis singles", [{c.effect} for c in self.cands])
 
     def _single(self, key):
         n0 = self.ev.nsim
@@ -291,7 +291,7 @@ class Diagnosis:
             sc.nfev = self.ev.nsim - n0
         return self._cand(key), sc           # the stiction fit may have replaced the candidate
 
-    def _map(self, method: str, args: list, keys: list, desc: str) -> list:
+    def _map(self, method: str, args: list, keys: list, desc: str, needs: list) -> list:
         """``[getattr(self, method)(*a) for a in args]`` for fits that are independent of each
         other (each its own effects, so its own simulations).
 
@@ -299,7 +299,8 @@ class Diagnosis:
         copy of this diagnosis; the simulations a task ran are merged back into the cache and
         counted, so the results and the counts are those of the serial run. Serial with one
         worker, inside a batch's task (nested batches run serially), or when the simulator
-        cannot be sent to a worker (a closure).
+        cannot be sent to a worker (a closure). ``needs[i]``: the effect names task i's models
+        are made of; it gets the cached simulations of models made of those only.
         """
         from ..executor import resolve
 
@@ -310,16 +311,16 @@ class Diagnosis:
 
         ev = self.ev
         prog, cache = self.opts.progress, ev.cache
-        # each task gets the simulations its fit may meet again: the nominal model's at the
-        # current calibration and those with its own effect (every other entry has another
-        # model's effects, which its fit never simulates)
+        # each task gets the simulations its fits may meet again: the nominal model's at the
+        # current calibration and those of models made of its own effects (every other entry
+        # has an effect its fits never simulate)
         cal = ev.cal
         nominal = {k: v for k, v in cache.items()
                    if k[1] == _key({}) and k[2] == (cal.key(k[0]) if cal is not None else None)}
+        names = {k: set(json.loads(k[1])) for k in cache if k[1] != _key({})}
         tasks = []
-        for key, a in zip(keys, args):
-            effect = self._cand(key).effect
-            own = {k: v for k, v in cache.items() if k[1] != _key({}) and effect in json.loads(k[1])}
+        for a, need in zip(args, needs):
+            own = {k: cache[k] for k, nm in names.items() if nm <= set(need)}
             tasks.append((self, method, a, {**nominal, **own}))
         ev.cache = {}
         self.opts.progress = None        # a callable of this process: not for the workers
@@ -376,7 +377,7 @@ class Diagnosis:
                       if self._cand(s.label).kind == "scalar" and not self._logged_only(self._cand(s.label))),
                      key=lambda s: s.fit_excess)[:o.calibrate_top]
         for new, cal, nsim in self._map("_recalibrate", [(sc.label,) for sc in top], [sc.label for sc in top],
-                                        "diagnosis recalibrations"):
+                                        "diagnosis recalibrations", [{self._cand(sc.label).effect} for sc in top]):
             self.singles[new.label] = new
             self.log(f"{new.label:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
                      f"holdout {new.holdout_gap:.4f}  {json.dumps(new.effects)} "
@@ -578,46 +579,68 @@ class Diagnosis:
         ca = self._cand(ka)
         eff_a = base.effects
         base_sims = [ev.sim(i, eff_a) for i in range(len(self.exps))]
-        screened = []
-        for c in self.cands:
-            if c.effect == ca.effect or c.kind == "stochastic":
-                continue
-            if c.kind == "discrete":
-                j, v = min((ev.objective(_merge(eff_a, c.effects(v))), v) for v in c.values)
-                screened.append((j, c.key, v, None))
-            elif self._logged_only(c):
-                u = self._gain_closed_form(c, base_sims)
-                screened.append((ev.objective(_merge(eff_a, c.effects(c.param.value(u)))), c.key, u, (u, u)))
-            else:
-                u, _, j = self.fit_scalar(c, base=eff_a, grid=5, maxiter=4)
-                w = 0.25 * (1.0 if c.param.quantum else 0.5)
-                screened.append((j, c.key, u, (u - w, u + w)))
+        others = [c for c in self.cands if c.effect != ca.effect and c.kind != "stochastic"]
+        need = [self._names(eff_a) | {c.effect} for c in others]
+        # every partner is screened independently of the others, then the best are refined
+        # independently: two batches (``_map``)
+        screened = self._map("_screen_partner", [(eff_a, base_sims, c.key) for c in others],
+                             [f"{ka}+{c.key}" for c in others], "diagnosis pair screening", need)
         screened.sort(key=lambda x: x[0])
-        out = []
-        for j, kb, ub, br in screened[:n_refine]:
-            cb = self._cand(kb)
-            if cb.kind != "discrete" and br[1] > br[0]:
-                ub, _, _ = self.fit_scalar(cb, base=eff_a, u0=ub, bracket=br, maxiter=6)
-            eff_b = cb.effects(ub if cb.kind == "discrete" else cb.param.value(ub))
-            ua = base.u.get(ka)
-            if ca.kind == "discrete":
-                ua = min((ev.objective(_merge(eff_b, ca.effects(v))), v) for v in ca.values)[1]
-                eff_a2 = ca.effects(ua)
-            elif self._logged_only(ca):
-                sims_b = [ev.sim(i, eff_b) for i in range(len(self.exps))]
-                ua = self._gain_closed_form(ca, sims_b)
-                eff_a2 = ca.effects(ca.param.value(ua))
-            else:
-                ua, _, _ = self.fit_scalar(ca, base=eff_b, u0=ua, bracket=(ua - 0.1, ua + 0.1), maxiter=6)
-                eff_a2 = ca.effects(ca.param.value(ua))
-            sc = ev.score(f"{ka}+{kb}", _merge(eff_a2, eff_b), [ka, kb], floors=self.floors)
-            sc.u = {ka: ua, kb: ub}
-            out.append(sc)
+        best = screened[:n_refine]
+        out = self._map("_refine_pair", [(ka, eff_a, base.u.get(ka), kb, ub, br) for _, kb, ub, br in best],
+                        [f"{ka}+{kb}" for _, kb, _, _ in best], "diagnosis pair refinement",
+                        [self._names(eff_a) | {self._cand(kb).effect} for _, kb, _, _ in best])
         if "sensor_noise" in self.singles and ca.effect != "sensor_noise":
             sc = self.fit_noise(eff_a, [ka, "sensor_noise"])
             if sc is not None:
                 out.append(sc)
         return out
+
+    def _screen_partner(self, eff_a, base_sims, key):
+        """(objective, key, u, refinement bracket or None): partner ``key`` screened with the
+        base model's effects ``eff_a`` held (5-point grid and a short Brent, enumeration or
+        closed form)."""
+        ev, c = self.ev, self._cand(key)
+        if c.kind == "discrete":
+            j, v = min((ev.objective(_merge(eff_a, c.effects(v))), v) for v in c.values)
+            return j, c.key, v, None
+        if self._logged_only(c):
+            u = self._gain_closed_form(c, base_sims)
+            return ev.objective(_merge(eff_a, c.effects(c.param.value(u)))), c.key, u, (u, u)
+        u, _, j = self.fit_scalar(c, base=eff_a, grid=5, maxiter=4)
+        w = 0.25 * (1.0 if c.param.quantum else 0.5)
+        return j, c.key, u, (u - w, u + w)
+
+    def _refine_pair(self, ka, eff_a, ua, kb, ub, br) -> ModelScore:
+        """The pair ka + kb: kb refined on its screening bracket with ka held, then ka re-fitted
+        around its single optimum ``ua`` with kb held; scored."""
+        ev, ca, cb = self.ev, self._cand(ka), self._cand(kb)
+        if cb.kind != "discrete" and br[1] > br[0]:
+            ub, _, _ = self.fit_scalar(cb, base=eff_a, u0=ub, bracket=br, maxiter=6)
+        eff_b = cb.effects(ub if cb.kind == "discrete" else cb.param.value(ub))
+        if ca.kind == "discrete":
+            ua = min((ev.objective(_merge(eff_b, ca.effects(v))), v) for v in ca.values)[1]
+            eff_a2 = ca.effects(ua)
+        elif self._logged_only(ca):
+            sims_b = [ev.sim(i, eff_b) for i in range(len(self.exps))]
+            ua = self._gain_closed_form(ca, sims_b)
+            eff_a2 = ca.effects(ca.param.value(ua))
+        else:
+            ua, _, _ = self.fit_scalar(ca, base=eff_b, u0=ua, bracket=(ua - 0.1, ua + 0.1), maxiter=6)
+            eff_a2 = ca.effects(ca.param.value(ua))
+        sc = ev.score(f"{ka}+{kb}", _merge(eff_a2, eff_b), [ka, kb], floors=self.floors)
+        sc.u = {ka: ua, kb: ub}
+        return sc
+
+    def _recalibrated_n(self, sc: ModelScore):
+        """(``_recalibrated(sc)``, the simulations it ran)."""
+        n0 = self.ev.nsim
+        new = self._recalibrated(sc)
+        return new, self.ev.nsim - n0
+
+    @staticmethod
+    def _names(effects) -> set:
+        return set(effects)
 
     def _recalibrated(self, sc: ModelScore) -> ModelScore:
         """``sc`` rescored with its calibration refitted (deterministic models only)."""
@@ -667,11 +690,14 @@ class Diagnosis:
                 n0 = self.ev.nsim
                 with self._using(st.cal):
                     found = self.forward_pairs(st)
+                nsim = self.ev.nsim - n0
                 if o.calibrate:
-                    found = [self._recalibrated(sc) for sc in found]
-                for sc in found:
-                    sc.nfev = self.ev.nsim - n0
-                    n0 = self.ev.nsim
+                    rec = self._map("_recalibrated_n", [(sc,) for sc in found], [sc.label for sc in found],
+                                    "diagnosis pair recalibrations", [self._names(sc.effects) for sc in found])
+                    found = [sc for sc, _ in rec]
+                    nsim += sum(n for _, n in rec)
+                for i, sc in enumerate(found):
+                    sc.nfev = nsim if i == 0 else 0    # the first pair found carries the search's sims
                     key = "+".join(sorted(sc.members))
                     if key in self.pairs and self.pairs[key].fit_excess <= sc.fit_excess:
                         continue
