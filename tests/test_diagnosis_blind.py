@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 import json
 
 import pytest
@@ -179,3 +180,29 @@ def test_a_failing_case_does_not_stop_the_others(tmp_path):
     with pytest.raises(RuntimeError, match="1 of 3 blind cases failed: task case_01"):
         blind.diagnose_all(tmp_path / "cases", tmp_path / "res", progress=None, workers=1)
     assert sorted(p.name for p in (tmp_path / "res").iterdir()) == ["case_00.json", "case_02.json"]
+
+
+def test_diagnosis_fits_in_a_batch_give_the_serial_result(monkeypatch):
+    """The single fits, the pairs' screening and refinement run as executor batches on copies
+    of the diagnosis (Diagnosis._map): the result, simulation counts included, is the serial one."""
+    import json as _json
+
+    from beamnlp.diagnosis.core import Options, diagnose
+    from beamnlp.executor import shutdown_pool
+    from test_diagnosis_standin import standin_simulate, synthetic
+
+    examples = Path(__file__).resolve().parents[2] / "shared" / "examples" / "nominal"
+    a, b = (load_experiment(examples / "p45.yaml"), load_experiment(examples / "pd30.yaml"))
+    eff = {"hub_damping": {"c_lb_in_s": 2.0}, "input_offset": {"volts": 0.1}}
+    fa, fb = synthetic(a, eff, seed=3), synthetic(b, eff, seed=4)
+    out = {}
+    for w in ("1", "2"):
+        monkeypatch.setenv("BEAMNLP_WORKERS", w)
+        r = diagnose([fa], [fb], simulate=standin_simulate,
+                     options=Options(include=("hub_damping", "modal_damping", "input_offset", "sensor_gain"),
+                                     uncertainty=False)).result()
+        r.pop("wall_time_s")
+        out[w] = _json.dumps(r, sort_keys=True, default=str)
+    shutdown_pool()
+    assert sorted(_json.loads(out["1"])["verdict"]) == ["hub_damping", "input_offset"]
+    assert out["1"] == out["2"]

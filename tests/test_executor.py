@@ -281,3 +281,32 @@ def test_sigint_to_the_process_group_stops_the_pool_cleanly(tmp_path):
             break
         time.sleep(0.1)
     assert not left
+
+
+def test_set_defaults_sits_between_the_argument_and_the_environment(monkeypatch):
+    from beamnlp.executor import set_defaults
+
+    monkeypatch.setenv("BEAMNLP_WORKERS", "3")
+    monkeypatch.delenv("BEAMNLP_DASK_SCHEDULER", raising=False)
+    try:
+        set_defaults(2, None)
+        assert resolve(None, None) == (2, None)       # the command's choice over the environment
+        assert resolve(1, None) == (1, None)          # an explicit argument over both
+        set_defaults(None, None)
+        assert resolve(None, None) == (3, None)
+    finally:
+        set_defaults(None, None)
+
+
+def test_warm_pool_starts_the_kept_pool_without_waiting():
+    import time as _time
+
+    from beamnlp.executor import run_batch, shutdown_pool, warm_pool
+
+    shutdown_pool()
+    t0 = _time.perf_counter()
+    assert warm_pool(2, preload=("numpy",)) is True
+    assert _time.perf_counter() - t0 < 1.0            # returns before the workers are up
+    assert run_batch(abs, [-1, -2, 3], workers=2, progress=False) == [1, 2, 3]
+    assert warm_pool(1) is False                       # serial: no pool
+    shutdown_pool()
