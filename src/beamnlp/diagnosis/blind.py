@@ -202,6 +202,38 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
         from ..sim import simulate_experiment as simulate
     engine = simulate
     rng = np.random.default_rng(cfg["seed"])
+    n = cfg["cases"]
+    kinds = _case_kinds(cfg, rng)
+    sim_of = _simulators(cfg, kinds, rng)
+    singles = list(EFFECTS) * (1 + n // len(EFFECTS))
+    singles = [singles[k] for k in rng.permutation(len(singles))]
+    cases_dir, answers_path = Path(cases_dir), Path(answers_path)
+    if cases_dir.resolve() in answers_path.resolve().parents:
+        raise ValueError("the answers must not live inside the cases directory")
+    dt = 1.0 / cfg["sample_rate_hz"]
+    t = np.round(dt * np.arange(int(round(cfg["duration_s"] / dt)) + 1), 9)
+    answers = {}
+    for ci, kind in enumerate(kinds):
+        name = f"case_{ci:02d}"
+        simulate = engine if sim_of[ci] == "engine" else ivp_simulate()
+        forced_effects = None
+        if isinstance(kind, tuple):
+            kind, forced_effects = kind
+        exps, records, effects, kinds_m = _draw_case(cfg, rng, t, name, ci, kind, forced_effects, singles,
+                                                     simulate, sim_of[ci])
+        if kind == "single":
+            singles.pop()
+        _write_case(cases_dir / name, exps, records)
+        oov = kind == "oov"
+        answers[name] = {"effects": effects, "verdict": [] if oov else sorted(effects),
+                         "kind": ("single" if len(effects) == 1 else "pair") if kind == "forced" else kind,
+                         "out_of_vocabulary": oov, "simulator": sim_of[ci], "manoeuvres": kinds_m}
+    write_json(answers_path, {"config": cfg, "cases": answers})
+    return list(answers)
+
+
+def _case_kinds(cfg, rng) -> list:
+    """Each case's kind in case order: "none", "single", "pair", or ("forced" | "oov", effects)."""
     n, nn, npair = cfg["cases"], cfg["none"], cfg["pairs"]
     forced = ([("forced", ("time_delay",))] * cfg.get("delay_alone", 0)
               + [("forced", ("coulomb_friction", "time_delay"))] * cfg.get("delay_friction", 0)
@@ -211,9 +243,14 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
     if forced:
         kinds = kinds + forced
         order = rng.permutation(len(kinds))
-        kinds = [kinds[k] for k in order]
-    else:
-        rng.shuffle(kinds)
+        return [kinds[k] for k in order]
+    rng.shuffle(kinds)
+    return kinds
+
+
+def _simulators(cfg, kinds, rng) -> list:
+    """"engine" or "ivp" per case (``ivp_cases`` of them to the second simulator)."""
+    n = cfg["cases"]
     sim_of = ["engine"] * n
     n_ivp = cfg.get("ivp_cases", 0)
     if n_ivp:
@@ -228,77 +265,65 @@ def generate(cfg: dict, cases_dir, answers_path, simulate=None) -> list:
         pick = first + [rest[k] for k in rng.permutation(len(rest))[:n_ivp - len(first)]]
         for k in pick:
             sim_of[k] = "ivp"
+    return sim_of
+
+
+def _effects_draw(cfg, rng, kind, forced_effects, singles, va_max) -> dict:
     delay_ms = tuple(cfg.get("delay_ms", (10, 50)))
-    singles = list(EFFECTS) * (1 + n // len(EFFECTS))
-    singles = [singles[k] for k in rng.permutation(len(singles))]
-    cases_dir, answers_path = Path(cases_dir), Path(answers_path)
-    if cases_dir.resolve() in answers_path.resolve().parents:
-        raise ValueError("the answers must not live inside the cases directory")
-    dt = 1.0 / cfg["sample_rate_hz"]
-    t = np.round(dt * np.arange(int(round(cfg["duration_s"] / dt)) + 1), 9)
+    if forced_effects is not None:
+        return {x: _size(x, rng, va_max, delay_ms, cfg.get("mount_resonance")) for x in forced_effects}
+    if kind == "none":
+        return {}
+    if kind == "single":
+        eff = singles[-1]
+        return {eff: _size(eff, rng, va_max, delay_ms)}
+    a, b = rng.choice(len(EFFECTS), size=2, replace=False)
+    return {EFFECTS[a]: _size(EFFECTS[a], rng, va_max, delay_ms),
+            EFFECTS[b]: _size(EFFECTS[b], rng, va_max, delay_ms)}
+
+
+def _draw_case(cfg, rng, t, name, ci, kind, forced_effects, singles, simulate, sim_kind):
+    """(experiments, records, effects, manoeuvres) of one case: manoeuvres and effect sizes
+    drawn until every test stays in the acquisition range and moves the hub."""
     plant = preset("experimental")
-    answers = {}
-    for ci, kind in enumerate(kinds):
-        name = f"case_{ci:02d}"
-        simulate = engine if sim_of[ci] == "engine" else ivp_simulate()
-        forced_effects = None
-        if isinstance(kind, tuple):
-            kind, forced_effects = kind
-        nexp = 3 if rng.random() < cfg["three_experiment_fraction"] else 2
-        for attempt in range(MAX_DRAWS):
-            kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
-            exps = []
-            for j, mk in enumerate(kinds_m):
-                label, gains, th0, ref, va = _manoeuvre(mk, rng, t)
-                exps.append(Experiment(name=f"{label}{j}", plant=plant, plant_spec="experimental", gains=gains,
-                                       g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
-                                       initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
-            va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
-            if forced_effects is not None:
-                effects = {x: _size(x, rng, va_max, delay_ms, cfg.get("mount_resonance")) for x in forced_effects}
-            elif kind == "none":
-                effects = {}
-            elif kind == "single":
-                eff = singles[-1]
-                effects = {eff: _size(eff, rng, va_max, delay_ms)}
-            else:
-                a, b = rng.choice(len(EFFECTS), size=2, replace=False)
-                effects = {EFFECTS[a]: _size(EFFECTS[a], rng, va_max, delay_ms),
-                           EFFECTS[b]: _size(EFFECTS[b], rng, va_max, delay_ms)}
-            records = []
-            try:
-                for j, e in enumerate(exps):
-                    with _budget(SIM_BUDGET_S if sim_of[ci] == "ivp" else None):
-                        res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
-                                       recording_noise=cfg["recording_noise"])
-                    records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
-            except (RuntimeError, TimeoutError) as exc:
-                # the simulator gave up on this draw (e.g. the ivp simulator's event limit on a
-                # chattering stick-slip): draw again, as for a run-away test
-                log.warning("%s: draw %d not simulated (%s); drawing again", name, attempt, exc)
-                continue
-            # a test whose true loop runs away past the +-10 V acquisition range would be stopped
-            # on a real rig, and one in which the hub never moves (e.g. stuck by friction behind a
-            # saturated amplifier) shows nothing to diagnose: draw manoeuvres and sizes again
-            if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()) \
-                    and all(np.ptp(r["Thm"]) >= MIN_THM_SWING for r in records):
-                break
-        else:
-            raise RuntimeError(f"{name}: no physical draw in {MAX_DRAWS} attempts")
-        if kind == "single":
-            singles.pop()
-        cdir = cases_dir / name
-        files = []
-        for e, rec in zip(exps, records):
-            e.channels = rec
-            files.append(write_experiment(e, cdir, e.name).name)
-        (cdir / "case.yaml").write_text(yaml.safe_dump({"fit": files[:-1], "holdout": files[-1:]}, sort_keys=False))
-        oov = kind == "oov"
-        answers[name] = {"effects": effects, "verdict": [] if oov else sorted(effects),
-                         "kind": ("single" if len(effects) == 1 else "pair") if kind == "forced" else kind,
-                         "out_of_vocabulary": oov, "simulator": sim_of[ci], "manoeuvres": kinds_m}
-    write_json(answers_path, {"config": cfg, "cases": answers})
-    return list(answers)
+    nexp = 3 if rng.random() < cfg["three_experiment_fraction"] else 2
+    for attempt in range(MAX_DRAWS):
+        kinds_m = list(rng.choice(MANOEUVRES, size=nexp, replace=False))
+        exps = []
+        for j, mk in enumerate(kinds_m):
+            label, gains, th0, ref, va = _manoeuvre(mk, rng, t)
+            exps.append(Experiment(name=f"{label}{j}", plant=plant, plant_spec="experimental", gains=gains,
+                                   g2=10.0, t=t.copy(), channels=({"Va": va} if va is not None else {}),
+                                   initial={"theta_deg": th0} if th0 else {}, reference_deg=ref))
+        va_max = min(float(np.max(np.abs(simulate(e, None, noise=False).channels["Va"]))) for e in exps[:-1])
+        effects = _effects_draw(cfg, rng, kind, forced_effects, singles, va_max)
+        records = []
+        try:
+            for j, e in enumerate(exps):
+                with _budget(SIM_BUDGET_S if sim_kind == "ivp" else None):
+                    res = simulate(e, effects or None, seed=cfg["seed"] * 1000 + ci * 10 + j, noise=True,
+                                   recording_noise=cfg["recording_noise"])
+                records.append({c: np.asarray(res.channels[c]) for c in ("Va",) + CHANNELS})
+        except (RuntimeError, TimeoutError) as exc:
+            # the simulator gave up on this draw (e.g. the ivp simulator's event limit on a
+            # chattering stick-slip, SimulationFailed): draw again, as for a run-away test
+            log.warning("%s: draw %d not simulated (%s); drawing again", name, attempt, exc)
+            continue
+        # a test whose true loop runs away past the +-10 V acquisition range would be stopped
+        # on a real rig, and one in which the hub never moves (e.g. stuck by friction behind a
+        # saturated amplifier) shows nothing to diagnose: draw manoeuvres and sizes again
+        if all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= VOLT_RANGE for r in records for v in r.values()) \
+                and all(np.ptp(r["Thm"]) >= MIN_THM_SWING for r in records):
+            return exps, records, effects, kinds_m
+    raise RuntimeError(f"{name}: no physical draw in {MAX_DRAWS} attempts")
+
+
+def _write_case(cdir: Path, exps, records):
+    files = []
+    for e, rec in zip(exps, records):
+        e.channels = rec
+        files.append(write_experiment(e, cdir, e.name).name)
+    (cdir / "case.yaml").write_text(yaml.safe_dump({"fit": files[:-1], "holdout": files[-1:]}, sort_keys=False))
 
 
 def run_case(cdir, options=None):

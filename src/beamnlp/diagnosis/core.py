@@ -328,6 +328,11 @@ class Diagnosis:
             rows = run_batch(_copy_task, tasks, desc=desc, keys=keys, progress=False)
         finally:
             self.opts.progress, ev.cache = prog, cache
+        if rows and all(isinstance(r, TaskError) and r.error.startswith("BrokenProcessPool") for r in rows):
+            # no worker could start (e.g. a script without the ``if __name__ == "__main__":``
+            # guard that process pools need): the same fits, serially
+            log.warning("%s: the process pool could not run (%s); running serially", desc, rows[0].error[:80])
+            return [getattr(self, method)(*a) for a in args]
         out = []
         for r in rows:
             if isinstance(r, TaskError):

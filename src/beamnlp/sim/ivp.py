@@ -119,7 +119,38 @@ class _IVP:
         self.wlock = w                      # tau_app = w . Q
         self.mass = p.beam.mass_per_length
         self.beta = np.asarray(p.phi2, dtype=float) if p.phi2 is not None else np.zeros(n - 1)
-        # ---- state layout
+        self._state_layout(eff)          # nr, ni, i_xs, slew, backlash, mount, N
+        self._law_vectors()              # Kn, Kxi, Gs, kvec
+        law = self.law
+        self.noise = b.noise
+        self.grid = b.grid
+        self.sat = eff.saturation_volts
+        self.off = eff.offset_volts
+        self.fric = eff.friction
+        self.fk, self.fs = eff.friction_lb_in, eff.stiction_lb_in
+        self.t_exp = np.asarray(exp.t, dtype=float)
+        self.t0, self.tend = float(self.t_exp[0]), float(self.t_exp[-1])
+        self.tol = 1e-9 * max(1.0, abs(self.tend))
+        if self.open:
+            self.va = np.asarray(exp.channels["Va"], dtype=float)
+        self.shaper = getattr(exp, "reference_shaper", None) if law is not None else None
+        self.hist = []                      # segments (history for the delay, and the output)
+        self.hist_ta = []
+        self.held_t = []                    # sampled law: control instants and held commands
+        self.held_v = []
+        self.events = {"stick": 0, "breakaway": 0, "reversal": 0, "saturation": 0,
+                       "slew": 0, "contact": 0}
+        self.ctrl_t = []                    # sampled law: the control instants (static_breaks)
+        self._sd = None                     # sampled law: the estimators' discrete state
+        if self.sampled:
+            lt = law.lam * self.Tc
+            a = np.exp(-lt)
+            self._sd = {"xi": None, "m_prev": None, "xI": 0.0, "a": a, "c0": -(1.0 - a) * law.g0,
+                        "c1": -law.g0 * (1.0 - (1.0 - a) / np.where(lt > 0, lt, 1.0))}
+
+    def _state_layout(self, eff):
+        """Where each part of the state sits: [q, q', xs (law), u_a (slew), rotor (backlash), housing (mount)]."""
+        n, p = self.n, self.p
         i = 2 * n
         self.nr = self.law.nr if self.cont else 0
         self.ni = self.law.ni if self.cont else 0
@@ -157,7 +188,10 @@ class _IVP:
             wb = 2 * math.pi * eff.mount_hz
             self.Jb, self.kb, self.cb = Jb, Jb * wb ** 2, 2 * eff.mount_zeta * Jb * wb
         self.N = i
-        # ---- law
+
+    def _law_vectors(self):
+        """The law's vectors: V_cmd = Kn . m + Kxi . xs + Gs r, and its state part kvec . z."""
+        n = self.n
         law = self.law
         if law is not None:
             self.Kn = law.Kn               # V_cmd = Kn . m + Kxi . xs + Gs r
@@ -170,24 +204,6 @@ class _IVP:
             if self.mt:
                 self.kvec[self.i_mt] = -self.Kn[0] * self.Tm[0, 0]
             self.kvec[self.i_xs:self.i_xs + self.nr + self.ni] = self.Kxi
-        self.noise = b.noise
-        self.grid = b.grid
-        self.sat = eff.saturation_volts
-        self.off = eff.offset_volts
-        self.fric = eff.friction
-        self.fk, self.fs = eff.friction_lb_in, eff.stiction_lb_in
-        self.t_exp = np.asarray(exp.t, dtype=float)
-        self.t0, self.tend = float(self.t_exp[0]), float(self.t_exp[-1])
-        self.tol = 1e-9 * max(1.0, abs(self.tend))
-        if self.open:
-            self.va = np.asarray(exp.channels["Va"], dtype=float)
-        self.shaper = getattr(exp, "reference_shaper", None) if law is not None else None
-        self.hist = []                      # segments (history for the delay, and the output)
-        self.hist_ta = []
-        self.held_t = []                    # sampled law: control instants and held commands
-        self.held_v = []
-        self.events = {"stick": 0, "breakaway": 0, "reversal": 0, "saturation": 0,
-                       "slew": 0, "contact": 0}
 
     # ------------------------------------------------------------------ signals
     def r_at(self, t):
@@ -667,93 +683,39 @@ class _IVP:
 
     # ------------------------------------------------------------------ run
     def run(self) -> SimResult:
-        n, N = self.n, self.N
-        b = self.base
-        z = np.zeros(N)
-        z[:2 * n] = b.x0
-        if self.cont and self.nr:                      # w(0) = 0  =>  xi(0) = -g0 m(0)
-            m0 = self.meas(z, self.noise[0])
-            z[self.i_xs:self.i_xs + self.nr] = -self.law.g0 * m0[self.law.rate]
-        if self.bl:
-            z[self.i_bm], z[self.i_bm + 1] = z[0], z[n]
-        if self.slew is not None:                      # before t0 the amplifier sat at its input
-            z[self.i_ua] = float(np.clip(self.off, -self.sat, self.sat)) if self.sat else self.off
-        if self.sampled:
-            law = self.law
-            lt = law.lam * self.Tc
-            a = np.exp(-lt)
-            self._sd = {"xi": None, "m_prev": None, "xI": 0.0, "a": a, "c0": -(1.0 - a) * law.g0,
-                        "c1": -law.g0 * (1.0 - (1.0 - a) / np.where(lt > 0, lt, 1.0))}
-        mode = {"lock": False, "d": 0, "sat": 0, "slew": 0, "contact": 0}
-        if self.fric:
-            if z[n] != 0.0:
-                mode["d"] = 1 if z[n] > 0 else -1
-            else:
-                mode["lock"] = True
+        """Integrate segment by segment between the inputs' breakpoints and the events."""
+        z, mode = self._initial_state()
         breaks = self.static_breaks()
         bi = 0
         dyn = []                                      # event times + D (kinks of the command)
         t = self.t0
         after_event = False
-        nseg = 0
-        nev = 0
+        nseg = nev = zero_len = ctrl_i = 0
         events_armed = self.fric or self.sat is not None or self.slew is not None or self.bl
         max_step = EVENT_MAX_STEP if events_armed else np.inf
-        ctrl_i = 0
-        zero_len = 0
         while t < self.tend - self.tol:
             # an input may jump here (a breakpoint), unless this restart is only an event's
             at_break = (not after_event) or (bi < len(breaks) and breaks[bi] <= t + self.tol) \
                 or bool(dyn and dyn[0] <= t + self.tol)
-            if self.sampled:
-                while ctrl_i < len(self.ctrl_t) and self.ctrl_t[ctrl_i] <= t + self.tol:
-                    self.control_instant(self.ctrl_t[ctrl_i], z)
-                    ctrl_i += 1
+            ctrl_i = self._control_instants(t, z, ctrl_i)
             c = self.consts(t)
             self.settle_modes(t, z, c, mode, not at_break)
             while bi < len(breaks) and breaks[bi] <= t + self.tol:
                 bi += 1
             while dyn and dyn[0] <= t + self.tol:
                 heapq.heappop(dyn)
-            tb = breaks[bi] if bi < len(breaks) else self.tend
-            if dyn:
-                tb = min(tb, dyn[0])
-            if self.cont and self.D > 0:
-                tb = min(tb, t + self.D)
-            tb = min(tb, self.tend)
+            tb = self._segment_end(t, bi, breaks, dyn)
             md = dict(mode)
             evs = self.make_events(c, md)
-            if self.nonlinear:
-                fun = (lambda tt, zz: self.rhs(tt, zz, c, md))
-            else:
-                sysm = self.system(c, md)
-                fun = (lambda tt, zz: self.rhs_fast(tt, zz, sysm, c, md))
-            sol = solve_ivp(fun, (t, tb), z, method=self.method,
-                            rtol=self.rtol, atol=self.atol, dense_output=True,
-                            events=[e for e, _ in evs] or None, max_step=max_step)
-            if sol.status < 0:
-                raise SimulationFailed(f"solve_ivp failed at t = {t:.6g} s: {sol.message}")
+            sol = self._solve_segment(t, tb, z, c, md, evs, max_step)
             nseg += 1
             if sol.status == 1:                        # a terminal event
-                te = None
-                hits = []
-                for j, tev in enumerate(sol.t_events):
-                    if len(tev):
-                        if te is None or tev[0] < te - 1e-14:
-                            te, hits = tev[0], [j]
-                        elif abs(tev[0] - te) <= 1e-14:
-                            hits.append(j)
-                zj = sol.y_events[hits[0]][0].copy()
-                self._push(t, te, sol.sol, md, c)
-                z = zj
-                instant = te - t <= 1e-12 * max(1.0, abs(t))
-                for j in hits:
-                    self.handle(evs[j][1], te, z, c, mode, instant)
+                te, z, instant = self._terminal_event(sol, t, evs, c, mode, md)
                 nev += 1
                 zero_len = zero_len + 1 if instant else 0
                 if nev > MAX_EVENTS or zero_len > 100:
                     raise SimulationFailed(f"{nev} events by t = {te:.6g} s, {zero_len} at one "
-                                       "instant (chattering)")
+                                           "instant (chattering)")
                 if self.cont and self.D > 0:
                     heapq.heappush(dyn, te + self.D)
                 t = te
@@ -762,16 +724,81 @@ class _IVP:
                 self._push(t, tb, sol.sol, md, c)
                 z = sol.y[:, -1].copy()
                 if mode["lock"]:
-                    z[n] = 0.0
+                    z[self.n] = 0.0
                 if self.slew is not None and mode["slew"] == 0:
                     z[self.i_ua] = self.u_in(tb, z, c, md)     # tracking: the output is the input
                 t = tb
                 after_event = False
-        if self.sampled:                 # the command of a last control instant (only logged)
+        self._control_instants(t, z, ctrl_i)    # the command of a last control instant (only logged)
+        return self._output(nseg, nev)
+
+    def _initial_state(self):
+        """(z(t0), the mode record: stuck, slip direction, saturation, slew, contact)."""
+        n, b = self.n, self.base
+        z = np.zeros(self.N)
+        z[:2 * n] = b.x0
+        if self.cont and self.nr:                      # w(0) = 0  =>  xi(0) = -g0 m(0)
+            m0 = self.meas(z, self.noise[0])
+            z[self.i_xs:self.i_xs + self.nr] = -self.law.g0 * m0[self.law.rate]
+        if self.bl:
+            z[self.i_bm], z[self.i_bm + 1] = z[0], z[n]
+        if self.slew is not None:                      # before t0 the amplifier sat at its input
+            z[self.i_ua] = float(np.clip(self.off, -self.sat, self.sat)) if self.sat else self.off
+        mode = {"lock": False, "d": 0, "sat": 0, "slew": 0, "contact": 0}
+        if self.fric:
+            if z[n] != 0.0:
+                mode["d"] = 1 if z[n] > 0 else -1
+            else:
+                mode["lock"] = True
+        return z, mode
+
+    def _control_instants(self, t, z, ctrl_i) -> int:
+        """The sampled law's control instants up to t (the held command's updates)."""
+        if self.sampled:
             while ctrl_i < len(self.ctrl_t) and self.ctrl_t[ctrl_i] <= t + self.tol:
                 self.control_instant(self.ctrl_t[ctrl_i], z)
                 ctrl_i += 1
-        return self._output(nseg, nev)
+        return ctrl_i
+
+    def _segment_end(self, t, bi, breaks, dyn) -> float:
+        """The next breakpoint: a static one, a delayed event kink, t + D, or the end."""
+        tb = breaks[bi] if bi < len(breaks) else self.tend
+        if dyn:
+            tb = min(tb, dyn[0])
+        if self.cont and self.D > 0:
+            tb = min(tb, t + self.D)
+        return min(tb, self.tend)
+
+    def _solve_segment(self, t, tb, z, c, md, evs, max_step):
+        if self.nonlinear:
+            fun = (lambda tt, zz: self.rhs(tt, zz, c, md))
+        else:
+            sysm = self.system(c, md)
+            fun = (lambda tt, zz: self.rhs_fast(tt, zz, sysm, c, md))
+        sol = solve_ivp(fun, (t, tb), z, method=self.method,
+                        rtol=self.rtol, atol=self.atol, dense_output=True,
+                        events=[e for e, _ in evs] or None, max_step=max_step)
+        if sol.status < 0:
+            raise SimulationFailed(f"solve_ivp failed at t = {t:.6g} s: {sol.message}")
+        return sol
+
+    def _terminal_event(self, sol, t, evs, c, mode, md):
+        """The first event(s) of a segment: (its time, the state there, zero-length step?);
+        the segment up to it is recorded and each event that fired is handled."""
+        te = None
+        hits = []
+        for j, tev in enumerate(sol.t_events):
+            if len(tev):
+                if te is None or tev[0] < te - 1e-14:
+                    te, hits = tev[0], [j]
+                elif abs(tev[0] - te) <= 1e-14:
+                    hits.append(j)
+        z = sol.y_events[hits[0]][0].copy()
+        self._push(t, te, sol.sol, md, c)
+        instant = te - t <= 1e-12 * max(1.0, abs(t))
+        for j in hits:
+            self.handle(evs[j][1], te, z, c, mode, instant)
+        return te, z, instant
 
     def _push(self, ta, tb, sol, mode, c):
         if self.cont and self.D > 0:
