@@ -29,7 +29,7 @@ Procedure
 from __future__ import annotations
 
 import json
-import sys
+import logging
 import time
 from dataclasses import dataclass, field, replace
 
@@ -37,8 +37,11 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..experiment import gains_for_structure
+from ..sim.engine import SimulationDiverged, SimulationFailed
 from . import calibration, metrics, noise, residuals
 from .candidates import EFFECTS, STICTION_RATIO, Candidate, catalogue
+
+log = logging.getLogger(__name__)
 
 PENALTY = 1e3
 #: ``explained`` needs the judged gap within this multiple of the recording-noise floor
@@ -140,14 +143,16 @@ class Evaluator:
                 if c in res.channels:
                     v = np.asarray(res.channels[c], dtype=float)
                     if v.shape != np.shape(exp.t) or not np.all(np.isfinite(v)) or np.max(np.abs(v)) > 1e6:
-                        raise FloatingPointError("diverged")
+                        raise SimulationDiverged(f"{exp.name}: {c} diverged")
                     out[c] = v
             for c in exp.outputs:
                 if c not in out:
-                    raise KeyError(c)
-        except KeyboardInterrupt:
-            raise
-        except Exception:
+                    raise KeyError(f"{exp.name}: the simulator returned no channel {c}")
+        # what a model that cannot be simulated raises: a diverging run (non-finite or huge
+        # record, numpy's floating-point errors), a singular matrix, the second simulator's
+        # failure; the model then scores PENALTY. Anything else is a bug and surfaces.
+        except (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError,
+                SimulationFailed):
             out = None
         self.cache[k] = out
         return out
@@ -260,12 +265,9 @@ class Diagnosis:
             self.cands = [c for c in self.cands if c.effect != "input_offset"]
         self.singles = {}
         self.noise_models = None
-        for cand in self.cands:
-            n0 = ev.nsim
-            sc = self.fit_single(cand)
+        for cand, sc in self.screen():
             if sc is None:
                 continue
-            sc.nfev = ev.nsim - n0
             self.singles[cand.key] = sc
             self.log(f"{cand.key:24s} fit gap {sc.fit_gap:.4f} (excess {sc.fit_excess:.4f}), "
                      f"holdout {sc.holdout_gap:.4f}  {json.dumps(sc.effects)}  [{sc.nfev} sims]")
@@ -275,6 +277,87 @@ class Diagnosis:
         self.decide()
         self.judge()
         return self
+
+    # ------------------------------------------------------------------ independent fits
+    def screen(self) -> list:
+        """[(candidate, its single fit or None)] for every candidate, in catalogue order (``_map``)."""
+        return self._map("_single", [(c.key,) for c in self.cands], [c.key for c in self.cands],
+                         "diagnosis singles", [{c.effect} for c in self.cands])
+
+    def _single(self, key):
+        n0 = self.ev.nsim
+        sc = self.fit_single(self._cand(key))
+        if sc is not None:
+            sc.nfev = self.ev.nsim - n0
+        return self._cand(key), sc           # the stiction fit may have replaced the candidate
+
+    def _map(self, method: str, args: list, keys: list, desc: str, needs: list) -> list:
+        """``[getattr(self, method)(*a) for a in args]`` for fits that are independent of each
+        other (each its own effects, so its own simulations).
+
+        With more than one worker (``beamnlp.executor``) they run as one batch, each task on a
+        copy of this diagnosis; the simulations a task ran are merged back into the cache and
+        counted, so the results and the counts are those of the serial run. Serial with one
+        worker, inside a batch's task (nested batches run serially), or when the simulator
+        cannot be sent to a worker (a closure). ``needs[i]``: the effect names task i's models
+        are made of; it gets the cached simulations of models made of those only.
+        """
+        from ..executor import resolve
+
+        workers, scheduler = resolve()
+        if (workers == 1 and scheduler is None) or len(args) < 2 or not self._picklable():
+            return [getattr(self, method)(*a) for a in args]
+        from ..executor import TaskError, run_batch
+
+        ev = self.ev
+        prog, cache = self.opts.progress, ev.cache
+        # each task gets the simulations its fits may meet again: the nominal model's at the
+        # current calibration and those of models made of its own effects (every other entry
+        # has an effect its fits never simulate)
+        cal = ev.cal
+        nominal = {k: v for k, v in cache.items()
+                   if k[1] == _key({}) and k[2] == (cal.key(k[0]) if cal is not None else None)}
+        names = {k: set(json.loads(k[1])) for k in cache if k[1] != _key({})}
+        tasks = []
+        for a, need in zip(args, needs):
+            own = {k: cache[k] for k, nm in names.items() if nm <= set(need)}
+            tasks.append((self, method, a, {**nominal, **own}))
+        ev.cache = {}
+        self.opts.progress = None        # a callable of this process: not for the workers
+        try:
+            rows = run_batch(_copy_task, tasks, desc=desc, keys=keys, progress=False)
+        finally:
+            self.opts.progress, ev.cache = prog, cache
+        if rows and all(isinstance(r, TaskError) and r.error.startswith("BrokenProcessPool") for r in rows):
+            # no worker could start (e.g. a script without the ``if __name__ == "__main__":``
+            # guard that process pools need): the same fits, serially
+            log.warning("%s: the process pool could not run (%s); running serially", desc, rows[0].error[:80])
+            return [getattr(self, method)(*a) for a in args]
+        out = []
+        for r in rows:
+            if isinstance(r, TaskError):
+                if r.exception is not None:
+                    raise r.exception
+                raise DiagnosisError(f"{desc}: {r}")
+            value, nsim, new_cache, noise_models = r
+            ev.cache.update(new_cache)
+            ev.nsim += nsim
+            if noise_models is not None and self.noise_models is None:
+                self.noise_models = noise_models
+            out.append(value)
+        for value in out:                # a candidate a task replaced (stiction) replaces ours
+            if isinstance(value, tuple) and isinstance(value[0], Candidate):
+                self.cands = [value[0] if c.key == value[0].key else c for c in self.cands]
+        return out
+
+    def _picklable(self) -> bool:
+        import pickle
+
+        try:
+            pickle.dumps(self.simulate)
+        except (pickle.PicklingError, AttributeError, TypeError):
+            return False
+        return True
 
     # ------------------------------------------------------------------ calibration
     def _using(self, cal):
@@ -298,19 +381,26 @@ class Diagnosis:
         top = sorted((s for s in self.singles.values()
                       if self._cand(s.label).kind == "scalar" and not self._logged_only(self._cand(s.label))),
                      key=lambda s: s.fit_excess)[:o.calibrate_top]
-        for sc in top:
-            n0 = ev.nsim
-            cand = self._cand(sc.label)
-            cal, u = calibration.fit(ev, {}, start=ev.cal, cand=cand, u0=sc.u[cand.key])
-            eff = cand.effects(cand.param.value(u))
-            with self._using(cal):
-                new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
-            new.u = {cand.key: u}
-            new.nfev = sc.nfev + ev.nsim - n0
-            self.singles[cand.key] = new
-            self.log(f"{cand.key:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
+        for new, cal, nsim in self._map("_recalibrate", [(sc.label,) for sc in top], [sc.label for sc in top],
+                                        "diagnosis recalibrations", [{self._cand(sc.label).effect} for sc in top]):
+            self.singles[new.label] = new
+            self.log(f"{new.label:24s} recalibrated: fit gap {new.fit_gap:.4f} (excess {new.fit_excess:.4f}), "
                      f"holdout {new.holdout_gap:.4f}  {json.dumps(new.effects)} "
-                     f"{json.dumps(cal.to_json(self.exps))} [{ev.nsim - n0} sims]")
+                     f"{json.dumps(cal.to_json(self.exps))} [{nsim} sims]")
+
+    def _recalibrate(self, label):
+        """One single's parameter refitted jointly with the calibration: (score, calibration, sims)."""
+        ev = self.ev
+        sc = self.singles[label]
+        n0 = ev.nsim
+        cand = self._cand(sc.label)
+        cal, u = calibration.fit(ev, {}, start=ev.cal, cand=cand, u0=sc.u[cand.key])
+        eff = cand.effects(cand.param.value(u))
+        with self._using(cal):
+            new = ev.score(cand.key, eff, [cand.key], floors=self.floors)
+        new.u = {cand.key: u}
+        new.nfev = sc.nfev + ev.nsim - n0
+        return new, cal, ev.nsim - n0
 
     # ------------------------------------------------------------------ fitting
     def fit_scalar(self, cand: Candidate, base: dict | None = None, u0=None, grid=None, maxiter=10,
@@ -494,46 +584,68 @@ class Diagnosis:
         ca = self._cand(ka)
         eff_a = base.effects
         base_sims = [ev.sim(i, eff_a) for i in range(len(self.exps))]
-        screened = []
-        for c in self.cands:
-            if c.effect == ca.effect or c.kind == "stochastic":
-                continue
-            if c.kind == "discrete":
-                j, v = min((ev.objective(_merge(eff_a, c.effects(v))), v) for v in c.values)
-                screened.append((j, c.key, v, None))
-            elif self._logged_only(c):
-                u = self._gain_closed_form(c, base_sims)
-                screened.append((ev.objective(_merge(eff_a, c.effects(c.param.value(u)))), c.key, u, (u, u)))
-            else:
-                u, _, j = self.fit_scalar(c, base=eff_a, grid=5, maxiter=4)
-                w = 0.25 * (1.0 if c.param.quantum else 0.5)
-                screened.append((j, c.key, u, (u - w, u + w)))
+        others = [c for c in self.cands if c.effect != ca.effect and c.kind != "stochastic"]
+        need = [self._names(eff_a) | {c.effect} for c in others]
+        # every partner is screened independently of the others, then the best are refined
+        # independently: two batches (``_map``)
+        screened = self._map("_screen_partner", [(eff_a, base_sims, c.key) for c in others],
+                             [f"{ka}+{c.key}" for c in others], "diagnosis pair screening", need)
         screened.sort(key=lambda x: x[0])
-        out = []
-        for j, kb, ub, br in screened[:n_refine]:
-            cb = self._cand(kb)
-            if cb.kind != "discrete" and br[1] > br[0]:
-                ub, _, _ = self.fit_scalar(cb, base=eff_a, u0=ub, bracket=br, maxiter=6)
-            eff_b = cb.effects(ub if cb.kind == "discrete" else cb.param.value(ub))
-            ua = base.u.get(ka)
-            if ca.kind == "discrete":
-                ua = min((ev.objective(_merge(eff_b, ca.effects(v))), v) for v in ca.values)[1]
-                eff_a2 = ca.effects(ua)
-            elif self._logged_only(ca):
-                sims_b = [ev.sim(i, eff_b) for i in range(len(self.exps))]
-                ua = self._gain_closed_form(ca, sims_b)
-                eff_a2 = ca.effects(ca.param.value(ua))
-            else:
-                ua, _, _ = self.fit_scalar(ca, base=eff_b, u0=ua, bracket=(ua - 0.1, ua + 0.1), maxiter=6)
-                eff_a2 = ca.effects(ca.param.value(ua))
-            sc = ev.score(f"{ka}+{kb}", _merge(eff_a2, eff_b), [ka, kb], floors=self.floors)
-            sc.u = {ka: ua, kb: ub}
-            out.append(sc)
+        best = screened[:n_refine]
+        out = self._map("_refine_pair", [(ka, eff_a, base.u.get(ka), kb, ub, br) for _, kb, ub, br in best],
+                        [f"{ka}+{kb}" for _, kb, _, _ in best], "diagnosis pair refinement",
+                        [self._names(eff_a) | {self._cand(kb).effect} for _, kb, _, _ in best])
         if "sensor_noise" in self.singles and ca.effect != "sensor_noise":
             sc = self.fit_noise(eff_a, [ka, "sensor_noise"])
             if sc is not None:
                 out.append(sc)
         return out
+
+    def _screen_partner(self, eff_a, base_sims, key):
+        """(objective, key, u, refinement bracket or None): partner ``key`` screened with the
+        base model's effects ``eff_a`` held (5-point grid and a short Brent, enumeration or
+        closed form)."""
+        ev, c = self.ev, self._cand(key)
+        if c.kind == "discrete":
+            j, v = min((ev.objective(_merge(eff_a, c.effects(v))), v) for v in c.values)
+            return j, c.key, v, None
+        if self._logged_only(c):
+            u = self._gain_closed_form(c, base_sims)
+            return ev.objective(_merge(eff_a, c.effects(c.param.value(u)))), c.key, u, (u, u)
+        u, _, j = self.fit_scalar(c, base=eff_a, grid=5, maxiter=4)
+        w = 0.25 * (1.0 if c.param.quantum else 0.5)
+        return j, c.key, u, (u - w, u + w)
+
+    def _refine_pair(self, ka, eff_a, ua, kb, ub, br) -> ModelScore:
+        """The pair ka + kb: kb refined on its screening bracket with ka held, then ka re-fitted
+        around its single optimum ``ua`` with kb held; scored."""
+        ev, ca, cb = self.ev, self._cand(ka), self._cand(kb)
+        if cb.kind != "discrete" and br[1] > br[0]:
+            ub, _, _ = self.fit_scalar(cb, base=eff_a, u0=ub, bracket=br, maxiter=6)
+        eff_b = cb.effects(ub if cb.kind == "discrete" else cb.param.value(ub))
+        if ca.kind == "discrete":
+            ua = min((ev.objective(_merge(eff_b, ca.effects(v))), v) for v in ca.values)[1]
+            eff_a2 = ca.effects(ua)
+        elif self._logged_only(ca):
+            sims_b = [ev.sim(i, eff_b) for i in range(len(self.exps))]
+            ua = self._gain_closed_form(ca, sims_b)
+            eff_a2 = ca.effects(ca.param.value(ua))
+        else:
+            ua, _, _ = self.fit_scalar(ca, base=eff_b, u0=ua, bracket=(ua - 0.1, ua + 0.1), maxiter=6)
+            eff_a2 = ca.effects(ca.param.value(ua))
+        sc = ev.score(f"{ka}+{kb}", _merge(eff_a2, eff_b), [ka, kb], floors=self.floors)
+        sc.u = {ka: ua, kb: ub}
+        return sc
+
+    def _recalibrated_n(self, sc: ModelScore):
+        """(``_recalibrated(sc)``, the simulations it ran)."""
+        n0 = self.ev.nsim
+        new = self._recalibrated(sc)
+        return new, self.ev.nsim - n0
+
+    @staticmethod
+    def _names(effects) -> set:
+        return set(effects)
 
     def _recalibrated(self, sc: ModelScore) -> ModelScore:
         """``sc`` rescored with its calibration refitted (deterministic models only)."""
@@ -583,11 +695,14 @@ class Diagnosis:
                 n0 = self.ev.nsim
                 with self._using(st.cal):
                     found = self.forward_pairs(st)
+                nsim = self.ev.nsim - n0
                 if o.calibrate:
-                    found = [self._recalibrated(sc) for sc in found]
-                for sc in found:
-                    sc.nfev = self.ev.nsim - n0
-                    n0 = self.ev.nsim
+                    rec = self._map("_recalibrated_n", [(sc,) for sc in found], [sc.label for sc in found],
+                                    "diagnosis pair recalibrations", [self._names(sc.effects) for sc in found])
+                    found = [sc for sc, _ in rec]
+                    nsim += sum(n for _, n in rec)
+                for i, sc in enumerate(found):
+                    sc.nfev = nsim if i == 0 else 0    # the first pair found carries the search's sims
                     key = "+".join(sorted(sc.members))
                     if key in self.pairs and self.pairs[key].fit_excess <= sc.fit_excess:
                         continue
@@ -791,10 +906,23 @@ class Diagnosis:
                 "candidates": list(EFFECTS) if self.opts.include is None else list(self.opts.include)}
 
 
+def _copy_task(task):
+    """``Diagnosis._map``'s task: one method call on a copy of the diagnosis; (its value, the
+    simulations it ran, the cache entries they added, the noise models if it built them)."""
+    diag, method, args, cache = task
+    ev = diag.ev
+    ev.cache = cache
+    n0, before = ev.nsim, set(ev.cache)
+    value = getattr(diag, method)(*args)
+    new = {k: v for k, v in ev.cache.items() if k not in before}
+    return value, ev.nsim - n0, new, diag.noise_models
+
+
 def diagnose(fit_exps, holdout_exps=(), simulate=None, options: Options | None = None) -> Diagnosis:
     """Run a diagnosis; returns the finished ``Diagnosis`` (``.result()`` is the JSON dict)."""
     return Diagnosis(fit_exps, holdout_exps, simulate, options).run()
 
 
 def stderr_progress(msg):
-    print(msg, file=sys.stderr, flush=True)
+    """The diagnose command's progress: one INFO line per stage (``cli.main`` sets the handler)."""
+    log.info(msg)
