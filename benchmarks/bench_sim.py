@@ -1,4 +1,4 @@
-"""Benchmark of the simulator (issue 5): 10 s of the experimental plant with hub friction,
+"""Benchmark of the simulator: 10 s of the experimental plant with hub friction,
 transport delay and strain-gauge noise, continuous-time law and the law sampled at 1 kHz.
 
 Prints the median wall time of repeated runs, the ratio to real time, and the ratio to a

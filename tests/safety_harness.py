@@ -1,7 +1,7 @@
 """Shared harness of the input-safety tests (tests/test_input_safety.py, tests/test_fuzz_*.py).
 
 ``run_cli`` runs ``beamnlp.cli.main`` in-process under a time limit and checks the contract
-of SPEC.md section 1 / docs/input_safety.md: exit 0, 1 or 2; no traceback; every file that
+of docs/formats.md section 1 / docs/input_safety.md: exit 0, 1 or 2; no traceback; every file that
 existed before is byte-identical after (hashed); on exit 2 nothing new exists; no staging
 folder is left behind.
 """

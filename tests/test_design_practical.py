@@ -1,4 +1,4 @@
-"""Practical designs (issue 14): the shipped constraint set, gains on a bound named, and the
+"""Practical designs: the shipped constraint set, gains on a bound named, and the
 peak-command constraint (design/nlp_peak.py) checked against finite differences and an
 independent integration of the closed loop."""
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """``beamnlp diagnose`` through the command line: the shared examples with the project's
-simulator (slow tests, one diagnosis each), bad experiment files (SPEC.md section 3 -> exit 2),
+simulator (slow tests, one diagnosis each), bad experiment files (docs/formats.md section 3 -> exit 2),
 and the input files left untouched."""
 from __future__ import annotations
 

@@ -44,7 +44,7 @@ def test_generation_is_seeded_and_keeps_the_answers_apart(tmp_path):
         spec = yaml.safe_load((cdir / "case.yaml").read_text())
         assert set(spec) == {"fit", "holdout"} and len(spec["holdout"]) == 1
         for f in spec["fit"] + spec["holdout"]:
-            e = load_experiment(cdir / f)             # valid SPEC section 3 files
+            e = load_experiment(cdir / f)             # valid docs/formats.md section 3 files
             assert set(e.outputs) == {"Thm", "ST1", "ST2", "ST3"}
         assert len(a["effects"]) == {"none": 0, "single": 1, "pair": 2}[a["kind"]]
     with pytest.raises(ValueError):

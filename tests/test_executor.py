@@ -1,4 +1,4 @@
-"""beamnlp.executor: the same results everywhere, faults, Ctrl-C, worker loss, settings (issue 16)."""
+"""beamnlp.executor: the same results everywhere, faults, Ctrl-C, worker loss, settings."""
 import json
 import os
 import signal

@@ -1,4 +1,4 @@
-"""Property-based input safety (issue 17): mutated design, simulate, experiment and rig files
+"""Property-based input safety: mutated design, simulate, experiment and rig files
 and random CLI arguments through ``beamnlp``. Every input ends in exit 0, 1 or 2, with no
 traceback, within a time limit, inputs byte-identical, nothing written on exit 2 (the
 contract is checked by ``safety_harness.run_cli``).

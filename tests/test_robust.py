@@ -1,4 +1,4 @@
-"""The robust design (issue 8): the multi-model NLP design and its verification on the rig."""
+"""The robust design: the multi-model NLP design and its verification on the rig."""
 from dataclasses import replace
 
 import numpy as np

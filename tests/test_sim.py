@@ -1,4 +1,4 @@
-"""The simulator (issue 5): exactness, stick-slip, energy, effects, experiment files, examples."""
+"""The simulator: exactness, stick-slip, energy, effects, experiment files, examples."""
 import json
 import shutil
 from pathlib import Path
@@ -134,7 +134,7 @@ def test_coulomb_friction_sticks_within_band(stiction):
 
 
 def test_deadband_is_0_369_volts_open_loop():
-    """SEED-FACTS / Ch. 8: 4.5 oz in = 0.28125 lb in of friction is 0.369 V of amplifier input.
+    """docs/presets.md / Ch. 8: 4.5 oz in = 0.28125 lb in of friction is 0.369 V of amplifier input.
 
     A slow open-loop ramp of Va (0.05 V/s) keeps the hub stuck until B1 Va exceeds the
     breakaway torque, then it slips.

@@ -1,4 +1,4 @@
-"""time_delay against analytic cases (SPEC.md section 5: the delay's pre-history is zero).
+"""time_delay against analytic cases (docs/formats.md section 5: the delay's pre-history is zero).
 
 - open loop: the response to a logged Va with delay D is the undelayed response shifted by D;
 - closed loop: a proportional law on a rigid hub, J theta'' + c theta' = b0 u(t - D), decays

@@ -1,7 +1,7 @@
 """The second simulator (solve_ivp with events) against the engine (exact discretization).
 
-Every effect of SPEC.md section 5, closed loop (a 7-gain slew and a position law from 45 deg)
-and open loop (a logged doublet): both simulators must agree to >= 99.5 % fit (SPEC.md
+Every effect of docs/formats.md section 5, closed loop (a 7-gain slew and a position law from 45 deg)
+and open loop (a logged doublet): both simulators must agree to >= 99.5 % fit (docs/formats.md
 section 4's fit%) on every channel. The engine holds a saturated command over each internal
 step (O(h)); the comparison runs it at h = 0.25 ms there (its delayed command is ramped over
 each step, second order, and runs at 1 ms). Each effect is also checked to

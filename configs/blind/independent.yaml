@@ -1,4 +1,4 @@
-# Blind diagnosis benchmark, issue 12: data the diagnosis did not make. Delays of 5-15 ms off
+# Blind diagnosis benchmark: data the diagnosis did not make. Delays of 5-15 ms off
 # the 1 ms lattice (alone and paired with friction or saturation), and cases whose true effect
 # is outside the vocabulary (slew-rate limit, gear backlash, motor-mount resonance), the
 # latter and part of the rest simulated by the second simulator (beamnlp.sim.ivp,

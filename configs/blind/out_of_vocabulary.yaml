@@ -1,4 +1,4 @@
-# Blind diagnosis benchmark, issue 12: only true effects outside the diagnosis vocabulary,
+# Blind diagnosis benchmark: only true effects outside the diagnosis vocabulary,
 # two of each, all simulated by the second simulator (beamnlp.sim.ivp). Right = the result
 # says `explained: false`, or names effects that do halve the held-out gap. The mount
 # resonance is drawn low and with a light housing (5-9 Hz, coupling 8-15): at the

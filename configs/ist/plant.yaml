@@ -9,7 +9,7 @@
 # value and EI, hub_inertia, input_gain and back_emf scale with it.
 plant:
   name: ist-flexible-joint
-  preset: example              # the voltage-driven kind of actuator (SEED-FACTS "example system")
+  preset: example              # the voltage-driven kind of actuator (docs/presets.md "example system")
   damping: none                # no thesis damping: the back EMF is the hub's damping
   hub_damping: 0.0
   modal_zeta: [0.05, 0.05]

@@ -1,4 +1,4 @@
-"""The fit metrics of docs (SPEC section 4), written once for every layer that scores a simulation.
+"""The fit metrics of docs (docs/formats.md section 4), written once for every layer that scores a simulation.
 
 Per channel (volts; only the samples a mask keeps)::
 

@@ -68,7 +68,7 @@ def _model(out: Path, quick: bool) -> int:
         lines += ["", f"![root locus {name}](rootlocus_{name}.png)"]
     lines += ["", "Table 5.1 of the thesis: experimental 13.8, 37.7, 68.9; example 3.35, 21.0, 58.8 rad/s "
               "(undamped, thesis integrals). The exact-integral model converges to the pinned-free beam "
-              "14.70, 47.64, 99.40 rad/s (SEED-FACTS.md)."]
+              "14.70, 47.64, 99.40 rad/s (docs/presets.md)."]
     worst = _table_5_1_deviation(rows)
     lines += ["", f"Largest relative deviation from Table 5.1: {100 * worst:.2f} % (goal: within 1 %)."]
     (d / "report.md").write_text("\n".join(lines) + "\n")

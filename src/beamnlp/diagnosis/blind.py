@@ -78,7 +78,7 @@ def _manoeuvre(kind, rng, t):
 
 
 def _size(effect, rng, va_max, delay_ms=(10, 50), mount=None):
-    """A random size of ``effect`` (SPEC.md section 5 vocabulary, or a truth-only effect of
+    """A random size of ``effect`` (docs/formats.md section 5 vocabulary, or a truth-only effect of
     ``OUT_OF_VOCABULARY``) that a record can show."""
     if effect == "slew_rate_limit":
         return {"volts_per_s": round(rng.uniform(15.0, 40.0), 2)}

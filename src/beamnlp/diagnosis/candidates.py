@@ -1,9 +1,9 @@
-"""The candidate unmodelled effects of SPEC.md section 4, with their parameters and bounds.
+"""The candidate unmodelled effects of docs/formats.md section 4, with their parameters and bounds.
 
-Each candidate adds one effect (SPEC.md section 5 vocabulary) to the nominal model. Its
+Each candidate adds one effect (docs/formats.md section 5 vocabulary) to the nominal model. Its
 free parameter is searched in a unit interval u in [0, 1] mapped onto the physical bounds
 (linear or logarithmic), so the same bracketing search serves every effect. Units are the
-SPEC's: lb in (torque), lb in s (damping), V (saturation, offset, noise), s (delay).
+docs/formats.md §5: lb in (torque), lb in s (damping), V (saturation, offset, noise), s (delay).
 
 Kinds:
 - ``scalar``: one continuous parameter; a coarse grid brackets the minimum, bounded Brent
@@ -56,7 +56,7 @@ class Param:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One effect hypothesis; ``key`` is unique (``sensor_gain:ST1``), ``effect`` the SPEC name."""
+    """One effect hypothesis; ``key`` is unique (``sensor_gain:ST1``), ``effect`` the docs/formats.md §5 name."""
 
     key: str
     effect: str
@@ -68,7 +68,7 @@ class Candidate:
     grid: int = 7
 
     def effects(self, v) -> dict:
-        """SPEC.md section 5 ``effects`` entry for parameter value v."""
+        """docs/formats.md section 5 ``effects`` entry for parameter value v."""
         p = dict(self.fixed)
         ratio = p.pop("stiction_ratio", None)
         if self.kind == "discrete":

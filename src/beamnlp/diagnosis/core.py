@@ -1,4 +1,4 @@
-"""Sim-to-real gap diagnosis (SPEC.md section 4): where the gap lies, which effect causes it,
+"""Sim-to-real gap diagnosis (docs/formats.md section 4): where the gap lies, which effect causes it,
 how far it shrinks.
 
 Procedure
@@ -9,7 +9,7 @@ Procedure
    point; discrete candidates are enumerated; ``sensor_noise`` is fitted to residual energy.
    A simulation that raises or returns non-finite values scores a fixed large penalty, so
    bad parameter values steer the search away instead of stopping it.
-3. Score each fitted model on the fit and held-out experiments: SPEC gap (mean NRMSE) and
+3. Score each fitted model on the fit and held-out experiments: gap of docs/formats.md §4 (mean NRMSE) and
    *excess* gap: the residual energy above the recording-noise floor's upper bound
    (1 + FLOOR_MARGIN) n sigma_rec^2, so it reads 0 when only recording noise is left even
    where a channel's signal is barely above the noise.
@@ -93,7 +93,7 @@ class ModelScore:
     label: str
     effects: dict
     members: list
-    nrmse: list                          # per experiment: channel -> NRMSE (SPEC gap)
+    nrmse: list                          # per experiment: channel -> NRMSE (gap of docs/formats.md §4)
     excess: list                         # per experiment: channel -> excess NRMSE
     fit_gap: float
     holdout_gap: float
@@ -177,7 +177,7 @@ class Evaluator:
                           noise_energy=noise_energy, sims=sims, cal=self.cal)
 
     def objective(self, effects) -> float:
-        """Mean SPEC gap over the fit experiments; a diverged simulation scores PENALTY."""
+        """Mean gap of docs/formats.md §4 over the fit experiments; a diverged simulation scores PENALTY."""
         gaps = []
         for i in self.fit_idx:
             s = self.sim(i, effects)
@@ -203,7 +203,7 @@ def _merge(*effs):
 
 
 class Diagnosis:
-    """Runs the procedure of the module docstring; ``result()`` gives the SPEC JSON dict."""
+    """Runs the procedure of the module docstring; ``result()`` gives the docs/formats.md §4 JSON dict."""
 
     def __init__(self, fit_exps, holdout_exps=(), simulate=None, options: Options | None = None):
         if simulate is None:
@@ -845,7 +845,7 @@ class Diagnosis:
 
     # ------------------------------------------------------------------ output
     def result(self) -> dict:
-        """The JSON of SPEC.md section 4 (plus extra keys of the project's own)."""
+        """The JSON of docs/formats.md section 4 (plus extra keys of the project's own)."""
         vm, nom = self.verdict_model, self.nominal
         verdict = [self._cand(k).effect for k in vm.members] if vm is not nom else []
         exps = []

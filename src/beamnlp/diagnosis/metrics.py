@@ -1,4 +1,4 @@
-"""The gap metric of SPEC.md section 4, per channel and per experiment.
+"""The gap metric of docs/formats.md section 4, per channel and per experiment.
 
 Per channel c (volts; only the samples the experiment's ``mask`` keeps):
 

@@ -219,7 +219,7 @@ def _shares(d: dict) -> dict:
 
 
 def where(analyses: list) -> dict:
-    """Combine per-experiment analyses into SPEC.md section 4's ``where``: dominant channel,
+    """Combine per-experiment analyses into docs/formats.md section 4's ``where``: dominant channel,
     band and window, and ``breakdown`` with the shares (each summing to 1)."""
     ch, bd, wn = {}, {}, {}
     for a in analyses:

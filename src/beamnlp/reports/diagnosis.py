@@ -223,7 +223,7 @@ def _residual_tests_section(d) -> list:
 def _candidates_section(res, names) -> list:
     g = res["gap"]
     L = ["", "## Candidate effects", "",
-         "Each candidate fitted on the fit experiments; gaps are the SPEC gap (mean NRMSE) and "
+         "Each candidate fitted on the fit experiments; gaps are the gap of docs/formats.md §4 (mean NRMSE) and "
          "the excess gap (recording-noise energy removed).", "",
          "| rank | effect | parameters | fit gap | held-out gap | fit excess | held-out excess | sims |",
          "|---|---|---|---|---|---|---|---|"]

@@ -1,6 +1,6 @@
 """The IST rig study's report: renders an ``IstResult`` (``beamnlp.studies.ist``).
 
-``write(result, out)`` writes calibration.json, diagnosis.json (SPEC section 4: the rig
+``write(result, out)`` writes calibration.json, diagnosis.json (docs/formats.md section 4: the rig
 diagnosis), diagnosis/ (``beamnlp diagnose``'s own report and JSON), report.md and its
 figures. Every number in the prose is read from the result.
 """
@@ -116,7 +116,7 @@ def _input_effect_table(R: IstResult) -> list:
          "simulation-error fit, on the fit runs. `run_offset` models give each run its own "
          "input offset, a nuisance parameter like an initial condition: on the held-out run "
          "that one number is estimated from its data, everything else stays as fitted on the "
-         "fit runs. Gap = mean over runs of the mean NRMSE over usable channels (SPEC §4). "
+         "fit runs. Gap = mean over runs of the mean NRMSE over usable channels (docs/formats.md § 4). "
          "Parsimony chain, in order of complexity: a model replaces the current one (at first "
          "the linear model refitted on the fit runs) when it removes at least "
          f"{100 * ie.criterion['min_fit_reduction']:.0f} % of the current model's gap on the "
@@ -171,7 +171,7 @@ def _refit_table(R: IstResult, m: str, r) -> list:
     sc = R.input_effects.simulator_check
     if sc:
         L.append("Cross-check with the project's simulator (`simulate_experiment`, stick-slip hub "
-                 "friction and input offset in the SPEC vocabulary, refitted plant): fit% "
+                 "friction and input offset in the vocabulary of docs/formats.md §5, refitted plant): fit% "
                  + "; ".join(f"{n} " + (", ".join(f"{c} {_f(v)}" for c, v in x['fit_percent'].items())
                                       if 'fit_percent' in x else x.get('error', ''))
                              for n, x in sc.items() if isinstance(x, dict)) + ".\n")
@@ -185,7 +185,7 @@ def _input_effect_choice(R: IstResult) -> list:
                 f"model on the fit runs is `{ie.best_on_fit_runs}`.\n"]
     m = ie.chosen
     r = ie.models[m]
-    L = [f"**Input-effect study's choice: `{m}`** (SPEC effects {ie.effects}), reached by the chain "
+    L = [f"**Input-effect study's choice: `{m}`** (effects of docs/formats.md §5 {ie.effects}), reached by the chain "
          f"{' → '.join(['linear'] + ie.chain)}. Deadband half-width "
          f"{r.half_width_v:.3f} V of amplifier input"
          + (f" (± {r.std.get('d', float('nan')):.3f} V, 1σ)" if 'd' in r.std else "")
@@ -206,7 +206,7 @@ def _library_intro(R: IstResult) -> list:
     sign = "differ in sign" if _signs_differ(ie.models["run_offset"].offsets_v()) else "differ"
     return ["### The diagnosis library (`beamnlp diagnose --calibrate`)\n",
             "The general diagnosis with the calibrated nominal model held fixed finds nothing here "
-            "(as it did before issue 12), for the two reasons the table above "
+            "(as it did before the delay fix), for the two reasons the table above "
             "shows: a deadband at a fixed velocity gain also slows the ±1 V motion the gain was "
             f"calibrated on (the rig refit raises the gain from {vg:.2f} to {vg2} rad/s/V), and the runs' "
             f"input offsets {sign}. With `--calibrate` the "
@@ -336,7 +336,7 @@ def _validation_section(R: IstResult) -> list:
     sm = ie.models[shown]
     L = ["## Validation by simulation\n",
          "Open-loop simulation of each whole (trimmed) run from its measured initial angle and "
-         "speed, driven by the logged u; fit% = 100 (1 − NRMSE) per channel (SPEC §4) over usable "
+         "speed, driven by the logged u; fit% = 100 (1 − NRMSE) per channel (docs/formats.md § 4) over usable "
          "samples. Tip-angle RMSE is the authors' metric, y = θ + α in degrees (their script: "
          "`Kp*pot + Ke*gauge`, deg), on the samples where the gauge is usable; θ RMSE uses the pot "
          "alone and all samples.\n",

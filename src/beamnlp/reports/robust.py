@@ -130,7 +130,7 @@ def _summary(R: RobustResult) -> list:
     ok_all = r0.meets_every_criterion
     L = [f"The multi-model NLP design ({res.status}, PI {res.pi:.4g} on the nominal plant, position-loop "
          f"stiffness {r0.stiffness_lb_in_per_rad:.3g} lb in/rad) {'meets' if ok_all else 'does not meet'} "
-         f"every criterion of issue 8 in the nonlinear simulation on the exact {w_['modes']} plant with Coulomb "
+         f"every criterion (docs/robust.md) in the nonlinear simulation on the exact {w_['modes']} plant with Coulomb "
          f"friction and stiction ({w_['friction']}), {w_['sat']} saturation, strain noise {w_['noise']} "
          f"and gains rounded to three significant digits, worst case over noise seeds "
          f"{list(R.seeds)}: 45° slew final error {w['slew45']['final_error_deg']:.3g}°, θ varies "
@@ -152,7 +152,7 @@ def _others_and_criteria(R: RobustResult) -> list:
     fails = [f"**{e.label}** fails {', '.join(e.failed()) if e.failed() else 'nothing'}" for e in R.candidates[first:]]
     return ["The other designs on the same rig (thesis-style ones, the robust gains without the shaper, "
             "and integral action instead of a stiff loop): " + "; ".join(fails) + ".", "",
-            f"Criteria (issue 8): final |θ − target| ≤ {w['final']}; no limit cycle (θ range over the last "
+            f"Criteria (docs/robust.md): final |θ − target| ≤ {w['final']}; no limit cycle (θ range over the last "
             f"{w['last']} of {w['dur']} < {w['cycle']}); θ within max(2 % of the manoeuvre, 0.5°) of the target "
             f"and the root strain ST1 of the simulated beam (noise-free gauge, low-passed at {w['split']} by a "
             f"zero-phase 4th-order Butterworth: the jitter above {w['split']} that the strain noise drives through "

@@ -217,7 +217,7 @@ def _why_they_differ(R: ThesisResult) -> list:
     e = R.bridge_fit.fits["example"]
     within = 100 * max(s.max_relative_error for s in e.sets.values())
     return ["The numbers differ from the thesis's where the thesis is silent: the strain-bridge gains are "
-            "unknown (pinned at 0.01 V/µε, SEED-FACTS.md), so every strain gain is on a different scale — and "
+            "unknown (pinned at 0.01 V/µε, docs/presets.md), so every strain gain is on a different scale — and "
             "since the iterator minimises Σ|G_i|, a different scale is a different minimum-norm problem and a "
             "different solution, even though the PI of a given physical controller is scale-invariant; the "
             "starting gains of the thesis's runs are not given (the iterator's answer depends on the start); "

@@ -4,7 +4,7 @@ Data: three open-loop runs (square, PRBS, sawtooth amplifier inputs) published b
 owners (``../shared/data/ist-flexible-joint/README.md``). This module
 
 * reads a run (``read_run``), finds the gauge's clipped samples (``clip_mask``) and the
-  start-up transient (``startup_trim``), and turns the run into a SPEC section 3 experiment
+  start-up transient (``startup_trim``), and turns the run into a docs/formats.md section 3 experiment
   (``run_to_experiment``: ``controller: open_loop``, channels Va = u, Thm = pot volts,
   ST1 = gauge volts, clipped samples in ``mask``);
 * maps the identifiable parameters of the linear model (``RigParams``) to a plant config of
@@ -176,7 +176,7 @@ def startup_trim(raw_square: RawRun, tol: float = 0.03):
 
 def run_to_experiment(raw: RawRun, plant_spec, plant, *, trim_s: float = 0.0, guard: int = 2,
                       name: str | None = None) -> tuple[Experiment, dict]:
-    """SPEC section 3 experiment of one run, starting ``trim_s`` into the record (t re-zeroed).
+    """docs/formats.md section 3 experiment of one run, starting ``trim_s`` into the record (t re-zeroed).
 
     Channels: Va = u (V), Thm = pot (V), ST1 = gauge (V); the gauge's clipped samples are
     False in ``mask["ST1"]``. The initial state is the pot angle at the first kept sample and

@@ -1,12 +1,12 @@
 """Experiment files made by the second simulator (``ivp.py``), for blind benchmark cases.
 
-Two entry points (both write SPEC.md section 3 files, YAML + CSV side by side, and return the
+Two entry points (both write docs/formats.md section 3 files, YAML + CSV side by side, and return the
 YAML's path):
 
 - ``write_experiment_ivp(exp, effects, out_dir, name=None, *, seed=0, recording_noise=0.002)``:
   an ``Experiment`` (plant, law, initial state, reference, sample times; an open-loop one
   carries its logged ``Va``) simulated by ``simulate_experiment_ivp`` with ``effects`` (the
-  SPEC.md section 5 vocabulary plus the truth-only ``slew_rate_limit``, ``backlash``,
+  docs/formats.md section 5 vocabulary plus the truth-only ``slew_rate_limit``, ``backlash``,
   ``mount_resonance``); the logged channels are the simulated ones.
 - ``write_ivp_experiment(spec, out_dir, name=None, *, base_dir=None)``: the same from a
   mapping in the simulation-config vocabulary (``beamnlp simulate``'s keys: plant,

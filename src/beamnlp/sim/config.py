@@ -1,7 +1,7 @@
-"""Simulation configs (SPEC.md section 5): an experiment's keys plus the simulation's own.
+"""Simulation configs (docs/formats.md section 5): an experiment's keys plus the simulation's own.
 
 ```yaml
-plant: experimental                 # preset, plant YAML path or mapping (SPEC.md section 5)
+plant: experimental                 # preset, plant YAML path or mapping (docs/formats.md section 5)
 controller:                         # as in an experiment file, or open_loop
   gains: {G_sys: 1.0, G_th: 1.8}
   g2: 10.0

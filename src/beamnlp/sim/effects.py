@@ -1,4 +1,4 @@
-"""Unmodelled effects of SPEC.md section 5, parsed into one frozen, validated object.
+"""Unmodelled effects of docs/formats.md section 5, parsed into one frozen, validated object.
 
 Vocabulary (each optional, any combination; units lb, in, s, V):
 
@@ -92,7 +92,7 @@ class Effects:
 
     @property
     def truth_only(self) -> tuple:
-        """Names of the truth-only effects that are on (empty for the SPEC vocabulary)."""
+        """Names of the truth-only effects that are on (empty for the vocabulary of docs/formats.md §5)."""
         on = []
         if self.slew_volts_per_s is not None:
             on.append("slew_rate_limit")
@@ -117,7 +117,7 @@ class Effects:
 
 
 def parse_effects(spec, ctx: Ctx | None = None) -> Effects:
-    """Effects from the SPEC.md section 5 mapping (None or {} = nominal). Errors name the key."""
+    """Effects from the docs/formats.md section 5 mapping (None or {} = nominal). Errors name the key."""
     if isinstance(spec, Effects):
         return spec
     ctx = ctx or Ctx(None, "effects")
@@ -211,7 +211,7 @@ def _positive(v: float, c: Ctx) -> float:
 
 
 def effects_to_config(e: Effects) -> dict:
-    """The SPEC.md section 5 mapping of ``e`` (parse_effects(effects_to_config(e)) == e)."""
+    """The docs/formats.md section 5 mapping of ``e`` (parse_effects(effects_to_config(e)) == e)."""
     out = {}
     if e.friction:
         out["coulomb_friction"] = {"torque_lb_in": e.friction_lb_in, "stiction_lb_in": e.stiction_lb_in}

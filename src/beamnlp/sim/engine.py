@@ -3,7 +3,7 @@
 Plant (true, see ``truth.py``): M q'' + C q' + K q = B u + e_0 tau_f + F_nl, units lb, in,
 s, rad, V; u the amplifier input (V), tau_f the hub friction torque (lb in, opposing motion),
 F_nl the optional App. A.2 nonlinear terms. Measurements m = T_true q + n (V), n the sensor
-noise (strain channels only). The law of SEED-FACTS.md,
+noise (strain channels only). The law of docs/presets.md,
 
     V_cmd = G_sys (r - GP . m - GV . w),      w_j' = g0_j (m_j' - g2 w_j),  w(0) = 0,
 
@@ -167,7 +167,7 @@ def simulate_experiment(exp, effects=None, *, seed: int = 0, noise: bool = True,
         structure follows from which gains are nonzero; estimators exist for nonzero G_est_*),
         open loop (the logged ``exp.channels["Va"]`` drives the model, linearly interpolated)
         when it is None. Initial state from ``exp.initial_state()``, estimators start at w = 0.
-    effects : mapping in the vocabulary of SPEC.md section 5 (or an ``Effects``), None = nominal.
+    effects : mapping in the vocabulary of docs/formats.md section 5 (or an ``Effects``), None = nominal.
     seed : seeds the sensor noise and the recording noise (independent streams).
     noise : False switches ``sensor_noise`` off (the noise-free prediction).
     recording_noise : white noise (V rms) added to the logged Thm..ST3, not fed back.

@@ -1,6 +1,6 @@
 """The IST rig study: load, trim, calibrate, validate, diagnose (``beamnlp ist``).
 
-The data path, in order: ``load`` (the runs, the start-up trim, the clipping masks, the SPEC
+The data path, in order: ``load`` (the runs, the start-up trim, the clipping masks, the docs/formats.md
 section 3 experiments), ``calibrate`` (the linear model by simulation error, FOH and ZOH input),
 ``write_experiments`` (the experiment files with the calibrated plant, re-read to prove the round
 trip: the diagnosis reads them as ``beamnlp diagnose`` would), ``validate`` (simulation of
@@ -184,7 +184,7 @@ def derived(plant, cal) -> "Derived":
 
 
 #: a model is named when it removes this share of the fit runs' gap and this share of the
-#: held-out runs' gap (SPEC gap: mean over runs of the mean NRMSE over usable channels)
+#: held-out runs' gap (gap of docs/formats.md §4: mean over runs of the mean NRMSE over usable channels)
 MIN_FIT_REDUCTION = 0.3
 MIN_HOLDOUT_REDUCTION = 0.1
 
@@ -203,7 +203,7 @@ def _gap(exps, sims, names):
 
 
 
-#: the SPEC section 4 effect names of each input model
+#: the docs/formats.md section 4 effect names of each input model
 EFFECT_NAMES_OF = {"input_offset": ["input_offset"], "deadband": ["coulomb_friction"],
                    "deadband_asymmetric": ["coulomb_friction", "input_offset"],
                    "run_offset": ["input_offset"],
@@ -213,7 +213,7 @@ EFFECT_NAMES_OF = {"input_offset": ["input_offset"], "deadband": ["coulomb_frict
 
 
 def simulator_check(exps, fit, plant, per_run) -> dict:
-    """The verdict as SPEC effects (coulomb_friction torque = half-width x input gain, and
+    """The verdict as effects of docs/formats.md §5 (coulomb_friction torque = half-width x input gain, and
     input_offset) simulated by ``beamnlp.sim.simulate_experiment`` on the refitted plant."""
     half = (fit.u_plus + fit.u_minus) / 2
     out = {}
@@ -242,7 +242,7 @@ GENERIC_JSON = "diagnosis/beamnlp_diagnose.json"
 
 
 def diagnosis_json(s: dict, cfg: StudyConfig) -> dict:
-    """The rig diagnosis in the SPEC section 4 format (``beamnlp-diagnosis/1``), extended.
+    """The rig diagnosis in the docs/formats.md section 4 format (``beamnlp-diagnosis/1``), extended.
 
     before = the nominal model calibrated on the calibration run; after = the verdict's model
     (linear parameters refitted with its effects on the fit runs; the held-out run's own input
@@ -349,7 +349,7 @@ def run_diagnosis(cfg: StudyConfig, out: Path, paths: dict, include=None, pairs=
             return p
         return shown / p.relative_to(out)
 
-    # a channel excluded whole is left out of the diagnosis copy ("not recorded", SPEC 3):
+    # a channel excluded whole is left out of the diagnosis copy ("not recorded", docs/formats.md §3):
     # the diagnosis scores only usable samples and has nothing to score there
     dpaths = {}
     for n in cfg.diag_fit + cfg.diag_holdout:
@@ -602,7 +602,7 @@ class IstResult:
         return self.calibration_json()
 
     def diagnosis_json(self) -> dict:
-        """diagnosis.json (SPEC section 4 format, extended): see ``diagnosis_json``."""
+        """diagnosis.json (docs/formats.md section 4 format, extended): see ``diagnosis_json``."""
         return diagnosis_json(self.calibration_json(), self.config)
 
 
@@ -610,7 +610,7 @@ class IstResult:
 # ----------------------------------------------------------------------------- the study
 def load(cfg: StudyConfig) -> RigData:
     """The runs, the start-up trim, the start plant and the experiments with the gauge's
-    clipped samples masked (SPEC section 3)."""
+    clipped samples masked (docs/formats.md section 3)."""
     runs = ist.load_runs(cfg.data_dir)
     trim_rule_s, speed_rows = ist.startup_trim(runs["square"], cfg.trim_tolerance)
     trim_s = cfg.trim_seconds if cfg.trim_rule == "seconds" else trim_rule_s
@@ -651,7 +651,7 @@ def calibrate(cfg: StudyConfig, data: RigData, ex: ExecutorSettings) -> Calibrat
 
 
 def write_experiments(cfg: StudyConfig, data: RigData, calib: Calibration, out: Path) -> dict:
-    """plant_calibrated.yaml and the experiment files (SPEC section 3) under ``out``, re-read
+    """plant_calibrated.yaml and the experiment files (docs/formats.md section 3) under ``out``, re-read
     to prove the round trip; sets ``calib.plant`` and the experiments' plant; their paths."""
     (out / "plant_calibrated.yaml").write_text(
         "# written by beamnlp ist: the linear rig model calibrated on the "
@@ -771,7 +771,7 @@ def input_effect_study(cfg: StudyConfig, exps: dict, cal, runs=None, *, ex: Exec
                        {"min_fit_reduction": MIN_FIT_REDUCTION, "min_holdout_reduction": MIN_HOLDOUT_REDUCTION,
                         "against": "the current model of the parsimony chain (starting from the "
                                    "linear model refitted on the same fit runs)"})
-    # cross-check of the verdict in the SPEC effect vocabulary with the project's simulator
+    # cross-check of the verdict in the docs/formats.md §5 effect vocabulary with the project's simulator
     # (hub Coulomb torque with stick-slip, input offset), on the refitted plant
     if chosen:
         out.simulator_check = simulator_check(exps, *fits[chosen])

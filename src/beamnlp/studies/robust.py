@@ -43,7 +43,7 @@ from .thesis_published import THESIS
 
 log = logging.getLogger(__name__)
 
-#: the rig as issue 8 specifies it (SPEC.md section 5 vocabulary)
+#: the rig of docs/robust.md (docs/formats.md section 5 vocabulary)
 RIG_EFFECTS = {"coulomb_friction": {"torque_lb_in": 0.28125},
                "actuator_saturation": {"volts": 10.0},
                "sensor_noise": {"volts_rms": 0.02, "hum_60hz_volts": 0.03},
@@ -51,7 +51,7 @@ RIG_EFFECTS = {"coulomb_friction": {"torque_lb_in": 0.28125},
 MANOEUVRES = (("slew45", 0.0, 45.0), ("init20", 20.0, 0.0))
 DURATION_S = 8.0
 SAMPLE_S = 0.001
-#: the acceptance criteria of issue 8
+#: the acceptance criteria of docs/robust.md
 CRIT = {"final_error_deg": 0.5, "limit_cycle_deg": 0.2, "settle_s": 5.0, "va_hf_rms": 0.05,
         "va_peak": 10.0}
 #: plant variants the design must be stable on: (label, preset kwargs)

@@ -97,7 +97,7 @@ def recheck(problem, gains: dict, tol: float = 1e-6) -> dict:
     """Independent recheck: eigenvalues and eigenvectors of loop.A(G) by numpy, nothing from the
     solver. ``meets_constraint``: max Re lambda <= max_real + tol; with an estimator window, at least one
     eigenvalue per estimator has more than half of its participation |left_k right_k| in the
-    estimator states and its real part in the window (SPEC.md section 2); with min_imag_lowest,
+    estimator states and its real part in the window (docs/formats.md section 2); with min_imag_lowest,
     the lowest oscillatory pair that is not estimator-dominated (share <= 1/2) has |Im| >= it."""
     G = _gvec(problem, gains)
     loop = problem.loop
