@@ -1,0 +1,274 @@
+"""Best known, by default: a design is the best of several starts, run in parallel.
+
+``multistart(problem)`` solves ``problem`` from a set of starts -- the thesis-style small start
+(``DesignProblem.start_vector``), seeded random starts (``nlp.random_starts``) and warm restarts
+near the best points found -- each start one independent task of one batch of the project's
+executor (``beamnlp.executor.run_batch``: a local process pool of the machine's cores, serial
+with ``workers=1``, or Dask). The best successful result wins (lowest objective; a certified
+``optimal`` one when it is within 1e-6 relative of the lowest). Its ``extra["multistart"]``
+records every start (kind, status, PI, objective), how many were certified (``optimal``) and
+the spread of the PI over the successful starts (min / median / max).
+
+Same problem + seed -> same starts -> same answer, wherever the tasks run (every start is
+drawn here, before the batch; results come back in task order).
+
+Used by ``beamnlp design`` (commands/design.py), the continuation sweeps (design/sweep.py) and
+the solver comparison (studies/compare.py).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from .problem import DesignProblem, DesignResult
+
+log = logging.getLogger(__name__)
+
+#: random starts of the default multistart (``multistart: {count: N}`` in the config overrides)
+DEFAULT_RANDOM_STARTS = 3
+#: warm restarts: the best successful points so far, perturbed, solved again (a second batch)
+DEFAULT_RESTARTS = 2
+#: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
+RESTART_SPREAD = 0.15
+#: seed of the default random starts (``multistart: {seed: S}`` overrides)
+DEFAULT_SEED = 0
+
+
+@dataclass
+class Start:
+    """One starting point of a multistart: where it comes from and the gains."""
+
+    kind: str                      # default | random | restart | neighbour | given
+    G: np.ndarray
+    label: str = ""
+
+
+@dataclass
+class StartRun:
+    """What one start gave (a row of ``extra["multistart"]["starts"]``)."""
+
+    index: int
+    kind: str
+    label: str
+    status: str
+    pi: float
+    gain_norm: float
+    objective_value: float
+    max_real: float
+    iterations: int
+    wall_time_s: float
+
+
+@dataclass
+class Spread:
+    """PI over the successful starts."""
+
+    successes: int
+    optimal: int
+    pi_min: float | None
+    pi_median: float | None
+    pi_max: float | None
+
+
+@dataclass
+class MultistartRecord:
+    """The multistart of a design: every start, the certified count and the spread."""
+
+    solver: str
+    seed: int
+    n_starts: int
+    optimal: int
+    best_index: int
+    spread: Spread
+    starts: list = field(default_factory=list)      # list[StartRun]
+    wall_time_s: float = 0.0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def objective_value(res: DesignResult, objective: str | None = None) -> float:
+    """The value the design minimises, from a result: PI, gain norm or -stiffness (inf if not finite)."""
+    objective = objective or res.objective
+    if objective == "sensitivity":
+        v = res.pi
+    elif objective == "gain_norm":
+        v = res.gain_norm
+    elif objective == "stiffness":
+        k = res.extra.get("stiffness_lb_in_per_rad")
+        v = -k if k is not None else np.inf
+    else:
+        raise ValueError(f"unknown objective {objective!r}")
+    return float(v) if v is not None and np.isfinite(v) else np.inf
+
+
+def pick_best(results: list, objective: str):
+    """Index of the best successful result (lowest objective; optimal preferred within 1e-6
+    relative), else of the first result with the best status order, else 0."""
+    ok = [i for i, r in enumerate(results) if isinstance(r, DesignResult) and r.success
+          and np.isfinite(objective_value(r, objective))]
+    if not ok:
+        order = {"infeasible": 0, "not_converged": 1, "feasible": 2, "failed": 3}
+        cand = [i for i, r in enumerate(results) if isinstance(r, DesignResult)]
+        return min(cand, key=lambda i: order.get(results[i].status, 9)) if cand else 0
+    f_best = min(objective_value(results[i], objective) for i in ok)
+    near = [i for i in ok if objective_value(results[i], objective) <= f_best + 1e-6 * max(1.0, abs(f_best))]
+    return min(near, key=lambda i: (results[i].status != "optimal", objective_value(results[i], objective)))
+
+
+# ---------------------------------------------------------------------- one start
+def single_start_problem(problem: DesignProblem, G) -> DesignProblem:
+    """``problem`` started at gains G, with its own multistart off."""
+    return replace(problem, start=problem.loop.gains_dict(np.asarray(G, dtype=float)), multistart=0)
+
+
+def solve_from(problem: DesignProblem, G, solver: str | None = None, options: dict | None = None) -> DesignResult:
+    """One solve of ``problem`` from gains G (no internal multistart)."""
+    from .solvers import solve
+
+    solver = solver or problem.solver
+    opts = dict(options or {})
+    if solver in ("ipopt", "scipy"):
+        opts["multistart"] = 0
+    return solve(single_start_problem(problem, G), solver, **opts)
+
+
+def _start_task(task) -> DesignResult:
+    """One start of a batch (top level, so that a process pool or Dask can run it)."""
+    problem, G, solver, options = task
+    return solve_from(problem, G, solver, options)
+
+
+def _settings(executor):
+    """(workers, scheduler) from ``executor``: None, an int (workers), a (workers, scheduler)
+    pair, a mapping with those keys, or an object with those attributes."""
+    if executor is None:
+        return None, None
+    if isinstance(executor, int) and not isinstance(executor, bool):
+        return executor, None
+    if isinstance(executor, tuple):
+        return executor
+    if isinstance(executor, dict):
+        return executor.get("workers"), executor.get("scheduler")
+    return getattr(executor, "workers", None), getattr(executor, "scheduler", None)
+
+
+def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = None, options=None,
+               executor=None, progress=False, desc="multistart") -> list:
+    """Every start of ``starts`` solved as one batch; DesignResults in start order. A start
+    whose task raised becomes a ``failed`` result naming the error (a bad option -- an
+    ``InputError`` -- is re-raised: that is bad input, not a failed solve)."""
+    from ..errors import InputError
+    from ..executor import TaskError, run_batch
+    from .problem import make_result
+
+    solver = solver or problem.solver
+    workers, scheduler = _settings(executor)
+    tasks = [(problem, s.G, solver, options) for s in starts]
+    keys = [f"{desc} {i} ({s.kind})" for i, s in enumerate(starts)]
+    out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc=desc, keys=keys,
+                    progress=progress)
+    res = []
+    for s, r in zip(starts, out):
+        if isinstance(r, TaskError):
+            if isinstance(r.exception, InputError):
+                raise r.exception
+            r = make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
+                            status_hint="failed", wall=0.0, iterations=0, message=f"task failed: {r.error}")
+        res.append(r)
+    return res
+
+
+# ---------------------------------------------------------------------- the start set
+def default_starts(problem: DesignProblem, count: int, seed: int) -> list:
+    """The thesis-style small start, then ``count`` seeded random starts."""
+    from .nlp import random_starts
+
+    out = [Start("default", problem.start_vector(), "configured start" if problem.start else "small gains")]
+    out += [Start("random", G, f"random {k + 1} (seed {seed})")
+            for k, G in enumerate(random_starts(problem, count, seed))]
+    return out
+
+
+def restart_starts(problem: DesignProblem, results: list, count: int, seed: int) -> list:
+    """Warm restarts: the ``count`` best distinct successful points, their free gains
+    multiplied by 10^U(-RESTART_SPREAD, RESTART_SPREAD) (seeded), within the bounds."""
+    obj = problem.objective
+    ok = sorted((r for r in results if r.success and np.isfinite(objective_value(r, obj))),
+                key=lambda r: objective_value(r, obj))
+    picked = []
+    for r in ok:
+        if all(abs(objective_value(r, obj) - objective_value(q, obj)) > 1e-4 * abs(objective_value(q, obj))
+               for q in picked):
+            picked.append(r)
+        if len(picked) >= count:
+            break
+    rng = np.random.default_rng([int(seed), 7919])
+    lo, hi = problem.bounds_arrays()
+    fixed = {problem.names.index(k) for k in problem.fixed} | {0}
+    out = []
+    for k, r in enumerate(picked):
+        G = problem.loop.gains_vector(r.gains)
+        f = 10 ** rng.uniform(-RESTART_SPREAD, RESTART_SPREAD, size=len(G))
+        for i in fixed:
+            f[i] = 1.0
+        out.append(Start("restart", np.clip(G * f, lo, hi),
+                         f"restart near {r.status} PI {r.pi:.4g}"))
+    return out
+
+
+# ---------------------------------------------------------------------- the multistart
+def multistart(problem: DesignProblem, *, solver: str | None = None, count: int | None = None,
+               seed: int | None = None, restarts: int = DEFAULT_RESTARTS, options: dict | None = None,
+               executor=None, progress: bool = False, extra_starts: list | None = None) -> DesignResult:
+    """The best of the default start, ``count`` random starts (default: the config's
+    ``multistart.count`` when given, else ``DEFAULT_RANDOM_STARTS``), ``extra_starts`` and
+    ``restarts`` warm restarts of the best of those, each start one task of ``executor``'s
+    batches. Returns the winning DesignResult with ``extra["multistart"]`` (MultistartRecord
+    as JSON) and ``wall_time_s`` the multistart's own wall time."""
+    t0 = time.perf_counter()
+    solver = solver or problem.solver
+    count = problem.multistart if count is None and problem.multistart else count
+    count = DEFAULT_RANDOM_STARTS if count is None else int(count)
+    seed = (problem.seed if problem.multistart else DEFAULT_SEED) if seed is None else int(seed)
+    starts = default_starts(problem, count, seed) + list(extra_starts or [])
+    results = run_starts(problem, starts, solver=solver, options=options, executor=executor,
+                         progress=progress, desc=f"design starts ({solver})")
+    if restarts > 0:
+        more = restart_starts(problem, results, restarts, seed)
+        if more:
+            results += run_starts(problem, more, solver=solver, options=options, executor=executor,
+                                  progress=progress, desc=f"design restarts ({solver})")
+            starts += more
+    return _assemble(problem, solver, seed, starts, results, time.perf_counter() - t0)
+
+
+def _assemble(problem, solver, seed, starts, results, wall) -> DesignResult:
+    obj = problem.objective
+    bi = pick_best(results, obj)
+    runs = [StartRun(index=i, kind=s.kind, label=s.label, status=r.status, pi=float(r.pi),
+                     gain_norm=float(r.gain_norm), objective_value=objective_value(r, obj),
+                     max_real=float(r.max_real), iterations=int(r.iterations),
+                     wall_time_s=float(r.wall_time_s))
+            for i, (s, r) in enumerate(zip(starts, results))]
+    ok = [r for r in results if r.success and np.isfinite(r.pi)]
+    pis = np.array([r.pi for r in ok])
+    spread = Spread(successes=len(ok), optimal=sum(r.status == "optimal" for r in results),
+                    pi_min=float(pis.min()) if len(pis) else None,
+                    pi_median=float(np.median(pis)) if len(pis) else None,
+                    pi_max=float(pis.max()) if len(pis) else None)
+    rec = MultistartRecord(solver=solver, seed=seed, n_starts=len(starts), optimal=spread.optimal,
+                           best_index=bi, spread=spread, starts=runs, wall_time_s=wall)
+    best = results[bi]
+    extra = dict(best.extra)
+    extra["multistart"] = rec.to_json()
+    msg = best.message + (f"; best of {len(starts)} starts (start {bi}: {starts[bi].label}), "
+                          f"{spread.optimal} certified optimal")
+    log.info("multistart: %d starts, %d successful, %d optimal, PI %s ... %s, best %s", len(starts),
+             spread.successes, spread.optimal, spread.pi_min, spread.pi_max, best.pi)
+    extra["multistart"]["total_iterations"] = sum(r.iterations for r in results)
+    extra["multistart"]["total_function_evaluations"] = sum(r.function_evaluations for r in results)
+    return replace(best, extra=extra, message=msg, wall_time_s=wall)
