@@ -146,11 +146,15 @@ def test_tracked_rows_follow_eigenvalues_across_a_crossing():
 # --------------------------------------------------------------------------- statuses
 def test_status_mapping_is_honest():
     assert nlp._hint("Solve_Succeeded", True) == "optimal"
-    assert nlp._hint("Solve_Succeeded", False) == "failed"
-    assert nlp._hint("Solved_To_Acceptable_Level", True) == "feasible"
+    assert nlp._hint("Solve_Succeeded", False) == "not_converged"
+    # IPOPT's acceptable-level test is its KKT test at acceptable_tol: a hint; make_result
+    # certifies it (or not) with the independent KKT test
+    assert nlp._hint("Solved_To_Acceptable_Level", True) == "optimal"
     assert nlp._hint("Infeasible_Problem_Detected", False) == "infeasible"
     assert nlp._hint("Restoration_Failed", False) == "infeasible"
-    assert nlp._hint("Maximum_Iterations_Exceeded", False) == "failed"
+    assert nlp._hint("Maximum_Iterations_Exceeded", False) == "not_converged"
+    assert nlp._hint("Maximum_Iterations_Exceeded", True) == "feasible"
+    assert nlp._hint("error: callback raised", False) == "failed"
 
 
 def test_infeasible_problem_is_infeasible_with_exit_code_1(tmp_path):
@@ -324,11 +328,13 @@ def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
 
 def test_pick_lowest_objective_certified_breaks_ties_nan_ignored():
     nan = float("nan")
-    runs = [{"f": nan, "hint": "feasible"}, {"f": 2.0, "hint": "optimal"}, {"f": 1.0, "hint": "feasible"}]
+    ok = "Solve_Succeeded"
+    runs = [{"f": nan, "hint": "feasible", "ret": "x"}, {"f": 2.0, "hint": "optimal", "ret": ok},
+            {"f": 1.0, "hint": "feasible", "ret": "x"}]
     assert nlp._pick(runs)["f"] == 1.0
-    tie = [{"f": 1.0, "hint": "feasible"}, {"f": 1.0 + 1e-9, "hint": "optimal"}]
+    tie = [{"f": 1.0, "hint": "feasible", "ret": "x"}, {"f": 1.0 + 1e-9, "hint": "optimal", "ret": ok}]
     assert nlp._pick(tie)["hint"] == "optimal"
-    assert nlp._pick([{"f": nan, "hint": "feasible"}])["hint"] == "feasible"
+    assert nlp._pick([{"f": nan, "hint": "feasible", "ret": "x"}])["hint"] == "feasible"
 
 
 class _StubBuilder:
@@ -426,13 +432,22 @@ def test_estimator_share_row_gradient_matches_finite_differences():
     assert np.max(np.abs(J - np.array(Jfd).T)) <= 1e-5 * np.max(np.abs(J))
 
 
-def test_ipopt_on_the_thesis_set_is_optimal_and_rechecks():
-    """IPOPT with the whole set (window, share rule, floor) on the example min-gain-norm problem."""
+def test_ipopt_on_the_thesis_set_rechecks_and_is_not_called_optimal_on_a_subwindow_edge():
+    """IPOPT with the whole set (window, share rule, floor) on the example min-gain-norm problem.
+
+    IPOPT says Solve_Succeeded, but two estimator poles sit on the edges of the sub-windows its
+    formulation splits the window into (-41.67, -48.33): a KKT point of the formulation, not of
+    the problem, so the status is ``feasible`` and the JSON says why."""
+    from beamnlp.design.kkt import kkt_check
     from beamnlp.design.problem import evaluate, problem_from_config
     from beamnlp.design.solvers import solve
     p = problem_from_config("configs/thesis/example_gain_norm.yaml", "ipopt")
     r = solve(p)
-    assert r.status == "optimal", r.message
+    assert r.extra["ipopt_status"] == "Solve_Succeeded"
+    assert r.status == "feasible" and "no KKT certificate" in r.message, r.message
+    assert r.extra["kkt"]["certified"] is False and r.extra["kkt"]["certified_split_window"] is True
+    G0 = p.loop.gains_vector(r.gains)
+    assert kkt_check(p, G0, 100.0, split_window=True).residual < 1e-6
     G = p.loop.gains_vector(r.gains)
     ok, mr, ev, pi, det = evaluate(p, G)
     assert ok and mr <= -2.5 + 1e-6

@@ -151,8 +151,11 @@ def test_epsilon_step_halves_after_a_failed_level():
 def test_stalled_when_no_step_is_short_enough():
     p = _fake_problem(3, solver_options={"max_rel_step": 1e-7})
     res = solve(p, "reference")
-    assert res.status == "infeasible"
+    # a stall is no evidence: the NLP of nlp.best_max_real reaches max_real from 10 starts
+    assert res.status == "not_converged"
     assert "stalled" in res.message and "too long" in res.message
+    evd = res.extra["infeasibility_evidence"]
+    assert evd["starts"] >= 10 and evd["best_max_real"] <= p.max_real + 1e-6
 
 
 def test_stage_two_stops_when_the_pi_row_cannot_improve():
@@ -160,7 +163,10 @@ def test_stage_two_stops_when_the_pi_row_cannot_improve():
     # is parallel to the constraint row and no step lowers it: stage two stops at once.
     p = _fake_problem(5, objective="sensitivity")
     res = solve(p, "reference")
-    assert res.status == "optimal"
+    # the stop is "PI stopped decreasing" 3.6e-3 1/s inside the bound (G_i = 0.7007, not 0.7):
+    # not a KKT point (the PI still falls towards the bound), so not optimal (kkt.kkt_check)
+    assert res.status == "feasible" and "no KKT certificate" in res.message
+    assert res.extra["kkt"]["residual"] > 1e-2
     assert "can no longer iterate" in res.message or "PI stopped decreasing" in res.message
     G = np.array([res.gains[k] for k in p.names])
     assert np.allclose(G[:5], 3.5 / 5, atol=1e-3)
@@ -187,7 +193,7 @@ def test_repeated_start_eigenvalues_fail_clearly_without_spreading():
     p = DesignProblem(loops=[loop], objective="gain_norm", solver="reference",
                       solver_options={"spread_start": False})
     res = solve(p)
-    assert res.status == "failed"
+    assert res.status == "not_converged"
     assert "repeated eigenvalues" in res.message
 
 
@@ -196,14 +202,14 @@ def test_non_finite_start_fails_without_crashing():
     p = DesignProblem(loops=[loop], objective="gain_norm", solver="reference",
                       start={"G_th": float("nan")})
     res = solve(p)
-    assert res.status == "failed"
+    assert res.status == "not_converged"
     assert "non-finite" in res.message
 
 
 def test_diverged_gains_fail():
     p = _fake_problem(3, solver_options={"diverge_norm": 1.0})
     res = solve(p, "reference")
-    assert res.status == "failed"
+    assert res.status == "not_converged"
     assert "diverged" in res.message
 
 
@@ -351,4 +357,5 @@ def test_chapter8_partial_config_carries_the_window_and_is_designed():
     est = (share > 0.5) & (lam.real >= -55 - 1e-6) & (lam.real <= -35 + 1e-6)
     assert est.sum() >= 1 and lam.real.max() <= -2.5 + 1e-6
     off = solve(p, share_rows=False)
-    assert off.status == "infeasible" and "share <= 1/2" in off.message
+    # stalled on the share rule: not infeasible, the NLP reaches max_real from 10 starts
+    assert off.status == "not_converged" and "share <= 1/2" in off.message

@@ -529,12 +529,12 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     two = main.objective == "sensitivity" and main.model.pi_hessian == "exact" and main.hessian == "exact"
     if not two or strategy == "exact-first":
         r = exact()
-        if two and fallback and r["hint"] != "optimal":
+        if two and fallback and not _succeeded(r):
             gauss_newton_then_polish("fallback, Gauss-Newton PI Hessian")
     else:
         gauss_newton_then_polish("Gauss-Newton PI Hessian")
         good = [c for c in cands if c["feasible"]]
-        if not good or _pick(good)["hint"] != "optimal":
+        if not good or not _succeeded(_pick(good)):
             # nothing certified, or the certified polish is worse than an uncertified point
             # (phase 1 moved it into another basin): the exact run from Gs as well
             exact("exact Hessian")
@@ -549,11 +549,16 @@ def _pick(runs):
     Runs with a non-finite objective count only when no run has a finite one."""
     finite = [r for r in runs if np.isfinite(r["f"])]
     if not finite:
-        return min(runs, key=lambda r: r["hint"] != "optimal")
+        return min(runs, key=lambda r: not _succeeded(r))
     runs = finite
     f_best = min(r["f"] for r in runs)
     near = [r for r in runs if r["f"] <= f_best + 1e-6 * max(1.0, abs(f_best))]
-    return min(near, key=lambda r: (r["hint"] != "optimal", r["f"]))
+    return min(near, key=lambda r: (not _succeeded(r), r["f"]))
+
+
+def _succeeded(r) -> bool:
+    """IPOPT's strict test (Solve_Succeeded) on a feasible run: what the strategies aim for."""
+    return r["hint"] == "optimal" and r["ret"] == "Solve_Succeeded"
 
 
 def _assess(problem, builder, r):
@@ -587,12 +592,19 @@ def _max_real(problem, G) -> float:
     return max(float(np.max(np.linalg.eigvals(lp.A(G)).real)) for lp in problem.loops)
 
 
+#: IPOPT's own convergence tests (its KKT test at ``tol``, or at ``acceptable_tol`` for
+#: ``acceptable_iter`` iterations); ``make_result`` adds the independent KKT certificate
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
 def _hint(ret: str, feasible: bool) -> str:
-    if ret == "Solve_Succeeded" and feasible:
+    if ret in CONVERGED and feasible:
         return "optimal"
     if ret in ("Infeasible_Problem_Detected", "Restoration_Failed") and not feasible:
         return "infeasible"
-    return "feasible" if feasible else "failed"
+    if ret.startswith("error:"):
+        return "failed"
+    return "feasible" if feasible else "not_converged"
 
 
 def _split_options(problem: DesignProblem, options: dict):
@@ -635,6 +647,20 @@ def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_B
         if best is None or mr < best[0]:
             best = (mr, r["G"], r["ret"])
     return best
+
+
+def infeasibility_evidence(problem: DesignProblem, starts=(), *, seed: int = 0, gain_bound=DEFAULT_GAIN_BOUND,
+                           **ipopt_opts) -> dict:
+    """The evidence an ``infeasible`` status needs (``problem.make_result``): the smallest
+    max Re(lambda) ``best_max_real`` reaches from ``starts`` padded with seeded random starts to
+    at least MIN_EVIDENCE_STARTS. Returns {"best_max_real", "starts", "gains", "bound", "ipopt_status"}."""
+    from .problem import MIN_EVIDENCE_STARTS
+    starts = [np.asarray(G, dtype=float) for G in starts if np.all(np.isfinite(G))]
+    if len(starts) < MIN_EVIDENCE_STARTS:
+        starts += random_starts(problem, MIN_EVIDENCE_STARTS - len(starts), seed + 104729)
+    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, **ipopt_opts)
+    return {"best_max_real": float(mr), "starts": len(starts), "gains": problem.loop.gains_dict(Gb),
+            "bound": problem.max_real, "ipopt_status": ret}
 
 
 def solve(problem: DesignProblem, **options):
@@ -752,23 +778,21 @@ def _solve(problem: DesignProblem, **options):
              "time_ipopt_itself_s": t_runs - t_evals}
     if not good:
         # no start gave a feasible point: ask the NLP how far left it can push the spectrum
-        # (minimise s s.t. Re lambda_i <= s) from the starts and the runs' end points. When
-        # even that stays right of max_real, or IPOPT itself said infeasible from every
-        # start, the answer is ``infeasible`` (a local statement: from these starts, within
-        # these bounds); otherwise ``failed``.
-        claimed = [r["hint"] for r in runs]
-        hint = "failed"
+        # (minimise s s.t. Re lambda_i <= s) from >= MIN_EVIDENCE_STARTS starts. ``infeasible``
+        # only when even that stays right of max_real (a local statement: from these
+        # starts, within these bounds); otherwise ``not_converged``.
+        hint = "infeasible"
         try:
-            cand = [starts[0]] + [r["G"] for r in runs][:3]
-            mr, Gb, ret = best_max_real(problem, cand, gain_bound=gb, **ipopt_opts)
-            extra["best_max_real"] = mr
-            extra["best_max_real_gains"] = problem.loop.gains_dict(Gb)
-            message += f"; smallest max Re(lambda) the NLP reaches: {mr:.6g} (needed {problem.max_real})"
-            if mr > problem.max_real + FEAS_TOL or all(h == "infeasible" for h in claimed):
-                hint = "infeasible"
-        except RuntimeError:
-            if all(h == "infeasible" for h in claimed):
-                hint = "infeasible"
+            evd = infeasibility_evidence(problem, [starts[0]] + [r["G"] for r in runs][:3], seed=seed,
+                                         gain_bound=gb, **ipopt_opts)
+            extra["infeasibility_evidence"] = evd
+            extra["best_max_real"] = evd["best_max_real"]
+            extra["best_max_real_gains"] = evd["gains"]
+            message += (f"; smallest max Re(lambda) the NLP reaches from {evd['starts']} starts: "
+                        f"{evd['best_max_real']:.6g} (needed {problem.max_real})")
+        except RuntimeError as exc:
+            hint = "not_converged"
+            message += f"; no infeasibility evidence: {exc}"
     if problem.max_noise_gain is not None:
         extra["noise_gain"] = [noise_gain(lp, best["G"], omega_n) for lp in problem.loops]
     wall = time.perf_counter() - t0

@@ -41,7 +41,10 @@ from ..spectral.eigen import analyse
 
 OBJECTIVES = ("sensitivity", "gain_norm", "stiffness")
 SOLVERS = ("ipopt", "reference", "scipy")
-STATUSES = ("optimal", "feasible", "infeasible", "failed")
+#: SPEC.md section 1; the meanings are in docs/nlp.md ("Statuses") and ``make_result``
+STATUSES = ("optimal", "feasible", "infeasible", "not_converged", "failed")
+#: an ``infeasible`` claim needs the best spectral abscissa from at least this many starts
+MIN_EVIDENCE_STARTS = 10
 
 
 @dataclass
@@ -220,27 +223,34 @@ def lowest_pair_imag(spec, exclude=()) -> float:
 def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wall: float,
                 iterations: int, message: str = "", nfev: int = 0, history=None,
                 extra=None) -> DesignResult:
-    """Build a DesignResult whose status never claims more than the independent check shows.
+    """Build a DesignResult whose status never claims more than the independent checks show.
 
-    ``status_hint`` is what the solver believes (optimal / feasible / infeasible / failed).
-    A claimed optimal or feasible that fails the recheck becomes ``failed`` with the reason.
+    ``status_hint`` is what the solver believes: ``optimal`` (its own convergence test
+    passed), ``feasible``, ``infeasible``, ``not_converged`` or ``failed`` (a crash). The
+    status, one meaning for every solver (SPEC.md section 1, docs/nlp.md):
+
+    * ``optimal``: the solver's test passed, the recheck (``evaluate``) holds and the
+      independent first-order test (``kkt.kkt_check`` at the gains, with the solver's gain box
+      ``extra["gain_bound"]``) certifies a KKT point; a hint ``optimal`` without the
+      certificate is ``feasible`` (the reason is added to the message);
+    * ``feasible``: the recheck holds, no certificate;
+    * ``infeasible``: only with evidence, ``extra["infeasibility_evidence"]`` =
+      {"best_max_real": the smallest max Re lambda reached, "starts": from how many starts},
+      with starts >= MIN_EVIDENCE_STARTS and best_max_real > max_real; otherwise
+      ``not_converged``;
+    * ``not_converged``: everything else that did not crash, e.g. a point the recheck rejects;
+    * ``failed``: the solver crashed (an exception, a non-finite build).
     """
     G = np.asarray(G, dtype=float)
-    finite = np.all(np.isfinite(G))
+    finite = bool(np.all(np.isfinite(G)))
     if finite:
         ok, mr, ev, pi, details = evaluate(problem, G)
     else:
         ok, mr, ev, pi, details = False, float("nan"), np.array([]), float("nan"), {}
-    status = status_hint
-    if status in ("optimal", "feasible") and not ok:
-        status = "failed"
-        message = (message + "; " if message else "") + \
-            f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} or a bound violated" + \
-            (f" ({', '.join(details['violated'])})" if details.get("violated") else "")
-    if status == "infeasible" and ok:
-        status = "feasible"
-        message = (message + "; " if message else "") + "solver reported infeasible but the recheck passes"
     ex = dict(extra or {})
+    status, why = _status(problem, G, status_hint, ok, mr, details, ex)
+    if why:
+        message = (message + "; " if message else "") + why
     st = problem.loop.structure
     ex["law"] = {"position": list(st.position), "rate": list(st.rate), "g2": st.g2,
                  "lowpass": list(st.lowpass), "integral": st.integral}
@@ -255,6 +265,42 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
         max_real=mr, pi=float(pi), gain_norm=gain_norm(G) if finite else float("nan"),
         wall_time_s=float(wall), iterations=int(iterations), message=message,
         function_evaluations=int(nfev), history=list(history or []), extra=ex)
+
+
+def _status(problem, G, hint, ok, mr, details, ex):
+    """(status, reason to add) by the rules of ``make_result``; records ``ex["kkt"]``."""
+    if hint not in STATUSES:
+        raise ValueError(f"unknown status hint {hint!r}")
+    if hint == "failed":
+        return "failed", ""
+    if hint in ("optimal", "feasible") and not ok:
+        viol = f" ({', '.join(details['violated'])})" if details.get("violated") else ""
+        return "not_converged", (f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} "
+                                 f"or a bound violated{viol}")
+    if ok and hint in ("optimal", "feasible", "not_converged", "infeasible"):
+        from .kkt import kkt_check
+        kc = kkt_check(problem, G, ex.get("gain_bound"))
+        ex["kkt"] = kc.to_json()
+        if problem.estimator_window is not None and not kc.certified:
+            # the same test on the solvers' split window: a KKT point of the formulation only
+            ex["kkt"]["certified_split_window"] = kkt_check(problem, G, ex.get("gain_bound"),
+                                                            split_window=True).certified
+        if hint == "optimal":
+            if kc.certified:
+                return "optimal", ""
+            return "feasible", f"no KKT certificate: {kc.reason}"
+        if hint == "infeasible":
+            return "feasible", "solver reported infeasible but the recheck passes"
+        return ("feasible" if hint == "not_converged" else hint), ""
+    if hint == "infeasible":
+        evd = ex.get("infeasibility_evidence") or {}
+        n, best = int(evd.get("starts", 0)), evd.get("best_max_real")
+        if n >= MIN_EVIDENCE_STARTS and best is not None and best > problem.max_real + 1e-6:
+            return "infeasible", ""
+        return "not_converged", ("infeasible not claimed: needs the best max Re(lambda) from >= "
+                                 f"{MIN_EVIDENCE_STARTS} starts above {problem.max_real} (evidence: "
+                                 + (f"{best:.6g} from {n} starts)" if best is not None else "none)"))
+    return "not_converged", ""
 
 
 # ---------------------------------------------------------------------- config reader

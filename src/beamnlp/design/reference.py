@@ -39,8 +39,9 @@ W^-1/2 pinv(Q W^-1/2) dY (eq. 4.14 whenever Q has full row rank). Step rule: a l
 ``easy_corrections`` (2) corrections doubles h; a level that fails (violation more than 3x its
 start and above the point's whole violation, a correction longer than 2 (1 + ||G||), a trial
 point with repeated eigenvalues, non-finite gains, a bifurcation, or not met in 20 corrections)
-is discarded and h is halved. h below 1e-4: "stalled" (status infeasible; "diverged", status
-failed, when the gains ran away). From small gains this gives the approximate
+is discarded and h is halved. h below 1e-4: "stalled" (status infeasible when the evidence of
+``nlp.infeasibility_evidence`` -- the best max Re(lambda) from >= 10 starts above max_real --
+holds, else not_converged; "diverged", status not_converged, when the gains ran away). From small gains this gives the approximate
 minimum-gain-norm solution; from a given start, the local solution near it.
 
 Stage two (``objective: sensitivity``; eq. 4.16). Q is augmented with the gradient of the
@@ -62,7 +63,9 @@ Ch. 8 partial structure has 7 gains and 6), the PI row cannot be added (G_sys is
 Q has a null direction and the augmented system has no freedom left): the stage-one solution
 is returned as ``feasible`` with that reason.
 
-Statuses are rechecked independently by ``make_result``. A failed solve is a result, never a crash.
+Statuses are rechecked independently by ``make_result``: ``optimal`` (stage two's "PI did not
+decrease", or stage one's "constraints met" for min gain norm) also needs the independent KKT
+test of ``kkt.kkt_check``, since neither stop is a KKT test; without it the point is ``feasible``. A failed solve is a result, never a crash.
 """
 from __future__ import annotations
 
@@ -593,7 +596,7 @@ def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
     """
     pt = ev.point(G0)
     if not pt.ok:
-        return pt, "failed", f"start point: {pt.why}", 0
+        return pt, "not_converged", f"start point: {pt.why}", 0
     eps, h = 0.0, opts.eps_step
     it, levels = 0, 0
     while it < opts.max_iter:
@@ -615,15 +618,15 @@ def stage_one(ev: _Evaluator, G0, opts: Options, free, w, lo, hi, history):
         else:
             h = 0.5 * h
             if h < opts.eps_step_min:
-                st = "failed" if ("diverged" in why or "non-finite" in why) else "infeasible"
-                head = "diverged" if st == "failed" else "stalled"
+                st = "not_converged" if ("diverged" in why or "non-finite" in why) else "infeasible"
+                head = "diverged" if st == "not_converged" else "stalled"
                 return pt, st, (f"{head} at eps = {eps:.4g}: the epsilon step was halved "
                                 f"below {opts.eps_step_min:g} ({why}); violation {pt.V:.4g}"), it
         if levels and levels % 10 == 0 and accepted:
             _progress(opts, f"stage 1: eps {eps:.3f}, violation {pt.V:.4g}, {it} corrections")
     if pt.V <= 0.0:
         return pt, "optimal", "constraints met", it
-    return pt, "infeasible", f"iteration cap {opts.max_iter} reached at eps = {eps:.4g}; violation {pt.V:.4g}", it
+    return pt, "not_converged", f"iteration cap {opts.max_iter} reached at eps = {eps:.4g}; violation {pt.V:.4g}", it
 
 
 def count_constraints(pt: Point) -> int:
@@ -641,7 +644,7 @@ def stage_two(ev: _Evaluator, pt: Point, opts: Options, free, w, lo, hi, history
                                 f"constraints (needs more than constraints + 1; G_sys is redundant)"), 0
     pt = ev.point(pt.G, second=True)
     if not pt.ok or pt.pi_grad is None:
-        return pt, "failed", f"stage two start: {pt.why or 'no PI gradient'}", 0
+        return pt, "not_converged", f"stage two start: {pt.why or 'no PI gradient'}", 0
     s = opts.pi_step
     it, slow = 0, 0
     last_why = ""
@@ -720,6 +723,18 @@ def _spread(problem, G):
     return G
 
 
+def _evidence(problem, G0, G, extra, msg):
+    """A stalled stage one claims ``infeasible`` only with evidence (``problem.make_result``):
+    the smallest max Re(lambda) from >= 10 starts, by the NLP of ``nlp.best_max_real``."""
+    try:
+        from .nlp import infeasibility_evidence
+        extra["infeasibility_evidence"] = infeasibility_evidence(problem, [G0, G], seed=problem.seed,
+                                                                 gain_bound=None)
+    except (ImportError, RuntimeError) as exc:
+        return "not_converged", f"{msg}; no infeasibility evidence ({exc})"
+    return "infeasible", msg
+
+
 def solve(problem: DesignProblem, **options) -> DesignResult:
     """Design gains for ``problem`` with the reference iterator (see the module docstring).
 
@@ -773,6 +788,8 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
         G = pt.G
     except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:  # never crash
         G, status, msg, it1, it2 = G0, "failed", f"numerical failure: {exc}", 0, 0
+    if status == "infeasible":
+        status, msg = _evidence(problem, G0, G, extra, msg)
     return make_result(problem, G, solver="reference", status_hint=status,
                        wall=time.perf_counter() - t0, iterations=it1 + it2, message=msg,
                        nfev=ev.nfev, history=history, extra=extra)

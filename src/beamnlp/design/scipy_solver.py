@@ -6,11 +6,13 @@ the estimator window, the stiffness and noise constraints are those of ``nlp`` (
 ``nlp_model.NLPModel``); only the optimiser differs. Phase 1 minimises the same eigenvalue
 penalty with L-BFGS-B, phase 2 runs SLSQP (a quasi-Newton SQP: it uses first derivatives only).
 
-Status: ``optimal`` when SLSQP reports success (its KKT test, ``ftol``) and the recheck of
-``make_result`` passes; ``feasible`` for a feasible point at the iteration limit; ``infeasible``
-when SLSQP stops on "Positive directional derivative for linesearch" / "Inequality
-constraints incompatible" with a constraint violated by more than 1e-3 max(1, |max_real|)
-from every start (a local statement); else ``failed``.
+Status (one meaning for every solver, docs/nlp.md): SLSQP's success test is a small change of
+the objective, not a KKT test, so ``optimal`` needs SLSQP's success, the recheck and the
+independent KKT test of ``kkt.kkt_check`` (``make_result``); without the certificate a
+feasible point is ``feasible`` (SLSQP's "optimal" at PI 1.6e7 from a random start was a point
+on a flat region far from stationarity). ``infeasible`` only when no start gave a feasible
+point and the best max Re(lambda) from >= 10 starts (``nlp.infeasibility_evidence``) stays
+above max_real; ``failed`` for a crash of every start; else ``not_converged``.
 """
 from __future__ import annotations
 
@@ -180,7 +182,7 @@ def _solve(problem: DesignProblem, **options):
             r = _run(problem, m, obj, Gs, lo, hi, maxiter, ftol)
         except (ValueError, np.linalg.LinAlgError) as exc:
             r = {"G": Gs, "f": np.inf, "ok": False, "message": f"error: {exc}", "iterations": 0,
-                 "time": 0.0, "violation": np.inf, "nfev": 0}
+                 "time": 0.0, "violation": np.inf, "nfev": 0, "crashed": True}
         r["iterations_all"] = r["iterations"] + it1
         it_all += r["iterations_all"]
         nfev_all += r["nfev"]
@@ -191,19 +193,31 @@ def _solve(problem: DesignProblem, **options):
                 r["violation"] > 1e-3 * max(1.0, abs(problem.max_real)):
             r["hint"] = "infeasible"
         else:
-            r["hint"] = "failed"
+            r["hint"] = "failed" if r.get("crashed") else "not_converged"
         r["start_index"] = si
         runs.append(r)
     good = [r for r in runs if r["feasible"]]
     best = min(good, key=lambda r: (r["hint"] != "optimal", r["f"])) if good else \
         min(runs, key=lambda r: r["violation"])
     hint = best["hint"]
+    evidence = None
     if not good:
-        hint = "infeasible" if all(r["hint"] == "infeasible" for r in runs) else "failed"
+        hint = "failed" if all(r["hint"] == "failed" for r in runs) else "infeasible"
+        if hint == "infeasible":
+            # the evidence an infeasible status needs (problem.make_result): the smallest
+            # max Re(lambda) from >= 10 starts, by the same NLP as IPOPT's
+            from .nlp import infeasibility_evidence
+            try:
+                evidence = infeasibility_evidence(problem, [starts[0]] + [r["G"] for r in runs][:3],
+                                                  seed=seed, gain_bound=gb)
+            except RuntimeError:
+                hint = "not_converged"
     extra = {"method": "SLSQP", "scipy_message": best["message"], "starts": len(runs),
              "feasible_starts": len(good), "optimal_starts": sum(r["hint"] == "optimal" for r in runs),
              "best_start": best["start_index"], "G_sys_fixed": sys_fixed, "gain_bound": gb,
              "total_iterations": it_all, "objective_value": best["f"]}
+    if evidence is not None:
+        extra["infeasibility_evidence"] = evidence
     return make_result(problem, best["G"], solver="scipy", status_hint=hint,
                        wall=time.perf_counter() - t0, iterations=best["iterations_all"],
                        message=f"SLSQP: {best['message']}", nfev=nfev_all, extra=extra)
