@@ -32,6 +32,18 @@ def test_quick_compare_writes_report_json_figures_and_rechecks(tmp_path, capsys)
                 assert abs(mr - row["max_real_recomputed"]) < 1e-9
                 assert mr <= -case["b"] + 1e-6
     assert res["starts"][0]["per_solver"]["ipopt"]["n"] == 1
+    # best known per case: the lowest successful PI of the case's rows; gaps are >= 0
+    for case in res["thesis"]:
+        ok = [r["pi"] for r in case["results"].values() if r["success"]]
+        if ok:
+            assert case["best_known_pi"] <= min(ok) + 1e-12
+            for s, g in case["gap_percent"].items():
+                if case["results"][s]["success"]:
+                    assert g >= -1e-9
+    assert "Best known" in report
+    for case in res["sweep"]:
+        for row in case["results"].values():
+            assert "started_from" in row
 
 
 def test_compare_rejects_unknown_solver(tmp_path, capsys):

@@ -1,40 +1,71 @@
 """Gain design from a design config (SPEC.md sections 1 and 2).
 
-Prints a summary; ``--json`` writes the SPEC.md section 1 result. Exit code 0 when the
-result is optimal or feasible (by the independent recheck), 1 when infeasible or failed.
+The answer is the best of a multistart (design/multistart.py): the thesis-style small start,
+the reference iterator's answer polished by the solver, ``multistart.count`` seeded random
+starts (default ``multistart.DEFAULT_RANDOM_STARTS``) and warm restarts near the best, each
+start one task of the project's executor (``--workers`` / ``--scheduler`` / the config's
+``executor:`` block, docs/batches.md). ``--single`` runs the one solve from the configured
+start instead. Prints a summary; ``--json`` writes the SPEC.md section 1 result with the
+multistart's record in ``extra.multistart``. Exit code 0 when the result is optimal or feasible
+(by the independent recheck), 1 when infeasible, not converged or failed.
 """
 from __future__ import annotations
 
-import sys
+import logging
 
+from ..design.multistart import multistart
 from ..design.problem import SOLVERS, problem_from_config
 from ..design.solvers import solve
 from ..jsonio import write_json
-from ..outputs import check_output_file
+from ..outputs import check_output_file, count_arg
+from . import _executor
+
+log = logging.getLogger(__name__)
+
+#: the most random starts ``--starts`` accepts
+MAX_STARTS = 1000
 
 
 def add_arguments(p):
     p.add_argument("config", help="design config (beamnlp-design/1)")
     p.add_argument("--solver", choices=SOLVERS, help="override the config's solver")
     p.add_argument("--json", help="write the result JSON here")
+    p.add_argument("--starts", type=count_arg(MAX_STARTS), default=None,
+                   help="random starts of the multistart (default: the config's multistart.count, "
+                        "else a few)")
+    p.add_argument("--single", action="store_true",
+                   help="one solve from the configured start (no multistart)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _executor.add_arguments(p)
 
 
 def run(args) -> int:
     problem = problem_from_config(args.config, args.solver)
+    workers, scheduler = _executor.settings(args, args.config)
     if args.json:
         check_output_file(args.json, "--json")
     if not args.quiet:
-        print(f"designing {problem.loop.structure.label} structure on {len(problem.loops)} plant(s) "
-              f"with {problem.solver}, objective {problem.objective}, max_real {problem.max_real}",
-              file=sys.stderr)
-    res = solve(problem)
+        log.info("designing %s structure on %d plant(s) with %s, objective %s, max_real %s%s",
+                    problem.loop.structure.label, len(problem.loops), problem.solver, problem.objective,
+                    problem.max_real, "" if args.single else " (multistart)")
+    if args.single:
+        res = solve(problem)
+    else:
+        res = multistart(problem, count=args.starts, executor=(workers, scheduler), progress=not args.quiet)
     print(f"status: {res.status} ({res.message})" if res.message else f"status: {res.status}")
     print(f"max Re(lambda) = {res.max_real:.6g}, PI = {res.pi:.6g}, gain norm = {res.gain_norm:.6g}, "
           f"{res.iterations} iterations, {res.wall_time_s:.3f} s")
+    ms = res.extra.get("multistart")
+    if ms:
+        sp = ms["spread"]
+        print(f"multistart: {ms['n_starts']} starts, {sp['successes']} successful, {ms['optimal']} optimal; "
+              f"PI min {_f(sp['pi_min'])}, median {_f(sp['pi_median'])}, max {_f(sp['pi_max'])}")
     for k, v in res.gains.items():
         print(f"  {k:10s} {v:.6g}" if v is not None else f"  {k:10s} -")
     if args.json:
-        d = res.to_json()
-        write_json(args.json, d)
+        write_json(args.json, res.to_json())
     return 0 if res.success else 1
+
+
+def _f(v):
+    return "-" if v is None else f"{v:.6g}"

@@ -138,8 +138,33 @@ def solve_from(problem: DesignProblem, G, solver: str | None = None, options: di
 
 def _start_task(task) -> DesignResult:
     """One start of a batch (top level, so that a process pool or Dask can run it)."""
-    problem, G, solver, options = task
+    problem, G, solver, options = task[:4]
+    kind = task[4] if len(task) > 4 else "given"
+    if kind == "reference-chain":
+        return reference_chain(problem, G, solver, options)
     return solve_from(problem, G, solver, options)
+
+
+def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> DesignResult:
+    """The thesis's iterator from G, then ``solver`` from its answer (phase 1 off: the answer
+    is feasible already, and phase 1's push 0.2 1/s inside moved it into a worse basin: on the
+    experimental preset with the thesis set, PI 32.45 -> 127.9 with it, 25.85 without).
+
+    Returns the better of the two (``pick_best``); the result names the solver that made it."""
+    ref = solve_from(problem, G, "reference")
+    if not ref.success or solver == "reference":
+        return ref
+    opts = dict(options or {})
+    if solver == "ipopt":
+        opts.setdefault("phase1", False)
+    polished = solve_from(problem, problem.loop.gains_vector(ref.gains), solver, opts)
+    both = [polished, ref]
+    best = both[pick_best(both, problem.objective)]
+    extra = dict(best.extra)
+    extra["chain"] = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s},
+                      solver: {"status": polished.status, "pi": polished.pi,
+                               "wall_time_s": polished.wall_time_s}}
+    return replace(best, extra=extra, wall_time_s=ref.wall_time_s + polished.wall_time_s)
 
 
 def _settings(executor):
@@ -167,7 +192,7 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
 
     solver = solver or problem.solver
     workers, scheduler = _settings(executor)
-    tasks = [(problem, s.G, solver, options) for s in starts]
+    tasks = [(problem, s.G, solver, options, s.kind) for s in starts]
     keys = [f"{desc} {i} ({s.kind})" for i, s in enumerate(starts)]
     out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc=desc, keys=keys,
                     progress=progress)
@@ -183,11 +208,17 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
 
 
 # ---------------------------------------------------------------------- the start set
-def default_starts(problem: DesignProblem, count: int, seed: int) -> list:
-    """The thesis-style small start, then ``count`` seeded random starts."""
+def default_starts(problem: DesignProblem, count: int, seed: int, solver: str = "ipopt") -> list:
+    """The thesis-style small start; for IPOPT and scipy also the reference iterator's answer
+    from it polished by the solver (``reference_chain``, when the problem is one the reference
+    iterator solves); then ``count`` seeded random starts."""
     from .nlp import random_starts
 
-    out = [Start("default", problem.start_vector(), "configured start" if problem.start else "small gains")]
+    G0 = problem.start_vector()
+    out = [Start("default", G0, "configured start" if problem.start else "small gains")]
+    if solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
+            and problem.max_noise_gain is None:
+        out.append(Start("reference-chain", G0, "reference iterator's answer, then " + solver))
     out += [Start("random", G, f"random {k + 1} (seed {seed})")
             for k, G in enumerate(random_starts(problem, count, seed))]
     return out
@@ -231,10 +262,11 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
     as JSON) and ``wall_time_s`` the multistart's own wall time."""
     t0 = time.perf_counter()
     solver = solver or problem.solver
-    count = problem.multistart if count is None and problem.multistart else count
-    count = DEFAULT_RANDOM_STARTS if count is None else int(count)
-    seed = (problem.seed if problem.multistart else DEFAULT_SEED) if seed is None else int(seed)
-    starts = default_starts(problem, count, seed) + list(extra_starts or [])
+    if count is None:
+        count = problem.multistart if problem.multistart_set else DEFAULT_RANDOM_STARTS
+    count = int(count)
+    seed = problem.seed if seed is None else int(seed)
+    starts = default_starts(problem, count, seed, solver) + list(extra_starts or [])
     results = run_starts(problem, starts, solver=solver, options=options, executor=executor,
                          progress=progress, desc=f"design starts ({solver})")
     if restarts > 0:

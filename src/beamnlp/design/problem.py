@@ -65,6 +65,8 @@ class DesignProblem:
     max_noise_gain: float | None = None
     multistart: int = 0
     seed: int = 0
+    #: the config gave ``multistart:`` (then ``beamnlp design`` uses its count, else its default)
+    multistart_set: bool = False
     solver_options: dict = field(default_factory=dict)
     source: str | None = None           # the config file, for reports
     #: reference shaper outside the loop (``controller.prefilter``), see loop/prefilter.py
@@ -425,4 +427,5 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
                                 allow_none=True),
         multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
         seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED),
+        multistart_set="multistart" in data and "count" in ms,
         solver_options=opts, source=str(path), prefilter=prefilter)

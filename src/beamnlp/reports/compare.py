@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..design.nlp import random_starts
-from ..design.problem import DesignProblem
+from ..design.problem import STATUSES, DesignProblem
 from ..design.solvers import solve
 from ..jsonio import write_json
 from ..loop.closedloop import ClosedLoop
@@ -124,12 +124,6 @@ def run_comparison(base: DesignProblem, *, quick=False, n_starts=20, seed=0, sol
         thesis.append((case, [len(jobs) + i for i in range(len(solvers))]))
         jobs += [(p, s, case["case"]) for s in solvers]
     base0 = replace(base, multistart=0)
-    sweep = []
-    for b in (QUICK_SWEEP if quick else SWEEP):
-        p = replace(base0, max_real=-b)
-        case = {"case": f"config plant, b = {b}", "b": b, "results": {}}
-        sweep.append((case, [len(jobs) + i for i in range(len(solvers))]))
-        jobs += [(p, s, case["case"]) for s in solvers]
     starts = []
     for name in presets:
         p = _on_preset(base, name)
@@ -143,14 +137,41 @@ def run_comparison(base: DesignProblem, *, quick=False, n_starts=20, seed=0, sol
                 jobs.append((replace(p, start=p.loop.gains_dict(G)), s, f"{name} start {k + 1}/{n_starts}"))
         starts.append((summary, idx))
     rows = _solve_all(jobs, progress, workers, scheduler)
-    for group, key in ((thesis, "thesis"), (sweep, "sweep")):
-        for case, ix in group:
-            case["results"] = {s: rows[i] for s, i in zip(solvers, ix)}
-            out[key].append(case)
+    for case, ix in thesis:
+        case["results"] = {s: rows[i] for s, i in zip(solvers, ix)}
+        out["thesis"].append(case)
     for summary, idx in starts:
         summary["per_solver"] = {s: _spread([rows[i] for i in idx[s]]) for s in solvers}
         out["starts"].append(summary)
+    for case, (summary, idx) in zip(out["thesis"], starts):
+        _best_known(case, [case["results"][s] for s in solvers] + [rows[i] for s in solvers for i in idx[s]])
+    out["sweep"] = _sweeps(base0, QUICK_SWEEP if quick else SWEEP, solvers, progress, workers, scheduler)
     return out
+
+
+def _best_known(case, rows):
+    """The lowest PI any successful row of this case reached ("best known"), and how far each
+    solver's single default run is from it (percent)."""
+    pis = [r["pi"] for r in rows if r["success"] and np.isfinite(r["pi"])]
+    best = min(pis) if pis else None
+    case["best_known_pi"] = best
+    case["gap_percent"] = {s: (100.0 * (r["pi"] - best) / best if best and r["success"] else None)
+                           for s, r in case["results"].items()}
+
+
+def _sweeps(base0, bs, solvers, progress, workers, scheduler) -> list:
+    """The b sweep of every solver by continuation (design/sweep.py): each b also starts from
+    its neighbours' solutions, so the min PI never gets worse as b decreases (loosens)."""
+    from ..design.sweep import sweep
+    cases = [{"case": f"config plant, b = {b}", "b": b, "results": {}} for b in bs]
+    for s in solvers:
+        res = sweep(base0, "max_real", [-b for b in bs], solver=s, executor=(workers, scheduler),
+                    progress=progress)
+        for case, pt in zip(cases, res.points):
+            row = _row(replace(base0, max_real=pt.value), pt.result)
+            row["started_from"] = pt.started_from
+            case["results"][s] = row
+    return cases
 
 
 def _spread(rows) -> dict:
@@ -158,7 +179,7 @@ def _spread(rows) -> dict:
     pis = np.array([r["pi"] for r in ok if np.isfinite(r["pi"])])
     times = np.array([r["wall_time_s"] for r in rows])
     d = {"n": len(rows), "successes": len(ok), "success_rate": len(ok) / max(1, len(rows)),
-         "statuses": {s: sum(r["status"] == s for r in rows) for s in ("optimal", "feasible", "infeasible", "failed")},
+         "statuses": {s: sum(r["status"] == s for r in rows) for s in STATUSES},
          "median_time_s": float(np.median(times)) if len(times) else float("nan"),
          "pis": [r["pi"] for r in rows]}
     if len(pis):
@@ -258,6 +279,10 @@ def _summary(res) -> str:
         bits = [f"{s} {rr[s]['status']} (PI {_fmt(rr[s]['pi'])}, {_fmt(rr[s]['wall_time_s'], '{:.2f}')} s)"
                 for s in res["solvers"]]
         parts.append(f"On the {c['case']} problem: " + "; ".join(bits) + ".")
+        if c.get("best_known_pi") is not None:
+            parts.append(f"Best known PI there: {_fmt(c['best_known_pi'])}; each solver's default run is "
+                         + ", ".join(f"{s} {_fmt(c['gap_percent'][s], '{:.1f} %')}" for s in res["solvers"])
+                         + " above it.")
     for st in res["starts"]:
         bits = [f"{s} {st['per_solver'][s]['successes']}/{st['per_solver'][s]['n']}" for s in res["solvers"]]
         parts.append(f"From {st['n_starts']} random starts ({st['case']}), successful solves: " + ", ".join(bits) + ".")
@@ -280,15 +305,27 @@ def write_report(res: dict, out: str | Path) -> Path:
          "process that ran the solve; the solves run as one batch (docs/batches.md), so with "
          "more than one worker they may share the machine.", "",
          "## Thesis cases (b = 2.5)", ""] + _table(res["thesis"], solvers) + [""]
-    L += ["## b sweep (the config's plant)", ""] + _table(res["sweep"], solvers) + [""]
+    L += ["### Best known (b = 2.5)", "",
+          "The lowest PI any solver reached on the case (its default run or any random start), and "
+          "how far each solver's single default run is from it.", "",
+          "| case | best known PI | " + " | ".join(f"{s} gap" for s in solvers) + " |",
+          "|---|---|" + "---|" * len(solvers)]
+    for c in res["thesis"]:
+        L.append(f"| {c['case']} | {_fmt(c.get('best_known_pi'))} | " + " | ".join(
+            _fmt(c.get("gap_percent", {}).get(s), "{:.1f} %") for s in solvers) + " |")
+    L += ["", "## b sweep (the config's plant, by continuation)", "",
+          "Each b is solved from its own start and from its neighbours' solutions (design/sweep.py); "
+          "the column 'from' in results.json names where each answer started.", ""] + \
+        _table(res["sweep"], solvers) + [""]
     L += ["## Random starts", "",
-          "| case | solver | starts | successes | success rate | optimal | feasible | infeasible | failed | PI min | PI median | PI max | median time (s) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "| case | solver | starts | successes | success rate | optimal | feasible | infeasible | not converged | failed | PI min | PI median | PI max | median time (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for st in res["starts"]:
         for s in solvers:
             d = st["per_solver"][s]
             L.append(f"| {st['case']} | {s} | {d['n']} | {d['successes']} | {d['success_rate']:.0%} | "
                      f"{d['statuses']['optimal']} | {d['statuses']['feasible']} | {d['statuses']['infeasible']} | "
+                     f"{d['statuses']['not_converged']} | "
                      f"{d['statuses']['failed']} | {_fmt(d.get('pi_min'))} | {_fmt(d.get('pi_median'))} | "
                      f"{_fmt(d.get('pi_max'))} | {_fmt(d['median_time_s'], '{:.3f}')} |")
     L += ["", "## Gains of the thesis-case solutions", ""]
