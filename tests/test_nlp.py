@@ -159,12 +159,19 @@ def test_status_mapping_is_honest():
 
 def test_infeasible_problem_is_infeasible_with_exit_code_1(tmp_path):
     out = tmp_path / "r.json"
-    rc = main(["design", str(CONFIGS / "infeasible.yaml"), "--json", str(out), "--quiet"])
+    rc = main(["design", str(CONFIGS / "infeasible.yaml"), "--starts", "0", "--json", str(out), "--quiet"])
     d = json.loads(out.read_text())
     assert rc == 1
     assert d["status"] == "infeasible"
     assert d["max_real"] > -200.0
     assert d["extra"]["best_max_real"] > -200.0
+    evd = d["extra"]["infeasibility_evidence"]
+    assert evd["starts"] >= 10 and evd["best_max_real"] == d["extra"]["best_max_real"]
+    # the single solve gathers its own evidence too
+    rc = main(["design", str(CONFIGS / "infeasible.yaml"), "--single", "--json", str(out), "--quiet"])
+    d = json.loads(out.read_text())
+    assert rc == 1 and d["status"] == "infeasible"
+    assert d["extra"]["infeasibility_evidence"]["starts"] >= 10
 
 
 # --------------------------------------------------------------------------- solutions

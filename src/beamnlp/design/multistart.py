@@ -133,6 +133,8 @@ def solve_from(problem: DesignProblem, G, solver: str | None = None, options: di
     opts = dict(options or {})
     if solver in ("ipopt", "scipy"):
         opts["multistart"] = 0
+    # one start is no evidence of infeasibility: ``multistart`` gathers it once for all starts
+    opts.setdefault("infeasibility_evidence", False)
     return solve(single_start_problem(problem, G), solver, **opts)
 
 
@@ -278,9 +280,36 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
     return _assemble(problem, solver, seed, starts, results, time.perf_counter() - t0)
 
 
+def _with_evidence(problem, solver, starts, results, bi):
+    """No start succeeded: the best max Re(lambda) from the starts and their end points (at
+    least 10, ``nlp.infeasibility_evidence``) decides between infeasible and not_converged."""
+    from .nlp import infeasibility_evidence
+    from .problem import make_result
+
+    ends = [problem.loop.gains_vector(r.gains) for r in results if all(v is not None for v in r.gains.values())]
+    best = results[bi]
+    try:
+        evd = infeasibility_evidence(problem, [s.G for s in starts] + ends, seed=problem.seed)
+    except RuntimeError as exc:
+        log.warning("multistart: no infeasibility evidence: %s", exc)
+        return best
+    G = problem.loop.gains_vector(best.gains) if best.gains and all(
+        v is not None for v in best.gains.values()) else np.full(problem.loop.n_gains, np.nan)
+    extra = dict(best.extra)
+    extra["infeasibility_evidence"] = evd
+    extra["best_max_real"] = evd["best_max_real"]
+    extra["best_max_real_gains"] = evd["gains"]
+    return make_result(problem, G, solver=best.solver, status_hint="infeasible", wall=best.wall_time_s,
+                       iterations=best.iterations, message=best.message, nfev=best.function_evaluations,
+                       extra=extra)
+
+
 def _assemble(problem, solver, seed, starts, results, wall) -> DesignResult:
     obj = problem.objective
     bi = pick_best(results, obj)
+    if not any(r.success for r in results) and any(r.status in ("infeasible", "not_converged") for r in results):
+        results = list(results)
+        results[bi] = _with_evidence(problem, solver, starts, results, bi)
     runs = [StartRun(index=i, kind=s.kind, label=s.label, status=r.status, pi=float(r.pi),
                      gain_norm=float(r.gain_norm), objective_value=objective_value(r, obj),
                      max_real=float(r.max_real), iterations=int(r.iterations),

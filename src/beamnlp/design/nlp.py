@@ -59,7 +59,7 @@ __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"
 OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
                "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
                "fallback", "strategy", "gauss_newton_max_iter",
-               "phase1_reg")
+               "phase1_reg", "infeasibility_evidence")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
@@ -776,7 +776,9 @@ def _solve(problem: DesignProblem, **options):
              # CasADi's own count) and the rest (IPOPT's algorithm and CasADi's glue)
              "time_ipopt_runs_s": t_runs, "time_function_evaluations_s": t_evals,
              "time_ipopt_itself_s": t_runs - t_evals}
-    if not good:
+    if not good and not own.get("infeasibility_evidence", True):
+        hint = "not_converged"
+    elif not good:
         # no start gave a feasible point: ask the NLP how far left it can push the spectrum
         # (minimise s s.t. Re lambda_i <= s) from >= MIN_EVIDENCE_STARTS starts. ``infeasible``
         # only when even that stays right of max_real (a local statement: from these

@@ -161,6 +161,9 @@ class Options:
     #: spread equal estimator gains of the start (x 1, 1.125, 1.25 ..) when the start has repeated
     #: eigenvalues (there the derivatives do not exist)
     spread_start: bool = True
+    #: a stall claims ``infeasible`` with the evidence of ``nlp.infeasibility_evidence`` (10 NLP
+    #: runs); off: ``not_converged`` at once (a multistart gathers the evidence once for all starts)
+    infeasibility_evidence: bool = True
     #: progress lines on stderr
     verbose: bool = False
 
@@ -789,7 +792,10 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
     except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:  # never crash
         G, status, msg, it1, it2 = G0, "failed", f"numerical failure: {exc}", 0, 0
     if status == "infeasible":
-        status, msg = _evidence(problem, G0, G, extra, msg)
+        if opts.infeasibility_evidence:
+            status, msg = _evidence(problem, G0, G, extra, msg)
+        else:
+            status = "not_converged"
     return make_result(problem, G, solver="reference", status_hint=status,
                        wall=time.perf_counter() - t0, iterations=it1 + it2, message=msg,
                        nfev=ev.nfev, history=history, extra=extra)

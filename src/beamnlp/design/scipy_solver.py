@@ -203,7 +203,9 @@ def _solve(problem: DesignProblem, **options):
     evidence = None
     if not good:
         hint = "failed" if all(r["hint"] == "failed" for r in runs) else "infeasible"
-        if hint == "infeasible":
+        if hint == "infeasible" and not opts.get("infeasibility_evidence", True):
+            hint = "not_converged"
+        elif hint == "infeasible":
             # the evidence an infeasible status needs (problem.make_result): the smallest
             # max Re(lambda) from >= 10 starts, by the same NLP as IPOPT's
             from .nlp import infeasibility_evidence

@@ -1,0 +1,53 @@
+"""design/multistart.py and ``beamnlp design``'s default multistart (a reduced version of
+benchmarks/bench_best_known.py)."""
+import json
+from pathlib import Path
+
+import numpy as np
+
+from beamnlp.cli import main
+from beamnlp.design.multistart import Start, multistart, run_starts
+from beamnlp.design.nlp import random_starts
+from beamnlp.design.problem import STATUSES, problem_from_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CFG = CONFIGS / "thesis" / "experimental_sensitivity.yaml"      # the reference iterator: fast
+
+
+def test_default_multistart_is_within_2_percent_of_the_best_of_other_starts():
+    p = problem_from_config(CFG)
+    d = multistart(p, count=2, restarts=1, executor=1)
+    assert d.success
+    rec = d.extra["multistart"]
+    assert rec["n_starts"] == len(rec["starts"]) == 4          # default, 2 random, 1 restart
+    # the winner is the best successful start of its own record
+    ok = [s["pi"] for s in rec["starts"] if s["status"] in ("optimal", "feasible")]
+    assert d.pi == min(ok)
+    # other starts (another seed), of two solvers: the default is within 2 % of the best
+    others = [Start("random", G, f"other {k}") for k, G in enumerate(random_starts(p, 2, 12345))]
+    best = d.pi
+    for solver in ("reference", "scipy"):
+        for r in run_starts(p, others, solver=solver, executor=1):
+            if r.success and np.isfinite(r.pi):
+                best = min(best, r.pi)
+    assert d.pi <= 1.02 * best, (d.pi, best)
+    # recheck the winner independently
+    G = p.loop.gains_vector(d.gains)
+    assert np.max(np.linalg.eigvals(p.loop.A(G)).real) <= p.max_real + 1e-6
+
+
+def test_design_json_records_starts_certified_and_spread(tmp_path):
+    out = tmp_path / "d.json"
+    rc = main(["design", str(CFG), "--starts", "1", "--workers", "1", "--json", str(out), "--quiet"])
+    d = json.loads(out.read_text())
+    assert rc == (0 if d["status"] in ("optimal", "feasible") else 1)
+    assert d["status"] in STATUSES
+    ms = d["extra"]["multistart"]
+    assert ms["n_starts"] == len(ms["starts"]) >= 2
+    assert ms["optimal"] == sum(s["status"] == "optimal" for s in ms["starts"])
+    sp = ms["spread"]
+    pis = [s["pi"] for s in ms["starts"] if s["status"] in ("optimal", "feasible")]
+    assert sp["successes"] == len(pis)
+    assert sp["pi_min"] == min(pis) and sp["pi_max"] == max(pis) and sp["pi_min"] <= sp["pi_median"] <= sp["pi_max"]
+    assert d["pi"] == sp["pi_min"]
+    assert {"kind", "status", "pi", "wall_time_s"} <= set(ms["starts"][0])
