@@ -600,7 +600,7 @@ def test_extreme_infeasible_config_prints_no_callback_tracebacks(tmp_path, monke
     f = _design(tmp_path, "plant: {hub_damping: 1.0e300}\nconstraints: {max_real: -2.5}\n"
                           "objective: sensitivity\nsolver_options: {max_iter: 30}\n")
     caplog.set_level("WARNING", logger="beamnlp.design.nlp_callbacks")
-    res = run_cli(["design", f, "--quiet"], tmp_path, limit=300)
+    res = run_cli(["design", f, "--single", "--quiet"], tmp_path, limit=300)   # in this process
     assert res.rc == 1
     assert "Traceback" not in capfd.readouterr().err
     lines = [r for r in caplog.records if r.name == "beamnlp.design.nlp_callbacks"]

@@ -44,6 +44,7 @@ restoration with a constraint still violated, from every start; then the result'
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -55,11 +56,6 @@ from .problem import DesignProblem, make_result
 
 __all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"]
 
-#: options this module understands; anything else in solver_options goes to IPOPT
-OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
-               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
-               "fallback", "strategy", "gauss_newton_max_iter",
-               "phase1_reg", "infeasibility_evidence")
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
@@ -477,20 +473,6 @@ def _phase1(problem, pre, G):
     return (r1["G"] if np.all(np.isfinite(r1["G"])) else G), r1
 
 
-def _check_own_options(problem, strategy, gn_iter, pi_hessian):
-    """One ConfigError (exit 2) naming ``solver_options.<key>`` for a bad strategy option."""
-    from ..errors import ConfigError
-    if strategy not in STRATEGIES:
-        raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
-                          file=problem.source, key="solver_options.strategy")
-    if pi_hessian not in PI_HESSIANS:
-        raise ConfigError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})",
-                          file=problem.source, key="solver_options.pi_hessian")
-    if isinstance(gn_iter, bool) or not isinstance(gn_iter, (int, np.integer)) or gn_iter < 1:
-        raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {gn_iter!r}",
-                          file=problem.source, key="solver_options.gauss_newton_max_iter")
-
-
 def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     """Phase-2 runs of one start; returns (the best run, every run in order).
 
@@ -607,11 +589,86 @@ def _hint(ret: str, feasible: bool) -> str:
     return "feasible" if feasible else "not_converged"
 
 
-def _split_options(problem: DesignProblem, options: dict):
-    opts = dict(problem.solver_options or {})
-    opts.update(options)
-    own = {k: opts.pop(k) for k in list(opts) if k in OWN_OPTIONS}
-    return own, opts
+@dataclass
+class IpoptOptions:
+    """Settings of ``solve`` (``solver_options`` of the design config, or keywords), in the
+    style of the reference iterator's ``reference.Options``. Every other key of
+    ``solver_options`` that no solver of the project knows is an IPOPT option (``ipopt``);
+    keys of the other solvers (scipy's ``maxiter``/``ftol``, the reference's fields and its
+    ``reference:`` mapping) are theirs and skipped here. An IPOPT option IPOPT does not know is
+    a ConfigError naming ``solver_options.<key>`` (exit 2)."""
+
+    formulation: str = "eig"
+    #: phase 1 (None: on, except for min gain norm with the window or the floor, see _solve)
+    phase1: bool | None = None
+    phase1_hessian: str = "limited-memory"
+    phase1_reg: float = 0.0
+    hessian: str = "exact"
+    #: |G| bound of the gains without a configured bound (None: off)
+    gain_bound: float | None = DEFAULT_GAIN_BOUND
+    #: random starts / seed of this solve (None: the config's ``multistart``)
+    multistart: int | None = None
+    seed: int | None = None
+    tracking: bool = True
+    log_pi: bool = True
+    pi_hessian: str = "exact"
+    strategy: str = "gauss-newton-first"
+    gauss_newton_max_iter: int = 100            # GAUSS_NEWTON_MAX_ITER
+    fallback: bool = True
+    lyapunov_eps: float = 1e-3
+    noise_bandwidth: float = NOISE_BANDWIDTH_RAD_S
+    verbose: bool = False
+    #: no feasible start: gather the evidence an ``infeasible`` status needs (10 NLP runs)
+    infeasibility_evidence: bool = True
+    #: IPOPT's own options (``max_iter``, ``tol`` ...)
+    ipopt: dict = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, problem: DesignProblem, options: dict | None = None) -> "IpoptOptions":
+        from ..errors import ConfigError
+        from .options_check import other_solver_keys
+
+        opts = dict(problem.solver_options or {})
+        opts.update(options or {})
+        known = {f.name for f in fields(cls)} - {"ipopt"}
+        mine = {k: opts.pop(k) for k in list(opts) if k in known}
+        others = other_solver_keys()
+        ipopt = {k: v for k, v in opts.items() if k not in others and k != "reference"}
+        o = cls(**mine, ipopt=ipopt)
+        if o.phase1 is None:
+            with_rows = problem.estimator_window is not None or problem.min_imag_lowest is not None
+            o.phase1 = not (problem.objective == "gain_norm" and with_rows)
+        o.multistart = int(problem.multistart if o.multistart is None else o.multistart)
+        o.seed = int(problem.seed if o.seed is None else o.seed)
+        o.gain_bound = None if o.gain_bound is None else float(o.gain_bound)
+        choices = {"formulation": ("eig", "lyapunov"), "strategy": STRATEGIES, "pi_hessian": PI_HESSIANS,
+                   "hessian": ("exact", "limited-memory"), "phase1_hessian": ("exact", "limited-memory")}
+        for k, vals in choices.items():
+            if getattr(o, k) not in vals:
+                raise ConfigError(f"unknown {k} {getattr(o, k)!r} (one of {', '.join(vals)})",
+                                  file=problem.source, key=f"solver_options.{k}")
+        g = o.gauss_newton_max_iter
+        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 1:
+            raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
+                              file=problem.source, key="solver_options.gauss_newton_max_iter")
+        if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
+            o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
+        return o
+
+
+def _name_rejected_option(problem: DesignProblem, ipopt_opts: dict):
+    """The NLP build failed with IPOPT options given: find the one IPOPT rejects (each alone on
+    a one-variable NLP) and raise a ConfigError naming it; return if all are accepted."""
+    from ..errors import ConfigError
+    x = ca.MX.sym("x")
+    for k, v in ipopt_opts.items():
+        try:
+            ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
+                      {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                       (k if "." in k else f"ipopt.{k}"): v})(x0=1.0)
+        except RuntimeError as exc:
+            raise ConfigError(f"IPOPT rejected this option: {str(exc).splitlines()[-1][:200]}",
+                              file=problem.source, key=f"solver_options.{k}") from None
 
 
 def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
@@ -681,47 +738,25 @@ def _solve(problem: DesignProblem, **options):
     noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
-    own, ipopt_opts = _split_options(problem, options)
-    formulation = own.get("formulation", "eig")
-    # phase 1 minimises the Re-rows' penalty only. For min gain norm with the window or the
-    # floor it lands where phase 2 cannot recover them (measured on configs/thesis: example
-    # Maximum_Iterations_Exceeded from the phase-1 point, Solve_Succeeded in 34 iterations from
-    # the start itself); the gain-norm NLP needs no feasible start, so it starts at the start
-    with_rows = problem.estimator_window is not None or problem.min_imag_lowest is not None
-    phase1 = bool(own.get("phase1", not (problem.objective == "gain_norm" and with_rows)))
-    count = int(own.get("multistart", problem.multistart))
-    seed = int(own.get("seed", problem.seed))
-    omega_n = float(own.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))
-    eps = float(own.get("lyapunov_eps", 1e-3))
-    verbose = bool(own.get("verbose", False))
-    gb = own.get("gain_bound", DEFAULT_GAIN_BOUND)
-    gb = None if gb is None else float(gb)
-    hessian = own.get("hessian", "exact")
-    variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True)),
-               "pi_hessian": str(own.get("pi_hessian", "exact"))}
-    strategy = str(own.get("strategy", "gauss-newton-first"))
-    gn_iter = own.get("gauss_newton_max_iter", GAUSS_NEWTON_MAX_ITER)
-    _check_own_options(problem, strategy, gn_iter, variant["pi_hessian"])
-    gn_iter = int(gn_iter)
-    if "max_iter" in ipopt_opts:             # a user's iteration cap caps this stage too
-        gn_iter = min(gn_iter, int(ipopt_opts["max_iter"]))
+    o = IpoptOptions.build(problem, options)
+    ipopt_opts, formulation, omega_n, eps, gb, hessian = o.ipopt, o.formulation, o.noise_bandwidth, \
+        o.lyapunov_eps, o.gain_bound, o.hessian
+    phase1, count, seed, verbose = o.phase1, o.multistart, o.seed, o.verbose
+    variant = {"tracking": o.tracking, "log_pi": o.log_pi, "pi_hessian": o.pi_hessian}
+    strategy, gn_iter = o.strategy, o.gauss_newton_max_iter
     obj = problem.objective
     try:
         main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
                         **variant)
         pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                       hessian=own.get("phase1_hessian", "limited-memory"),
-                       reg=float(own.get("phase1_reg", 0.0)), **variant) if phase1 else None
+                       hessian=o.phase1_hessian, reg=float(o.phase1_reg), **variant) if phase1 else None
     except (ValueError, RuntimeError) as exc:
-        if "option" in str(exc).lower() and ipopt_opts:
-            from ..errors import ConfigError
-            raise ConfigError(f"IPOPT rejected an option of {sorted(ipopt_opts)}: "
-                              f"{str(exc).splitlines()[-1][:200]}", file=problem.source,
-                              key="solver_options") from None
+        if ipopt_opts:
+            _name_rejected_option(problem, ipopt_opts)
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)
-    fallback = bool(own.get("fallback", True))
+    fallback = bool(o.fallback)
     alt = []
 
     def alt_builder():
@@ -776,7 +811,7 @@ def _solve(problem: DesignProblem, **options):
              # CasADi's own count) and the rest (IPOPT's algorithm and CasADi's glue)
              "time_ipopt_runs_s": t_runs, "time_function_evaluations_s": t_evals,
              "time_ipopt_itself_s": t_runs - t_evals}
-    if not good and not own.get("infeasibility_evidence", True):
+    if not good and not o.infeasibility_evidence:
         hint = "not_converged"
     elif not good:
         # no start gave a feasible point: ask the NLP how far left it can push the spectrum

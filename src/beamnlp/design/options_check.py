@@ -62,6 +62,23 @@ SCHEMA = {
 }
 
 
+#: IPOPT's own options with a known type (also names some fields of the other solvers: max_iter)
+IPOPT_TYPED = ("max_iter", "tol", "acceptable_tol", "constr_viol_tol", "acceptable_iter", "print_level",
+               "max_cpu_time", "max_wall_time", "mu_init", "bound_relax_factor")
+#: scipy's own options (design/scipy_solver.py)
+SCIPY_KEYS = ("maxiter", "ftol")
+
+
+def other_solver_keys() -> set:
+    """Keys of ``solver_options`` that belong to the reference iterator or scipy only, so that
+    IPOPT skips them (``nlp.IpoptOptions.build``) as those solvers skip IPOPT's."""
+    from .nlp import IpoptOptions
+    from .reference import Options
+
+    mine = {f.name for f in fields(IpoptOptions)}
+    return ({f.name for f in fields(Options)} | set(SCIPY_KEYS)) - set(IPOPT_TYPED) - mine
+
+
 def _reference_schema() -> dict:
     from .reference import Options
 
