@@ -144,6 +144,9 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind == "reference-chain":
         return reference_chain(problem, G, solver, options)
+    if kind == "random+chain":
+        both = [solve_from(problem, G, solver, options), reference_chain(problem, G, solver, options)]
+        return both[pick_best(both, problem.objective)]
     return solve_from(problem, G, solver, options)
 
 
@@ -218,10 +221,14 @@ def default_starts(problem: DesignProblem, count: int, seed: int, solver: str = 
 
     G0 = problem.start_vector()
     out = [Start("default", G0, "configured start" if problem.start else "small gains")]
-    if solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
-            and problem.max_noise_gain is None:
+    chain = solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
+        and problem.max_noise_gain is None
+    if chain:
         out.append(Start("reference-chain", G0, "reference iterator's answer, then " + solver))
-    out += [Start("random", G, f"random {k + 1} (seed {seed})")
+    # a random start runs the solver from it and, where the reference iterator applies, the
+    # reference chain from it too (the better of the two): on the example preset with the thesis
+    # set the reference's random starts reached PI 44.2, IPOPT's 50.6
+    out += [Start("random+chain" if chain else "random", G, f"random {k + 1} (seed {seed})")
             for k, G in enumerate(random_starts(problem, count, seed))]
     return out
 

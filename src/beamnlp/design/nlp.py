@@ -70,6 +70,48 @@ SHARE_MIN = 0.51
 PHASE1_MARGIN = 0.2
 
 
+@dataclass
+class IpoptRun:
+    """One IPOPT run (``_Builder.run``) and what ``_assess`` / ``_solve`` learn about it.
+
+    Fields are read by attribute; the mapping access (``run["f"]``, ``run.get``, ``update``)
+    is kept for the strategy code and its tests that were written against the former dict."""
+
+    x: np.ndarray                     # the free gains at the end
+    G: np.ndarray                     # the full gain vector
+    f: float                          # the NLP's objective (log PI, gain norm, -stiffness)
+    ret: str                          # IPOPT's return status (or "error: ...")
+    iterations: int
+    time: float                       # wall time of the run (s)
+    t_eval: float = 0.0               # of which in function evaluations (CasADi's count)
+    violation: float = np.inf         # max constraint violation at the end
+    nfev: int = 0
+    s: float | None = None            # the spectral-abscissa variable (best_max_real only)
+    best_iterate: tuple | None = None  # (f, G) of the best feasible accepted iterate
+    #: set by _assess: the independent feasibility check, and the status hint
+    feasible: bool = False
+    hint: str = ""
+    label: str | None = None
+    #: set by _solve: the start, the phases that led here, totals over them
+    start_index: int = -1
+    phases: list = field(default_factory=list)
+    iterations_all: int = 0
+    time_all: float = 0.0
+
+    def __getitem__(self, k):
+        return getattr(self, k)
+
+    def __setitem__(self, k, v):
+        setattr(self, k, v)
+
+    def get(self, k, default=None):
+        return getattr(self, k, default)
+
+    def update(self, d: dict):
+        for k, v in d.items():
+            setattr(self, k, v)
+
+
 def free_gains(problem: DesignProblem, objective: str | None = None):
     """(indices of the free gains, full gain vector holding the fixed values, fixed G_sys?)."""
     objective = objective or problem.objective
@@ -412,10 +454,10 @@ class _Builder:
         self._best = self._best_checked()
         xg = X[:self.model.nx]
         viol = self._violation(g, ubg)
-        return {"x": xg, "G": self.model.embed(xg), "f": f, "ret": ret, "iterations": iters,
-                "time": wall, "t_eval": min(t_eval, wall), "violation": viol, "nfev": self.model.evals - ev0,
-                "s": float(X[self.model.nx]) if self.minimise_max_real else None,
-                "best_iterate": self._best}
+        return IpoptRun(x=xg, G=self.model.embed(xg), f=f, ret=ret, iterations=iters, time=wall,
+                        t_eval=min(t_eval, wall), violation=viol, nfev=self.model.evals - ev0,
+                        s=float(X[self.model.nx]) if self.minimise_max_real else None,
+                        best_iterate=self._best)
 
     def objective_value(self, x) -> float:
         """The NLP's objective at gains x (log PI, gain norm or -stiffness), in numpy."""
@@ -674,7 +716,7 @@ def _name_rejected_option(problem: DesignProblem, ipopt_opts: dict):
 def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     """Own feasibility check of a gain vector, on every plant, with every configured constraint."""
     from .problem import evaluate
-    ok = evaluate(problem, G, tol=tol)[0]
+    ok = evaluate(problem, G, tol=tol).feasible
     if ok and problem.max_noise_gain is not None:
         om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
         ok = all(noise_gain(lp, G, om) <= problem.max_noise_gain * (1 + 1e-6) + tol for lp in problem.loops)

@@ -141,13 +141,32 @@ def gain_norm(G, problem: DesignProblem | None = None) -> float:
     return float(np.sum(np.abs(G)))
 
 
-def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
-    """Independent recheck of a gain set: eigenvalues recomputed from the gains on every plant.
+@dataclass
+class Recheck:
+    """The independent recheck of a gain set (``evaluate``).
 
-    Returns (feasible, max_real over all plants, eigenvalues of the first plant, pi of the
-    first plant, details). Feasible means max Re lambda <= max_real + tol on every plant,
-    estimator window, stiffness bounds respected.
+    ``feasible``: max Re lambda <= max_real + tol on every plant and every configured bound
+    (window, share rule, floor, stiffness, noise) holds; ``details`` has the per-plant max
+    Re lambda, the estimator eigenvalues and shares, the floor's value, the violated bounds.
+    Unpacks as the former 5-tuple (feasible, max_real, eigenvalues, pi, details).
     """
+
+    feasible: bool
+    max_real: float
+    eigenvalues: np.ndarray
+    pi: float
+    details: dict
+
+    def __iter__(self):
+        return iter((self.feasible, self.max_real, self.eigenvalues, self.pi, self.details))
+
+    def __getitem__(self, i):
+        return tuple(self)[i]
+
+
+def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
+    """Independent recheck of a gain set: eigenvalues recomputed from the gains on every plant
+    (``Recheck``; max Re lambda and PI over the plants / of the first plant)."""
     G = np.asarray(G, dtype=float)
     details = {"per_plant_max_real": []}
     ok = True
@@ -186,7 +205,7 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         details["noise_gain"] = ng
         if max(ng) > problem.max_noise_gain * (1 + 1e-6) + tol:
             ok = False
-    return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
+    return Recheck(ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details)
 
 
 def estimator_eigenvalues(loop: ClosedLoop, spec):
