@@ -7,7 +7,6 @@ stderr. Exit code 0 when the comparison ran (whatever the solvers' statuses), 2 
 """
 from __future__ import annotations
 
-import sys
 
 from ..design.problem import problem_from_config
 from ..errors import InputError

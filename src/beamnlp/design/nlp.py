@@ -43,6 +43,7 @@ restoration with a constraint still violated, from every start; then the result'
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field, fields
 
@@ -54,7 +55,9 @@ from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 from .problem import DesignProblem, make_result
 
-__all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+log = logging.getLogger(__name__)
+
+__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains", "random_starts"]
 
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -168,6 +171,20 @@ def _undegenerate(model, x):
     return x
 
 
+@dataclass
+class _NLPRows:
+    """The constraint rows, extra variables and Hessian mode an NLP is built from (``_Builder``)."""
+
+    exact: bool
+    callbacks: bool = False
+    parts: list = field(default_factory=list)
+    lbg: list = field(default_factory=list)
+    ubg: list = field(default_factory=list)
+    extra_x: list = field(default_factory=list)
+    extra_lb: list = field(default_factory=list)
+    extra_ub: list = field(default_factory=list)
+
+
 class _Builder:
     """One NLP (objective, formulation) for one problem, reusable from many starts."""
 
@@ -179,6 +196,7 @@ class _Builder:
         self.problem = problem
         self.objective = objective
         self.formulation = formulation
+        self.minimise_max_real = minimise_max_real
         self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
         self.model = NLPModel(problem, self.free, G0, omega_n)
         self.model.tracking = tracking
@@ -186,107 +204,125 @@ class _Builder:
             raise ValueError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})")
         self.model.pi_hessian = pi_hessian
         self.log_pi = log_pi
-        m = self.model
-        nx = m.nx
-        lo, hi = _bounds(problem, gain_bound)
         self.keep = []
-        x = ca.MX.sym("x", nx)
+        x = ca.MX.sym("x", self.model.nx)
         G = self._G_symbolic(x, G0)
-        parts, lbg, ubg = [], [], []
-        extra_x, extra_lb, extra_ub = [], [], []
-        callbacks = False
         # exact: second derivatives through the callbacks (Gauss-Newton for the PI); the
         # noise gain has none, so it switches the whole NLP to limited-memory Hessians
-        exact = hessian == "exact" and problem.max_noise_gain is None
+        r = _NLPRows(exact=hessian == "exact" and problem.max_noise_gain is None)
         s_var = None
         if minimise_max_real:
             s_var = ca.MX.sym("s")
-            extra_x.append(s_var)
-            extra_lb.append(s_floor)
-            extra_ub.append(np.inf)
-        # --- eigenvalue constraints
+            r.extra_x.append(s_var)
+            r.extra_lb.append(s_floor)
+            r.extra_ub.append(np.inf)
+        self._eigen_rows(r, x, G, s_var, eps)
+        constrained = not minimise_max_real and objective != "penalty"
+        if constrained:
+            self._window_rows(r, x)
+            self._imag_row(r, x)
+        stiff = self._stiffness_symbolic(G)
+        if constrained:
+            self._stiffness_and_noise_rows(r, x, stiff)
+        f = self._objective_expr(r, x, s_var, stiff, reg)
+        self._finish(r, x, f, _bounds(problem, gain_bound), ipopt_opts)
+
+    def _eigen_rows(self, r, x, G, s_var, eps):
+        """Re lambda_i <= max_real: tracked eigenvalue rows (``eig``), or the Lyapunov equality."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        objective, formulation, minimise_max_real = self.objective, self.formulation, self.minimise_max_real
         self.lyap_sizes = []
         self.eig_slice = None
         if objective == "penalty":
             pass                        # phase 1: the eigenvalues are in the objective
         elif formulation == "eig" or minimise_max_real:
             cb = NumpyCallback("eig_rows", nx, m.n_eig, m.eig_values, m.eig_jac,
-                               m.eig_hess if exact else None)
+                               m.eig_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             rows = cb(x)
             if minimise_max_real:
-                parts.append(rows - s_var)
-                lbg += [-np.inf] * m.n_eig
-                ubg += [0.0] * m.n_eig
+                r.parts.append(rows - s_var)
+                r.lbg += [-np.inf] * m.n_eig
+                r.ubg += [0.0] * m.n_eig
             else:
-                self.eig_slice = slice(len(lbg), len(lbg) + m.n_eig)
-                parts.append(rows)
-                lbg += [-np.inf] * m.n_eig
-                ubg += [problem.max_real] * m.n_eig
+                self.eig_slice = slice(len(r.lbg), len(r.lbg) + m.n_eig)
+                r.parts.append(rows)
+                r.lbg += [-np.inf] * m.n_eig
+                r.ubg += [problem.max_real] * m.n_eig
         elif formulation == "lyapunov":
             for lp in problem.loops:
                 N = lp.n_states
                 nt = N * (N + 1) // 2
                 Lv, Rv = ca.MX.sym("L", nt), ca.MX.sym("R", nt)
-                extra_x += [Lv, Rv]
-                extra_lb += [-np.inf] * (2 * nt)
-                extra_ub += [np.inf] * (2 * nt)
+                r.extra_x += [Lv, Rv]
+                r.extra_lb += [-np.inf] * (2 * nt)
+                r.extra_ub += [np.inf] * (2 * nt)
                 Lm, Rm = self._tril(Lv, N), self._tril(Rv, N)
                 Ab = self._A_symbolic(lp, G) - problem.max_real * ca.DM.eye(N)
                 P = Lm @ Lm.T
                 F = Ab.T @ P + P @ Ab + Rm @ Rm.T + eps * ca.DM.eye(N)
-                parts.append(self._tril_vec(F, N))
-                lbg += [0.0] * nt
-                ubg += [0.0] * nt
+                r.parts.append(self._tril_vec(F, N))
+                r.lbg += [0.0] * nt
+                r.ubg += [0.0] * nt
                 self.lyap_sizes.append(N)
         else:
             raise ValueError(f"unknown formulation {formulation!r} (eig | lyapunov)")
-        # --- estimator window
-        if problem.estimator_window is not None and not minimise_max_real and objective != "penalty":
+
+    def _window_rows(self, r, x):
+        """The estimator window and the share rule (SPEC.md section 2)."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
             cb = NumpyCallback("window", nx, nw, lambda v: m.window_rows(v)[0], lambda v: m.window_rows(v)[1],
-                               m.window_hess if exact else None)
+                               m.window_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
-            parts.append(cb(x))
+            r.callbacks = True
+            r.parts.append(cb(x))
             wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
-            lbg += wl
-            ubg += wh
+            r.lbg += wl
+            r.ubg += wh
             # ... and each keeps more than half of its participation in the estimator states
             cb = NumpyCallback("share", nx, nw, lambda v: m.share_rows(v)[0], lambda v: m.share_rows(v)[1],
-                               m.share_hess if exact else None)
+                               m.share_hess if r.exact else None)
             self.keep.append(cb)
-            parts.append(cb(x))
-            lbg += [SHARE_MIN] * nw
-            ubg += [np.inf] * nw
-        # --- lowest pair's imaginary part (SPEC.md section 2: min_imag_lowest)
-        if problem.min_imag_lowest is not None and not minimise_max_real and objective != "penalty":
+            r.parts.append(cb(x))
+            r.lbg += [SHARE_MIN] * nw
+            r.ubg += [np.inf] * nw
+
+    def _imag_row(self, r, x):
+        """|Im lambda| of the lowest-frequency pair >= min_imag_lowest."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.min_imag_lowest is not None:
             cb = NumpyCallback("imag_low", nx, 1, lambda v: m.imag_rows(v)[0], lambda v: m.imag_rows(v)[1],
-                               m.imag_hess if exact else None)
+                               m.imag_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
-            parts.append(cb(x))
-            lbg.append(problem.min_imag_lowest)
-            ubg.append(np.inf)
-        # --- stiffness
-        stiff = self._stiffness_symbolic(G)
-        if problem.min_stiffness is not None and stiff is not None and not minimise_max_real \
-                and objective != "penalty":
-            parts.append(stiff)
-            lbg.append(problem.min_stiffness)
-            ubg.append(np.inf)
-        # --- noise
-        if problem.max_noise_gain is not None and not minimise_max_real and objective != "penalty":
+            r.callbacks = True
+            r.parts.append(cb(x))
+            r.lbg.append(problem.min_imag_lowest)
+            r.ubg.append(np.inf)
+
+    def _stiffness_and_noise_rows(self, r, x, stiff):
+        """B1 G_sys G_th G_pot >= min_stiffness; H2 noise gain <= max_noise_gain on every plant."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.min_stiffness is not None and stiff is not None:
+            r.parts.append(stiff)
+            r.lbg.append(problem.min_stiffness)
+            r.ubg.append(np.inf)
+        if problem.max_noise_gain is not None:
             npl = len(problem.loops)
             cb = NumpyCallback("noise", nx, npl, lambda v: m.noise(v)[0], lambda v: m.noise(v)[1])
             self.keep.append(cb)
-            callbacks = True
-            exact = False
-            parts.append(cb(x))
-            lbg += [-np.inf] * npl
-            ubg += [problem.max_noise_gain] * npl
-        # --- objective
+            r.callbacks = True
+            r.exact = False
+            r.parts.append(cb(x))
+            r.lbg += [-np.inf] * npl
+            r.ubg += [problem.max_noise_gain] * npl
+
+    def _objective_expr(self, r, x, s_var, stiff, reg):
+        """The objective: s (best_max_real), the phase-1 penalty, log PI, gain norm or -stiffness."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        objective, minimise_max_real, log_pi = self.objective, self.minimise_max_real, self.log_pi
         if minimise_max_real:
             # a small quadratic gain penalty keeps the search away from huge gains, where
             # the eigenvalue rows are badly conditioned; s_floor stops it once far enough
@@ -296,9 +332,9 @@ class _Builder:
             beta = problem.max_real - PHASE1_MARGIN
             cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty_value(v, beta),
                                lambda v: m.penalty(v, beta)[1].reshape(1, -1),
-                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if exact else None)
+                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             f = cb(x) + reg * ca.sumsqr(x)
         elif objective == "sensitivity":
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
@@ -306,21 +342,21 @@ class _Builder:
             if log_pi:
                 cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi_value(v)),
                                    lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
-                                   m.log_pi_hess if exact else None)
+                                   m.log_pi_hess if r.exact else None)
             else:
                 cb = NumpyCallback("pi", nx, 1, m.pi_value, lambda v: m.pi(v)[1].reshape(1, -1),
-                                   m.pi_hess if exact else None)
+                                   m.pi_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             f = cb(x)
         elif objective == "gain_norm":
             t = ca.MX.sym("t", nx)
-            extra_x.append(t)
-            extra_lb += [0.0] * nx
-            extra_ub += [np.inf] * nx
-            parts += [t - x, t + x]
-            lbg += [0.0] * (2 * nx)
-            ubg += [np.inf] * (2 * nx)
+            r.extra_x.append(t)
+            r.extra_lb += [0.0] * nx
+            r.extra_ub += [np.inf] * nx
+            r.parts += [t - x, t + x]
+            r.lbg += [0.0] * (2 * nx)
+            r.ubg += [np.inf] * (2 * nx)
             f = ca.sum1(t)
         elif objective == "stiffness":
             if stiff is None:
@@ -328,6 +364,13 @@ class _Builder:
             f = -stiff
         else:
             raise ValueError(objective)
+        return f
+
+    def _finish(self, r, x, f, bounds, ipopt_opts):
+        """The nlpsol of the rows, objective and bounds, with this module's IPOPT defaults."""
+        lo, hi = bounds
+        parts, lbg, ubg, extra_x, extra_lb, extra_ub = r.parts, r.lbg, r.ubg, r.extra_x, r.extra_lb, r.extra_ub
+        callbacks, exact = r.callbacks, r.exact
         self.n_extra = sum(int(v.numel()) for v in extra_x)
         X = ca.vertcat(x, *extra_x)
         self.lbx = np.concatenate([lo[self.free], extra_lb]) if extra_lb else lo[self.free]
@@ -345,7 +388,6 @@ class _Builder:
         for k, v in ipopt_opts.items():
             opts[k if "." in k else f"ipopt.{k}"] = v
         self.callbacks = callbacks
-        self.minimise_max_real = minimise_max_real
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": ca.vertcat(*parts)}, opts)
         self._g_fun = None
 
@@ -834,9 +876,8 @@ def _solve(problem: DesignProblem, **options):
         r["time_all"] = sum(p["time"] for p in phases)
         runs.append(r)
         if verbose:
-            import sys
-            print(f"  start {si}: {r['ret']} f={r['f']:.6g} viol={r['violation']:.2e} "
-                  f"it={r['iterations']}", file=sys.stderr)
+            log.info("  start %d: %s f=%.6g viol=%.2e it=%d", si, r["ret"], r["f"], r["violation"],
+                     r["iterations"])
     good = [r for r in runs if r["feasible"]]
     if good:
         best = _pick(good)

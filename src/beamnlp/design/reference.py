@@ -69,7 +69,7 @@ test of ``kkt.kkt_check``, since neither stop is a KKT test; without it the poin
 """
 from __future__ import annotations
 
-import sys
+import logging
 import time
 from dataclasses import dataclass, fields
 
@@ -78,6 +78,8 @@ import numpy as np
 from ..spectral.eigen import derivatives, eigen, sensitivity
 from .nlp_model import _share_and_grad
 from .problem import DesignProblem, DesignResult, estimator_eigenvalues, make_result
+
+log = logging.getLogger(__name__)
 
 #: the share rows' bound (``Options.share_rows``): > 1/2 with a margin, as IPOPT's ``nlp.SHARE_MIN``
 SHARE_MIN = 0.51
@@ -452,7 +454,7 @@ class _Evaluator:
 # ---------------------------------------------------------------------- the solver
 def _progress(opts, msg):
     if opts.verbose:
-        print(f"  reference: {msg}", file=sys.stderr)
+        log.info("reference: %s", msg)
 
 
 def _free_and_weights(problem, opts):

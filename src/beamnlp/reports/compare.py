@@ -15,7 +15,7 @@ Every solver runs with single-threaded BLAS (``design.nlp_threads``), the same f
 """
 from __future__ import annotations
 
-import sys
+import logging
 from dataclasses import replace
 from pathlib import Path
 
@@ -27,6 +27,8 @@ from ..design.solvers import solve
 from ..jsonio import write_json
 from ..loop.closedloop import ClosedLoop
 from ..plant.model import preset
+
+log = logging.getLogger(__name__)
 
 SOLVERS = ("ipopt", "reference", "scipy")
 SWEEP = (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
@@ -41,7 +43,7 @@ def available_solvers(requested=SOLVERS) -> list:
                         "scipy": "beamnlp.design.scipy_solver"}[s])
             out.append(s)
         except ImportError:
-            print(f"compare: solver {s} not available, skipped", file=sys.stderr)
+            log.warning("compare: solver %s not available, skipped", s)
     return out
 
 
@@ -71,7 +73,8 @@ def _solve_task(task) -> dict:
             res = solve(problem, solver)
     except InputError:
         raise
-    except Exception as exc:        # a solver crash is a result of the comparison, not a crash of it
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        # a numerical crash of a solver is a result of the comparison, not a crash of it
         res = _crashed(problem, solver, f"crashed: {exc!r}")
     return _row(problem, res)
 
@@ -95,8 +98,8 @@ def _solve_all(jobs, progress, workers, scheduler) -> list:
                 raise row.exception
             row = _row(p, _crashed(p, s, f"task failed: {row.error}"))
         if progress:
-            print(f"compare: {label}: {s}: {row['status']}, PI {row['pi']:.4g}, "
-                  f"max Re {row['max_real_recomputed']:.4g}, {row['wall_time_s']:.2f} s", file=sys.stderr)
+            log.info("compare: %s: %s: %s, PI %.4g, max Re %.4g, %.2f s", label, s, row["status"], row["pi"],
+                     row["max_real_recomputed"], row["wall_time_s"])
         out.append(row)
     return out
 
