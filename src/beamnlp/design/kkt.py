@@ -80,50 +80,9 @@ def kkt_check(problem: DesignProblem, G, gain_bound: float | None = None, *,
         return KKTCheck(False, np.inf, 0, len(free), "non-finite gains")
     if problem.max_noise_gain is not None:
         return KKTCheck(False, np.nan, 0, len(free), "no derivative of the noise-gain bound here")
-    b = problem.max_real
-    grads = []                                  # gradients of the active c_i <= 0 (all gains)
-    grad_f = None
-    for li, loop in enumerate(problem.loops):
-        spec = eigen(loop.A(G))
-        if spec.repeated:
-            return KKTCheck(False, np.nan, 0, len(free), "repeated eigenvalues (no derivatives)")
-        der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=(li == 0))
-        lam = spec.values
-        est = []
-        if li == 0:
-            est, _ = estimator_eigenvalues(loop, spec) if (problem.estimator_window is not None or
-                                                           problem.min_imag_lowest is not None) else ([], None)
-            if problem.objective == "sensitivity":
-                sens = sensitivity(G, spec, der, gradient=True)
-                if sens.grad is None or not np.isfinite(sens.pi) or sens.pi <= 0:
-                    return KKTCheck(False, np.nan, 0, len(free), "no PI gradient")
-                grad_f = sens.grad / sens.pi
-        for j in spec.distinct:
-            if lam[j].real >= b - ACTIVE_TOL:
-                grads.append(der.d1[j].real)
-        if li == 0 and problem.estimator_window is not None:
-            lo, hi = problem.estimator_window
-            dAl = loop.dA(G)
-            edges = np.linspace(hi, lo, len(est) + 1)
-            rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
-            for j in est:
-                if split_window:
-                    lo, hi = float(edges[rank[j] + 1]), float(edges[rank[j]])
-                v, gs = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
-                if v <= SHARE_MIN + ACTIVE_TOL:
-                    grads.append(-np.asarray(gs, dtype=float))
-                if lam[j].real >= hi - ACTIVE_TOL:
-                    grads.append(der.d1[j].real)
-                if lam[j].real <= lo + ACTIVE_TOL:
-                    grads.append(-der.d1[j].real)
-        if li == 0 and problem.min_imag_lowest is not None:
-            im = lowest_pair_imag(spec, est)
-            if im <= problem.min_imag_lowest + ACTIVE_TOL:
-                cand = [j for j in spec.distinct if j not in est and lam[j].imag > 1e-9]
-                jl = min(cand, key=lambda j: lam[j].imag) if cand else None
-                if jl is None:
-                    return KKTCheck(False, np.nan, 0, len(free), "no oscillatory pair left")
-                grads.append(-der.d1[jl].imag)
+    grads, grad_f, why = _spectral_rows(problem, G, split_window)
+    if why:
+        return KKTCheck(False, np.nan, 0, len(free), why)
     loop = problem.loop
     kgrad = None
     if "Thm" in loop.structure.position:
@@ -165,6 +124,56 @@ def kkt_check(problem: DesignProblem, G, gain_bound: float | None = None, *,
     ok = r <= KKT_TOL
     return KKTCheck(ok, r, len(grads), len(free),
                     "" if ok else f"stationarity residual {r:.3g} > {KKT_TOL:g}")
+
+
+def _spectral_rows(problem: DesignProblem, G, split_window: bool):
+    """(gradients of the active eigenvalue, window, share and floor rows as c <= 0, the log-PI
+    gradient or None, a reason when no certificate is possible)."""
+    b = problem.max_real
+    grads = []                                  # gradients of the active c_i <= 0 (all gains)
+    grad_f = None
+    for li, loop in enumerate(problem.loops):
+        spec = eigen(loop.A(G))
+        if spec.repeated:
+            return [], None, "repeated eigenvalues (no derivatives)"
+        der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=(li == 0))
+        lam = spec.values
+        est = []
+        if li == 0:
+            est, _ = estimator_eigenvalues(loop, spec) if (problem.estimator_window is not None or
+                                                           problem.min_imag_lowest is not None) else ([], None)
+            if problem.objective == "sensitivity":
+                sens = sensitivity(G, spec, der, gradient=True)
+                if sens.grad is None or not np.isfinite(sens.pi) or sens.pi <= 0:
+                    return [], None, "no PI gradient"
+                grad_f = sens.grad / sens.pi
+        for j in spec.distinct:
+            if lam[j].real >= b - ACTIVE_TOL:
+                grads.append(der.d1[j].real)
+        if li == 0 and problem.estimator_window is not None:
+            lo, hi = problem.estimator_window
+            dAl = loop.dA(G)
+            edges = np.linspace(hi, lo, len(est) + 1)
+            rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
+            for j in est:
+                if split_window:
+                    lo, hi = float(edges[rank[j] + 1]), float(edges[rank[j]])
+                v, gs = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
+                if v <= SHARE_MIN + ACTIVE_TOL:
+                    grads.append(-np.asarray(gs, dtype=float))
+                if lam[j].real >= hi - ACTIVE_TOL:
+                    grads.append(der.d1[j].real)
+                if lam[j].real <= lo + ACTIVE_TOL:
+                    grads.append(-der.d1[j].real)
+        if li == 0 and problem.min_imag_lowest is not None:
+            im = lowest_pair_imag(spec, est)
+            if im <= problem.min_imag_lowest + ACTIVE_TOL:
+                cand = [j for j in spec.distinct if j not in est and lam[j].imag > 1e-9]
+                jl = min(cand, key=lambda j: lam[j].imag) if cand else None
+                if jl is None:
+                    return [], None, "no oscillatory pair left"
+                grads.append(-der.d1[jl].imag)
+    return grads, grad_f, ""
 
 
 def _gain_bounds(problem: DesignProblem, gain_bound):
