@@ -43,7 +43,9 @@ restoration with a constraint still violated, from every start; then the result'
 """
 from __future__ import annotations
 
+import logging
 import time
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -53,13 +55,10 @@ from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 from .problem import DesignProblem, make_result
 
-__all__ = ["solve", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+log = logging.getLogger(__name__)
 
-#: options this module understands; anything else in solver_options goes to IPOPT
-OWN_OPTIONS = ("formulation", "phase1", "multistart", "seed", "lyapunov_eps", "noise_bandwidth",
-               "verbose", "gain_bound", "hessian", "phase1_hessian", "tracking", "log_pi", "pi_hessian",
-               "fallback", "strategy", "gauss_newton_max_iter",
-               "phase1_reg")
+__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
 #: badly conditioned; a design tool keeps gains realisable on an analog computer anyway.
@@ -72,6 +71,48 @@ PI_HESSIANS = ("exact", "gauss-newton")
 SHARE_MIN = 0.51
 #: phase 1 pushes every eigenvalue this far (1/s) left of max_real, so phase 2 starts inside
 PHASE1_MARGIN = 0.2
+
+
+@dataclass
+class IpoptRun:
+    """One IPOPT run (``_Builder.run``) and what ``_assess`` / ``_solve`` learn about it.
+
+    Fields are read by attribute; the mapping access (``run["f"]``, ``run.get``, ``update``)
+    is kept for the strategy code and its tests that were written against the former dict."""
+
+    x: np.ndarray                     # the free gains at the end
+    G: np.ndarray                     # the full gain vector
+    f: float                          # the NLP's objective (log PI, gain norm, -stiffness)
+    ret: str                          # IPOPT's return status (or "error: ...")
+    iterations: int
+    time: float                       # wall time of the run (s)
+    t_eval: float = 0.0               # of which in function evaluations (CasADi's count)
+    violation: float = np.inf         # max constraint violation at the end
+    nfev: int = 0
+    s: float | None = None            # the spectral-abscissa variable (best_max_real only)
+    best_iterate: tuple | None = None  # (f, G) of the best feasible accepted iterate
+    #: set by _assess: the independent feasibility check, and the status hint
+    feasible: bool = False
+    hint: str = ""
+    label: str | None = None
+    #: set by _solve: the start, the phases that led here, totals over them
+    start_index: int = -1
+    phases: list = field(default_factory=list)
+    iterations_all: int = 0
+    time_all: float = 0.0
+
+    def __getitem__(self, k):
+        return getattr(self, k)
+
+    def __setitem__(self, k, v):
+        setattr(self, k, v)
+
+    def get(self, k, default=None):
+        return getattr(self, k, default)
+
+    def update(self, d: dict):
+        for k, v in d.items():
+            setattr(self, k, v)
 
 
 def free_gains(problem: DesignProblem, objective: str | None = None):
@@ -130,6 +171,20 @@ def _undegenerate(model, x):
     return x
 
 
+@dataclass
+class _NLPRows:
+    """The constraint rows, extra variables and Hessian mode an NLP is built from (``_Builder``)."""
+
+    exact: bool
+    callbacks: bool = False
+    parts: list = field(default_factory=list)
+    lbg: list = field(default_factory=list)
+    ubg: list = field(default_factory=list)
+    extra_x: list = field(default_factory=list)
+    extra_lb: list = field(default_factory=list)
+    extra_ub: list = field(default_factory=list)
+
+
 class _Builder:
     """One NLP (objective, formulation) for one problem, reusable from many starts."""
 
@@ -141,6 +196,7 @@ class _Builder:
         self.problem = problem
         self.objective = objective
         self.formulation = formulation
+        self.minimise_max_real = minimise_max_real
         self.free, G0, self.sys_fixed = free_gains(problem, "stiffness" if minimise_max_real else objective)
         self.model = NLPModel(problem, self.free, G0, omega_n)
         self.model.tracking = tracking
@@ -148,115 +204,137 @@ class _Builder:
             raise ValueError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})")
         self.model.pi_hessian = pi_hessian
         self.log_pi = log_pi
-        m = self.model
-        nx = m.nx
-        lo, hi = _bounds(problem, gain_bound)
         self.keep = []
-        x = ca.MX.sym("x", nx)
+        x = ca.MX.sym("x", self.model.nx)
         G = self._G_symbolic(x, G0)
-        parts, lbg, ubg = [], [], []
-        extra_x, extra_lb, extra_ub = [], [], []
-        callbacks = False
         # exact: second derivatives through the callbacks (Gauss-Newton for the PI); the
         # noise gain has none, so it switches the whole NLP to limited-memory Hessians
-        exact = hessian == "exact" and problem.max_noise_gain is None
+        r = _NLPRows(exact=hessian == "exact" and problem.max_noise_gain is None)
         s_var = None
         if minimise_max_real:
             s_var = ca.MX.sym("s")
-            extra_x.append(s_var)
-            extra_lb.append(s_floor)
-            extra_ub.append(np.inf)
-        # --- eigenvalue constraints
+            r.extra_x.append(s_var)
+            r.extra_lb.append(s_floor)
+            r.extra_ub.append(np.inf)
+        self._eigen_rows(r, x, G, s_var, eps)
+        constrained = not minimise_max_real and objective != "penalty"
+        if constrained:
+            self._window_rows(r, x)
+            self._imag_row(r, x)
+        stiff = self._stiffness_symbolic(G)
+        if constrained:
+            self._peak_rows(r, G, G0)
+            self._stiffness_and_noise_rows(r, x, stiff)
+        f = self._objective_expr(r, x, s_var, stiff, reg)
+        self._finish(r, x, f, _bounds(problem, gain_bound), ipopt_opts)
+
+    def _eigen_rows(self, r, x, G, s_var, eps):
+        """Re lambda_i <= max_real: tracked eigenvalue rows (``eig``), or the Lyapunov equality."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        objective, formulation, minimise_max_real = self.objective, self.formulation, self.minimise_max_real
         self.lyap_sizes = []
         self.eig_slice = None
         if objective == "penalty":
             pass                        # phase 1: the eigenvalues are in the objective
         elif formulation == "eig" or minimise_max_real:
             cb = NumpyCallback("eig_rows", nx, m.n_eig, m.eig_values, m.eig_jac,
-                               m.eig_hess if exact else None)
+                               m.eig_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             rows = cb(x)
             if minimise_max_real:
-                parts.append(rows - s_var)
-                lbg += [-np.inf] * m.n_eig
-                ubg += [0.0] * m.n_eig
+                r.parts.append(rows - s_var)
+                r.lbg += [-np.inf] * m.n_eig
+                r.ubg += [0.0] * m.n_eig
             else:
-                self.eig_slice = slice(len(lbg), len(lbg) + m.n_eig)
-                parts.append(rows)
-                lbg += [-np.inf] * m.n_eig
-                ubg += [problem.max_real] * m.n_eig
+                self.eig_slice = slice(len(r.lbg), len(r.lbg) + m.n_eig)
+                r.parts.append(rows)
+                r.lbg += [-np.inf] * m.n_eig
+                r.ubg += [problem.max_real] * m.n_eig
         elif formulation == "lyapunov":
             for lp in problem.loops:
                 N = lp.n_states
                 nt = N * (N + 1) // 2
                 Lv, Rv = ca.MX.sym("L", nt), ca.MX.sym("R", nt)
-                extra_x += [Lv, Rv]
-                extra_lb += [-np.inf] * (2 * nt)
-                extra_ub += [np.inf] * (2 * nt)
+                r.extra_x += [Lv, Rv]
+                r.extra_lb += [-np.inf] * (2 * nt)
+                r.extra_ub += [np.inf] * (2 * nt)
                 Lm, Rm = self._tril(Lv, N), self._tril(Rv, N)
                 Ab = self._A_symbolic(lp, G) - problem.max_real * ca.DM.eye(N)
                 P = Lm @ Lm.T
                 F = Ab.T @ P + P @ Ab + Rm @ Rm.T + eps * ca.DM.eye(N)
-                parts.append(self._tril_vec(F, N))
-                lbg += [0.0] * nt
-                ubg += [0.0] * nt
+                r.parts.append(self._tril_vec(F, N))
+                r.lbg += [0.0] * nt
+                r.ubg += [0.0] * nt
                 self.lyap_sizes.append(N)
         else:
             raise ValueError(f"unknown formulation {formulation!r} (eig | lyapunov)")
-        # --- estimator window
-        if problem.estimator_window is not None and not minimise_max_real and objective != "penalty":
+
+    def _window_rows(self, r, x):
+        """The estimator window and the share rule (SPEC.md section 2)."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
             cb = NumpyCallback("window", nx, nw, lambda v: m.window_rows(v)[0], lambda v: m.window_rows(v)[1],
-                               m.window_hess if exact else None)
+                               m.window_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
-            parts.append(cb(x))
+            r.callbacks = True
+            r.parts.append(cb(x))
             wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
-            lbg += wl
-            ubg += wh
+            r.lbg += wl
+            r.ubg += wh
             # ... and each keeps more than half of its participation in the estimator states
             cb = NumpyCallback("share", nx, nw, lambda v: m.share_rows(v)[0], lambda v: m.share_rows(v)[1],
-                               m.share_hess if exact else None)
+                               m.share_hess if r.exact else None)
             self.keep.append(cb)
-            parts.append(cb(x))
-            lbg += [SHARE_MIN] * nw
-            ubg += [np.inf] * nw
-        # --- lowest pair's imaginary part (SPEC.md section 2: min_imag_lowest)
-        if problem.min_imag_lowest is not None and not minimise_max_real and objective != "penalty":
+            r.parts.append(cb(x))
+            r.lbg += [SHARE_MIN] * nw
+            r.ubg += [np.inf] * nw
+
+    def _imag_row(self, r, x):
+        """|Im lambda| of the lowest-frequency pair >= min_imag_lowest."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.min_imag_lowest is not None:
             cb = NumpyCallback("imag_low", nx, 1, lambda v: m.imag_rows(v)[0], lambda v: m.imag_rows(v)[1],
-                               m.imag_hess if exact else None)
+                               m.imag_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
-            parts.append(cb(x))
-            lbg.append(problem.min_imag_lowest)
-            ubg.append(np.inf)
-        # --- peak |V_a| along a named manoeuvre (constraints.peak_command, design/nlp_peak.py)
-        if problem.peak_command is not None and not minimise_max_real and objective != "penalty":
-            from .nlp_peak import peak_rows
-            rows, lo_pk, hi_pk, fpk = peak_rows(problem, G, G0)
-            self.keep.append(fpk)
-            parts.append(rows)
-            lbg += lo_pk
-            ubg += hi_pk
-        # --- stiffness
-        stiff = self._stiffness_symbolic(G)
-        if problem.min_stiffness is not None and stiff is not None and not minimise_max_real \
-                and objective != "penalty":
-            parts.append(stiff)
-            lbg.append(problem.min_stiffness)
-            ubg.append(np.inf)
-        # --- noise
-        if problem.max_noise_gain is not None and not minimise_max_real and objective != "penalty":
+            r.callbacks = True
+            r.parts.append(cb(x))
+            r.lbg.append(problem.min_imag_lowest)
+            r.ubg.append(np.inf)
+
+    def _peak_rows(self, r, G, G0):
+        """peak |V_a| along a named manoeuvre (constraints.peak_command, design/nlp_peak.py)."""
+        if self.problem.peak_command is None:
+            return
+        from .nlp_peak import peak_rows
+        rows, lo_pk, hi_pk, fpk = peak_rows(self.problem, G, G0)
+        self.keep.append(fpk)
+        r.parts.append(rows)
+        r.lbg += lo_pk
+        r.ubg += hi_pk
+
+    def _stiffness_and_noise_rows(self, r, x, stiff):
+        """B1 G_sys G_th G_pot >= min_stiffness; H2 noise gain <= max_noise_gain on every plant."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        if problem.min_stiffness is not None and stiff is not None:
+            r.parts.append(stiff)
+            r.lbg.append(problem.min_stiffness)
+            r.ubg.append(np.inf)
+        if problem.max_noise_gain is not None:
             npl = len(problem.loops)
             cb = NumpyCallback("noise", nx, npl, lambda v: m.noise(v)[0], lambda v: m.noise(v)[1])
             self.keep.append(cb)
-            callbacks = True
-            exact = False
-            parts.append(cb(x))
-            lbg += [-np.inf] * npl
-            ubg += [problem.max_noise_gain] * npl
-        # --- objective
+            r.callbacks = True
+            r.exact = False
+            r.parts.append(cb(x))
+            r.lbg += [-np.inf] * npl
+            r.ubg += [problem.max_noise_gain] * npl
+
+    def _objective_expr(self, r, x, s_var, stiff, reg):
+        """The objective: s (best_max_real), the phase-1 penalty, log PI, gain norm or -stiffness."""
+        problem, m, nx = self.problem, self.model, self.model.nx
+        objective, minimise_max_real, log_pi = self.objective, self.minimise_max_real, self.log_pi
         if minimise_max_real:
             # a small quadratic gain penalty keeps the search away from huge gains, where
             # the eigenvalue rows are badly conditioned; s_floor stops it once far enough
@@ -266,9 +344,9 @@ class _Builder:
             beta = problem.max_real - PHASE1_MARGIN
             cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty_value(v, beta),
                                lambda v: m.penalty(v, beta)[1].reshape(1, -1),
-                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if exact else None)
+                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             f = cb(x) + reg * ca.sumsqr(x)
         elif objective == "sensitivity":
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
@@ -276,21 +354,21 @@ class _Builder:
             if log_pi:
                 cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi_value(v)),
                                    lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
-                                   m.log_pi_hess if exact else None)
+                                   m.log_pi_hess if r.exact else None)
             else:
                 cb = NumpyCallback("pi", nx, 1, m.pi_value, lambda v: m.pi(v)[1].reshape(1, -1),
-                                   m.pi_hess if exact else None)
+                                   m.pi_hess if r.exact else None)
             self.keep.append(cb)
-            callbacks = True
+            r.callbacks = True
             f = cb(x)
         elif objective == "gain_norm":
             t = ca.MX.sym("t", nx)
-            extra_x.append(t)
-            extra_lb += [0.0] * nx
-            extra_ub += [np.inf] * nx
-            parts += [t - x, t + x]
-            lbg += [0.0] * (2 * nx)
-            ubg += [np.inf] * (2 * nx)
+            r.extra_x.append(t)
+            r.extra_lb += [0.0] * nx
+            r.extra_ub += [np.inf] * nx
+            r.parts += [t - x, t + x]
+            r.lbg += [0.0] * (2 * nx)
+            r.ubg += [np.inf] * (2 * nx)
             f = ca.sum1(t)
         elif objective == "stiffness":
             if stiff is None:
@@ -298,6 +376,13 @@ class _Builder:
             f = -stiff
         else:
             raise ValueError(objective)
+        return f
+
+    def _finish(self, r, x, f, bounds, ipopt_opts):
+        """The nlpsol of the rows, objective and bounds, with this module's IPOPT defaults."""
+        lo, hi = bounds
+        parts, lbg, ubg, extra_x, extra_lb, extra_ub = r.parts, r.lbg, r.ubg, r.extra_x, r.extra_lb, r.extra_ub
+        callbacks, exact = r.callbacks, r.exact
         self.n_extra = sum(int(v.numel()) for v in extra_x)
         X = ca.vertcat(x, *extra_x)
         self.lbx = np.concatenate([lo[self.free], extra_lb]) if extra_lb else lo[self.free]
@@ -315,7 +400,6 @@ class _Builder:
         for k, v in ipopt_opts.items():
             opts[k if "." in k else f"ipopt.{k}"] = v
         self.callbacks = callbacks
-        self.minimise_max_real = minimise_max_real
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": ca.vertcat(*parts)}, opts)
         self._g_fun = None
 
@@ -424,10 +508,10 @@ class _Builder:
         self._best = self._best_checked()
         xg = X[:self.model.nx]
         viol = self._violation(g, ubg)
-        return {"x": xg, "G": self.model.embed(xg), "f": f, "ret": ret, "iterations": iters,
-                "time": wall, "t_eval": min(t_eval, wall), "violation": viol, "nfev": self.model.evals - ev0,
-                "s": float(X[self.model.nx]) if self.minimise_max_real else None,
-                "best_iterate": self._best}
+        return IpoptRun(x=xg, G=self.model.embed(xg), f=f, ret=ret, iterations=iters, time=wall,
+                        t_eval=min(t_eval, wall), violation=viol, nfev=self.model.evals - ev0,
+                        s=float(X[self.model.nx]) if self.minimise_max_real else None,
+                        best_iterate=self._best)
 
     def objective_value(self, x) -> float:
         """The NLP's objective at gains x (log PI, gain norm or -stiffness), in numpy."""
@@ -485,20 +569,6 @@ def _phase1(problem, pre, G):
     return (r1["G"] if np.all(np.isfinite(r1["G"])) else G), r1
 
 
-def _check_own_options(problem, strategy, gn_iter, pi_hessian):
-    """One ConfigError (exit 2) naming ``solver_options.<key>`` for a bad strategy option."""
-    from ..errors import ConfigError
-    if strategy not in STRATEGIES:
-        raise ConfigError(f"unknown strategy {strategy!r} (one of {', '.join(STRATEGIES)})",
-                          file=problem.source, key="solver_options.strategy")
-    if pi_hessian not in PI_HESSIANS:
-        raise ConfigError(f"unknown pi_hessian {pi_hessian!r} ({' | '.join(PI_HESSIANS)})",
-                          file=problem.source, key="solver_options.pi_hessian")
-    if isinstance(gn_iter, bool) or not isinstance(gn_iter, (int, np.integer)) or gn_iter < 1:
-        raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {gn_iter!r}",
-                          file=problem.source, key="solver_options.gauss_newton_max_iter")
-
-
 def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     """Phase-2 runs of one start; returns (the best run, every run in order).
 
@@ -537,12 +607,12 @@ def _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder):
     two = main.objective == "sensitivity" and main.model.pi_hessian == "exact" and main.hessian == "exact"
     if not two or strategy == "exact-first":
         r = exact()
-        if two and fallback and r["hint"] != "optimal":
+        if two and fallback and not _succeeded(r):
             gauss_newton_then_polish("fallback, Gauss-Newton PI Hessian")
     else:
         gauss_newton_then_polish("Gauss-Newton PI Hessian")
         good = [c for c in cands if c["feasible"]]
-        if not good or _pick(good)["hint"] != "optimal":
+        if not good or not _succeeded(_pick(good)):
             # nothing certified, or the certified polish is worse than an uncertified point
             # (phase 1 moved it into another basin): the exact run from Gs as well
             exact("exact Hessian")
@@ -557,11 +627,16 @@ def _pick(runs):
     Runs with a non-finite objective count only when no run has a finite one."""
     finite = [r for r in runs if np.isfinite(r["f"])]
     if not finite:
-        return min(runs, key=lambda r: r["hint"] != "optimal")
+        return min(runs, key=lambda r: not _succeeded(r))
     runs = finite
     f_best = min(r["f"] for r in runs)
     near = [r for r in runs if r["f"] <= f_best + 1e-6 * max(1.0, abs(f_best))]
-    return min(near, key=lambda r: (r["hint"] != "optimal", r["f"]))
+    return min(near, key=lambda r: (not _succeeded(r), r["f"]))
+
+
+def _succeeded(r) -> bool:
+    """IPOPT's strict test (Solve_Succeeded) on a feasible run: what the strategies aim for."""
+    return r["hint"] == "optimal" and r["ret"] == "Solve_Succeeded"
 
 
 def _assess(problem, builder, r):
@@ -595,25 +670,107 @@ def _max_real(problem, G) -> float:
     return max(float(np.max(np.linalg.eigvals(lp.A(G)).real)) for lp in problem.loops)
 
 
+#: IPOPT's own convergence tests (its KKT test at ``tol``, or at ``acceptable_tol`` for
+#: ``acceptable_iter`` iterations); ``make_result`` adds the independent KKT certificate
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
 def _hint(ret: str, feasible: bool) -> str:
-    if ret == "Solve_Succeeded" and feasible:
+    if ret in CONVERGED and feasible:
         return "optimal"
     if ret in ("Infeasible_Problem_Detected", "Restoration_Failed") and not feasible:
         return "infeasible"
-    return "feasible" if feasible else "failed"
+    if ret.startswith("error:"):
+        return "failed"
+    return "feasible" if feasible else "not_converged"
 
 
-def _split_options(problem: DesignProblem, options: dict):
-    opts = dict(problem.solver_options or {})
-    opts.update(options)
-    own = {k: opts.pop(k) for k in list(opts) if k in OWN_OPTIONS}
-    return own, opts
+@dataclass
+class IpoptOptions:
+    """Settings of ``solve`` (``solver_options`` of the design config, or keywords), in the
+    style of the reference iterator's ``reference.Options``. Every other key of
+    ``solver_options`` that no solver of the project knows is an IPOPT option (``ipopt``);
+    keys of the other solvers (scipy's ``maxiter``/``ftol``, the reference's fields and its
+    ``reference:`` mapping) are theirs and skipped here. An IPOPT option IPOPT does not know is
+    a ConfigError naming ``solver_options.<key>`` (exit 2)."""
+
+    formulation: str = "eig"
+    #: phase 1 (None: on, except for min gain norm with the window or the floor, see _solve)
+    phase1: bool | None = None
+    phase1_hessian: str = "limited-memory"
+    phase1_reg: float = 0.0
+    hessian: str = "exact"
+    #: |G| bound of the gains without a configured bound (None: off)
+    gain_bound: float | None = DEFAULT_GAIN_BOUND
+    #: random starts / seed of this solve (None: the config's ``multistart``)
+    multistart: int | None = None
+    seed: int | None = None
+    tracking: bool = True
+    log_pi: bool = True
+    pi_hessian: str = "exact"
+    strategy: str = "gauss-newton-first"
+    gauss_newton_max_iter: int = 100            # GAUSS_NEWTON_MAX_ITER
+    fallback: bool = True
+    lyapunov_eps: float = 1e-3
+    noise_bandwidth: float = NOISE_BANDWIDTH_RAD_S
+    verbose: bool = False
+    #: no feasible start: gather the evidence an ``infeasible`` status needs (10 NLP runs)
+    infeasibility_evidence: bool = True
+    #: IPOPT's own options (``max_iter``, ``tol`` ...)
+    ipopt: dict = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, problem: DesignProblem, options: dict | None = None) -> "IpoptOptions":
+        from ..errors import ConfigError
+        from .options_check import other_solver_keys
+
+        opts = dict(problem.solver_options or {})
+        opts.update(options or {})
+        known = {f.name for f in fields(cls)} - {"ipopt"}
+        mine = {k: opts.pop(k) for k in list(opts) if k in known}
+        others = other_solver_keys()
+        ipopt = {k: v for k, v in opts.items() if k not in others and k != "reference"}
+        o = cls(**mine, ipopt=ipopt)
+        if o.phase1 is None:
+            with_rows = problem.estimator_window is not None or problem.min_imag_lowest is not None
+            o.phase1 = not (problem.objective == "gain_norm" and with_rows)
+        o.multistart = int(problem.multistart if o.multistart is None else o.multistart)
+        o.seed = int(problem.seed if o.seed is None else o.seed)
+        o.gain_bound = None if o.gain_bound is None else float(o.gain_bound)
+        choices = {"formulation": ("eig", "lyapunov"), "strategy": STRATEGIES, "pi_hessian": PI_HESSIANS,
+                   "hessian": ("exact", "limited-memory"), "phase1_hessian": ("exact", "limited-memory")}
+        for k, vals in choices.items():
+            if getattr(o, k) not in vals:
+                raise ConfigError(f"unknown {k} {getattr(o, k)!r} (one of {', '.join(vals)})",
+                                  file=problem.source, key=f"solver_options.{k}")
+        g = o.gauss_newton_max_iter
+        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 1:
+            raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
+                              file=problem.source, key="solver_options.gauss_newton_max_iter")
+        if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
+            o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
+        return o
+
+
+def _name_rejected_option(problem: DesignProblem, ipopt_opts: dict):
+    """The NLP build failed with IPOPT options given: find the one IPOPT rejects (each alone on
+    a one-variable NLP) and raise a ConfigError naming it; return if all are accepted."""
+    from ..errors import ConfigError
+    x = ca.MX.sym("x")
+    for k, v in ipopt_opts.items():
+        try:
+            ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
+                      {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                       (k if "." in k else f"ipopt.{k}"): v})(x0=1.0)
+        except RuntimeError as exc:
+            raise ConfigError(f"IPOPT rejected this option: {str(exc).splitlines()[-1][:200]}",
+                              file=problem.source, key=f"solver_options.{k}") from None
 
 
 def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     """Own feasibility check of a gain vector, on every plant, with every configured constraint."""
     from .problem import evaluate
-    ok = evaluate(problem, G, tol=tol)[0]
+    ok = evaluate(problem, G, tol=tol).feasible
     if ok and problem.max_noise_gain is not None:
         om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
         ok = all(noise_gain(lp, G, om) <= problem.max_noise_gain * (1 + 1e-6) + tol for lp in problem.loops)
@@ -645,6 +802,20 @@ def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_B
     return best
 
 
+def infeasibility_evidence(problem: DesignProblem, starts=(), *, seed: int = 0, gain_bound=DEFAULT_GAIN_BOUND,
+                           **ipopt_opts) -> dict:
+    """The evidence an ``infeasible`` status needs (``problem.make_result``): the smallest
+    max Re(lambda) ``best_max_real`` reaches from ``starts`` padded with seeded random starts to
+    at least MIN_EVIDENCE_STARTS. Returns {"best_max_real", "starts", "gains", "bound", "ipopt_status"}."""
+    from .problem import MIN_EVIDENCE_STARTS
+    starts = [np.asarray(G, dtype=float) for G in starts if np.all(np.isfinite(G))]
+    if len(starts) < MIN_EVIDENCE_STARTS:
+        starts += random_starts(problem, MIN_EVIDENCE_STARTS - len(starts), seed + 104729)
+    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, **ipopt_opts)
+    return {"best_max_real": float(mr), "starts": len(starts), "gains": problem.loop.gains_dict(Gb),
+            "bound": problem.max_real, "ipopt_status": ret}
+
+
 def solve(problem: DesignProblem, **options):
     """Design gains for ``problem`` with IPOPT (see ``_solve``), with single-threaded BLAS."""
     from .nlp_threads import single_thread_blas
@@ -663,47 +834,25 @@ def _solve(problem: DesignProblem, **options):
     noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
-    own, ipopt_opts = _split_options(problem, options)
-    formulation = own.get("formulation", "eig")
-    # phase 1 minimises the Re-rows' penalty only. For min gain norm with the window or the
-    # floor it lands where phase 2 cannot recover them (measured on configs/thesis: example
-    # Maximum_Iterations_Exceeded from the phase-1 point, Solve_Succeeded in 34 iterations from
-    # the start itself); the gain-norm NLP needs no feasible start, so it starts at the start
-    with_rows = problem.estimator_window is not None or problem.min_imag_lowest is not None
-    phase1 = bool(own.get("phase1", not (problem.objective == "gain_norm" and with_rows)))
-    count = int(own.get("multistart", problem.multistart))
-    seed = int(own.get("seed", problem.seed))
-    omega_n = float(own.get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))
-    eps = float(own.get("lyapunov_eps", 1e-3))
-    verbose = bool(own.get("verbose", False))
-    gb = own.get("gain_bound", DEFAULT_GAIN_BOUND)
-    gb = None if gb is None else float(gb)
-    hessian = own.get("hessian", "exact")
-    variant = {"tracking": bool(own.get("tracking", True)), "log_pi": bool(own.get("log_pi", True)),
-               "pi_hessian": str(own.get("pi_hessian", "exact"))}
-    strategy = str(own.get("strategy", "gauss-newton-first"))
-    gn_iter = own.get("gauss_newton_max_iter", GAUSS_NEWTON_MAX_ITER)
-    _check_own_options(problem, strategy, gn_iter, variant["pi_hessian"])
-    gn_iter = int(gn_iter)
-    if "max_iter" in ipopt_opts:             # a user's iteration cap caps this stage too
-        gn_iter = min(gn_iter, int(ipopt_opts["max_iter"]))
+    o = IpoptOptions.build(problem, options)
+    ipopt_opts, formulation, omega_n, eps, gb, hessian = o.ipopt, o.formulation, o.noise_bandwidth, \
+        o.lyapunov_eps, o.gain_bound, o.hessian
+    phase1, count, seed, verbose = o.phase1, o.multistart, o.seed, o.verbose
+    variant = {"tracking": o.tracking, "log_pi": o.log_pi, "pi_hessian": o.pi_hessian}
+    strategy, gn_iter = o.strategy, o.gauss_newton_max_iter
     obj = problem.objective
     try:
         main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
                         **variant)
         pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                       hessian=own.get("phase1_hessian", "limited-memory"),
-                       reg=float(own.get("phase1_reg", 0.0)), **variant) if phase1 else None
+                       hessian=o.phase1_hessian, reg=float(o.phase1_reg), **variant) if phase1 else None
     except (ValueError, RuntimeError) as exc:
-        if "option" in str(exc).lower() and ipopt_opts:
-            from ..errors import ConfigError
-            raise ConfigError(f"IPOPT rejected an option of {sorted(ipopt_opts)}: "
-                              f"{str(exc).splitlines()[-1][:200]}", file=problem.source,
-                              key="solver_options") from None
+        if ipopt_opts:
+            _name_rejected_option(problem, ipopt_opts)
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
     starts = [problem.start_vector()] + random_starts(problem, count, seed)
-    fallback = bool(own.get("fallback", True))
+    fallback = bool(o.fallback)
     alt = []
 
     def alt_builder():
@@ -739,9 +888,8 @@ def _solve(problem: DesignProblem, **options):
         r["time_all"] = sum(p["time"] for p in phases)
         runs.append(r)
         if verbose:
-            import sys
-            print(f"  start {si}: {r['ret']} f={r['f']:.6g} viol={r['violation']:.2e} "
-                  f"it={r['iterations']}", file=sys.stderr)
+            log.info("  start %d: %s f=%.6g viol=%.2e it=%d", si, r["ret"], r["f"], r["violation"],
+                     r["iterations"])
     good = [r for r in runs if r["feasible"]]
     if good:
         best = _pick(good)
@@ -758,25 +906,25 @@ def _solve(problem: DesignProblem, **options):
              # CasADi's own count) and the rest (IPOPT's algorithm and CasADi's glue)
              "time_ipopt_runs_s": t_runs, "time_function_evaluations_s": t_evals,
              "time_ipopt_itself_s": t_runs - t_evals}
-    if not good:
+    if not good and not o.infeasibility_evidence:
+        hint = "not_converged"
+    elif not good:
         # no start gave a feasible point: ask the NLP how far left it can push the spectrum
-        # (minimise s s.t. Re lambda_i <= s) from the starts and the runs' end points. When
-        # even that stays right of max_real, or IPOPT itself said infeasible from every
-        # start, the answer is ``infeasible`` (a local statement: from these starts, within
-        # these bounds); otherwise ``failed``.
-        claimed = [r["hint"] for r in runs]
-        hint = "failed"
+        # (minimise s s.t. Re lambda_i <= s) from >= MIN_EVIDENCE_STARTS starts. ``infeasible``
+        # only when even that stays right of max_real (a local statement: from these
+        # starts, within these bounds); otherwise ``not_converged``.
+        hint = "infeasible"
         try:
-            cand = [starts[0]] + [r["G"] for r in runs][:3]
-            mr, Gb, ret = best_max_real(problem, cand, gain_bound=gb, **ipopt_opts)
-            extra["best_max_real"] = mr
-            extra["best_max_real_gains"] = problem.loop.gains_dict(Gb)
-            message += f"; smallest max Re(lambda) the NLP reaches: {mr:.6g} (needed {problem.max_real})"
-            if mr > problem.max_real + FEAS_TOL or all(h == "infeasible" for h in claimed):
-                hint = "infeasible"
-        except RuntimeError:
-            if all(h == "infeasible" for h in claimed):
-                hint = "infeasible"
+            evd = infeasibility_evidence(problem, [starts[0]] + [r["G"] for r in runs][:3], seed=seed,
+                                         gain_bound=gb, **ipopt_opts)
+            extra["infeasibility_evidence"] = evd
+            extra["best_max_real"] = evd["best_max_real"]
+            extra["best_max_real_gains"] = evd["gains"]
+            message += (f"; smallest max Re(lambda) the NLP reaches from {evd['starts']} starts: "
+                        f"{evd['best_max_real']:.6g} (needed {problem.max_real})")
+        except RuntimeError as exc:
+            hint = "not_converged"
+            message += f"; no infeasibility evidence: {exc}"
     if problem.max_noise_gain is not None:
         extra["noise_gain"] = [noise_gain(lp, best["G"], omega_n) for lp in problem.loops]
     wall = time.perf_counter() - t0

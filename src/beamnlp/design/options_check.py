@@ -46,7 +46,7 @@ _NONNEG = lambda v, c: as_float(v, c, min=0.0)  # noqa: E731
 SCHEMA = {
     "formulation": _choice("eig", "lyapunov"),
     "phase1": as_bool, "verbose": as_bool, "tracking": as_bool, "log_pi": as_bool,
-    "fallback": as_bool,
+    "fallback": as_bool, "infeasibility_evidence": as_bool,
     "multistart": _int(0, MAX_MULTISTART), "seed": _int(0, MAX_SEED),
     "lyapunov_eps": _pos, "noise_bandwidth": _pos, "gain_bound": _opt_pos,
     "hessian": _choice("exact", "limited-memory"),
@@ -60,6 +60,23 @@ SCHEMA = {
     "acceptable_iter": _int(0), "print_level": _int(0, 12), "max_cpu_time": _pos,
     "max_wall_time": _pos, "mu_init": _pos, "bound_relax_factor": _NONNEG,
 }
+
+
+#: IPOPT's own options with a known type (also names some fields of the other solvers: max_iter)
+IPOPT_TYPED = ("max_iter", "tol", "acceptable_tol", "constr_viol_tol", "acceptable_iter", "print_level",
+               "max_cpu_time", "max_wall_time", "mu_init", "bound_relax_factor")
+#: scipy's own options (design/scipy_solver.py)
+SCIPY_KEYS = ("maxiter", "ftol")
+
+
+def other_solver_keys() -> set:
+    """Keys of ``solver_options`` that belong to the reference iterator or scipy only, so that
+    IPOPT skips them (``nlp.IpoptOptions.build``) as those solvers skip IPOPT's."""
+    from .nlp import IpoptOptions
+    from .reference import Options
+
+    mine = {f.name for f in fields(IpoptOptions)}
+    return ({f.name for f in fields(Options)} | set(SCIPY_KEYS)) - set(IPOPT_TYPED) - mine
 
 
 def _reference_schema() -> dict:

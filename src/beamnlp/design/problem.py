@@ -42,7 +42,10 @@ from ..spectral.eigen import analyse
 
 OBJECTIVES = ("sensitivity", "gain_norm", "stiffness")
 SOLVERS = ("ipopt", "reference", "scipy")
-STATUSES = ("optimal", "feasible", "infeasible", "failed")
+#: SPEC.md section 1; the meanings are in docs/nlp.md ("Statuses") and ``make_result``
+STATUSES = ("optimal", "feasible", "infeasible", "not_converged", "failed")
+#: an ``infeasible`` claim needs the best spectral abscissa from at least this many starts
+MIN_EVIDENCE_STARTS = 10
 
 
 @dataclass
@@ -63,6 +66,8 @@ class DesignProblem:
     max_noise_gain: float | None = None
     multistart: int = 0
     seed: int = 0
+    #: the config gave ``multistart:`` (then ``beamnlp design`` uses its count, else its default)
+    multistart_set: bool = False
     solver_options: dict = field(default_factory=dict)
     source: str | None = None           # the config file, for reports
     #: reference shaper outside the loop (``controller.prefilter``), see loop/prefilter.py
@@ -141,13 +146,32 @@ def gain_norm(G, problem: DesignProblem | None = None) -> float:
     return float(np.sum(np.abs(G)))
 
 
-def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
-    """Independent recheck of a gain set: eigenvalues recomputed from the gains on every plant.
+@dataclass
+class Recheck:
+    """The independent recheck of a gain set (``evaluate``).
 
-    Returns (feasible, max_real over all plants, eigenvalues of the first plant, pi of the
-    first plant, details). Feasible means max Re lambda <= max_real + tol on every plant,
-    estimator window, stiffness bounds respected.
+    ``feasible``: max Re lambda <= max_real + tol on every plant and every configured bound
+    (window, share rule, floor, stiffness, noise) holds; ``details`` has the per-plant max
+    Re lambda, the estimator eigenvalues and shares, the floor's value, the violated bounds.
+    Unpacks as the former 5-tuple (feasible, max_real, eigenvalues, pi, details).
     """
+
+    feasible: bool
+    max_real: float
+    eigenvalues: np.ndarray
+    pi: float
+    details: dict
+
+    def __iter__(self):
+        return iter((self.feasible, self.max_real, self.eigenvalues, self.pi, self.details))
+
+    def __getitem__(self, i):
+        return tuple(self)[i]
+
+
+def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
+    """Independent recheck of a gain set: eigenvalues recomputed from the gains on every plant
+    (``Recheck``; max Re lambda and PI over the plants / of the first plant)."""
     G = np.asarray(G, dtype=float)
     details = {"per_plant_max_real": []}
     ok = True
@@ -195,7 +219,7 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6):
         if pk > pc["v_max"] * (1 + 1e-6) + tol:
             ok = False
             details.setdefault("violated", []).append("peak_command")
-    return ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details
+    return Recheck(ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details)
 
 
 def estimator_eigenvalues(loop: ClosedLoop, spec):
@@ -250,27 +274,34 @@ def active_bounds(problem: DesignProblem, G, gain_bound=None, rtol: float = 1e-4
 def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wall: float,
                 iterations: int, message: str = "", nfev: int = 0, history=None,
                 extra=None) -> DesignResult:
-    """Build a DesignResult whose status never claims more than the independent check shows.
+    """Build a DesignResult whose status never claims more than the independent checks show.
 
-    ``status_hint`` is what the solver believes (optimal / feasible / infeasible / failed).
-    A claimed optimal or feasible that fails the recheck becomes ``failed`` with the reason.
+    ``status_hint`` is what the solver believes: ``optimal`` (its own convergence test
+    passed), ``feasible``, ``infeasible``, ``not_converged`` or ``failed`` (a crash). The
+    status, one meaning for every solver (SPEC.md section 1, docs/nlp.md):
+
+    * ``optimal``: the solver's test passed, the recheck (``evaluate``) holds and the
+      independent first-order test (``kkt.kkt_check`` at the gains, with the solver's gain box
+      ``extra["gain_bound"]``) certifies a KKT point; a hint ``optimal`` without the
+      certificate is ``feasible`` (the reason is added to the message);
+    * ``feasible``: the recheck holds, no certificate;
+    * ``infeasible``: only with evidence, ``extra["infeasibility_evidence"]`` =
+      {"best_max_real": the smallest max Re lambda reached, "starts": from how many starts},
+      with starts >= MIN_EVIDENCE_STARTS and best_max_real > max_real; otherwise
+      ``not_converged``;
+    * ``not_converged``: everything else that did not crash, e.g. a point the recheck rejects;
+    * ``failed``: the solver crashed (an exception, a non-finite build).
     """
     G = np.asarray(G, dtype=float)
-    finite = np.all(np.isfinite(G))
+    finite = bool(np.all(np.isfinite(G)))
     if finite:
         ok, mr, ev, pi, details = evaluate(problem, G)
     else:
         ok, mr, ev, pi, details = False, float("nan"), np.array([]), float("nan"), {}
-    status = status_hint
-    if status in ("optimal", "feasible") and not ok:
-        status = "failed"
-        message = (message + "; " if message else "") + \
-            f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} or a bound violated" + \
-            (f" ({', '.join(details['violated'])})" if details.get("violated") else "")
-    if status == "infeasible" and ok:
-        status = "feasible"
-        message = (message + "; " if message else "") + "solver reported infeasible but the recheck passes"
     ex = dict(extra or {})
+    status, why = _status(problem, G, status_hint, ok, mr, details, ex)
+    if why:
+        message = (message + "; " if message else "") + why
     st = problem.loop.structure
     ex["law"] = {"position": list(st.position), "rate": list(st.rate), "g2": st.g2,
                  "lowpass": list(st.lowpass), "integral": st.integral}
@@ -286,6 +317,42 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
         wall_time_s=float(wall), iterations=int(iterations), message=message,
         function_evaluations=int(nfev), history=list(history or []), extra=ex,
         bound_active=active_bounds(problem, G, ex.get("gain_bound")) if finite else [])
+
+
+def _status(problem, G, hint, ok, mr, details, ex):
+    """(status, reason to add) by the rules of ``make_result``; records ``ex["kkt"]``."""
+    if hint not in STATUSES:
+        raise ValueError(f"unknown status hint {hint!r}")
+    if hint == "failed":
+        return "failed", ""
+    if hint in ("optimal", "feasible") and not ok:
+        viol = f" ({', '.join(details['violated'])})" if details.get("violated") else ""
+        return "not_converged", (f"independent recheck: max Re(lambda) = {mr:.6g} > {problem.max_real} "
+                                 f"or a bound violated{viol}")
+    if ok and hint in ("optimal", "feasible", "not_converged", "infeasible"):
+        from .kkt import kkt_check
+        kc = kkt_check(problem, G, ex.get("gain_bound"))
+        ex["kkt"] = kc.to_json()
+        if problem.estimator_window is not None and not kc.certified:
+            # the same test on the solvers' split window: a KKT point of the formulation only
+            ex["kkt"]["certified_split_window"] = kkt_check(problem, G, ex.get("gain_bound"),
+                                                            split_window=True).certified
+        if hint == "optimal":
+            if kc.certified:
+                return "optimal", ""
+            return "feasible", f"no KKT certificate: {kc.reason}"
+        if hint == "infeasible":
+            return "feasible", "solver reported infeasible but the recheck passes"
+        return ("feasible" if hint == "not_converged" else hint), ""
+    if hint == "infeasible":
+        evd = ex.get("infeasibility_evidence") or {}
+        n, best = int(evd.get("starts", 0)), evd.get("best_max_real")
+        if n >= MIN_EVIDENCE_STARTS and best is not None and best > problem.max_real + 1e-6:
+            return "infeasible", ""
+        return "not_converged", ("infeasible not claimed: needs the best max Re(lambda) from >= "
+                                 f"{MIN_EVIDENCE_STARTS} starts above {problem.max_real} (evidence: "
+                                 + (f"{best:.6g} from {n} starts)" if best is not None else "none)"))
+    return "not_converged", ""
 
 
 # ---------------------------------------------------------------------- config reader
@@ -416,6 +483,7 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
                                 allow_none=True),
         multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
         seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED),
+        multistart_set="multistart" in data and "count" in ms,
         solver_options=opts, source=str(path), prefilter=prefilter,
         peak_command=_peak_command(cons.get("peak_command"), cc.sub("peak_command")))
 
