@@ -1,4 +1,5 @@
 """The IPOPT design NLP: derivatives against finite differences, statuses, the thesis cases."""
+from dataclasses import replace
 import json
 from pathlib import Path
 
@@ -29,12 +30,15 @@ def _cfg(tmp_path, text, name="c.yaml"):
 
 @pytest.fixture(scope="module")
 def exp_problem():
-    return problem_from_config(str(CONFIGS / "experimental.yaml"))
+    # the Ch. 7 problem without the thesis's window and floor (the shipped config has them):
+    # these tests are about the eigenvalue rows, the PI and the Hessian strategies
+    return replace(problem_from_config(str(CONFIGS / "experimental.yaml")), estimator_window=None,
+                   min_imag_lowest=None, solver_options={})
 
 
 def _model(problem, window=False):
     if window:
-        problem.estimator_window = (-60.0, -30.0)
+        problem = replace(problem, estimator_window=(-60.0, -30.0))
     free, G0, _ = nlp.free_gains(problem)
     m = NLPModel(problem, free, G0)
     x = TABLE_7_6[free]
@@ -90,7 +94,6 @@ def test_window_rows_match_fd(exp_problem):
     assert len(v) == 3
     assert _close(J, _fd(lambda y: m.window_rows(y)[0], x))
     assert _close(m.window_hess(x), _fd(lambda y: m.window_rows(y)[1], x, 1e-5), rel=1e-4)
-    exp_problem.estimator_window = None
 
 
 def test_noise_gain_gradient_matches_fd_and_frequency_integral(exp_problem):
