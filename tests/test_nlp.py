@@ -422,7 +422,7 @@ def test_lowest_pair_imag_row_derivatives_match_finite_differences():
 
 
 def test_estimator_share_row_gradient_matches_finite_differences():
-    """The share rows (SPEC §2 window rule: > 1/2 of the participation in the estimator states):
+    """The share rows (docs/formats.md § 2 window rule: > 1/2 of the participation in the estimator states):
     gradients from eigenvector derivatives against central differences."""
     from beamnlp.design.nlp import free_gains
     from beamnlp.design.nlp_model import NLPModel

@@ -382,7 +382,7 @@ class NLPModel:
 
     # ----------------------------------------------------------------- estimator window
     def window_rows(self, x):
-        """(values, jac): Re of the estimator eigenvalues of the nominal plant (SPEC.md section 2).
+        """(values, jac): Re of the estimator eigenvalues of the nominal plant (docs/formats.md section 2).
 
         The estimator eigenvalues are chosen once per run, at its first point, by the rule of
         ``problem.estimator_eigenvalues`` (largest share in the estimator states, as the
@@ -410,7 +410,7 @@ class NLPModel:
 
     def share_rows(self, x):
         """(values, jac): each estimator eigenvalue's share of its participation in the
-        estimator states (SPEC.md section 2 asks > 1/2), exact first derivatives from the
+        estimator states (docs/formats.md section 2 asks > 1/2), exact first derivatives from the
         eigenvector derivatives (``_share_and_grad``)."""
         G, specs = self._spectra(x)
         if "share" not in self._cache:

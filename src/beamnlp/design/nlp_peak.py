@@ -6,7 +6,7 @@ Config (``constraints.peak_command``, read by ``parse_peak_command``)::
       peak_command:
         manoeuvre: slew        # slew (from rest to theta_deg, default 45) | initial (hub at
                                # theta_deg, default 20, reference 0) | impulse (tip impulse)
-        v_max: 10.0            # V, on the amplifier input V_a of the law (SEED-FACTS.md)
+        v_max: 10.0            # V, on the amplifier input V_a of the law (docs/presets.md)
         horizon_s: 2.0         # response length
         step_s: 0.005          # sample step; the first FINE_SPAN_S at step_s / FINE_FACTOR
         theta_deg: 45.0        # slew: the reference; initial: the initial hub angle

@@ -60,7 +60,8 @@ def _row(problem: DesignProblem, res) -> dict:
     return {"status": res.status, "success": res.success, "max_real_recomputed": mr,
             "pi": res.pi, "gain_norm": res.gain_norm, "wall_time_s": res.wall_time_s,
             "iterations": res.iterations, "function_evaluations": res.function_evaluations,
-            "gains": res.gains, "eigenvalues": eig0, "message": res.message}
+            "gains": res.gains, "eigenvalues": eig0, "message": res.message,
+            "bound_active": list(getattr(res, "bound_active", []) or [])}
 
 
 def _solve_task(task) -> dict:
@@ -203,7 +204,8 @@ def _table(case_list, solvers) -> list:
     for c in case_list:
         for s in solvers:
             r = c["results"][s]
-            lines.append(f"| {c['case']} | {s} | {r['status']} | {_fmt(r['max_real_recomputed'], '{:.5g}')} | "
+            bound = f" (gain on a bound: {', '.join(r['bound_active'])})" if r.get("bound_active") else ""
+            lines.append(f"| {c['case']} | {s} | {r['status']}{bound} | {_fmt(r['max_real_recomputed'], '{:.5g}')} | "
                          f"{_fmt(r['pi'])} | {_fmt(r['gain_norm'])} | {_fmt(r['wall_time_s'], '{:.3f}')} | "
                          f"{r['iterations']} | {r['function_evaluations']} |")
     return lines
@@ -303,7 +305,7 @@ def write_report(res: dict, out: str | Path) -> Path:
          "## Summary", "", _summary(res), "",
          "Every max Re λ below is recomputed from the returned gains with `numpy.linalg.eigvals`, "
          "independently of every solver; a status of optimal/feasible has passed the design "
-         "layer's independent recheck. PI is the normalised sensitivity of SEED-FACTS.md (the "
+         "layer's independent recheck. PI is the normalised sensitivity of docs/presets.md (the "
          "nominal plant); gain norm is Σ|G_i|. Wall times are each solver's own, measured in the "
          "process that ran the solve; the solves run as one batch (docs/batches.md), so with "
          "more than one worker they may share the machine.", "",
