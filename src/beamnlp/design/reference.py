@@ -267,6 +267,29 @@ class Rows:
 
 
 @dataclass
+class _Row:
+    """One constraint row while a point's rows are gathered (``_stack`` makes them ``Rows``)."""
+
+    kind: str
+    y: float
+    lo: float
+    hi: float
+    grad: np.ndarray
+    #: the eigenvalue the row follows (NaN for the share, imag and stiffness rows)
+    lam: complex = np.nan
+    #: the value a held row is aimed at (NaN: the row counts only when violated)
+    center: float = np.nan
+
+
+def _stack(rows: list) -> Rows:
+    """The rows as arrays, in their order."""
+    return Rows([r.kind for r in rows], np.array([r.y for r in rows]),
+                np.array([r.lo for r in rows]), np.array([r.hi for r in rows]),
+                np.array([r.grad for r in rows]), np.array([r.lam for r in rows], dtype=complex),
+                np.array([r.center for r in rows], dtype=float))
+
+
+@dataclass
 class Point:
     G: np.ndarray
     rows: Rows | None
@@ -278,6 +301,11 @@ class Point:
     #: smallest share of an estimator eigenvalue in the estimator states (nominal plant); the
     #: window rule of SPEC.md section 2 asks each to have more than half
     est_share: float = 1.0
+
+    @classmethod
+    def failed(cls, G, why: str) -> "Point":
+        """A point where the rows could not be formed (infinite violation, no PI)."""
+        return cls(G, None, np.inf, np.nan, None, False, why)
 
 
 def estimator_indices(loop, spec) -> list:
@@ -322,133 +350,146 @@ class _Evaluator:
         return min(cand, key=lambda j: lam[j].imag)
 
     def point(self, G, second: bool = False) -> Point:
+        """Spectra, constraint rows and PI at the gains G (PI's gradient when ``second``).
+
+        A point where the rows cannot be formed (non-finite or run-away gains, non-finite
+        matrices or derivatives, repeated eigenvalues) is returned with ``ok`` False and why.
+        """
         self.nfev += 1
         G = np.asarray(G, dtype=float)
         if not np.all(np.isfinite(G)):
-            return Point(G, None, np.inf, np.nan, None, False, "non-finite gains")
+            return Point.failed(G, "non-finite gains")
         if np.linalg.norm(G) > self.o.diverge_norm:
-            return Point(G, None, np.inf, np.nan, None, False,
-                         f"gains diverged (||G|| > {self.o.diverge_norm:g})")
-        b = self.p.max_real
-        kinds, ys, los, his, grads, lams, cens = [], [], [], [], [], [], []
+            return Point.failed(G, f"gains diverged (||G|| > {self.o.diverge_norm:g})")
+        rows: list[_Row] = []
         pi, pi_grad = np.nan, None
         est_share = 1.0
         for li, loop in enumerate(self.p.loops):
             A = loop.A(G)
             if not np.all(np.isfinite(A)):
-                return Point(G, None, np.inf, np.nan, None, False, "non-finite closed-loop matrix")
+                return Point.failed(G, "non-finite closed-loop matrix")
             spec = eigen(A)
             if spec.repeated:
-                return Point(G, None, np.inf, np.nan, None, False,
-                             "repeated eigenvalues (their derivatives do not exist): "
-                             + ", ".join(f"{spec.values[i]:.4g}" for i, _ in spec.repeated[:3]))
+                return Point.failed(G, "repeated eigenvalues (their derivatives do not exist): "
+                                    + ", ".join(f"{spec.values[i]:.4g}"
+                                                for i, _ in spec.repeated[:3]))
             der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=(second and li == 0))
             if li == 0:
                 sens = sensitivity(G, spec, der, gradient=second)
                 pi, pi_grad = sens.pi, sens.grad
-            lam = spec.values
             est, share = estimator_eigenvalues(loop, spec)
             if li == 0 and est:
                 est_share = float(min(share[j] for j in est))
-            sub = self._subwindows(len(est))
-            rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
-            for j in spec.distinct:
-                if j in est:
-                    kinds.append(f"est[{li}]")
-                    wlo, whi = sub[rank[j]]
-                    los.append(wlo)
-                    his.append(min(whi, b))
-                else:
-                    kinds.append(f"real[{li}]")
-                    los.append(-np.inf)
-                    his.append(b)
-                ys.append(lam[j].real)
-                lams.append(lam[j] + 1e6 * li)      # offset keeps plants apart when matching
-                grads.append(der.d1[j].real)
-            if li == 0 and est and self.o.share_rows and self.p.estimator_window is not None:
-                dAl = loop.dA(G)
-                for j in est:
-                    v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
-                    kinds.append("share")
-                    ys.append(v)
-                    los.append(SHARE_MIN)
-                    his.append(np.inf)
-                    lams.append(np.nan)
-                    grads.append(g)
-            if self.o.pair_floor > 0:
-                # every other oscillatory pair keeps Im >= floor (only counted when violated)
-                jl0 = self._low_pair(spec, est)
-                for j in spec.distinct:
-                    if j in est or j == jl0 or lam[j].imag <= 1e-9:
-                        continue
-                    kinds.append(f"pairim[{li}]")
-                    # its own start frequency sets the floor; carried along by ``_level``
-                    los.append(self.o.pair_floor * lam[j].imag)
-                    his.append(np.inf)
-                    ys.append(lam[j].imag)
-                    lams.append(np.conj(lam[j]) + 1e6 * li)   # its own slot in the matching
-                    grads.append(der.d1[j].imag)
-            if li == 0 and self.p.min_imag_lowest is not None:
-                # the configured floor (SPEC.md section 2): |Im lambda_low| >= min_imag_lowest,
-                # counted only when violated, like every other inequality row
-                jl = self._low_pair(spec, est)
-                kinds.append("imag")
-                los.append(float(self.p.min_imag_lowest))
-                his.append(np.inf)
-                lams.append(np.nan)
-                if jl is None:            # no pair left: violated
-                    ys.append(0.0)
-                    grads.append(np.zeros_like(G))
-                else:
-                    ys.append(lam[jl].imag)
-                    grads.append(der.d1[jl].imag)
-            elif li == 0 and self.o.imag_mode != "off":
-                # the bifurcation guard: Im(lambda_low) in [omega_ref / kappa, kappa omega_ref],
-                # omega_ref its value where the stage started
-                jl = self._low_pair(spec, est)
-                if self.omega_ref is None and jl is not None:
-                    self.omega_ref = float(lam[jl].imag)
-                if self.omega_ref is not None:
-                    kinds.append("imag")
-                    if self.o.imag_mode == "floor":
-                        los.append(self.omega_ref * (1.0 - self.o.imag_tol))
-                        his.append(np.inf)
-                    elif self.o.imag_mode == "hold":
-                        los.append(self.omega_ref * (1.0 - self.o.imag_tol))
-                        his.append(self.omega_ref * (1.0 + self.o.imag_tol))
-                        cens.append((len(kinds) - 1, self.omega_ref))
-                    else:
-                        los.append(self.omega_ref / self.o.imag_band)
-                        his.append(self.omega_ref * self.o.imag_band)
-                    lams.append(np.nan)
-                    if jl is None:        # the pair fell onto the real axis: violated
-                        ys.append(0.0)
-                        grads.append(np.zeros_like(G))
-                    else:
-                        ys.append(lam[jl].imag)
-                        grads.append(der.d1[jl].imag)
-        if self.p.min_stiffness is not None:
-            loop = self.p.loop
-            if "Thm" in loop.structure.position:
-                jt = loop.i_pos[loop.structure.position.index("Thm")]
-                c = float(loop.plant.B[0] * loop.plant.T[0, 0])
-                g = np.zeros_like(G)
-                g[0], g[jt] = c * G[jt], c * G[0]
-                kinds.append("stiff")
-                ys.append(loop.position_stiffness(G))
-                los.append(self.p.min_stiffness)
-                his.append(np.inf)
-                grads.append(g)
-                lams.append(np.nan)
-        center = np.full(len(kinds), np.nan)
-        for i, c in cens:
-            center[i] = c
-        rows = Rows(kinds, np.array(ys), np.array(los), np.array(his), np.array(grads),
-                    np.array(lams, dtype=complex), center)
-        if not (np.all(np.isfinite(rows.y)) and np.all(np.isfinite(rows.grad))):
-            return Point(G, None, np.inf, np.nan, None, False, "non-finite eigenvalue derivatives")
-        return Point(G, rows, float(np.sum(rows.violation())), float(pi), pi_grad, True,
+            rows += self._loop_rows(li, loop, G, spec, der, est)
+        rows += self._stiffness_rows(G)
+        R = _stack(rows)
+        if not (np.all(np.isfinite(R.y)) and np.all(np.isfinite(R.grad))):
+            return Point.failed(G, "non-finite eigenvalue derivatives")
+        return Point(G, R, float(np.sum(R.violation())), float(pi), pi_grad, True,
                      est_share=est_share)
+
+    def _loop_rows(self, li, loop, G, spec, der, est) -> list[_Row]:
+        """The rows of plant ``li`` (0 = nominal), in the order the corrections see them:
+        eigenvalue rows, share rows, pair floors, then the imag row."""
+        rows = self._eigen_rows(li, spec, der, est)
+        if li == 0 and est and self.o.share_rows and self.p.estimator_window is not None:
+            rows += self._share_rows(loop, G, spec, est)
+        if self.o.pair_floor > 0:
+            rows += self._pair_rows(li, spec, der, est)
+        if li == 0:
+            rows += self._imag_rows(G, spec, der, est)
+        return rows
+
+    def _eigen_rows(self, li, spec, der, est) -> list[_Row]:
+        """``real``: Re(lambda) <= -b for each distinct non-estimator eigenvalue; ``est``: each
+        estimator eigenvalue in its sub-window (the k-th from the right in the k-th)."""
+        b = self.p.max_real
+        lam = spec.values
+        sub = self._subwindows(len(est))
+        rank = {j: r for r, j in enumerate(sorted(est, key=lambda j: -lam[j].real))}
+        rows = []
+        for j in spec.distinct:
+            if j in est:
+                wlo, whi = sub[rank[j]]
+                kind, lo, hi = f"est[{li}]", wlo, min(whi, b)
+            else:
+                kind, lo, hi = f"real[{li}]", -np.inf, b
+            # the offset keeps plants apart when matching
+            rows.append(_Row(kind, lam[j].real, lo, hi, der.d1[j].real, lam=lam[j] + 1e6 * li))
+        return rows
+
+    def _share_rows(self, loop, G, spec, est) -> list[_Row]:
+        """``share``: each estimator eigenvalue's participation in the estimator states
+        >= SHARE_MIN (the window rule)."""
+        dAl = loop.dA(G)
+        rows = []
+        for j in est:
+            v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
+            rows.append(_Row("share", v, SHARE_MIN, np.inf, g))
+        return rows
+
+    def _pair_rows(self, li, spec, der, est) -> list[_Row]:
+        """``pairim``: every other oscillatory pair keeps Im >= floor (only counted when
+        violated); its own start frequency sets the floor, carried along by ``_level``."""
+        lam = spec.values
+        jl0 = self._low_pair(spec, est)
+        rows = []
+        for j in spec.distinct:
+            if j in est or j == jl0 or lam[j].imag <= 1e-9:
+                continue
+            rows.append(_Row(f"pairim[{li}]", lam[j].imag, self.o.pair_floor * lam[j].imag,
+                             np.inf, der.d1[j].imag,
+                             lam=np.conj(lam[j]) + 1e6 * li))   # its own slot in the matching
+        return rows
+
+    def _imag_rows(self, G, spec, der, est) -> list[_Row]:
+        """``imag`` on the nominal plant's lowest-frequency pair: the configured floor
+        ``min_imag_lowest`` when the problem has one, else the bifurcation guard of
+        ``imag_mode`` (which fixes ``omega_ref`` at the first point it sees a pair)."""
+        jl = self._low_pair(spec, est)
+        if self.p.min_imag_lowest is not None:
+            # the configured floor (SPEC.md section 2): |Im lambda_low| >= min_imag_lowest,
+            # counted only when violated, like every other inequality row
+            lo, hi, center = float(self.p.min_imag_lowest), np.inf, np.nan
+        elif self.o.imag_mode != "off":
+            # the bifurcation guard: Im(lambda_low) in [omega_ref / kappa, kappa omega_ref],
+            # omega_ref its value where the stage started
+            if self.omega_ref is None and jl is not None:
+                self.omega_ref = float(spec.values[jl].imag)
+            if self.omega_ref is None:
+                return []
+            lo, hi, center = self._guard_bounds()
+        else:
+            return []
+        if jl is None:            # no pair left (it fell onto the real axis): violated
+            y, g = 0.0, np.zeros_like(G)
+        else:
+            y, g = spec.values[jl].imag, der.d1[jl].imag
+        return [_Row("imag", y, lo, hi, g, center=center)]
+
+    def _guard_bounds(self):
+        """(lo, hi, center) of the bifurcation guard's row around ``omega_ref``: ``floor``
+        and ``band`` count only when violated (center NaN); ``hold`` aims at omega_ref."""
+        w, o = self.omega_ref, self.o
+        if o.imag_mode == "floor":
+            return w * (1.0 - o.imag_tol), np.inf, np.nan
+        if o.imag_mode == "hold":
+            return w * (1.0 - o.imag_tol), w * (1.0 + o.imag_tol), w
+        return w / o.imag_band, w * o.imag_band, np.nan
+
+    def _stiffness_rows(self, G) -> list[_Row]:
+        """``stiff``: B1 G_sys G_th G_pot >= min_stiffness, when the problem asks for it and
+        the structure feeds back Thm."""
+        if self.p.min_stiffness is None:
+            return []
+        loop = self.p.loop
+        if "Thm" not in loop.structure.position:
+            return []
+        jt = loop.i_pos[loop.structure.position.index("Thm")]
+        c = float(loop.plant.B[0] * loop.plant.T[0, 0])
+        g = np.zeros_like(G)
+        g[0], g[jt] = c * G[jt], c * G[0]
+        return [_Row("stiff", loop.position_stiffness(G), self.p.min_stiffness, np.inf, g)]
 
 
 # ---------------------------------------------------------------------- the solver
