@@ -835,99 +835,133 @@ def _solve(problem: DesignProblem, **options):
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
     o = IpoptOptions.build(problem, options)
-    ipopt_opts, formulation, omega_n, eps, gb, hessian = o.ipopt, o.formulation, o.noise_bandwidth, \
-        o.lyapunov_eps, o.gain_bound, o.hessian
-    phase1, count, seed, verbose = o.phase1, o.multistart, o.seed, o.verbose
-    variant = {"tracking": o.tracking, "log_pi": o.log_pi, "pi_hessian": o.pi_hessian}
-    strategy, gn_iter = o.strategy, o.gauss_newton_max_iter
-    obj = problem.objective
     try:
-        main = _Builder(problem, obj, formulation, ipopt_opts, omega_n, eps, gain_bound=gb, hessian=hessian,
-                        **variant)
-        pre = _Builder(problem, "penalty", formulation, ipopt_opts, omega_n, eps, gain_bound=gb,
-                       hessian=o.phase1_hessian, reg=float(o.phase1_reg), **variant) if phase1 else None
+        main, pre = _builders(problem, o)
     except (ValueError, RuntimeError) as exc:
-        if ipopt_opts:
-            _name_rejected_option(problem, ipopt_opts)
+        if o.ipopt:
+            _name_rejected_option(problem, o.ipopt)
         return make_result(problem, problem.start_vector(), solver="ipopt", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0, message=f"NLP build: {exc}")
-    starts = [problem.start_vector()] + random_starts(problem, count, seed)
-    fallback = bool(o.fallback)
-    alt = []
-
-    def alt_builder():
-        """The same NLP with the Gauss-Newton PI Hessian (built once, when first needed)."""
-        if not alt:
-            opts_gn = dict(ipopt_opts)
-            if strategy == "gauss-newton-first" and gn_iter is not None:
-                opts_gn["max_iter"] = int(gn_iter)     # the exact polish finishes the job
-            alt.append(_Builder(problem, obj, formulation, opts_gn, omega_n, eps, gain_bound=gb,
-                                hessian=hessian, **{**variant, "pi_hessian": "gauss-newton"}))
-        return alt[0]
-    runs = []
-    total_iter = total_nfev = 0
-    t_runs = t_evals = 0.0
+    starts = [problem.start_vector()] + random_starts(problem, o.multistart, o.seed)
+    alt_builder = _GaussNewtonBuilder(problem, o)
+    runs, totals = [], _Totals()
     for si, G0 in enumerate(starts):
-        phases = []
-        Gs, r1 = _phase1(problem, pre, G0)
-        if r1 is not None:
-            phases.append(r1)
-            total_iter += r1["iterations"]
-            total_nfev += r1["nfev"]
-        r, tries = _strategy_runs(problem, main, pre, Gs, strategy, fallback, alt_builder)
-        for t in tries:
-            phases.append(t)
-            total_iter += t["iterations"]
-            total_nfev += t["nfev"]
-        r["start_index"] = si
-        r["phases"] = [((p["label"] + ": " if p.get("label") else "") + p["ret"], p["iterations"])
-                       for p in phases]
-        t_runs += sum(p["time"] for p in phases)
-        t_evals += sum(p.get("t_eval", 0.0) for p in phases)
-        r["iterations_all"] = sum(p["iterations"] for p in phases)
-        r["time_all"] = sum(p["time"] for p in phases)
+        r = _run_start(problem, o, main, pre, alt_builder, si, G0, totals)
         runs.append(r)
-        if verbose:
-            log.info("  start %d: %s f=%.6g viol=%.2e it=%d", si, r["ret"], r["f"], r["violation"],
-                     r["iterations"])
-    good = [r for r in runs if r["feasible"]]
-    if good:
-        best = _pick(good)
-    else:
-        best = min(runs, key=lambda r: r["violation"])
-    hint = best["hint"]
-    message = f"IPOPT: {best['ret']}"
-    extra = {"formulation": formulation, "hessian": main.hessian, "ipopt_status": best["ret"], "objective_value": best["f"],
-             "starts": len(runs), "feasible_starts": len(good),
-             "optimal_starts": sum(r["hint"] == "optimal" for r in runs),
-             "best_start": best["start_index"], "phases": best["phases"],
-             "G_sys_fixed": main.sys_fixed, "total_iterations": total_iter, "gain_bound": gb,
-             # wall time inside IPOPT runs, split: function evaluations (the numpy callbacks,
-             # CasADi's own count) and the rest (IPOPT's algorithm and CasADi's glue)
-             "time_ipopt_runs_s": t_runs, "time_function_evaluations_s": t_evals,
-             "time_ipopt_itself_s": t_runs - t_evals}
-    if not good and not o.infeasibility_evidence:
-        hint = "not_converged"
-    elif not good:
-        # no start gave a feasible point: ask the NLP how far left it can push the spectrum
-        # (minimise s s.t. Re lambda_i <= s) from >= MIN_EVIDENCE_STARTS starts. ``infeasible``
-        # only when even that stays right of max_real (a local statement: from these
-        # starts, within these bounds); otherwise ``not_converged``.
-        hint = "infeasible"
-        try:
-            evd = infeasibility_evidence(problem, [starts[0]] + [r["G"] for r in runs][:3], seed=seed,
-                                         gain_bound=gb, **ipopt_opts)
-            extra["infeasibility_evidence"] = evd
-            extra["best_max_real"] = evd["best_max_real"]
-            extra["best_max_real_gains"] = evd["gains"]
-            message += (f"; smallest max Re(lambda) the NLP reaches from {evd['starts']} starts: "
-                        f"{evd['best_max_real']:.6g} (needed {problem.max_real})")
-        except RuntimeError as exc:
-            hint = "not_converged"
-            message += f"; no infeasibility evidence: {exc}"
+        if o.verbose:
+            log.info("  start %d: %s f=%.6g viol=%.2e it=%d", si, r.ret, r.f, r.violation,
+                     r.iterations)
+    good = [r for r in runs if r.feasible]
+    best = _pick(good) if good else min(runs, key=lambda r: r.violation)
+    hint = best.hint
+    message = f"IPOPT: {best.ret}"
+    extra = _extra(o, main, runs, good, best, totals)
+    if not good:
+        hint, message, more = _no_feasible_start(problem, o, starts, runs, message)
+        extra.update(more)
     if problem.max_noise_gain is not None:
-        extra["noise_gain"] = [noise_gain(lp, best["G"], omega_n) for lp in problem.loops]
+        extra["noise_gain"] = [noise_gain(lp, best.G, o.noise_bandwidth) for lp in problem.loops]
     wall = time.perf_counter() - t0
-    return make_result(problem, best["G"], solver="ipopt", status_hint=hint, wall=wall,
-                       iterations=best["iterations_all"], message=message, nfev=total_nfev,
+    return make_result(problem, best.G, solver="ipopt", status_hint=hint, wall=wall,
+                       iterations=best.iterations_all, message=message, nfev=totals.nfev,
                        extra=extra)
+
+
+def _builders(problem: DesignProblem, o: IpoptOptions):
+    """The NLPs of a solve: (the problem's, phase 1's penalty NLP or None without phase 1).
+    Raises ValueError / RuntimeError when CasADi cannot build them (a bad IPOPT option too)."""
+    variant = {"tracking": o.tracking, "log_pi": o.log_pi, "pi_hessian": o.pi_hessian}
+    main = _Builder(problem, problem.objective, o.formulation, o.ipopt, o.noise_bandwidth,
+                    o.lyapunov_eps, gain_bound=o.gain_bound, hessian=o.hessian, **variant)
+    pre = _Builder(problem, "penalty", o.formulation, o.ipopt, o.noise_bandwidth, o.lyapunov_eps,
+                   gain_bound=o.gain_bound, hessian=o.phase1_hessian, reg=float(o.phase1_reg),
+                   **variant) if o.phase1 else None
+    return main, pre
+
+
+class _GaussNewtonBuilder:
+    """The problem's NLP with the Gauss-Newton PI Hessian, built once, when first called for
+    (the ``alt_builder`` of ``_strategy_runs``)."""
+
+    def __init__(self, problem: DesignProblem, o: IpoptOptions):
+        self.problem, self.o = problem, o
+        self._built = None
+
+    def __call__(self) -> "_Builder":
+        if self._built is None:
+            o = self.o
+            opts_gn = dict(o.ipopt)
+            if o.strategy == "gauss-newton-first" and o.gauss_newton_max_iter is not None:
+                opts_gn["max_iter"] = int(o.gauss_newton_max_iter)  # the exact polish finishes the job
+            self._built = _Builder(self.problem, self.problem.objective, o.formulation, opts_gn,
+                                   o.noise_bandwidth, o.lyapunov_eps, gain_bound=o.gain_bound,
+                                   hessian=o.hessian, tracking=o.tracking, log_pi=o.log_pi,
+                                   pi_hessian="gauss-newton")
+        return self._built
+
+
+@dataclass
+class _Totals:
+    """Sums over every IPOPT run of a solve (all starts, all phases)."""
+
+    iterations: int = 0
+    nfev: int = 0
+    #: wall time inside the runs, and of it in function evaluations (s)
+    t_runs: float = 0.0
+    t_evals: float = 0.0
+
+
+def _run_start(problem, o: IpoptOptions, main, pre, alt_builder, si: int, G0, totals: _Totals) -> IpoptRun:
+    """Phase 1 (when needed) and the strategy's phase-2 runs from start ``si``: the start's best
+    run, with the phases that led there and their totals; ``totals`` gathers them too."""
+    phases = []
+    Gs, r1 = _phase1(problem, pre, G0)
+    if r1 is not None:
+        phases.append(r1)
+    r, tries = _strategy_runs(problem, main, pre, Gs, o.strategy, bool(o.fallback), alt_builder)
+    phases += tries
+    for p in phases:
+        totals.iterations += p.iterations
+        totals.nfev += p.nfev
+    r.start_index = si
+    r.phases = [((p.label + ": " if p.label else "") + p.ret, p.iterations) for p in phases]
+    totals.t_runs += sum(p.time for p in phases)
+    totals.t_evals += sum(p.t_eval for p in phases)
+    r.iterations_all = sum(p.iterations for p in phases)
+    r.time_all = sum(p.time for p in phases)
+    return r
+
+
+def _extra(o: IpoptOptions, main, runs, good, best, totals: _Totals) -> dict:
+    """``DesignResult.extra`` of an IPOPT solve: the chosen run, counts over the starts and the
+    wall time inside IPOPT runs, split: function evaluations (the numpy callbacks, CasADi's own
+    count) and the rest (IPOPT's algorithm and CasADi's glue)."""
+    return {"formulation": o.formulation, "hessian": main.hessian, "ipopt_status": best.ret,
+            "objective_value": best.f, "starts": len(runs), "feasible_starts": len(good),
+            "optimal_starts": sum(r.hint == "optimal" for r in runs),
+            "best_start": best.start_index, "phases": best.phases,
+            "G_sys_fixed": main.sys_fixed, "total_iterations": totals.iterations,
+            "gain_bound": o.gain_bound,
+            "time_ipopt_runs_s": totals.t_runs, "time_function_evaluations_s": totals.t_evals,
+            "time_ipopt_itself_s": totals.t_runs - totals.t_evals}
+
+
+def _no_feasible_start(problem, o: IpoptOptions, starts, runs, message: str):
+    """No start gave a feasible point: (status hint, message, extra keys).
+
+    With ``infeasibility_evidence``, ask the NLP how far left it can push the spectrum
+    (minimise s s.t. Re lambda_i <= s) from >= MIN_EVIDENCE_STARTS starts: ``infeasible`` only
+    when even that stays right of max_real (a local statement: from these starts, within these
+    bounds); otherwise, or without the evidence, ``not_converged``."""
+    if not o.infeasibility_evidence:
+        return "not_converged", message, {}
+    try:
+        evd = infeasibility_evidence(problem, [starts[0]] + [r.G for r in runs][:3], seed=o.seed,
+                                     gain_bound=o.gain_bound, **o.ipopt)
+    except RuntimeError as exc:
+        return "not_converged", message + f"; no infeasibility evidence: {exc}", {}
+    more = {"infeasibility_evidence": evd, "best_max_real": evd["best_max_real"],
+            "best_max_real_gains": evd["gains"]}
+    message += (f"; smallest max Re(lambda) the NLP reaches from {evd['starts']} starts: "
+                f"{evd['best_max_real']:.6g} (needed {problem.max_real})")
+    return "infeasible", message, more
