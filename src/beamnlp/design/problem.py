@@ -395,7 +395,8 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     """A ``DesignProblem`` from a design config (docs/formats.md, section 2).
 
     ``solver_override`` replaces the config's ``solver``. Raises ``ConfigError`` (exit 2 on
-    the command line) naming the file and key for any bad value or unknown key.
+    the command line) naming the file and key for any bad value or unknown key. The sections
+    are read in a fixed order, so that of several bad keys the same one is always named.
     """
     path = Path(path)
     data = load_yaml(path)
@@ -404,29 +405,70 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     if "format" in data and data["format"] != "beamnlp-design/1":
         raise ctx.sub("format").error("must be beamnlp-design/1")
     structure = structure_from_config(data.get("controller"), ctx.sub("controller"))
-    prefilter = None
-    ctl = data.get("controller") or {}
-    if isinstance(ctl, dict) and ctl.get("prefilter") is not None:
-        pc = ctx.sub("controller").sub("prefilter")
-        check_keys(ctl["prefilter"], {"omega_rad_s"}, pc, required=("omega_rad_s",))
-        prefilter = {"omega_rad_s": as_float(ctl["prefilter"]["omega_rad_s"], pc.sub("omega_rad_s"), min=1e-6),
-                     "order": 3}
-    plants = [plant_from_config(data.get("plant", "experimental"), ctx.sub("plant"), path.parent)]
+    prefilter = _prefilter(data.get("controller"), ctx.sub("controller"))
+    loops = [ClosedLoop(p, structure) for p in _plants(data, ctx, path.parent)]
+    cons, cc, allow_nn = _constraints_section(data, ctx)
+    max_real, win, min_imag = _spectral_constraints(cons, cc, structure, allow_nn)
+    objective = as_str(data.get("objective", "sensitivity"), ctx.sub("objective"), OBJECTIVES)
+    solver = _solver(data, ctx, solver_override)
+    fixed, bounds, start = _gains(data, ctx, loops[0].names)
+    ms = data.get("multistart", {}) or {}
+    mc = ctx.sub("multistart")
+    check_keys(ms, {"count", "seed"}, mc)
+    opts = data.get("solver_options", {}) or {}
+    from .options_check import check_solver_options
+    check_solver_options(opts, ctx.sub("solver_options"))
+    min_stiffness, max_noise_gain = _gain_constraints(cons, cc)
+    count, seed = _multistart(ms, mc)
+    return DesignProblem(
+        loops=loops, max_real=max_real, estimator_window=win, min_imag_lowest=min_imag, objective=objective, solver=solver,
+        fixed=fixed, bounds=bounds, start=start,
+        min_stiffness=min_stiffness, max_noise_gain=max_noise_gain,
+        multistart=count, seed=seed,
+        multistart_set="multistart" in data and "count" in ms,
+        solver_options=opts, source=str(path), prefilter=prefilter,
+        peak_command=_peak_command(cons.get("peak_command"), cc.sub("peak_command")))
+
+
+def _prefilter(ctl, ctx: Ctx) -> dict | None:
+    """``controller.prefilter``: the third-order reference shaper, or None."""
+    ctl = ctl or {}
+    if not (isinstance(ctl, dict) and ctl.get("prefilter") is not None):
+        return None
+    pc = ctx.sub("prefilter")
+    check_keys(ctl["prefilter"], {"omega_rad_s"}, pc, required=("omega_rad_s",))
+    return {"omega_rad_s": as_float(ctl["prefilter"]["omega_rad_s"], pc.sub("omega_rad_s"), min=1e-6),
+            "order": 3}
+
+
+def _plants(data: dict, ctx: Ctx, base: Path) -> list:
+    """``plant`` (the nominal one, default experimental) followed by the ``plants`` list."""
+    plants = [plant_from_config(data.get("plant", "experimental"), ctx.sub("plant"), base)]
     extra = data.get("plants", [])
     if not isinstance(extra, list):
         raise ctx.sub("plants").error("must be a list of plants")
     for i, p in enumerate(extra):
-        plants.append(plant_from_config(p, ctx.sub("plants").sub(i), path.parent))
-    loops = [ClosedLoop(p, structure) for p in plants]
+        plants.append(plant_from_config(p, ctx.sub("plants").sub(i), base))
+    return plants
+
+
+def _constraints_section(data: dict, ctx: Ctx):
+    """(the ``constraints`` mapping with its keys checked, its context, the own safety flag
+    ``allow_nonnegative_max_real`` (docs/input_safety.md): max_real >= 0 asks for an unstable
+    loop), the flag taken out of the mapping."""
     cons = data.get("constraints", {}) or {}
     cc = ctx.sub("constraints")
-    # own safety flag (docs/input_safety.md): max_real >= 0 asks for an unstable loop
     allow_nn = False
     if isinstance(cons, dict) and "allow_nonnegative_max_real" in cons:
         cons = dict(cons)
         allow_nn = as_bool(cons.pop("allow_nonnegative_max_real"), cc.sub("allow_nonnegative_max_real"))
     check_keys(cons, {"max_real", "estimator_window", "min_imag_lowest", "min_stiffness", "max_noise_gain",
                       "peak_command"}, cc)
+    return cons, cc, allow_nn
+
+
+def _spectral_constraints(cons: dict, cc: Ctx, structure: Structure, allow_nn: bool):
+    """The eigenvalue constraints: (max_real, estimator_window or None, min_imag_lowest or None)."""
     max_real = as_float(cons.get("max_real", -2.5), cc.sub("max_real"))
     if max_real >= 0 and not allow_nn:
         raise cc.sub("max_real").error(f"must be < 0 (a stable loop), got {max_real}; set "
@@ -441,51 +483,57 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     min_imag = as_float(cons.get("min_imag_lowest"), cc.sub("min_imag_lowest"), allow_none=True)
     if min_imag is not None and not min_imag > 0:
         raise cc.sub("min_imag_lowest").error(f"must be a number > 0 (rad/s), got {min_imag}")
-    objective = as_str(data.get("objective", "sensitivity"), ctx.sub("objective"), OBJECTIVES)
+    return max_real, win, min_imag
+
+
+def _gain_constraints(cons: dict, cc: Ctx):
+    """The constraints on the gains themselves: (min_stiffness, max_noise_gain), each or None."""
+    return (as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
+            as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0, allow_none=True))
+
+
+def _solver(data: dict, ctx: Ctx, solver_override: str | None) -> str:
+    """``solver`` (default ipopt), or ``--solver`` when given."""
     solver = as_str(data.get("solver", "ipopt"), ctx.sub("solver"), SOLVERS)
     if solver_override is not None:
         if solver_override not in SOLVERS:
             raise ConfigError(f"--solver must be one of {', '.join(SOLVERS)}", key="--solver")
         solver = solver_override
-    names = loops[0].names
+    return solver
+
+
+def _gains(data: dict, ctx: Ctx, names):
+    """``gains``: (fixed values, bounds (low, high), start or None), by gain name."""
     gains = data.get("gains", {}) or {}
     gc = ctx.sub("gains")
     check_keys(gains, {"fixed", "bounds", "start"}, gc)
-
-    def gain_map(key, value_fn):
-        m = gains.get(key, {}) or {}
-        if not isinstance(m, dict):
-            raise gc.sub(key).error("must be a mapping of gain names")
-        out = {}
-        for k, v in m.items():
-            if k not in names:
-                raise gc.sub(key).sub(k).error(f"unknown gain for this structure (gains: {', '.join(names)})")
-            out[k] = value_fn(v, gc.sub(key).sub(k))
-        return out
-
-    fixed = gain_map("fixed", lambda v, c: as_float(v, c))
-    bounds = gain_map("bounds", lambda v, c: tuple(as_float_list(v, c, 2)))
+    fixed = _gain_map(gains, "fixed", names, gc, lambda v, c: as_float(v, c))
+    bounds = _gain_map(gains, "bounds", names, gc, lambda v, c: tuple(as_float_list(v, c, 2)))
     for k, (a, b) in bounds.items():
         if a > b:
             raise gc.sub("bounds").sub(k).error("must be [low, high] with low <= high")
-    start = gain_map("start", lambda v, c: as_float(v, c)) if "start" in gains else None
-    ms = data.get("multistart", {}) or {}
-    mc = ctx.sub("multistart")
-    check_keys(ms, {"count", "seed"}, mc)
-    opts = data.get("solver_options", {}) or {}
-    from .options_check import MAX_MULTISTART, MAX_SEED, check_solver_options
-    check_solver_options(opts, ctx.sub("solver_options"))
-    return DesignProblem(
-        loops=loops, max_real=max_real, estimator_window=win, min_imag_lowest=min_imag, objective=objective, solver=solver,
-        fixed=fixed, bounds=bounds, start=start,
-        min_stiffness=as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
-        max_noise_gain=as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0,
-                                allow_none=True),
-        multistart=as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
-        seed=as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED),
-        multistart_set="multistart" in data and "count" in ms,
-        solver_options=opts, source=str(path), prefilter=prefilter,
-        peak_command=_peak_command(cons.get("peak_command"), cc.sub("peak_command")))
+    start = _gain_map(gains, "start", names, gc, lambda v, c: as_float(v, c)) if "start" in gains else None
+    return fixed, bounds, start
+
+
+def _gain_map(gains: dict, key: str, names, gc: Ctx, value_fn) -> dict:
+    """``gains.<key>``: a mapping of gain names (of this structure) to ``value_fn(value, ctx)``."""
+    m = gains.get(key, {}) or {}
+    if not isinstance(m, dict):
+        raise gc.sub(key).error("must be a mapping of gain names")
+    out = {}
+    for k, v in m.items():
+        if k not in names:
+            raise gc.sub(key).sub(k).error(f"unknown gain for this structure (gains: {', '.join(names)})")
+        out[k] = value_fn(v, gc.sub(key).sub(k))
+    return out
+
+
+def _multistart(ms: dict, mc: Ctx):
+    """``multistart``: (count, seed), default (0, 0)."""
+    from .options_check import MAX_MULTISTART, MAX_SEED
+    return (as_int(ms.get("count", 0), mc.sub("count"), min=0, max=MAX_MULTISTART),
+            as_int(ms.get("seed", 0), mc.sub("seed"), min=0, max=MAX_SEED))
 
 
 def _peak_command(spec, ctx):
