@@ -47,12 +47,38 @@ def _constraints(problem, m):
     return cons, add, pad
 
 
-def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
+class _Stiffness:
+    """The position-loop stiffness B1 G_sys G_th G_pot on the decision vector z, and its
+    gradient; ``None`` from ``of`` when the structure has no position gain on Thm."""
+
+    def __init__(self, m, nx: int, nz: int, j: int, kfac: float):
+        self.m, self.nx, self.nz, self.j, self.kfac = m, nx, nz, j, kfac
+
+    @classmethod
+    def of(cls, problem, m, nz: int):
+        lp = problem.loop
+        if "Thm" not in lp.structure.position:
+            return None
+        j = int(lp.i_pos[lp.structure.position.index("Thm")])
+        return cls(m, m.nx, nz, j, float(lp.plant.B[0] * lp.plant.T[0, 0]))
+
+    def value(self, z):
+        return self.kfac * self.m.embed(z[:self.nx])[0] * self.m.embed(z[:self.nx])[self.j]
+
+    def grad(self, z):
+        G = self.m.embed(z[:self.nx])
+        g = np.zeros(len(G))
+        g[0], g[self.j] = self.kfac * G[self.j], self.kfac * G[0]
+        out = np.zeros(self.nz)
+        out[:self.nx] = g[self.m.free]
+        return out
+
+
+def _constraint_list(problem, m, nz: int, stiff, gain_norm: bool) -> list:
+    """SLSQP's inequality constraints c(z) >= 0 with their Jacobians, in this order: the
+    eigenvalue rows, the estimator window (low, high), the stiffness and noise bounds, and for
+    the gain norm the rows -x + t >= 0, x + t >= 0 of |x| <= t."""
     nx = m.nx
-    gn = objective == "gain_norm"
-    nz = 2 * nx if gn else nx
-    x0 = np.clip(_undegenerate(m, G_start[m.free]), lo, hi)
-    z0 = np.concatenate([x0, np.abs(x0) + 1e-3]) if gn else x0
     cons, add, pad = _constraints(problem, m)
     mr = problem.max_real
     add(lambda z: mr - m.eig_rows(z[:nx])[0], lambda z: -pad(m.eig_jac(z[:nx]), nz))
@@ -60,54 +86,59 @@ def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
         lo_w, hi_w = problem.estimator_window
         add(lambda z: m.window_rows(z[:nx])[0] - lo_w, lambda z: pad(m.window_rows(z[:nx])[1], nz))
         add(lambda z: hi_w - m.window_rows(z[:nx])[0], lambda z: -pad(m.window_rows(z[:nx])[1], nz))
-    lp = problem.loop
-    kfac = None
-    if "Thm" in lp.structure.position:
-        j = int(lp.i_pos[lp.structure.position.index("Thm")])
-        kfac = float(lp.plant.B[0] * lp.plant.T[0, 0])
-
-        def stiff(z):
-            return kfac * m.embed(z[:nx])[0] * m.embed(z[:nx])[j]
-
-        def stiff_grad(z):
-            G = m.embed(z[:nx])
-            g = np.zeros(len(G))
-            g[0], g[j] = kfac * G[j], kfac * G[0]
-            out = np.zeros(nz)
-            out[:nx] = g[m.free]
-            return out
-    if problem.min_stiffness is not None and kfac is not None:
-        add(lambda z: np.array([stiff(z) - problem.min_stiffness]), lambda z: stiff_grad(z).reshape(1, -1))
+    if problem.min_stiffness is not None and stiff is not None:
+        add(lambda z: np.array([stiff.value(z) - problem.min_stiffness]),
+            lambda z: stiff.grad(z).reshape(1, -1))
     if problem.max_noise_gain is not None:
         add(lambda z: problem.max_noise_gain - m.noise(z[:nx])[0], lambda z: -pad(m.noise(z[:nx])[1], nz))
-    if gn:
+    if gain_norm:
         E = np.hstack([-np.eye(nx), np.eye(nx)])
         F = np.hstack([np.eye(nx), np.eye(nx)])
         add(lambda z: E @ z, lambda z: E)
         add(lambda z: F @ z, lambda z: F)
-        fun = (lambda z: float(np.sum(z[nx:])), lambda z: np.concatenate([np.zeros(nx), np.ones(nx)]))
-        bounds = list(zip(lo, hi)) + [(0.0, None)] * nx
-    elif objective == "sensitivity":
-        fun = (lambda z: float(np.log(m.pi(z)[0])), lambda z: m.pi(z)[1] / m.pi(z)[0])
-        bounds = list(zip(lo, hi))
-    elif objective == "stiffness":
-        fun = (lambda z: -stiff(z), lambda z: -stiff_grad(z))
-        bounds = list(zip(lo, hi))
-    else:
-        raise ValueError(objective)
-    def violation(z):
-        viol = 0.0
-        for c in cons:
-            v = np.atleast_1d(c["fun"](z))
-            viol = max(viol, float(np.max(np.maximum(-v, 0.0))) if len(v) else 0.0)
-        return viol
+    return cons
 
+
+def _objective(objective: str, m, stiff, lo, hi):
+    """((f, grad f) on z, SLSQP's bounds on z): the gain norm as sum t over the slacks t >= 0,
+    log PI, or minus the stiffness. ValueError for another objective."""
+    nx = m.nx
+    if objective == "gain_norm":
+        fun = (lambda z: float(np.sum(z[nx:])), lambda z: np.concatenate([np.zeros(nx), np.ones(nx)]))
+        return fun, list(zip(lo, hi)) + [(0.0, None)] * nx
+    if objective == "sensitivity":
+        return (lambda z: float(np.log(m.pi(z)[0])), lambda z: m.pi(z)[1] / m.pi(z)[0]), list(zip(lo, hi))
+    if objective == "stiffness":
+        return (lambda z: -stiff.value(z), lambda z: -stiff.grad(z)), list(zip(lo, hi))
+    raise ValueError(objective)
+
+
+def _violation(cons, z) -> float:
+    """The largest violation of the constraints c(z) >= 0 (0 when all hold)."""
+    viol = 0.0
+    for c in cons:
+        v = np.atleast_1d(c["fun"](z))
+        viol = max(viol, float(np.max(np.maximum(-v, 0.0))) if len(v) else 0.0)
+    return viol
+
+
+def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
+    """One SLSQP run from G_start: a dict with G, x, f, ok, message, iterations, time,
+    violation, nfev; the best feasible iterate when the end point is not feasible or worse."""
+    nx = m.nx
+    gn = objective == "gain_norm"
+    nz = 2 * nx if gn else nx
+    x0 = np.clip(_undegenerate(m, G_start[m.free]), lo, hi)
+    z0 = np.concatenate([x0, np.abs(x0) + 1e-3]) if gn else x0
+    stiff = _Stiffness.of(problem, m, nz)
+    cons = _constraint_list(problem, m, nz, stiff, gn)
+    fun, bounds = _objective(objective, m, stiff, lo, hi)
     cands = []
 
     def record(zk):
         # the same safeguard as nlp: remember feasible iterates, fully checked at the end
         zk = np.array(zk, dtype=float)
-        if violation(zk) <= FEAS_TOL:
+        if _violation(cons, zk) <= FEAS_TOL:
             f = float(fun[0](zk))
             if np.isfinite(f):
                 cands.append((f, m.embed(zk[:nx])))
@@ -121,7 +152,13 @@ def _run(problem, m, objective, G_start, lo, hi, maxiter, ftol):
     x = res.x[:nx]
     out = {"G": m.embed(x), "x": x, "f": float(res.fun), "ok": bool(res.success),
            "message": str(res.message), "iterations": int(res.nit), "time": wall,
-           "violation": violation(res.x), "nfev": m.evals - ev0}
+           "violation": _violation(cons, res.x), "nfev": m.evals - ev0}
+    return _best_feasible(problem, m, out, cands)
+
+
+def _best_feasible(problem, m, out: dict, cands) -> dict:
+    """``out`` with the best feasible recorded iterate in its place when SLSQP ended outside
+    the feasible set or worse than it (never claiming success for it)."""
     for f, G in sorted(cands, key=lambda c: c[0]):
         if out["violation"] <= FEAS_TOL and f >= out["f"] - 1e-6 * max(1.0, abs(out["f"])):
             break
