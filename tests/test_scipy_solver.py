@@ -35,3 +35,13 @@ def test_scipy_never_claims_success_on_the_infeasible_problem():
     r = solve(p, "scipy", maxiter=60)
     assert r.status in ("infeasible", "failed")
     assert not r.success and np.isfinite(r.max_real) and r.max_real > -200
+
+
+def test_stiffness_objective_without_a_thm_position_gain_is_a_failed_solve(tmp_path):
+    # was a NameError traceback; IPOPT's builder already refuses it the same way
+    cfg = tmp_path / "nothm.yaml"
+    cfg.write_text("plant: experimental\ncontroller: {structure: custom, position: [ST1, ST2], rate: [Thm]}\n"
+                   "objective: stiffness\n")
+    r = solve(problem_from_config(cfg), "scipy", multistart=0)
+    assert r.status == "failed"
+    assert "needs a position gain on Thm" in r.message

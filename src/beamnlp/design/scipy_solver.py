@@ -101,7 +101,8 @@ def _constraint_list(problem, m, nz: int, stiff, gain_norm: bool) -> list:
 
 def _objective(objective: str, m, stiff, lo, hi):
     """((f, grad f) on z, SLSQP's bounds on z): the gain norm as sum t over the slacks t >= 0,
-    log PI, or minus the stiffness. ValueError for another objective."""
+    log PI, or minus the stiffness. ValueError for another objective, or for the stiffness
+    without a position gain on Thm."""
     nx = m.nx
     if objective == "gain_norm":
         fun = (lambda z: float(np.sum(z[nx:])), lambda z: np.concatenate([np.zeros(nx), np.ones(nx)]))
@@ -109,6 +110,8 @@ def _objective(objective: str, m, stiff, lo, hi):
     if objective == "sensitivity":
         return (lambda z: float(np.log(m.pi(z)[0])), lambda z: m.pi(z)[1] / m.pi(z)[0]), list(zip(lo, hi))
     if objective == "stiffness":
+        if stiff is None:             # as nlp's builder: a failed solve, not a crash
+            raise ValueError("objective stiffness needs a position gain on Thm")
         return (lambda z: -stiff.value(z), lambda z: -stiff.grad(z)), list(zip(lo, hi))
     raise ValueError(objective)
 
