@@ -42,7 +42,7 @@ ACTIVE_TOL = 1e-3
 KKT_TOL = 1e-3
 #: a gain below this in magnitude sits at the kink of |G| (gain-norm subgradient)
 ZERO_GAIN = 1e-6
-#: the share rule of SPEC.md section 2 (> 1/2) as both solvers implement it (nlp.SHARE_MIN)
+#: the share rule of docs/formats.md section 2 (> 1/2) as both solvers implement it (nlp.SHARE_MIN)
 SHARE_MIN = 0.51
 
 

@@ -8,7 +8,7 @@ norm, see below). Bounds: ``gains.bounds`` and G_est_* >= 1e-3 (a stable estimat
            or  sum_i |G_i|        (gain_norm; epigraph t_i >= +-G_i, so it is smooth)
            or  -B1 G_sys G_th G_pot   (stiffness: maximise the position-loop stiffness)
     subject to Re lambda_i(A_p(G)) <= max_real     every eigenvalue i of every plant p
-               lo <= Re lambda_est,k <= hi         estimator window (SPEC.md section 2)
+               lo <= Re lambda_est,k <= hi         estimator window (docs/formats.md section 2)
                |Im lambda_low| >= min_imag_lowest  the lowest-frequency pair (tracked from the run's start)
                B1 G_sys G_th G_pot >= min_stiffness
                H2(strain noise -> V_a) <= max_noise_gain      on every plant
@@ -67,7 +67,7 @@ FEAS_TOL = 1e-6
 #: Hessians of the PI objective (``pi_hessian``): third eigenvalue derivatives, or 2 J^T J
 PI_HESSIANS = ("exact", "gauss-newton")
 #: each estimator eigenvalue's share of participation in the estimator states, at least (the
-#: window rule of SPEC.md section 2 asks > 1/2; the margin keeps the recheck clear of the edge)
+#: window rule of docs/formats.md section 2 asks > 1/2; the margin keeps the recheck clear of the edge)
 SHARE_MIN = 0.51
 #: phase 1 pushes every eigenvalue this far (1/s) left of max_real, so phase 2 starts inside
 PHASE1_MARGIN = 0.2
@@ -271,7 +271,7 @@ class _Builder:
             raise ValueError(f"unknown formulation {formulation!r} (eig | lyapunov)")
 
     def _window_rows(self, r, x):
-        """The estimator window and the share rule (SPEC.md section 2)."""
+        """The estimator window and the share rule (docs/formats.md section 2)."""
         problem, m, nx = self.problem, self.model, self.model.nx
         if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start

@@ -1,9 +1,9 @@
 """The gain-design problem and the result every solver returns (problem, solver, result).
 
-Design config (SPEC.md section 2, ``beamnlp-design/1``) plus the project's own keys:
+Design config (docs/formats.md section 2, ``beamnlp-design/1``) plus the project's own keys:
 
 ```yaml
-plant: experimental              # preset, plant YAML path, or mapping (SPEC.md section 5)
+plant: experimental              # preset, plant YAML path, or mapping (docs/formats.md section 5)
 plants: [...]                    # own: more plants for a multi-model design (same gains)
 controller:
   structure: full                # full | partial | position   (own: g2, position, rate)
@@ -42,7 +42,7 @@ from ..spectral.eigen import analyse
 
 OBJECTIVES = ("sensitivity", "gain_norm", "stiffness")
 SOLVERS = ("ipopt", "reference", "scipy")
-#: SPEC.md section 1; the meanings are in docs/nlp.md ("Statuses") and ``make_result``
+#: docs/formats.md section 1; the meanings are in docs/nlp.md ("Statuses") and ``make_result``
 STATUSES = ("optimal", "feasible", "infeasible", "not_converged", "failed")
 #: an ``infeasible`` claim needs the best spectral abscissa from at least this many starts
 MIN_EVIDENCE_STARTS = 10
@@ -55,7 +55,7 @@ class DesignProblem:
     loops: list                         # list[ClosedLoop], all of the same Structure
     max_real: float = -2.5
     estimator_window: tuple | None = None
-    #: the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s; SPEC.md section 2)
+    #: the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s; docs/formats.md section 2)
     min_imag_lowest: float | None = None
     objective: str = "sensitivity"
     solver: str = "ipopt"
@@ -223,7 +223,7 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
 
 
 def estimator_eigenvalues(loop: ClosedLoop, spec):
-    """The estimator eigenvalues by the rule of SPEC.md section 2: (indices, shares).
+    """The estimator eigenvalues by the rule of docs/formats.md section 2: (indices, shares).
 
     Share of eigenvalue j = its participation |left_jk right_kj| summed over the estimator
     states k, over its participation summed over all states. The estimator eigenvalues are the
@@ -278,7 +278,7 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
 
     ``status_hint`` is what the solver believes: ``optimal`` (its own convergence test
     passed), ``feasible``, ``infeasible``, ``not_converged`` or ``failed`` (a crash). The
-    status, one meaning for every solver (SPEC.md section 1, docs/nlp.md):
+    status, one meaning for every solver (docs/formats.md section 1, docs/nlp.md):
 
     * ``optimal``: the solver's test passed, the recheck (``evaluate``) holds and the
       independent first-order test (``kkt.kkt_check`` at the gains, with the solver's gain box

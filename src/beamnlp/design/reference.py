@@ -16,7 +16,7 @@ Constraint rows (units: 1/s for real parts, rad/s for imaginary parts), on every
   held at its value at the start (an equality row in every correction, met within 2 %), the
   thesis's guard against bifurcation;
 * ``share``: with an estimator window, each estimator eigenvalue's share of participation in
-  the estimator states stays >= 0.51 (the SPEC.md section 2 rule; ``share_rows``);
+  the estimator states stays >= 0.51 (the docs/formats.md section 2 rule; ``share_rows``);
 * ``pairim``: every other pair keeps Im >= 0.1 x its Im where it was first seen (tracked by
   matching eigenvalues from step to step); a correction that changes the number of complex
   pairs is refused. These two keep pairs off the real axis, the failure the thesis's imaginary
@@ -154,7 +154,7 @@ class Options:
     #: bound) so that rows on their bounds do not take turns being violated
     sticky_rows: bool = True
     #: with an estimator window, one row per estimator eigenvalue: its share of participation in
-    #: the estimator states >= ``SHARE_MIN`` (the window rule of SPEC.md section 2, as IPOPT's
+    #: the estimator states >= ``SHARE_MIN`` (the window rule of docs/formats.md section 2, as IPOPT's
     #: share rows), counted only when violated; without it the iterator can only refuse steps
     #: that break the rule, and stalls where the path rides share 1/2 (the Ch. 8 partial structure)
     share_rows: bool = True
@@ -299,7 +299,7 @@ class Point:
     ok: bool
     why: str = ""
     #: smallest share of an estimator eigenvalue in the estimator states (nominal plant); the
-    #: window rule of SPEC.md section 2 asks each to have more than half
+    #: window rule of docs/formats.md section 2 asks each to have more than half
     est_share: float = 1.0
 
     @classmethod
@@ -313,7 +313,7 @@ def estimator_indices(loop, spec) -> list:
 
     Participation of state k in eigenvalue j: p_kj = |left_jk right_kj|, normalised over k for
     each eigenvalue (so the shares of one eigenvalue sum to 1). The estimator eigenvalues are
-    the ``n_est`` distinct eigenvalues with the largest share in the estimator states (the SPEC
+    the ``n_est`` distinct eigenvalues with the largest share in the estimator states (the docs/formats.md
     section 2 rule asks for more than half; on the thesis's designs the shares are near 1).
     Normalising matters: unnormalised, a strongly non-normal plant pole can out-weigh the
     estimator pole in an estimator state.
@@ -448,7 +448,7 @@ class _Evaluator:
         ``imag_mode`` (which fixes ``omega_ref`` at the first point it sees a pair)."""
         jl = self._low_pair(spec, est)
         if self.p.min_imag_lowest is not None:
-            # the configured floor (SPEC.md section 2): |Im lambda_low| >= min_imag_lowest,
+            # the configured floor (docs/formats.md section 2): |Im lambda_low| >= min_imag_lowest,
             # counted only when violated, like every other inequality row
             lo, hi, center = float(self.p.min_imag_lowest), np.inf, np.nan
         elif self.o.imag_mode != "off":
@@ -628,7 +628,7 @@ def _level(ev, acc: Point, f: float, opts, free, w, lo, hi):
 
 def _lost_estimator(ev, ref: Point, tp: Point) -> bool:
     """With an estimator window, the trial point's estimator eigenvalues must keep more than
-    half of their participation in the estimator states (SPEC.md section 2), or at least not
+    half of their participation in the estimator states (docs/formats.md section 2), or at least not
     lose more of it when the reference point already broke the rule."""
     if ev.p.estimator_window is None or not tp.ok:
         return False
