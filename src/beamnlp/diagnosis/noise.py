@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import nnls
 
+from ..sim.engine import SimulationFailed
 from .residuals import spectrum
 
 HUM_BAND = (58.0, 62.0)
@@ -127,7 +128,11 @@ class NoiseModel:
                     d = {c: np.where(exp.channel_mask(c), np.asarray(res.channels[c]) - np.asarray(clean[c]), 0.0)
                          for c in exp.outputs}
                     f = _features(exp, d, top_mode_hz)
-                except Exception:  # a diverging noisy run: this setting predicts nothing usable
+                # a noisy run that cannot be simulated (diverging record, numpy's floating-point
+                # errors, a singular matrix, the second simulator's failure): this setting predicts
+                # nothing usable. Anything else is a bug and surfaces (as in core.Evaluator.sim).
+                except (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError,
+                        SimulationFailed):
                     ok = False
                     break
                 if not np.all(np.isfinite(f)):
