@@ -89,7 +89,7 @@ def main(argv=None):
     from beamnlp.design.problem import problem_from_config
     from beamnlp.diagnosis.blind import diagnose_all
     from beamnlp.executor import run_batch
-    from beamnlp.reports.compare import run_comparison
+    from beamnlp.studies.compare import run_comparison
     from beamnlp.studies.robust import _sim_task
 
     base = problem_from_config(ROOT / "configs" / "experimental.yaml")
@@ -108,7 +108,7 @@ def main(argv=None):
                 ("LocalCluster(2)", {"scheduler": addr}))
     batches = {
         "compare": (lambda kw: run_comparison(base, quick=True, n_starts=a.starts, progress=False, **kw),
-                    lambda out: out, 3 * (2 + a.starts)),
+                    lambda out: out.to_json(), 3 * (2 + a.starts)),
         "robust": (lambda kw: run_batch(_sim_task, rtasks, progress=False, **kw), _robust_metrics, len(rtasks)),
         "trivial": (lambda kw: run_batch(trivial, range(200), progress=False, **kw), lambda out: out, 200),
     }

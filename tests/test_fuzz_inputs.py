@@ -254,12 +254,15 @@ KINDS = ["new", "cfg", "dir", "file", "under_file", "dev_full", "bad_ext", "png"
 def test_fuzz_cli_arguments(command, json_kind, out_kind, extra, monkeypatch):
     monkeypatch.chdir(ROOT)
     _fast_design(monkeypatch)
-    import beamnlp.commands.compare as cmp
+    import types
+
     import beamnlp.diagnosis.core as core
-    monkeypatch.setattr(cmp, "run_comparison", lambda *a, **k: {"stub": True})
-    monkeypatch.setattr(cmp, "write_report", lambda res, out: (Path(out).mkdir(parents=True, exist_ok=True),
-                                                               (Path(out) / "report.md").write_text("stub"),
-                                                               Path(out) / "report.md")[-1])
+    import beamnlp.reports.compare as cmp_report
+    import beamnlp.studies.compare as cmp_study
+    monkeypatch.setattr(cmp_study, "run", lambda *a, **k: types.SimpleNamespace(passed=True, to_json=lambda: {"stub": True}))
+    monkeypatch.setattr(cmp_report, "write", lambda res, out: [(Path(out).mkdir(parents=True, exist_ok=True),
+                                                                (Path(out) / "report.md").write_text("stub"),
+                                                                Path(out) / "report.md")[-1]])
     monkeypatch.setattr(core, "diagnose", lambda *a, **k: (_ for _ in ()).throw(core.DiagnosisError("stub")))
     with _workdir() as d:
         d = Path(d)

@@ -151,8 +151,8 @@ def c_diagnose_bad_out_before_work(d, monkeypatch=None):
 
 
 def c_compare_bad_json_before_work(d, monkeypatch=None):
-    import beamnlp.commands.compare as cmp
-    monkeypatch.setattr(cmp, "run_comparison", lambda *a, **k: pytest.fail("compare ran before the output check"))
+    import beamnlp.studies.compare as cmp
+    monkeypatch.setattr(cmp, "run", lambda *a, **k: pytest.fail("compare ran before the output check"))
     (d / "j").mkdir()
     return ["compare", _design(d, DESIGN.read_text()), "--out", d / "out", "--json", d / "j", "--quick"], 2, ["is a folder"]
 

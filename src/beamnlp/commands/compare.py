@@ -2,16 +2,18 @@
 
 ``beamnlp compare CONFIG --out DIR`` writes DIR/report.md, DIR/results.json and the figures
 (PI and time against b, eigenvalue maps, random-start spreads). ``--quick`` runs a small
-version (experimental preset only, two b values, 2 random starts) for tests. Progress on
+version (experimental preset only, one b of the sweep, 2 random starts) for tests. Progress on
 stderr. Exit code 0 when the comparison ran (whatever the solvers' statuses), 2 for bad input.
+The study is ``beamnlp.studies.compare``, the report ``beamnlp.reports.compare``.
 """
 from __future__ import annotations
 
+from pathlib import Path
 
 from ..design.problem import problem_from_config
 from ..errors import InputError
 from ..outputs import check_file_vs_dir, check_output_file, count_arg, seed_arg, staged_dir
-from ..reports.compare import SOLVERS, run_comparison, write_report
+from ..studies.compare import QUICK_STARTS, SOLVERS, STARTS
 from . import _executor
 
 #: the most random starts per case (``--starts``)
@@ -23,7 +25,7 @@ def add_arguments(p):
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--quick", action="store_true", help="small run (for tests)")
     p.add_argument("--starts", type=count_arg(MAX_STARTS), default=None,
-                   help=f"random starts per case (default 20; quick 2; at most {MAX_STARTS})")
+                   help=f"random starts per case (default {STARTS}; quick {QUICK_STARTS}; at most {MAX_STARTS})")
     p.add_argument("--seed", type=seed_arg, default=0, help="seed of the random starts")
     p.add_argument("--solvers", default=",".join(SOLVERS), help="comma-separated subset of ipopt,reference,scipy")
     p.add_argument("--json", help="also write the results JSON here")
@@ -31,27 +33,35 @@ def add_arguments(p):
     _executor.add_arguments(p)
 
 
-def run(args) -> int:
-    problem = problem_from_config(args.config)
-    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+def _solvers(text: str) -> list:
+    solvers = [s.strip() for s in text.split(",") if s.strip()]
     bad = [s for s in solvers if s not in SOLVERS]
     if bad or not solvers:
         raise InputError(f"--solvers: unknown solver(s) {', '.join(bad) or '(none)'}; use {', '.join(SOLVERS)}",
                          key="--solvers")
-    n = args.starts if args.starts is not None else (2 if args.quick else 20)
-    if n < 0:
+    return solvers
+
+
+def run(args) -> int:
+    from ..jsonio import write_json
+    from ..reports import compare as report
+    from ..studies import ExecutorSettings
+    from ..studies import compare as study
+
+    problem_from_config(args.config)           # a bad config: exit 2 before anything is written
+    solvers = _solvers(args.solvers)
+    if args.starts is not None and args.starts < 0:
         raise InputError("--starts must be >= 0", key="--starts")
     workers, scheduler = _executor.settings(args, args.config)
     if args.json:
         check_output_file(args.json, "--json")
         check_file_vs_dir(args.json, args.out)
     with staged_dir(args.out) as tmp:          # checked now, filled at the end
-        res = run_comparison(problem, quick=args.quick, n_starts=n, seed=args.seed, solvers=solvers,
-                             progress=not args.quiet, workers=workers, scheduler=scheduler)
-        path = write_report(res, tmp)
+        result = study.run(args.config, quick=args.quick, n_starts=args.starts, seed=args.seed,
+                           solvers=solvers, executor=ExecutorSettings(workers, scheduler),
+                           progress=not args.quiet)
+        path = report.write(result, tmp)[0]
     if args.json:
-        from ..jsonio import write_json
-        write_json(args.json, res)
-    from pathlib import Path
+        write_json(args.json, result.to_json())
     print(f"wrote {Path(args.out) / path.relative_to(tmp)}")
-    return 0
+    return 0 if result.passed else 1
