@@ -50,3 +50,38 @@ def test_compare_rejects_unknown_solver(tmp_path, capsys):
     rc = main(["compare", str(CONFIGS / "experimental.yaml"), "--out", str(tmp_path), "--solvers", "bogus"])
     assert rc == 2
     assert "bogus" in capsys.readouterr().err
+
+
+def _row(status, pi, t=1.0):
+    from beamnlp.studies.compare import SolveRow
+    return SolveRow(status, status in ("optimal", "feasible"), -3.0, pi, 10.0, t, 5, 7,
+                    {"g1": 1.0, "g2": None}, [[-3.0, 1.0], [-3.0, -1.0]], "", [])
+
+
+def test_spread_and_best_known_from_typed_rows():
+    from beamnlp.studies.compare import Spread, best_known
+    rows = [_row("optimal", 4.0, 1.0), _row("feasible", 2.0, 3.0), _row("failed", float("nan"), 2.0)]
+    d = Spread.of(rows)
+    assert (d.n, d.successes, d.pi_min, d.pi_median, d.pi_max, d.median_time_s) == (3, 2, 2.0, 3.0, 4.0, 2.0)
+    assert d.statuses["failed"] == 1 and d.statuses["optimal"] == 1
+    j = Spread.of([_row("failed", float("nan"))]).to_json()
+    assert "pi_min" not in j and j["successes"] == 0          # no successful PI: no min/median/max keys
+    best, gap = best_known({"a": rows[0], "b": rows[2]}, rows)
+    assert best == 2.0 and gap == {"a": 100.0, "b": None}
+
+
+def test_report_reads_its_numbers_from_the_result(tmp_path):
+    """The renderer only renders: a synthetic result's b, PIs and counts appear in the prose."""
+    from beamnlp.reports.compare import write
+    from beamnlp.studies.compare import CompareResult, Spread, StartsCase, SweepCase, ThesisCase
+    r = _row("optimal", 12.5)
+    res = CompareResult("cfg.yaml", ["ipopt"], "sensitivity", "full", True, 3,
+                        [ThesisCase("p, b = 4.25", "p", 4.25, {"ipopt": r}, 12.5, {"ipopt": 0.0})],
+                        [SweepCase("config plant, b = 1.75", 1.75, {"ipopt": r})],
+                        [StartsCase("p, b = 4.25", "p", 1, {"ipopt": Spread.of([r])})], thesis_b=4.25)
+    paths = write(res, tmp_path / "o")
+    text = paths[0].read_text()
+    assert "## Thesis cases (b = 4.25)" in text and "### Best known (b = 4.25)" in text
+    assert "b = 2.5" not in text and "Best known PI there: 12.5" in text and "ipopt 1/1" in text
+    assert json.loads(paths[1].read_text()) == json.loads(json.dumps(res.to_json()))
+    assert all(p.is_file() for p in paths)
