@@ -14,6 +14,8 @@ import numpy as np
 from ..jsonio import write_json
 from ..studies.compare import CompareResult
 
+__all__ = ["write", "markdown", "figures"]
+
 #: the zoomed eigenvalue map shows Re lambda > ZOOM_RE (1/s)
 ZOOM_RE = -60
 

@@ -32,6 +32,9 @@ from ..loop.closedloop import ClosedLoop
 from ..plant.model import preset
 from . import ExecutorSettings
 
+__all__ = ["run", "run_comparison", "available_solvers", "best_known", "CompareResult", "ThesisCase",
+           "SweepCase", "StartsCase", "Spread", "SolveRow", "SOLVERS", "SWEEP", "QUICK_SWEEP", "THESIS_B"]
+
 log = logging.getLogger(__name__)
 
 FORMAT = "beamnlp-compare/1"
