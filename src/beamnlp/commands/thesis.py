@@ -26,7 +26,7 @@ def _print_summary(R) -> None:
         ms = P.min_sens
         line = f"{name}: min gain norm {P.min_norm.status}, min sensitivity {ms.status}"
         if P.pi_reduction_percent is not None:
-            line += (f"; PI {ms.stage_one['pi']:.4g} -> {ms.pi:.4g} (-{P.pi_reduction_percent:.0f} %), "
+            line += (f"; PI {ms.stage_one.pi:.4g} -> {ms.pi:.4g} (-{P.pi_reduction_percent:.0f} %), "
                      f"gain norm {P.gain_norm_change_percent:+.0f} %")
         print(line)
     for key, d in R.chapter8.items():

@@ -111,6 +111,25 @@ class DesignProblem:
 
 
 @dataclass
+class Stage:
+    """One stage of a solver's run (the reference iterator's stage one, its min-gain-norm point,
+    and stage two, the PI descent): how it ended and where. ``to_json`` is the record written
+    as ``extra["stage_one"]`` in the design JSON."""
+
+    name: str                           # "one" | "two"
+    status: str
+    message: str
+    iterations: int
+    pi: float
+    gain_norm: float
+    gains: dict | None                  # None when the stage ended on a refused point
+
+    def to_json(self) -> dict:
+        return {"status": self.status, "message": self.message, "iterations": self.iterations,
+                "pi": self.pi, "gain_norm": self.gain_norm, "gains": self.gains}
+
+
+@dataclass
 class DesignResult:
     """What every solver returns. ``status`` is honest: feasibility is rechecked here."""
 
@@ -130,13 +149,20 @@ class DesignResult:
     extra: dict = field(default_factory=dict)
     #: gains on one of their bounds (``active_bounds``): the bound, not the design, sets them
     bound_active: list = field(default_factory=list)
+    #: the solver's stages (``Stage``; the reference iterator's one and two), typed; their JSON
+    #: is in ``extra`` (``extra["stage_one"]``), as the design JSON has always had it
+    stages: list = field(default_factory=list)
 
     @property
     def success(self) -> bool:
         return self.status in ("optimal", "feasible")
 
+    def stage(self, name: str) -> "Stage | None":
+        """The stage called ``name`` ("one", "two"), or None when the solver has no such stage."""
+        return next((st for st in self.stages if st.name == name), None)
+
     def to_json(self) -> dict:
-        d = {k: v for k, v in asdict(self).items() if k not in ("history",)}
+        d = {k: v for k, v in asdict(self).items() if k not in ("history", "stages")}
         d["reason"] = d.pop("message")
         return jsonable(d)
 

@@ -77,7 +77,7 @@ import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, sensitivity
 from .nlp_model import _share_and_grad
-from .problem import DesignProblem, DesignResult, estimator_eigenvalues, make_result
+from .problem import DesignProblem, DesignResult, Stage, estimator_eigenvalues, make_result
 
 log = logging.getLogger(__name__)
 
@@ -822,15 +822,16 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
                 ", ".join(f"{G1[i]:.4g}" for i in problem.loop.i_est)
             G0 = G1
     extra["start_gains"] = problem.loop.gains_dict(G0)
+    stages = []
     try:
         pt, status, msg, it1 = stage_one(ev, G0, opts, free, w, lo, hi, history)
-        extra["stage_one"] = {"status": status, "message": msg, "iterations": it1,
-                              "pi": pt.pi, "gain_norm": float(np.sum(np.abs(pt.G))),
-                              "gains": problem.loop.gains_dict(pt.G) if pt.ok else None}
+        stages.append(_stage("one", problem, pt, status, msg, it1))
+        extra["stage_one"] = stages[0].to_json()
         it2 = 0
         _progress(opts, f"stage 1 {status}: {msg} ({it1} iterations)")
         if status == "optimal" and problem.objective == "sensitivity":
             pt, status, msg2, it2 = stage_two(ev, pt, opts, free, w, lo, hi, history)
+            stages.append(_stage("two", problem, pt, status, msg2, it2))
             msg = f"stage one: {msg}; stage two: {msg2}"
             _progress(opts, f"stage 2 {status}: {msg2} ({it2} iterations)")
         elif status != "optimal" and problem.objective == "sensitivity":
@@ -843,6 +844,14 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
             status, msg = _evidence(problem, G0, G, extra, msg)
         else:
             status = "not_converged"
-    return make_result(problem, G, solver="reference", status_hint=status,
-                       wall=time.perf_counter() - t0, iterations=it1 + it2, message=msg,
-                       nfev=ev.nfev, history=history, extra=extra)
+    res = make_result(problem, G, solver="reference", status_hint=status,
+                      wall=time.perf_counter() - t0, iterations=it1 + it2, message=msg,
+                      nfev=ev.nfev, history=history, extra=extra)
+    res.stages = stages
+    return res
+
+
+def _stage(name, problem, pt, status, msg, iterations) -> Stage:
+    """The typed record of one stage (its end point, PI, gain norm, and the gains when accepted)."""
+    return Stage(name, status, msg, iterations, pt.pi, float(np.sum(np.abs(pt.G))),
+                 problem.loop.gains_dict(pt.G) if pt.ok else None)

@@ -130,9 +130,9 @@ def _preset_summary(R: ThesisResult, label: str, P) -> str:
                 f"{P.min_sens.status} ({P.min_sens.reason}).")
     s1 = P.min_sens.stage_one
     return (f"- **{label}** (b = {R.b}): minimum gain norm {P.min_norm.status}, PI "
-            f"{_g(s1['pi'])} → minimum sensitivity {P.min_sens.status}, PI "
+            f"{_g(s1.pi)} → minimum sensitivity {P.min_sens.status}, PI "
             f"{_g(P.min_sens.pi)} (−{P.pi_reduction_percent:.0f} %), gain norm "
-            f"{_g(s1['gain_norm'])} → {_g(P.min_sens.gain_norm)} "
+            f"{_g(s1.gain_norm)} → {_g(P.min_sens.gain_norm)} "
             f"({P.gain_norm_change_percent:+.0f} %). Thesis: PI {th['pi_min_norm']:.0f} → "
             f"{th['pi_min_sens']:.0f} (−{th['pi_reduction_percent']:.0f} % by these numbers; the text "
             f"says {TEXT_PI_REDUCTION_PERCENT[P.name]:.0f} %), gain norm "
@@ -163,7 +163,7 @@ def _ipopt_cell(P, run) -> str:
         return "–"
     s1 = P.min_sens.stage_one
     if s1 and run.status in ("optimal", "feasible"):
-        return f"{run.status}, PI {_g(run.pi)} ({_pct(run.pi, s1['pi']):+.0f} %)"
+        return f"{run.status}, PI {_g(run.pi)} ({_pct(run.pi, s1.pi):+.0f} %)"
     return run.status
 
 
@@ -181,7 +181,7 @@ def _stage_two_table(R: ThesisResult) -> list:
         ipd = " / ".join(f"{ip[k].status} (PI {_g(ip[k].pi)}, gain norm {_g(ip[k].gain_norm)})"
                          if k in ip else "–" for k in ("gain_norm", "sensitivity"))
         if P.pi_reduction_percent is not None:
-            ref = f"{_g(P.min_sens.stage_one['pi'])} → {_g(P.min_sens.pi)}"
+            ref = f"{_g(P.min_sens.stage_one.pi)} → {_g(P.min_sens.pi)}"
             ch = f"−{P.pi_reduction_percent:.0f} %"
         else:
             ref, ch = "–", "–"

@@ -265,13 +265,14 @@ def scaled_plant_study(beta) -> dict:
                           source=f"{name}/scaled bridges")
         r = solve(p)
         rc = recheck(p, r.gains)
-        s1 = stage_one(r) or {}
+        s1 = stage_one(r)
+        s1d = s1.to_json() if s1 is not None else {}
         out[name] = ScaledRun(r.status, r.message, r.gains, r.pi, r.gain_norm, rc["max_real"],
                               rc["meets_constraint"],
-                              {"status": s1.get("status"), "pi": s1.get("pi"),
-                               "gain_norm": s1.get("gain_norm"), "gains": s1.get("gains")},
+                              {"status": s1d.get("status"), "pi": s1d.get("pi"),
+                               "gain_norm": s1d.get("gain_norm"), "gains": s1d.get("gains")},
                               r.eigenvalues, r.wall_time_s)
-        log.info("scaled bridges, %s: %s, PI %s -> %s", name, r.status, s1.get("pi"), r.pi)
+        log.info("scaled bridges, %s: %s, PI %s -> %s", name, r.status, s1d.get("pi"), r.pi)
     return out
 
 
@@ -295,10 +296,10 @@ def start_sensitivity(gth_values=START_GTH) -> dict:
                           **{k: v for k, v in START_FIXED.items() if k != "G_sys"}})
             p = make_problem(name, B_MAIN, "sensitivity", start=start)
             r = solve(p)
-            s1 = stage_one(r) or {}
+            s1 = stage_one(r)
             rc = recheck(p, r.gains)
-            rows.append(StartRow(float(gth), r.status, r.message, s1.get("status"), s1.get("pi"),
-                                 s1.get("gain_norm"), r.pi, r.gain_norm, rc["meets_constraint"]))
+            rows.append(StartRow(float(gth), r.status, r.message, s1 and s1.status, s1 and s1.pi,
+                                 s1 and s1.gain_norm, r.pi, r.gain_norm, rc["meets_constraint"]))
         out[name] = rows
     return out
 
@@ -390,9 +391,9 @@ def preset_study(name: str, quick: bool) -> PresetStudy:
                     {}, _thesis_numbers(name))
     if r_gn.success and r_s.success:
         s1 = stage_one(r_s)
-        P.pi_reduction_percent = float(100.0 * (1.0 - r_s.pi / s1["pi"]))
-        P.gain_norm_change_percent = float(100.0 * (r_s.gain_norm / s1["gain_norm"] - 1.0))
-        P.stage_one_equals_min_norm_run = bool(np.allclose(_gvec(p_gn, r_gn.gains), _gvec(p_s, s1["gains"])))
+        P.pi_reduction_percent = float(100.0 * (1.0 - r_s.pi / s1.pi))
+        P.gain_norm_change_percent = float(100.0 * (r_s.gain_norm / s1.gain_norm - 1.0))
+        P.stage_one_equals_min_norm_run = bool(np.allclose(_gvec(p_gn, r_gn.gains), _gvec(p_s, s1.gains)))
         if not quick:
             log.info("%s: SLSQP cross-check of the local PI minimum", name)
             try:

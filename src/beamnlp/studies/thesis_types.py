@@ -10,9 +10,10 @@ from dataclasses import asdict, dataclass, field
 OPTIMAL = ("optimal", "feasible")
 
 
-def stage_one(res) -> dict | None:
-    """The reference's stage-one record of a design result (its min-gain-norm point), or None."""
-    return res.extra.get("stage_one")
+def stage_one(res):
+    """The reference's stage one of a design result (``design.problem.Stage``: its
+    min-gain-norm point), or None."""
+    return res.stage("one")
 
 
 def _extra(res, key):
@@ -47,7 +48,8 @@ class DesignRecord:
         return self.status in OPTIMAL
 
     @property
-    def stage_one(self) -> dict | None:
+    def stage_one(self):
+        """``design.problem.Stage`` of the reference's stage one, or None."""
         return stage_one(self.result)
 
     @property
@@ -61,7 +63,9 @@ class DesignRecord:
     def to_json(self) -> dict:
         d = self.result.to_json()
         d.pop("extra", None)
-        d.update(recheck=self.recheck, stage_one=self.stage_one, start_spread=self.start_spread,
+        s1 = self.stage_one
+        d.update(recheck=self.recheck, stage_one=s1.to_json() if s1 is not None else None,
+                 start_spread=self.start_spread,
                  estimator_window_used=_extra(self.result, "estimator_window_used"), history=self.history)
         if self.sensitivity is not None:
             d["sensitivity"] = self.sensitivity
