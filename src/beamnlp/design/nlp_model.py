@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, sensitivity, third_derivatives
+from ..spectral.eigen import derivatives, eigen, modal_derivatives, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 
 
@@ -90,13 +90,7 @@ def _share_hessian(spec, j, est_slice, dA, d2A_pairs=()):
     pi = w * v (elementwise), a = |pi|, s = E / T with E the sum of a over the estimator states."""
     lam, V, W = spec.values, spec.right, spec.left
     N, p = len(lam), dA.shape[0]
-    At = W[None] @ dA @ V[None]                                 # (p, N, N)
-    Akl = np.zeros((p, p, N, N), dtype=complex)
-    for k, l, M in d2A_pairs:
-        T = W @ M @ V
-        Akl[k, l] += T
-        if k != l:
-            Akl[l, k] += T
+    At, Akl = modal_derivatives(spec, dA, d2A_pairs)            # (p, N, N), (p, p, N, N)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = 1.0 / (lam[j] - lam)
         inv[j] = 0.0

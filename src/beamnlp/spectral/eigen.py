@@ -139,19 +139,29 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
     return Derivatives(spec, d1, d2)
 
 
-def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None) -> np.ndarray:
-    """d3 lambda_i / dG_j dG_k dG_l, shape (len(index), p, p, p) complex, for the eigenvalues
-    ``index`` (default all); the formula is in the module docstring. NaN for repeated ones."""
-    lam, V, W = spec.values, spec.right, spec.left
-    N, p = len(lam), dA.shape[0]
-    idx = np.arange(N) if index is None else np.asarray(index, dtype=int)
-    At = W[None] @ dA @ V[None]                                   # (p, N, N): Ã_k[m, n]
+def modal_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=()):
+    """(At, Akl): the first and second derivatives of A in the eigenvector basis,
+    At[k] = W dA_k V, shape (p, N, N), and Akl[k, l] = W d2A_kl V, shape (p, p, N, N) complex,
+    from the nonzero second derivatives ``d2A_pairs`` = [(k, l, d2A/dG_k dG_l), ...] (k <= l)."""
+    W, V = spec.left, spec.right
+    N, p = len(spec.values), dA.shape[0]
+    At = W[None] @ dA @ V[None]
     Akl = np.zeros((p, p, N, N), dtype=complex)
     for k, l, M in d2A_pairs:
         T = W @ M @ V
         Akl[k, l] += T
         if k != l:
             Akl[l, k] += T
+    return At, Akl
+
+
+def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None) -> np.ndarray:
+    """d3 lambda_i / dG_j dG_k dG_l, shape (len(index), p, p, p) complex, for the eigenvalues
+    ``index`` (default all); the formula is in the module docstring. NaN for repeated ones."""
+    lam, V, W = spec.values, spec.right, spec.left
+    N, p = len(lam), dA.shape[0]
+    idx = np.arange(N) if index is None else np.asarray(index, dtype=int)
+    At, Akl = modal_derivatives(spec, dA, d2A_pairs)              # Ã_k[m, n], Ã_kl[m, n]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = 1.0 / (lam[idx, None] - lam[None, :])               # (J, N): 1/(lambda_i - lambda_m)
         inv[np.arange(len(idx)), idx] = 0.0
