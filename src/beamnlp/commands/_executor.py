@@ -7,11 +7,10 @@ key (exit 2). See docs/batches.md.
 """
 from __future__ import annotations
 
-from ..config import Ctx, check_keys, load_yaml
+from ..config import load_yaml
 from ..errors import ConfigError
 from ..executor import MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available, set_defaults
-
-EXECUTOR_KEYS = {"workers", "scheduler"}
+from ..studies import executor_from_config
 
 
 def add_arguments(p):
@@ -26,19 +25,12 @@ def add_arguments(p):
 
 
 def from_config(path) -> tuple:
-    """(workers, scheduler) of a config's executor block, (None, None) without one."""
+    """(workers, scheduler) of a config's executor block, (None, None) without one (validated by
+    ``studies.executor_from_config``, the one reading of the block)."""
     if path is None:
         return None, None
-    data = load_yaml(path)
-    if data.get("executor") is None:
-        return None, None
-    ctx = Ctx(path).sub("executor")
-    ex = check_keys(data["executor"], EXECUTOR_KEYS, ctx)
-    try:
-        return (check_workers(ex.get("workers"), "executor.workers"),
-                check_scheduler(ex.get("scheduler"), "executor.scheduler"))
-    except ExecutorError as exc:
-        raise ConfigError(str(exc), file=str(path), key=exc.key) from None
+    ex = executor_from_config(path, load_yaml(path))
+    return ex.workers, ex.scheduler
 
 
 def settings(args, config=None) -> tuple:
