@@ -35,6 +35,8 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--solvers", default="ipopt,reference,scipy")
+    ap.add_argument("--solver-starts", default="",
+                    help="per-solver start counts overriding --starts, e.g. scipy=20 (scipy is the slow one)")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
@@ -48,9 +50,10 @@ def main(argv=None):
                                           "starts": d.extra["multistart"]["n_starts"]}, "solvers": {}}
         best = objective_value(d) if d.success else np.inf
         starts = [Start("random", G, f"bench random {k}") for k, G in enumerate(random_starts(p, a.starts, a.seed))]
+        per = {k: int(v) for k, v in (kv.split("=") for kv in a.solver_starts.split(",") if kv)}
         for s in a.solvers.split(","):
             t0 = time.perf_counter()
-            res = run_starts(p, starts, solver=s, executor=a.workers, desc=f"bench {s}")
+            res = run_starts(p, starts[:per.get(s, a.starts)], solver=s, executor=a.workers, desc=f"bench {s}")
             ok = [r for r in res if r.success and np.isfinite(r.pi)]
             pis = sorted(r.pi for r in ok)
             row["solvers"][s] = {"n": len(res), "successes": len(ok), "optimal": sum(r.status == "optimal" for r in res),

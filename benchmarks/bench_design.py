@@ -71,12 +71,31 @@ def _row(label, t, res, target):
         print(f"  {'':34s} last run: {sp}")
 
 
+def _median_multistart(problem, repeats):
+    """Median wall time of ``beamnlp design``'s path, the default multistart (its starts one
+    batch of the local pool, which the first call below has started: a warm pool, as in a
+    study; a fresh ``beamnlp design`` process adds the pool's start, printed separately)."""
+    from beamnlp.design.multistart import multistart
+    times, res = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = multistart(problem)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), res
+
+
 def bench_default(repeats: int, reference: bool = False):
-    print(f"default design (solvers.solve(problem_from_config(cfg))), median of {repeats}:")
+    from beamnlp.executor import run_batch
+    t0 = time.perf_counter()
+    run_batch(abs, [-1, -2], progress=False)            # the pool starts (spawn + imports)
+    print(f"local pool start (spawn, imports): {time.perf_counter() - t0:.3f} s")
+    print(f"default design (`beamnlp design`: design.multistart.multistart on a warm pool), median of {repeats}:")
     for cfg in ("experimental", "example"):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
-        t, r = _median_time(p, p.solver, repeats)
-        _row(f"{cfg} ({p.solver})", t, r, 2.0)
+        t, r = _median_multistart(p, repeats)
+        _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
+        t1, r1 = _median_time(p, p.solver, repeats)
+        print(f"  {cfg + ' (one run, small start)':34s} {t1:8.3f} s  {r1.status:9s} PI {r1.pi:9.4g}")
         if reference:
             t_ref, r_ref = _median_time(p, "reference", repeats)
             print(f"  {cfg + ' (reference)':34s} {t_ref:8.3f} s  {r_ref.status:9s} PI {r_ref.pi:9.4g}")

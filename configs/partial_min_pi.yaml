@@ -9,4 +9,3 @@ constraints:
   max_real: -2.5
 objective: sensitivity
 solver: ipopt
-multistart: {count: 4, seed: 1}

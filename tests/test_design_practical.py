@@ -54,14 +54,15 @@ def test_active_bounds_names_the_gain_on_its_bound():
 
 
 def test_result_json_and_summary_name_a_binding_bound(tmp_path, capsys):
-    """The old default (no window, no floor): min PI drives G_est_th onto the bound 100
-    (estimator poles towards -1000); the JSON names it and the summary says so."""
+    """The old default (no window, no floor), one run from the small start: min PI drives
+    G_est_th onto the bound 100 (estimator poles towards -1000); the JSON names it and the
+    summary says so. (The multistart's reference chain ends off the bound on this problem.)"""
     text = (CONFIGS / "experimental.yaml").read_text()
     cfg = tmp_path / "old.yaml"
     cfg.write_text("\n".join(ln for ln in text.splitlines()
                              if not ln.strip().startswith(("estimator_window", "min_imag_lowest", "solver_options"))) + "\n")
     out = tmp_path / "r.json"
-    assert main(["design", str(cfg), "--json", str(out), "--quiet"]) == 0
+    assert main(["design", str(cfg), "--single", "--json", str(out), "--quiet"]) == 0
     d = json.loads(out.read_text())
     p = problem_from_config(cfg)
     assert p.estimator_window is None and p.min_imag_lowest is None

@@ -197,16 +197,21 @@ def test_ipopt_agrees_with_reference_on_a_unique_solution(tmp_path):
 
 @pytest.mark.parametrize("cfg", [str(CONFIGS / "experimental.yaml"), str(CONFIGS / "example.yaml")])
 def test_thesis_cases_feasible_and_no_worse_than_reference(cfg):
+    # the default design (``beamnlp design``: the multistart) against the reference iterator
+    # alone. The single IPOPT run from the small start is no fixture: a 1e-13 relative change
+    # of that start moved its PI from 27.41 to 127.9 (experimental) and 40.57 to 1099 (example)
+    from beamnlp.design.multistart import multistart
     p = problem_from_config(cfg)
-    r = solve(p, "ipopt")
+    r = multistart(p)
     G = p.loop.gains_vector(r.gains)
     ok, mr, _, pi, _ = evaluate(p, G)
     assert r.success and ok and mr <= -2.5 + 1e-6
     assert pi == pytest.approx(r.pi)
     ref = pytest.importorskip("beamnlp.design.reference")
     rr = ref.solve(p)
-    print(f"{cfg}: IPOPT PI {r.pi:.4g} ({r.status}), reference PI {rr.pi:.4g} ({rr.status})")
-    assert r.pi <= rr.pi
+    print(f"{cfg}: default design PI {r.pi:.4g} ({r.status}, {r.solver}), reference PI {rr.pi:.4g} ({rr.status})")
+    # IPOPT made the answer (not the reference's own answer passed through) and it is lower
+    assert r.solver == "ipopt" and r.pi < rr.pi
 
 
 def test_fixed_bounds_stiffness_and_multimodel_are_respected(tmp_path):
@@ -307,10 +312,13 @@ def test_default_strategy_gauss_newton_then_exact_polish_certifies(exp_problem):
 
 
 def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_problem):
-    # certified from the default start: no fallback phases
+    # the rule, whichever way the exact-Hessian run from the default start goes (phase 1 runs
+    # first here, so the exact run is the second phase): a fallback phase exactly when the
+    # exact run did not end Solve_Succeeded
     r = nlp.solve(exp_problem, strategy="exact-first")
     assert r.status == "optimal"
-    assert not any("fallback" in name for name, _ in r.extra["phases"])
+    names = [name for name, _ in r.extra["phases"]]
+    assert any("fallback" in n for n in names) == (names[1] != "Solve_Succeeded"), names
     # an iteration cap the exact run cannot certify within: the Gauss-Newton fallback and the
     # polish run, and the result is never worse than the exact run alone
     capped = nlp.solve(exp_problem, max_iter=20, strategy="exact-first")

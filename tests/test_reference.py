@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from beamnlp.design import reference as R
-from beamnlp.design.problem import DesignProblem, problem_from_config
+from beamnlp.design.problem import STATUSES, DesignProblem, problem_from_config
 from beamnlp.design.solvers import solve
 from beamnlp.loop.closedloop import ClosedLoop, Structure
 from beamnlp.plant.model import preset
@@ -223,10 +223,16 @@ def test_chapter8_partial_cases_end_with_clear_statuses():
     small = solve(problem_from_config(CONFIGS / "chapter8_partial_small.yaml"))
     assert small.status == "feasible" and "cannot add the PI row" in small.message
     robust = solve(problem_from_config(CONFIGS / "chapter8_partial_robust.yaml"))
-    assert robust.status in ("infeasible", "failed", "feasible", "optimal")
+    assert robust.status in STATUSES
     assert robust.message
-    if robust.status in ("infeasible", "failed"):
+    if robust.status in ("infeasible", "failed", "not_converged"):
         assert not robust.success
+    evd = robust.extra.get("infeasibility_evidence")
+    if robust.status == "not_converged" and evd:
+        # infeasible is not claimed because the evidence reached the bound: say so, and by how much
+        assert evd["best_max_real"] <= -2.5 and "infeasible not claimed" in robust.message
+    if robust.status == "infeasible":
+        assert evd["best_max_real"] > -2.5
 
 
 def test_claimed_feasible_solutions_recheck_independently():

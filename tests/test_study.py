@@ -11,7 +11,10 @@ def test_study_model_part(tmp_path):
 
 
 def test_study_parts_use_the_documented_commands(tmp_path):
-    assert _argv("compare", tmp_path, False) == ["configs/experimental.yaml", "--out", str(tmp_path / "compare")]
+    from beamnlp.commands.study import MAIN_JOB_COMPARE_STARTS
+    assert _argv("compare", tmp_path, False) == ["configs/experimental.yaml", "--out", str(tmp_path / "compare"),
+                                                 "--starts", str(MAIN_JOB_COMPARE_STARTS)]
+    assert _argv("compare", tmp_path, True)[-1] == "--quick"
     assert _argv("thesis", tmp_path, True)[-1] == "--quick"
 
 

@@ -134,11 +134,18 @@ def summary_table(rows) -> str:
     return "\n".join(L) + "\n"
 
 
+#: random starts per case and solver in the main job's comparison (``beamnlp compare``'s own
+#: default is 20): the main job shows the comparison; the evidence that the default design is
+#: the best known is the 100-start run of benchmarks/bench_best_known.py (docs/nlp.md)
+MAIN_JOB_COMPARE_STARTS = 5
+
+
 def _argv(part: str, out: Path, quick: bool) -> list:
     """The part's own command line, as the README documents it."""
     q = ["--quick"] if quick else []
     return {"thesis": ["--out", str(out / "thesis")] + q,
-            "compare": [default_config("experimental.yaml"), "--out", str(out / "compare")] + q,
+            "compare": [default_config("experimental.yaml"), "--out", str(out / "compare")]
+                       + (q or ["--starts", str(MAIN_JOB_COMPARE_STARTS)]),
             "responses": ["--out", str(out / "responses")],
             "robust": ["--out", str(out / "robust")] + q,
             "ist": ["--out", str(out / "ist")] + (["--no-diagnosis"] if quick else [])}[part]

@@ -27,10 +27,21 @@ from .problem import DesignProblem, DesignResult
 
 log = logging.getLogger(__name__)
 
-#: random starts of the default multistart (``multistart: {count: N}`` in the config overrides)
-DEFAULT_RANDOM_STARTS = 3
-#: warm restarts: the best successful points so far, perturbed, solved again (a second batch)
-DEFAULT_RESTARTS = 2
+#: random starts of the default multistart (``multistart: {count: N}`` in the config overrides).
+#: The IPOPT run from the small start is a knife edge: perturbing that start by 1e-13 (relative)
+#: moved its answer from PI 27.41 to 127.9 on experimental and from 40.57 to 1099 on example
+#: (docs/nlp.md, "Best known"). On experimental the reference chain of the small start wins
+#: (25.85; 12 random IPOPT starts: best 316.7), on example random starts do (40.57 from 3 of 12
+#: random IPOPT starts, the chain of the small start 48.18): two random starts (each also
+#: chained) are the diversity the default pays for
+DEFAULT_RANDOM_STARTS = 2
+#: warm restarts: the best successful points so far, perturbed, solved again (a second batch);
+#: off by default: they never won (restarts near PI 25.85 ended at 841 and 464 on experimental)
+DEFAULT_RESTARTS = 0
+#: IPOPT's iteration limit per run inside a multistart (a run's own ``max_iter`` option wins):
+#: a start that has not converged by then is one of several, and the longest runs were the ones
+#: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6)
+MULTISTART_MAX_ITER = 300
 #: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
 RESTART_SPREAD = 0.15
 #: seed of the default random starts (``multistart: {seed: S}`` overrides)
@@ -155,10 +166,17 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
     is feasible already, and phase 1's push 0.2 1/s inside moved it into a worse basin: on the
     experimental preset with the thesis set, PI 32.45 -> 127.9 with it, 25.85 without).
 
-    Returns the better of the two (``pick_best``); the result names the solver that made it."""
+    Returns the better of the two (``pick_best``); the result names the solver that made it.
+    When the iterator finds nothing from G, ``solver`` runs from G itself instead."""
     ref = solve_from(problem, G, "reference")
-    if not ref.success or solver == "reference":
+    if solver == "reference":
         return ref
+    if not ref.success:
+        direct = solve_from(problem, G, solver, options)
+        extra = dict(direct.extra)
+        extra["chain"] = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s},
+                          "note": f"the reference iterator ended {ref.status}; {solver} ran from the start itself"}
+        return replace(direct, extra=extra, wall_time_s=ref.wall_time_s + direct.wall_time_s)
     opts = dict(options or {})
     if solver == "ipopt":
         opts.setdefault("phase1", False)
@@ -213,22 +231,35 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
 
 
 # ---------------------------------------------------------------------- the start set
+def chain_applies(problem: DesignProblem, solver: str) -> bool:
+    """Whether ``reference_chain`` can start ``solver`` on ``problem``: the reference iterator
+    handles its objective and constraints (no noise bound, no peak command) and is not the solver."""
+    return solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
+        and problem.max_noise_gain is None and problem.peak_command is None
+
+
 def default_starts(problem: DesignProblem, count: int, seed: int, solver: str = "ipopt") -> list:
-    """The thesis-style small start; for IPOPT and scipy also the reference iterator's answer
+    """The thesis-style small start -- for IPOPT and scipy as the reference iterator's answer
     from it polished by the solver (``reference_chain``, when the problem is one the reference
-    iterator solves); then ``count`` seeded random starts."""
+    iterator solves), else the solver run from it directly -- then ``count`` seeded random starts.
+
+    Why not the direct run from the small start as well, where the chain applies: it never won
+    on the shipped sensitivity configs and was each time the longest task (IPOPT from the small
+    start: experimental PI 228.6 in 700 iterations, example 1.4e5, partial_min_pi 1742; the
+    chain: 25.85, 48.18, 39.78; docs/nlp.md, "Best known"). Its outcome is a knife edge: a
+    1e-13 relative change of the start moves it by a factor of five and more."""
     from .nlp import random_starts
 
     G0 = problem.start_vector()
-    out = [Start("default", G0, "configured start" if problem.start else "small gains")]
-    chain = solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
-        and problem.max_noise_gain is None
-    if chain:
-        out.append(Start("reference-chain", G0, "reference iterator's answer, then " + solver))
-    # a random start runs the solver from it and, where the reference iterator applies, the
-    # reference chain from it too (the better of the two): on the example preset with the thesis
-    # set the reference's random starts reached PI 44.2, IPOPT's 50.6
-    out += [Start("random+chain" if chain else "random", G, f"random {k + 1} (seed {seed})")
+    label = "configured start" if problem.start else "small gains"
+    if chain_applies(problem, solver):
+        out = [Start("reference-chain", G0, f"reference iterator's answer from the {label}, then {solver}")]
+    else:
+        out = [Start("default", G0, label)]
+    # a random start is one run of the solver from it (the chain from a random start, tried as
+    # "random+chain", doubled the cost for next to nothing: on experimental its 12 starts' best
+    # was PI 238.8, on example 40.5706 against 40.5716 from plain IPOPT starts, 0.003 % lower)
+    out += [Start("random", G, f"random {k + 1} (seed {seed})")
             for k, G in enumerate(random_starts(problem, count, seed))]
     return out
 
@@ -275,6 +306,10 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
         count = problem.multistart if problem.multistart_set else DEFAULT_RANDOM_STARTS
     count = int(count)
     seed = problem.seed if seed is None else int(seed)
+    if solver == "ipopt":
+        options = dict(options or {})
+        if "max_iter" not in options and "max_iter" not in problem.solver_options:
+            options["max_iter"] = MULTISTART_MAX_ITER
     starts = default_starts(problem, count, seed, solver) + list(extra_starts or [])
     results = run_starts(problem, starts, solver=solver, options=options, executor=executor,
                          progress=progress, desc=f"design starts ({solver})")

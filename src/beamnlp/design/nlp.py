@@ -777,19 +777,31 @@ def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     return ok
 
 
+#: the evidence runs floor s this far (1/s) below max_real: reaching it answers the question
+EVIDENCE_FLOOR_MARGIN = 0.05
+
+
 def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_BOUND, hessian="exact",
-                  **ipopt_opts):
+                  stop_at: float | None = None, **ipopt_opts):
     """Smallest max Re(lambda) over all plants the NLP reaches within the gain bounds.
 
     minimise s subject to Re lambda_i(G) <= s (all i, all plants), gains within bounds and
     fixed values. Returns (max_real, G, ipopt return status) of the best of ``starts``
     (default: the problem's start). A local answer: it shows what the NLP can reach.
+
+    ``stop_at``: the question is only "can max Re(lambda) reach stop_at?" -- s is floored just
+    below it (each run stops there) and no further start runs once one got there. Evidence of
+    infeasibility asks exactly that; it made a failed scipy solve on the experimental preset
+    take 38 s (ten full runs), against about 1 s for the solve itself.
     """
     ipopt_opts = {"max_iter": 200, **ipopt_opts}
+    s_floor = -np.inf if stop_at is None else float(stop_at) - EVIDENCE_FLOOR_MARGIN
     b = _Builder(problem, problem.objective, "eig", ipopt_opts, NOISE_BANDWIDTH_RAD_S, 1e-3,
-                 minimise_max_real=True, gain_bound=gain_bound, hessian=hessian)
+                 minimise_max_real=True, gain_bound=gain_bound, hessian=hessian, s_floor=s_floor)
     best = None
     for G0 in (starts or [problem.start_vector()]):
+        if best is not None and stop_at is not None and best[0] <= stop_at:
+            break
         G0 = np.asarray(G0, dtype=float)
         if np.all(np.isfinite(G0)):
             mr0 = _max_real(problem, G0)
@@ -811,9 +823,10 @@ def infeasibility_evidence(problem: DesignProblem, starts=(), *, seed: int = 0, 
     starts = [np.asarray(G, dtype=float) for G in starts if np.all(np.isfinite(G))]
     if len(starts) < MIN_EVIDENCE_STARTS:
         starts += random_starts(problem, MIN_EVIDENCE_STARTS - len(starts), seed + 104729)
-    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, **ipopt_opts)
+    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, stop_at=problem.max_real, **ipopt_opts)
     return {"best_max_real": float(mr), "starts": len(starts), "gains": problem.loop.gains_dict(Gb),
-            "bound": problem.max_real, "ipopt_status": ret}
+            "bound": problem.max_real, "ipopt_status": ret,
+            "stopped_at_bound": bool(mr <= problem.max_real)}
 
 
 def solve(problem: DesignProblem, **options):

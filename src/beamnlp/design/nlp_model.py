@@ -41,18 +41,14 @@ def _clusters(lam, tol=1e-6):
     return groups
 
 
-def _derivatives(spec, dA, d2A_pairs):
-    """First and second eigenvalue derivatives (``spectral.eigen.derivatives``)."""
-    return derivatives(spec, dA, d2A_pairs)
-
-
-def _share_and_grad(spec, j, est_slice, dA):
+def _share_and_grad(spec, j, est_slice, dA, At=None):
     """Share s_j = sum_{i in est} |pi_ij| / sum_i |pi_ij| of eigenvalue j, pi_ij = w_ji v_ij
     (left row j of W = V^-1, right column j of V), and ds_j / dx (dA: (nx, N, N)).
 
     Eigenvector derivatives of a simple eigenvalue: dv_j = sum_{m != j} B_mj / (lam_j - lam_m) v_m,
     dw_j = sum_{m != j} B_jm / (lam_j - lam_m) w_m, B = W dA V; pi is invariant to the scaling
-    of v_j (w_j scales inversely), so the normalisation terms cancel."""
+    of v_j (w_j scales inversely), so the normalisation terms cancel. ``At`` = W dA V when the
+    caller has it (``modal_derivatives``)."""
     lam, V, W = spec.values, spec.right, spec.left
     pi = W[j] * V[:, j]
     a = np.abs(pi)
@@ -61,10 +57,10 @@ def _share_and_grad(spec, j, est_slice, dA):
     E, T = float(a[mask].sum()), float(a.sum())
     den = lam[j] - lam
     den[j] = 1.0
-    WdA = np.einsum("n,knm->km", W[j], dA)                 # (nx, N): w_j dA_k
-    dAV = np.einsum("knm,m->kn", dA, V[:, j])              # (nx, N): dA_k v_j
-    c = (dAV @ W.T) / den[None, :]                         # B[m, j] = w_m dA v_j
-    d = (WdA @ V) / den[None, :]                           # B[j, m] = w_j dA v_m
+    if At is None:
+        At = W[None] @ dA @ V[None]                        # (nx, N, N): W dA_k V
+    c = At[:, :, j] / den[None, :]                         # B[m, j] = w_m dA v_j
+    d = At[:, j, :] / den[None, :]                         # B[j, m] = w_j dA v_m
     c[:, j] = 0.0
     d[:, j] = 0.0
     dv = c @ V.T                                           # (nx, N): d v_ij
@@ -75,11 +71,11 @@ def _share_and_grad(spec, j, est_slice, dA):
     return E / T, (dE * T - E * dT) / T ** 2
 
 
-def _share_hessian(spec, j, est_slice, dA, d2A_pairs=()):
-    """Exact (nx, nx) Hessian of the share s_j of ``_share_and_grad`` from the second
-    derivatives of the right and left eigenvectors (second-order perturbation in the modal
+def _share_hessians(spec, js, est_slice, modal):
+    """Exact Hessians (len(js), p, p) of the shares s_j, j in ``js``, of ``_share_and_grad``
+    from the second derivatives of the right and left eigenvectors (second-order perturbation in the modal
     basis, the expansion ``spectral.eigen.third_derivatives`` uses; A is quadratic in the
-    gains, d2A_pairs the nonzero d2A/dx_k dx_l as (k, l, matrix) in the free-gain numbering).
+    gains; ``modal`` = (At, Akl) of ``spectral.eigen.modal_derivatives`` over the free gains).
 
     v(x) = v_j + sum_{m != j} c_m(x) v_m and w(x) = w_j + sum_{m != j} e_m(x) w_m are smooth
     eigenvector families (their own-mode coefficient is held); the share is invariant to the
@@ -87,43 +83,47 @@ def _share_hessian(spec, j, est_slice, dA, d2A_pairs=()):
       c_k[m] = At_k[m, j] / (lam_j - lam_m),  e_k[m] = At_k[j, m] / (lam_j - lam_m),
       c_kl[m] = (At_kl[m, j] + (At_k c_l)[m] + (At_l c_k)[m] - lam_k c_l[m] - lam_l c_k[m]) / (lam_j - lam_m),
       e_kl[m] = (At_kl[j, m] + (e_l At_k)[m] + (e_k At_l)[m] - lam_k e_l[m] - lam_l e_k[m]) / (lam_j - lam_m),
-    pi = w * v (elementwise), a = |pi|, s = E / T with E the sum of a over the estimator states."""
+    pi = w * v (elementwise), a = |pi|, s = E / T with E the sum of a over the estimator states.
+    Every eigenvalue j is one slice of a leading axis (batched matrix products, no loop).
+    """
     lam, V, W = spec.values, spec.right, spec.left
-    N, p = len(lam), dA.shape[0]
-    At, Akl = modal_derivatives(spec, dA, d2A_pairs)            # (p, N, N), (p, p, N, N)
+    At, Akl = modal
+    N, p = len(lam), At.shape[0]
+    js = np.asarray(js, dtype=int)
+    J = len(js)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = 1.0 / (lam[j] - lam)
-        inv[j] = 0.0
-        l1 = At[:, j, j]                                        # (p,) d lam_j
-        c = At[:, :, j] * inv[None, :]                          # (p, N)
-        e = At[:, j, :] * inv[None, :]
-        Ac = np.einsum("kmn,ln->klm", At, c)                    # (At_k c_l)[m]
-        eA = np.einsum("ln,knm->klm", e, At)                    # (e_l At_k)[m]
-        ckl = (Akl[:, :, :, j] + Ac + Ac.transpose(1, 0, 2)
-               - l1[:, None, None] * c[None, :, :] - l1[None, :, None] * c[:, None, :]) * inv
-        ekl = (Akl[:, :, j, :] + eA + eA.transpose(1, 0, 2)
-               - l1[:, None, None] * e[None, :, :] - l1[None, :, None] * e[:, None, :]) * inv
-        v, w = V[:, j], W[j]
-        dv, dw = c @ V.T, e @ W                                  # (p, N)
-        d2v = ckl @ V.T                                          # (p, p, N)
-        d2w = ekl @ W
+        inv = 1.0 / (lam[js, None] - lam[None, :])                  # (J, N)
+        inv[np.arange(J), js] = 0.0
+        l1 = At[:, js, js].T                                        # (J, p)
+        C = At[:, :, js].transpose(2, 0, 1) * inv[:, None, :]       # (J, p, N): c
+        Ee = At[:, js, :].transpose(1, 0, 2) * inv[:, None, :]      # (J, p, N): e
+        Ac = (C.reshape(J * p, N) @ At.transpose(0, 2, 1)).reshape(p, J, p, N).transpose(1, 0, 2, 3)
+        eA = (Ee.reshape(J * p, N) @ At).reshape(p, J, p, N).transpose(1, 0, 2, 3)
+        ckl = (Akl[:, :, :, js].transpose(3, 0, 1, 2) + Ac + Ac.transpose(0, 2, 1, 3)
+               - l1[:, :, None, None] * C[:, None, :, :] - l1[:, None, :, None] * C[:, :, None, :]) * inv[:, None, None, :]
+        ekl = (Akl[:, :, js, :].transpose(2, 0, 1, 3) + eA + eA.transpose(0, 2, 1, 3)
+               - l1[:, :, None, None] * Ee[:, None, :, :] - l1[:, None, :, None] * Ee[:, :, None, :]) * inv[:, None, None, :]
+        v, w = V[:, js].T, W[js]                                    # (J, N)
+        dv, dw = C @ V.T, Ee @ W                                    # (J, p, N)
+        d2v, d2w = ckl @ V.T, ekl @ W                               # (J, p, p, N)
         pi = w * v
-        dpi = dw * v[None] + w[None] * dv
-        d2pi = (d2w * v[None, None] + dw[:, None] * dv[None] + dw[None] * dv[:, None]
-                + w[None, None] * d2v)
+        dpi = dw * v[:, None] + w[:, None] * dv
+        d2pi = (d2w * v[:, None, None] + dw[:, :, None] * dv[:, None] + dw[:, None] * dv[:, :, None]
+                + w[:, None, None] * d2v)
         a = np.maximum(np.abs(pi), 1e-300)
-        re1 = np.real(np.conj(pi)[None] * dpi)                  # (p, N) = a * da
-        da = re1 / a
-        d2a = (np.real(np.conj(dpi)[:, None] * dpi[None]) + np.real(np.conj(pi)[None, None] * d2pi)) / a \
-            - re1[:, None] * re1[None] / a ** 3
+        re1 = np.real(np.conj(pi)[:, None] * dpi)                   # (J, p, N)
+        da = re1 / a[:, None]
+        a3 = a[:, None, None]
+        d2a = (np.real(np.conj(dpi)[:, :, None] * dpi[:, None]) + np.real(np.conj(pi)[:, None, None] * d2pi)) / a3 \
+            - re1[:, :, None] * re1[:, None] / a3 ** 3
     mask = np.zeros(N, dtype=bool)
     mask[est_slice] = True
-    E, T = a[mask].sum(), a.sum()
-    dE, dT = da[:, mask].sum(axis=1), da.sum(axis=1)
-    d2E, d2T = d2a[:, :, mask].sum(axis=2), d2a.sum(axis=2)
-    H = d2E / T - (np.outer(dE, dT) + np.outer(dT, dE)) / T ** 2 - E * d2T / T ** 2 \
-        + 2.0 * E * np.outer(dT, dT) / T ** 3
-    return np.real(0.5 * (H + H.T))
+    E, T = a[:, mask].sum(axis=1)[:, None, None], a.sum(axis=1)[:, None, None]
+    dE, dT = da[:, :, mask].sum(axis=2), da.sum(axis=2)
+    d2E, d2T = d2a[..., mask].sum(axis=3), d2a.sum(axis=3)
+    H = d2E / T - (dE[:, :, None] * dT[:, None, :] + dT[:, :, None] * dE[:, None, :]) / T ** 2 - E * d2T / T ** 2 \
+        + 2.0 * E * dT[:, :, None] * dT[:, None, :] / T ** 3
+    return np.real(0.5 * (H + H.transpose(0, 2, 1)))
 
 
 class NLPModel:
@@ -171,6 +171,26 @@ class NLPModel:
             self._cache[key] = lp.dA(G)
         return self._cache[key]
 
+    def _modal(self, p):
+        """(At, Akl) = W dA V and W d2A V of plant p over ALL gains (``modal_derivatives``),
+        cached with the point: the eigenvalue, PI, share and lowest-pair derivatives all start
+        from them, so they are formed once per point instead of once per function."""
+        key = ("modal", p)
+        if key not in self._cache:
+            G, specs = self._spectra(self._x)
+            lp = self.loops[p]
+            self._cache[key] = modal_derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs())
+        return self._cache[key]
+
+    def _modal_free(self, p):
+        """``_modal`` restricted to the free gains."""
+        key = ("modal_free", p)
+        if key not in self._cache:
+            At, Akl = self._modal(p)
+            f = self.free
+            self._cache[key] = (At[f], Akl[f][:, f])
+        return self._cache[key]
+
     def _spectra(self, x):
         G = self._point(x)
         if "spec" not in self._cache:
@@ -202,11 +222,10 @@ class NLPModel:
         if "eig" in self._cache:
             return self._cache["eig"]
         jacs = []
-        for lp, spec, order in zip(self.loops, specs, self._cache["order"]):
-            lam, V, W = spec.values, spec.right, spec.left
-            dA = self._dA(lp, G)[self.free]                            # (nx, N, N)
+        for p, (lp, spec, order) in enumerate(zip(self.loops, specs, self._cache["order"])):
+            lam, W = spec.values, spec.left
             if np.all(np.isfinite(W)):
-                d1 = np.einsum("in,kni->ik", W, dA @ V).real                   # (N, nx)
+                d1 = np.diagonal(self._modal_free(p)[0], axis1=1, axis2=2).T.real.copy()   # (N, nx)
             else:
                 d1 = np.full((len(lam), self.nx), np.nan)
             for grp in _clusters(lam):
@@ -225,7 +244,7 @@ class NLPModel:
         key = ("d2", p)
         if key not in self._cache:
             lp = self.loops[p]
-            self._cache[key] = _derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs())
+            self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=self._modal(p))
         return self._cache[key]
 
     def eig_hess(self, x):
@@ -350,7 +369,7 @@ class NLPModel:
         if "pi_h" not in self._cache and self.pi_hessian == "exact":
             spec, der, sens = self._cache["pi_parts"]
             lp = self.loops[0]
-            d3 = third_derivatives(spec, self._dA(lp, G), lp.d2A_pairs(), spec.distinct)
+            d3 = third_derivatives(spec, self._dA(lp, G), lp.d2A_pairs(), spec.distinct, modal=self._modal(0))
             H = sensitivity(G, spec, der, gradient=True, d3=d3).hess[np.ix_(self.free, self.free)]
             self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
         if "pi_h" not in self._cache:
@@ -411,17 +430,17 @@ class NLPModel:
             slots = self._est_slots(x)
             order = self._cache["order"][0]
             lp = self.loops[0]
-            dA = self._dA(lp, G)[self.free]
+            At = self._modal_free(0)[0]
             vals, jac = [], []
             for sl in slots:
-                v, g = _share_and_grad(specs[0], int(order[sl]), lp.estimator_state_slice(), dA)
+                v, g = _share_and_grad(specs[0], int(order[sl]), lp.estimator_state_slice(), None, At)
                 vals.append(v)
                 jac.append(g)
             self._cache["share"] = (np.array(vals), np.array(jac).reshape(len(vals), self.nx))
         return self._cache["share"]
 
     def share_hess(self, x):
-        """(n_est, nx, nx): exact Hessians of ``share_rows`` (``_share_hessian``).
+        """(n_est, nx, nx): exact Hessians of ``share_rows`` (``_share_hessians``).
 
         They used to be central differences of the exact gradients: 2 nx eigen-decompositions
         and 2 nx n_est eigenvector derivatives per Hessian, 9.1 s of a 12.8 s experimental
@@ -429,14 +448,14 @@ class NLPModel:
         form is a few (nx, nx, N) products."""
         G, specs = self._spectra(x)
         self.share_rows(x)
-        lp = self.loops[0]
-        dA = self._dA(lp, G)[self.free]
-        pos = {int(k): i for i, k in enumerate(self.free)}
-        pairs = [(pos[k], pos[l], M) for k, l, M in lp.d2A_pairs() if k in pos and l in pos]
-        order = self._cache["order"][0]
-        out = [_share_hessian(specs[0], int(order[sl]), lp.estimator_state_slice(), dA, pairs)
-               for sl in self._est_slots(x)]
-        return np.nan_to_num(np.array(out).reshape(len(out), self.nx, self.nx))
+        if "share_h" not in self._cache:
+            lp = self.loops[0]
+            modal = self._modal_free(0)
+            order = self._cache["order"][0]
+            js = [int(order[sl]) for sl in self._est_slots(x)]
+            H = _share_hessians(specs[0], js, lp.estimator_state_slice(), modal)
+            self._cache["share_h"] = np.nan_to_num(H.reshape(len(js), self.nx, self.nx))
+        return self._cache["share_h"]
 
     def share_hess_fd(self, x, h=1e-6):
         """Central differences of the exact share gradients (the eigenvalue nearest to each
@@ -500,8 +519,7 @@ class NLPModel:
             _, j, sg = self._low(x)
             spec = specs[0]
             v = abs(spec.values[j].imag)
-            dA = self._dA(self.loops[0], G)[self.free]
-            d = sg * (spec.left[j] @ dA @ spec.right[:, j]).imag
+            d = sg * self._modal_free(0)[0][:, j, j].imag
             self._cache["imag"] = (np.array([v]), np.asarray(d, dtype=float).reshape(1, self.nx))
         return self._cache["imag"]
 

@@ -3,8 +3,9 @@
 ``sweep(problem, "max_real", [-1.0, -1.5, ..., -3.5])`` designs ``problem`` at every value of
 the swept bound. Each point is solved
 
-1. from its own starts (the problem's start, and its ``multistart`` random starts for the
-   solvers that have them), all points as one batch of the executor;
+1. from its own starts (the problem's start -- through the reference iterator first where it
+   applies, ``multistart.reference_chain``, as ``beamnlp design`` does -- and its ``multistart``
+   random starts for the solvers that have them), all points as one batch of the executor;
 2. then, in passes over the points in order of looseness (tightest first, then loosest first),
    from the solutions of its neighbours: a point whose neighbour's solution is better (in the
    objective) than its own is solved again from that solution, as one batch per pass;
@@ -29,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..executor import TaskError, run_batch
-from .multistart import Start, _settings, _start_task, objective_value, pick_best
+from .multistart import Start, _settings, _start_task, chain_applies, objective_value, pick_best
 from .problem import DesignProblem, DesignResult, make_result
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,10 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
     probs = [_with(problem, key, v) for v in values]
     # 1. own starts: the problem's start plus its random starts, each one task
     from .nlp import random_starts
-    own = [[Start("default", p.start_vector(), "own start")]
+    # IPOPT takes the small start as ``beamnlp design`` does: through the reference iterator
+    # where it applies (scipy keeps its own run, so that a comparison's scipy rows are scipy's)
+    own = [[Start("reference-chain" if solver == "ipopt" and chain_applies(p, solver) else "default",
+                  p.start_vector(), "own start")]
            + [Start("random", G, f"own random start {k + 1}")
               for k, G in enumerate(random_starts(p, p.multistart if solver != "reference" else 0, p.seed))]
            for p in probs]

@@ -130,6 +130,12 @@ def _summary(res: CompareResult) -> str:
             parts.append(f"Best known PI there: {_fmt(c.best_known_pi)}; each solver's default run is "
                          + ", ".join(f"{s} {_fmt(c.gap_percent[s], '{:.1f} %')}" for s in res.solvers)
                          + " above it.")
+        if c.default_design is not None:
+            dd = c.default_design
+            parts.append(f"The default design (`beamnlp design`: IPOPT's multistart of "
+                         f"{c.default_design_starts} starts) is {dd.status} at PI {_fmt(dd.pi)}, "
+                         f"{_fmt(c.default_design_gap_percent, '{:.1f} %')} above the best known, "
+                         f"in {_fmt(dd.wall_time_s, '{:.2f}')} s.")
     for st in res.starts:
         bits = [f"{s} {st.per_solver[s].successes}/{st.per_solver[s].n}" for s in res.solvers]
         parts.append(f"From {st.n_starts} random starts ({st.case}), successful solves: " + ", ".join(bits) + ".")
@@ -152,14 +158,23 @@ def _head(res: CompareResult) -> list:
 
 def _best_known(res: CompareResult) -> list:
     solvers = res.solvers
+    dd = any(c.default_design is not None for c in res.thesis)
     L = [f"### Best known (b = {res.thesis_b})", "",
-         "The lowest PI any solver reached on the case (its default run or any random start), and "
-         "how far each solver's single default run is from it.", "",
-         "| case | best known PI | " + " | ".join(f"{s} gap" for s in solvers) + " |",
-         "|---|---|" + "---|" * len(solvers)]
+         "The lowest PI any solver reached on the case (its single default run, any random start, "
+         "or the default design of `beamnlp design`, IPOPT's multistart), and how far each "
+         "solver's single default run" + (" and the default design are" if dd else " is") + " from it.", "",
+         "| case | best known PI | " + " | ".join(f"{s} gap" for s in solvers)
+         + (" | default design (PI, starts, gap, wall s)" if dd else "") + " |",
+         "|---|---|" + "---|" * (len(solvers) + dd)]
     for c in res.thesis:
-        L.append(f"| {c.case} | {_fmt(c.best_known_pi)} | " + " | ".join(
-            _fmt(c.gap_percent.get(s), "{:.1f} %") for s in solvers) + " |")
+        row = f"| {c.case} | {_fmt(c.best_known_pi)} | " + " | ".join(
+            _fmt(c.gap_percent.get(s), "{:.1f} %") for s in solvers)
+        if dd:
+            d = c.default_design
+            row += (f" | {d.status} {_fmt(d.pi)}, {c.default_design_starts}, "
+                    f"{_fmt(c.default_design_gap_percent, '{:.1f} %')}, {_fmt(d.wall_time_s, '{:.2f}')}"
+                    if d is not None else " | -")
+        L.append(row + " |")
     return L
 
 

@@ -103,17 +103,20 @@ class Derivatives:
         return not self.spectrum.repeated
 
 
-def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = True) -> Derivatives:
+def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = True,
+                modal=None) -> Derivatives:
     """First (and second) derivatives of every eigenvalue w.r.t. every gain.
 
     Parameters
     ----------
     dA : (p, N, N) stack of dA/dG_k.
     d2A_pairs : iterable of (k, l, d2A/dG_k dG_l), the nonzero second derivatives of A.
+    modal : optional (At, Akl) of ``modal_derivatives`` for the same spectrum, dA and pairs
+        (a caller that needs them anyway passes them instead of having them recomputed).
     """
     # plain matrix products (not einsum path searches): the solvers call this thousands of times
     lam, V, W = spec.values, spec.right, spec.left
-    At = W[None] @ dA @ V[None]                                   # (p, N, N)
+    At = W[None] @ dA @ V[None] if modal is None else modal[0]    # (p, N, N)
     d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()               # (N, p)
     d2 = None
     if second:
@@ -125,7 +128,9 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
             # T[i, k, l] = sum_m At_k[i, m] inv[i, m] At_l[m, i]
             T = np.einsum("kim,iml->ikl", B, np.transpose(At, (2, 1, 0)))
         d2 = T + T.transpose(0, 2, 1)
-        for k, l, Akl in d2A_pairs:
+        if modal is not None:
+            d2 += np.diagonal(modal[1], axis1=2, axis2=3).transpose(2, 0, 1)
+        for k, l, Akl in (d2A_pairs if modal is None else ()):
             diag = np.einsum("in,ni->i", W, Akl @ V)
             d2[:, k, l] += diag
             if k != l:
@@ -155,13 +160,13 @@ def modal_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=()):
     return At, Akl
 
 
-def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None) -> np.ndarray:
+def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None, modal=None) -> np.ndarray:
     """d3 lambda_i / dG_j dG_k dG_l, shape (len(index), p, p, p) complex, for the eigenvalues
     ``index`` (default all); the formula is in the module docstring. NaN for repeated ones."""
     lam, V, W = spec.values, spec.right, spec.left
     N, p = len(lam), dA.shape[0]
     idx = np.arange(N) if index is None else np.asarray(index, dtype=int)
-    At, Akl = modal_derivatives(spec, dA, d2A_pairs)              # Ã_k[m, n], Ã_kl[m, n]
+    At, Akl = modal_derivatives(spec, dA, d2A_pairs) if modal is None else modal   # Ã_k[m, n], Ã_kl[m, n]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = 1.0 / (lam[idx, None] - lam[None, :])               # (J, N): 1/(lambda_i - lambda_m)
         inv[np.arange(len(idx)), idx] = 0.0

@@ -108,11 +108,20 @@ class ThesisCase:
     results: dict
     best_known_pi: float | None = None
     gap_percent: dict = field(default_factory=dict)
+    #: ``beamnlp design``'s answer on the case (IPOPT's default multistart, design/multistart.py),
+    #: its number of starts and its gap to the best known (None when IPOPT is not compared)
+    default_design: SolveRow | None = None
+    default_design_starts: int = 0
+    default_design_gap_percent: float | None = None
 
     def to_json(self) -> dict:
-        return {"case": self.case, "plant": self.plant, "b": self.b,
-                "results": {s: r.to_json() for s, r in self.results.items()},
-                "best_known_pi": self.best_known_pi, "gap_percent": self.gap_percent}
+        d = {"case": self.case, "plant": self.plant, "b": self.b,
+             "results": {s: r.to_json() for s, r in self.results.items()},
+             "best_known_pi": self.best_known_pi, "gap_percent": self.gap_percent}
+        if self.default_design is not None:
+            d["default_design"] = {**self.default_design.to_json(), "starts": self.default_design_starts,
+                                   "gap_percent": self.default_design_gap_percent}
+        return d
 
 
 @dataclass(frozen=True)
@@ -295,6 +304,17 @@ def best_known(results: dict, rows) -> tuple:
     return best, gap
 
 
+def _default_design(base: DesignProblem, name: str, ex: ExecutorSettings, quick: bool = False) -> tuple:
+    """(row, number of starts) of ``beamnlp design``'s answer on the preset ``name``: IPOPT's
+    default multistart (design/multistart.py), its starts one batch of the executor (a quick
+    run: the small start's chain only, no random starts)."""
+    from ..design.multistart import multistart
+    p = _on_preset(base, name)
+    count = 0 if quick else (base.multistart if base.multistart_set else None)
+    res = multistart(p, solver="ipopt", count=count, executor=(ex.workers, ex.scheduler))
+    return SolveRow.of(p, res), int(res.extra.get("multistart", {}).get("n_starts", 1))
+
+
 def _sweeps(base0, bs, solvers, progress, ex: ExecutorSettings) -> list:
     """The b sweep of every solver by continuation (design/sweep.py): each b also starts from
     its neighbours' solutions, so the min PI never gets worse as b decreases (loosens)."""
@@ -322,8 +342,11 @@ def run_comparison(base: DesignProblem, *, quick=False, n_starts=STARTS, seed=0,
     for name in presets:
         results = {s: rows[thesis_ix[name][s]] for s in solvers}
         mine = {s: [rows[i] for i in start_ix[name][s]] for s in solvers}
-        best, gap = best_known(results, list(results.values()) + [r for s in solvers for r in mine[s]])
-        thesis.append(ThesisCase(_case_name(name), name, THESIS_B, results, best, gap))
+        dd, n_dd = _default_design(base, name, ex, quick) if "ipopt" in solvers else (None, 0)
+        best, gap = best_known(results, list(results.values()) + [r for s in solvers for r in mine[s]]
+                               + ([dd] if dd is not None else []))
+        dgap = (100.0 * (dd.pi - best) / best if dd is not None and best and dd.success else None)
+        thesis.append(ThesisCase(_case_name(name), name, THESIS_B, results, best, gap, dd, n_dd, dgap))
         starts.append(StartsCase(_case_name(name), name, n_starts, {s: Spread.of(mine[s]) for s in solvers}))
     sweep = _sweeps(replace(base, multistart=0), QUICK_SWEEP if quick else SWEEP, solvers, progress, ex)
     return CompareResult(base.source, solvers, base.objective, base.loop.structure.label, bool(quick), seed,
