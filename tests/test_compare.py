@@ -3,6 +3,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from beamnlp.cli import main
 from beamnlp.design.problem import problem_from_config
@@ -41,6 +42,16 @@ def test_quick_compare_writes_report_json_figures_and_rechecks(tmp_path, capsys)
                 if case["results"][s]["success"]:
                     assert g >= -1e-9
     assert "Best known" in report
+    # the default design (``beamnlp design``'s multistart) is a row of the best known, rechecked
+    for case in res["thesis"]:
+        dd = case["default_design"]
+        assert dd["starts"] >= 1 and dd["status"] in ("optimal", "feasible", "infeasible", "not_converged", "failed")
+        if dd["success"]:
+            assert case["best_known_pi"] <= dd["pi"] + 1e-12
+            assert dd["gap_percent"] == pytest.approx(100 * (dd["pi"] - case["best_known_pi"]) / case["best_known_pi"])
+            G = p.loop.gains_vector(dd["gains"])
+            assert abs(np.max(np.linalg.eigvals(p.loop.A(G)).real) - dd["max_real_recomputed"]) < 1e-9
+    assert "default design" in report
     for case in res["sweep"]:
         for row in case["results"].values():
             assert "started_from" in row

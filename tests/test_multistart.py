@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from beamnlp.cli import main
 from beamnlp.design.multistart import Start, multistart, run_starts
@@ -51,3 +52,32 @@ def test_design_json_records_starts_certified_and_spread(tmp_path):
     assert sp["pi_min"] == min(pis) and sp["pi_max"] == max(pis) and sp["pi_min"] <= sp["pi_median"] <= sp["pi_max"]
     assert d["pi"] == sp["pi_min"]
     assert {"kind", "status", "pi", "wall_time_s"} <= set(ms["starts"][0])
+
+
+def test_reference_chain_falls_back_to_the_solver_when_the_iterator_finds_nothing(monkeypatch):
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    calls = []
+    real = ms.solve_from
+
+    def fake(problem, G, solver=None, options=None):
+        calls.append(solver)
+        if solver == "reference":            # the iterator fails from this start
+            r = real(problem, G, "reference", {"max_iter": 1})
+            return r if not r.success else ms.replace(r, status="not_converged", success=False)
+        return real(problem, G, solver, {**(options or {}), "max_iter": 5})
+    monkeypatch.setattr(ms, "solve_from", fake)
+    r = ms.reference_chain(p, p.start_vector(), "ipopt")
+    assert calls == ["reference", "ipopt"]               # the solver ran from the start itself
+    assert r.solver == "ipopt" and "ran from the start itself" in r.extra["chain"]["note"]
+
+
+def test_infeasibility_evidence_stops_once_the_bound_is_reached():
+    from beamnlp.design import nlp
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    starts = random_starts(p, 4, 5)
+    evd = nlp.infeasibility_evidence(p, starts)
+    # the bound is reachable on this problem: the evidence says so instead of claiming infeasible
+    assert evd["stopped_at_bound"] and evd["best_max_real"] <= p.max_real
+    G = p.loop.gains_vector(evd["gains"])
+    assert np.max(np.linalg.eigvals(p.loop.A(G)).real) == pytest.approx(evd["best_max_real"], abs=1e-9)

@@ -40,8 +40,9 @@ DEFAULT_RANDOM_STARTS = 2
 DEFAULT_RESTARTS = 0
 #: IPOPT's iteration limit per run inside a multistart (a run's own ``max_iter`` option wins):
 #: a start that has not converged by then is one of several, and the longest runs were the ones
-#: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6)
-MULTISTART_MAX_ITER = 300
+#: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6); the
+#: winning runs on the shipped configs took at most 161 per stage (example, random starts)
+MULTISTART_MAX_ITER = 200
 #: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
 RESTART_SPREAD = 0.15
 #: seed of the default random starts (``multistart: {seed: S}`` overrides)
@@ -178,16 +179,25 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
                           "note": f"the reference iterator ended {ref.status}; {solver} ran from the start itself"}
         return replace(direct, extra=extra, wall_time_s=ref.wall_time_s + direct.wall_time_s)
     opts = dict(options or {})
+    G_ref = problem.loop.gains_vector(ref.gains)
+    runs = []
     if solver == "ipopt":
         opts.setdefault("phase1", False)
-    polished = solve_from(problem, problem.loop.gains_vector(ref.gains), solver, opts)
-    both = [polished, ref]
+        if "strategy" not in opts and "strategy" not in problem.solver_options:
+            # from a feasible point near a minimum, the exact-Hessian run alone first; the
+            # solver's default strategy only when that is not certified (``optimal``: IPOPT's
+            # test, the recheck and the independent KKT test). Experimental preset: 75 iterations,
+            # PI 32.45 -> 25.85 certified, against 250 for the default strategy to the same point;
+            # partial_min_pi: the exact run stays at 1342.6, the default strategy reaches 39.78
+            runs.append(solve_from(problem, G_ref, solver, {**opts, "strategy": "exact-first", "fallback": False}))
+    if not runs or runs[0].status != "optimal":
+        runs.append(solve_from(problem, G_ref, solver, opts))
+    both = runs + [ref]
     best = both[pick_best(both, problem.objective)]
     extra = dict(best.extra)
     extra["chain"] = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s},
-                      solver: {"status": polished.status, "pi": polished.pi,
-                               "wall_time_s": polished.wall_time_s}}
-    return replace(best, extra=extra, wall_time_s=ref.wall_time_s + polished.wall_time_s)
+                      solver: [{"status": r.status, "pi": r.pi, "wall_time_s": r.wall_time_s} for r in runs]}
+    return replace(best, extra=extra, wall_time_s=ref.wall_time_s + sum(r.wall_time_s for r in runs))
 
 
 def _settings(executor):
