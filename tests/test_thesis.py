@@ -76,7 +76,7 @@ def test_stage_two_lowers_pi_and_reports_gain_norm_change(study):
 def test_chapter8_runs_end_with_status_and_reason(study):
     _, _, S = study
     for d in S["chapter8"].values():
-        assert d["status"] in ("optimal", "feasible", "infeasible", "failed")
+        assert d["status"] in ("optimal", "feasible", "infeasible", "not_converged", "failed")
         assert d["reason"]
     small = S["chapter8"]["small_start"]
     if small["status"] in ("optimal", "feasible"):

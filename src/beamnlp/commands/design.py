@@ -1,8 +1,8 @@
 """Gain design from a design config (docs/formats.md sections 1 and 2).
 
-The answer is the best of a multistart (design/multistart.py): the thesis-style small start,
-the reference iterator's answer polished by the solver, ``multistart.count`` seeded random
-starts (default ``multistart.DEFAULT_RANDOM_STARTS``) and warm restarts near the best, each
+The answer is the best of a multistart (design/multistart.py): the thesis-style small start
+through the reference iterator (its answer polished by the solver, where the iterator applies),
+``multistart.count`` seeded random starts (default ``multistart.DEFAULT_RANDOM_STARTS``), each
 start one task of the project's executor (``--workers`` / ``--scheduler`` / the config's
 ``executor:`` block, docs/batches.md). ``--single`` runs the one solve from the configured
 start instead. Prints a summary; ``--json`` writes the docs/formats.md section 1 result with the

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -57,7 +57,8 @@ from .problem import DesignProblem, make_result
 
 log = logging.getLogger(__name__)
 
-__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains",
+           "random_starts", "unit_gsys"]
 
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -126,6 +127,31 @@ def free_gains(problem: DesignProblem, objective: str | None = None):
         sys_fixed = True
     free = [i for i in range(len(G0)) if i not in fixed]
     return np.array(free, dtype=int), G0, sys_fixed
+
+
+def unit_gsys(problem: DesignProblem) -> DesignProblem:
+    """``problem`` started from the same closed loop with G_sys = 1, when IPOPT fixes G_sys.
+
+    Only the products G_sys G_j enter A(G), so G_sys -> 1, G_j -> G_sys G_j (every bilinear
+    gain) is the same closed loop, PI and spectrum. It gives the gain bound (``gain_bound``,
+    100) one meaning in every run: it bounds the loop gains G_sys G_j as the plant sees them.
+    Fixed at another value, G_sys scaled the box instead (a run polished from the reference
+    iterator's answer, G_sys 4.77 on the example preset, ended with G_sys G_thdot = 101.9 and
+    no gain reported on its bound, a run from G_sys = 1 at G_thdot = 100 on it: the same
+    limit). Left alone when a bilinear gain has a configured bound or a fixed nonzero value
+    (their meaning is tied to the configured G_sys), or when G_sys is free."""
+    _, G0, sys_fixed = free_gains(problem)
+    s = float(G0[0])
+    lp = problem.loop
+    bil = [int(k) for k in lp.i_bil]
+    tied = any(problem.names[k] in problem.bounds or problem.fixed.get(problem.names[k], 0.0) != 0.0
+               for k in bil)
+    if not sys_fixed or tied or s in (0.0, 1.0) or not np.isfinite(s) or "G_sys" in problem.fixed:
+        return problem
+    G = np.array(G0, dtype=float)
+    G[bil] *= s
+    G[0] = 1.0
+    return replace(problem, start=lp.gains_dict(G))
 
 
 def random_starts(problem: DesignProblem, count: int, seed: int) -> list:
@@ -847,6 +873,7 @@ def _solve(problem: DesignProblem, **options):
     noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
+    problem = unit_gsys(problem)
     o = IpoptOptions.build(problem, options)
     try:
         main, pre = _builders(problem, o)
