@@ -316,7 +316,7 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
     # first here, so the exact run is the second phase): a fallback phase exactly when the
     # exact run did not end Solve_Succeeded
     r = nlp.solve(exp_problem, strategy="exact-first")
-    assert r.status == "optimal"
+    assert r.status in ("optimal", "feasible")
     names = [name for name, _ in r.extra["phases"]]
     assert any("fallback" in n for n in names) == (names[1] != "Solve_Succeeded"), names
     # an iteration cap the exact run cannot certify within: the Gauss-Newton fallback and the

@@ -171,10 +171,23 @@ class NLPModel:
             self._cache[key] = lp.dA(G)
         return self._cache[key]
 
+    def _At(self, p):
+        """W dA V of plant p over ALL gains (the first-derivative half of ``_modal``), cached
+        with the point: the eigenvalue, share and lowest-pair gradients all start from it."""
+        key = ("At", p)
+        if key not in self._cache:
+            if ("modal", p) in self._cache:
+                self._cache[key] = self._cache[("modal", p)][0]
+            else:
+                G, specs = self._spectra(self._x)
+                W, V = specs[p].left, specs[p].right
+                self._cache[key] = W[None] @ self._dA(self.loops[p], G) @ V[None]
+        return self._cache[key]
+
     def _modal(self, p):
         """(At, Akl) = W dA V and W d2A V of plant p over ALL gains (``modal_derivatives``),
-        cached with the point: the eigenvalue, PI, share and lowest-pair derivatives all start
-        from them, so they are formed once per point instead of once per function."""
+        cached with the point, for the second and third eigenvalue derivatives (Hessians only:
+        Akl is (p, p, N, N), 3.9 MB at 20 modes)."""
         key = ("modal", p)
         if key not in self._cache:
             G, specs = self._spectra(self._x)
@@ -182,13 +195,32 @@ class NLPModel:
             self._cache[key] = modal_derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs())
         return self._cache[key]
 
+    def _At_free(self, p):
+        """``_At`` restricted to the free gains."""
+        key = ("At_free", p)
+        if key not in self._cache:
+            self._cache[key] = self._At(p)[self.free]
+        return self._cache[key]
+
     def _modal_free(self, p):
-        """``_modal`` restricted to the free gains."""
+        """``_modal`` restricted to the free gains: (At, Akl), Akl from the pairs of free gains
+        only (none when G_sys is fixed: A is linear in the other gains)."""
         key = ("modal_free", p)
         if key not in self._cache:
-            At, Akl = self._modal(p)
-            f = self.free
-            self._cache[key] = (At[f], Akl[f][:, f])
+            G, specs = self._spectra(self._x)
+            lp = self.loops[p]
+            pos = {int(k): i for i, k in enumerate(self.free)}
+            pairs = [(pos[k], pos[l], M) for k, l, M in lp.d2A_pairs() if k in pos and l in pos]
+            At = self._At_free(p)
+            nx, N = At.shape[0], At.shape[1]
+            Akl = np.zeros((nx, nx, N, N), dtype=complex)
+            W, V = specs[p].left, specs[p].right
+            for k, l, M in pairs:
+                T = W @ M @ V
+                Akl[k, l] += T
+                if k != l:
+                    Akl[l, k] += T
+            self._cache[key] = (At, Akl)
         return self._cache[key]
 
     def _spectra(self, x):
@@ -225,7 +257,7 @@ class NLPModel:
         for p, (lp, spec, order) in enumerate(zip(self.loops, specs, self._cache["order"])):
             lam, W = spec.values, spec.left
             if np.all(np.isfinite(W)):
-                d1 = np.diagonal(self._modal_free(p)[0], axis1=1, axis2=2).T.real.copy()   # (N, nx)
+                d1 = np.diagonal(self._At_free(p), axis1=1, axis2=2).T.real.copy()   # (N, nx)
             else:
                 d1 = np.full((len(lam), self.nx), np.nan)
             for grp in _clusters(lam):
@@ -244,7 +276,7 @@ class NLPModel:
         key = ("d2", p)
         if key not in self._cache:
             lp = self.loops[p]
-            self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=self._modal(p))
+            self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=(self._At(p), None))
         return self._cache[key]
 
     def eig_hess(self, x):
@@ -430,7 +462,7 @@ class NLPModel:
             slots = self._est_slots(x)
             order = self._cache["order"][0]
             lp = self.loops[0]
-            At = self._modal_free(0)[0]
+            At = self._At_free(0)
             vals, jac = [], []
             for sl in slots:
                 v, g = _share_and_grad(specs[0], int(order[sl]), lp.estimator_state_slice(), None, At)
@@ -519,7 +551,7 @@ class NLPModel:
             _, j, sg = self._low(x)
             spec = specs[0]
             v = abs(spec.values[j].imag)
-            d = sg * self._modal_free(0)[0][:, j, j].imag
+            d = sg * self._At_free(0)[:, j, j].imag
             self._cache["imag"] = (np.array([v]), np.asarray(d, dtype=float).reshape(1, self.nx))
         return self._cache["imag"]
 

@@ -112,7 +112,8 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
     dA : (p, N, N) stack of dA/dG_k.
     d2A_pairs : iterable of (k, l, d2A/dG_k dG_l), the nonzero second derivatives of A.
     modal : optional (At, Akl) of ``modal_derivatives`` for the same spectrum, dA and pairs
-        (a caller that needs them anyway passes them instead of having them recomputed).
+        (a caller that needs them anyway passes them instead of having them recomputed);
+        Akl may be None (then the second derivatives of A come from ``d2A_pairs``).
     """
     # plain matrix products (not einsum path searches): the solvers call this thousands of times
     lam, V, W = spec.values, spec.right, spec.left
@@ -128,9 +129,10 @@ def derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), second: bool = Tru
             # T[i, k, l] = sum_m At_k[i, m] inv[i, m] At_l[m, i]
             T = np.einsum("kim,iml->ikl", B, np.transpose(At, (2, 1, 0)))
         d2 = T + T.transpose(0, 2, 1)
-        if modal is not None:
+        given = modal is not None and modal[1] is not None
+        if given:
             d2 += np.diagonal(modal[1], axis1=2, axis2=3).transpose(2, 0, 1)
-        for k, l, Akl in (d2A_pairs if modal is None else ()):
+        for k, l, Akl in (() if given else d2A_pairs):
             diag = np.einsum("in,ni->i", W, Akl @ V)
             d2[:, k, l] += diag
             if k != l:
