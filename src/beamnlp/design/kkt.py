@@ -10,7 +10,9 @@ one, computed here from the returned gains alone (nothing of the solver's state 
 * active constraints: every distinct eigenvalue with Re lambda >= max_real - ``ACTIVE_TOL``
   (on every plant), the estimator eigenvalues within ``ACTIVE_TOL`` of a window edge, the
   lowest pair's |Im lambda| within ``ACTIVE_TOL`` of ``min_imag_lowest``, the stiffness floor,
-  and the gain bounds within ``ACTIVE_TOL`` (relative) of a bound;
+  the noise H2 gain of every plant within ``ACTIVE_TOL`` (relative) of ``max_noise_gain``
+  (its exact gradient from ``nlp_noise.noise_gain``), and the gain bounds within
+  ``ACTIVE_TOL`` (relative) of a bound;
 * stationarity: multipliers mu >= 0 by non-negative least squares for
   grad f + sum_i mu_i grad c_i = 0 (c_i <= 0 the active constraints), over the free gains
   (G_sys fixed for the objectives invariant to its scale, as the solvers do);
@@ -22,8 +24,8 @@ sub-window edge inside the window is not a KKT point of the problem, and is not 
 
 Objectives: log PI for ``sensitivity`` (the scale every solver minimises), the gain norm
 (subgradient: a gain at 0 is dropped from the stationarity rows), minus the stiffness.
-A design with a noise-gain bound, repeated eigenvalues (no derivatives) or non-finite values
-cannot be certified here (``certified`` False with the reason).
+A design with repeated eigenvalues (no derivatives), a non-finite value or a non-finite
+noise-gain gradient cannot be certified here (``certified`` False with the reason).
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from scipy.optimize import nnls
 
 from ..spectral.eigen import derivatives, eigen, sensitivity
 from .nlp_model import _share_and_grad
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 from .problem import DesignProblem, estimator_eigenvalues, lowest_pair_imag
 
 #: a constraint within this distance of its bound counts as active (1/s, rad/s; relative for gains)
@@ -78,11 +81,12 @@ def kkt_check(problem: DesignProblem, G, gain_bound: float | None = None, *,
     free = _free(problem)
     if not np.all(np.isfinite(G)):
         return KKTCheck(False, np.inf, 0, len(free), "non-finite gains")
-    if problem.max_noise_gain is not None:
-        return KKTCheck(False, np.nan, 0, len(free), "no derivative of the noise-gain bound here")
     grads, grad_f, why = _spectral_rows(problem, G, split_window)
     if why:
         return KKTCheck(False, np.nan, 0, len(free), why)
+    why = _noise_rows(problem, G, grads)
+    if why:
+        return KKTCheck(False, np.nan, len(grads), len(free), why)
     loop = problem.loop
     kgrad = None
     if "Thm" in loop.structure.position:
@@ -174,6 +178,22 @@ def _spectral_rows(problem: DesignProblem, G, split_window: bool):
                     return [], None, "no oscillatory pair left"
                 grads.append(-der.d1[jl].imag)
     return grads, grad_f, ""
+
+
+def _noise_rows(problem: DesignProblem, G, grads: list) -> str:
+    """Append the gradient of every active noise-gain row (H2 gain <= max_noise_gain, on every
+    plant, at the solvers' sensor bandwidth) to ``grads``; a reason when one is not finite."""
+    if problem.max_noise_gain is None:
+        return ""
+    om = float((problem.solver_options or {}).get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))
+    bound = float(problem.max_noise_gain)
+    for lp in problem.loops:
+        v, g = noise_gain(lp, G, om, gradient=True)
+        if v >= bound - ACTIVE_TOL * max(1.0, abs(bound)):
+            if not np.all(np.isfinite(g)):
+                return "non-finite noise-gain gradient"
+            grads.append(np.asarray(g, dtype=float))
+    return ""
 
 
 def _gain_bounds(problem: DesignProblem, gain_bound):

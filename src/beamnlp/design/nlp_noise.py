@@ -1,4 +1,4 @@
-"""H2 gain from strain-measurement noise to the amplifier input V_a, and its exact gradient.
+"""H2 gain from strain-measurement noise to the amplifier input V_a, its exact gradient and Hessian.
 
 Noise model (the thesis's audible hum came from strain noise, Ch. 8): each strain channel
 c in ST1..ST3 reads m_c = T_c q + n_c, where n_c is white noise xi_c shaped by a first-order
@@ -18,15 +18,32 @@ gain = sqrt(C_a X C_a^T).
 Units: V_a RMS in volts per unit-intensity white noise on every strain channel, i.e. volts
 RMS per (V/sqrt(Hz)) of two-sided noise density on each strain channel. Sign: a gain, >= 0.
 
-The gradient uses the adjoint Y (A_a^T Y + Y A_a + C_a^T C_a = 0):
-d(gain^2) = 2 tr(Y dA_a X) + tr(Y d(B_a B_a^T)) + 2 C_a X dC_a^T. A_a, B_a and C_a are
-polynomials of degree <= 2 in the gains, so their central differences with step 1 are exact
-up to rounding; that is how their gain derivatives are formed.
+Derivatives. A_a, B_a and C_a are polynomials of degree <= 2 in the gains (bilinear G_sys G_j
+terms, linear estimator and low-pass gains), so their coefficients are identified exactly (up
+to rounding) from 1 + 2n + n(n-1)/2 evaluations of ``noise_system`` at unit gain vectors, once
+per loop (``_poly``): then dA_a/dG_k and d2A_a/dG_k dG_l are cheap at any G. With Q = B_a B_a^T,
+X (A_a X + X A_a^T + Q = 0), the adjoint Y (A_a^T Y + Y A_a + C_a^T C_a = 0), J = gain^2 = C_a X C_a^T
+and X_k (A_a X_k + X_k A_a^T + M_k = 0, M_k = A_k X + X A_k^T + Q_k):
+
+    J_k  = 2 C_k X C^T + tr(Y M_k)
+    J_kl = 2 C_kl X C^T + 2 C_k X_l C^T + 2 C_l X_k C^T + 2 C_k X C_l^T
+           + 2 tr(Y A_l X_k) + 2 tr(Y A_k X_l) + 2 tr(Y A_kl X) + tr(Y Q_kl)
+
+and gain_k = J_k / (2 gain), gain_kl = J_kl / (2 gain) - J_k J_l / (4 gain^3). All Lyapunov
+equations share one real Schur form of A_a (LAPACK trsyl per right-hand side): the gradient
+costs about a quarter of the former 2n rebuilds of the system. The NLP (design/nlp.py) uses
+the value and gradient, with limited-memory Hessians; the exact Hessian (``hessian=True``) was
+measured as an exact-Hessian NLP on configs/robust.yaml and was slower for the same optimum
+(docs/robust.md), so it is not wired in. tests/test_robust_noise.py checks both derivatives by
+central differences.
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
+from scipy.linalg import schur
+from scipy.linalg.lapack import dtrsyl
 
 #: default sensor bandwidth of the strain channels (rad/s): 2 pi x 100 Hz, above the 60 Hz hum
 NOISE_BANDWIDTH_RAD_S = 2 * np.pi * 100.0
@@ -74,29 +91,134 @@ def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S):
     return A, B, C
 
 
-def noise_gain(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, gradient: bool = False):
-    """H2 gain (V RMS per V/sqrt(Hz)) from strain noise to V_a; with ``gradient``, also d/dG.
+class _Poly:
+    """Exact quadratic coefficients of (A_a, B_a, C_a) in the gains: f(G) = c + sum_k b_k G_k
+    + 1/2 sum_kl H_kl G_k G_l for each of the three matrices (stacked as one flat vector)."""
 
-    Returns ``inf`` (and a NaN gradient) when the closed loop is not asymptotically stable.
+    def __init__(self, loop, omega_n: float):
+        ng = loop.n_gains
+        A, B, C = noise_system(loop, np.zeros(ng), omega_n)
+        self.shapes = (A.shape, B.shape, C.shape)
+        self.sizes = np.cumsum([0, A.size, B.size, C.size])
+
+        def f(G):
+            return np.concatenate([m.ravel() for m in noise_system(loop, G, omega_n)])
+
+        eye = np.eye(ng)
+        c = f(np.zeros(ng))
+        f1 = np.array([f(eye[k]) for k in range(ng)])
+        f2 = np.array([f(2 * eye[k]) for k in range(ng)])
+        H = np.zeros((ng, ng, c.size))
+        for k in range(ng):
+            H[k, k] = f2[k] - 2 * f1[k] + c
+            for l in range(k + 1, ng):
+                H[k, l] = H[l, k] = f(eye[k] + eye[l]) - f1[k] - f1[l] + c
+        self.c = c
+        self.b = f1 - c - 0.5 * np.einsum("kkv->kv", H)
+        self.H = H
+        #: the gains whose coefficients are all zero stay out of the derivative work
+        self.active = np.array([k for k in range(ng) if np.any(self.b[k]) or np.any(H[k])], dtype=int)
+
+    def split(self, v):
+        """(A, B, C) views of one flat vector."""
+        return tuple(v[..., self.sizes[i]:self.sizes[i + 1]].reshape(v.shape[:-1] + self.shapes[i])
+                     for i in range(3))
+
+    def first(self, G):
+        """d(A, B, C)/dG_k for every gain k, each stacked (ng, ...)."""
+        return self.split(self.b + np.einsum("klv,l->kv", self.H, G))
+
+    def second(self):
+        """d2(A, B, C)/dG_k dG_l (constant), each stacked (ng, ng, ...)."""
+        return self.split(self.H)
+
+
+#: per (loop, omega_n): the polynomial coefficients; dropped when the loop is collected
+_POLY: dict = {}
+
+
+def _poly(loop, omega_n: float) -> _Poly:
+    key = (id(loop), float(omega_n))
+    p = _POLY.get(key)
+    if p is None:
+        p = _POLY[key] = _Poly(loop, omega_n)
+        weakref.finalize(loop, _POLY.pop, key, None)
+    return p
+
+
+class _Lyap:
+    """Solves A X + X A^T + M = 0 (and the transposed equation) for many M with one real
+    Schur form A = U T U^T."""
+
+    def __init__(self, A):
+        self.T, self.U = schur(A, output="real")
+
+    def solve(self, M, transpose: bool = False):
+        """X with A X + X A^T = -M (``transpose``: A^T X + X A = -M)."""
+        U, T = self.U, self.T
+        F = -(U.T @ M @ U)
+        Z, scale, info = dtrsyl(T, T, F, trana="T" if transpose else "N",
+                                tranb="N" if transpose else "T", isgn=1)
+        if info < 0:
+            raise np.linalg.LinAlgError(f"trsyl: illegal argument {-info}")
+        X = U @ (Z / scale) @ U.T
+        return 0.5 * (X + X.T)
+
+
+def noise_gain(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, gradient: bool = False,
+               hessian: bool = False):
+    """H2 gain (V RMS per V/sqrt(Hz)) from strain noise to V_a; with ``gradient``, also d/dG;
+    with ``hessian``, also d2/dG2 (then the gradient too): (value, grad) or (value, grad, hess).
+
+    Returns ``inf`` (and NaN derivatives) when the closed loop is not asymptotically stable.
     """
     G = np.asarray(G, dtype=float)
+    ng = len(G)
+    gradient = gradient or hessian
     A, B, C = noise_system(loop, G, omega_n)
     if np.max(np.linalg.eigvals(A).real) >= 0:
-        return (np.inf, np.full(len(G), np.nan)) if gradient else np.inf
-    X = solve_continuous_lyapunov(A, -B @ B.T)
+        if not gradient:
+            return np.inf
+        nan_g = np.full(ng, np.nan)
+        return (np.inf, nan_g, np.full((ng, ng), np.nan)) if hessian else (np.inf, nan_g)
+    L = _Lyap(A)
+    X = L.solve(B @ B.T)
     h2sq = float(max((C @ X @ C.T)[0, 0], 0.0))
     val = np.sqrt(h2sq)
     if not gradient:
         return val
-    Y = solve_continuous_lyapunov(A.T, -C.T @ C)
-    grad = np.zeros(len(G))
-    for k in range(len(G)):
-        e = np.zeros(len(G))
-        e[k] = 1.0
-        Ap, Bp, Cp = noise_system(loop, G + e, omega_n)
-        Am, Bm, Cm = noise_system(loop, G - e, omega_n)
-        dA, dC = (Ap - Am) / 2, (Cp - Cm) / 2
-        dBB = (Bp @ Bp.T - Bm @ Bm.T) / 2      # BB^T is degree <= 2 in g0: exact
-        d = 2 * np.sum(Y * (dA @ X)) + np.sum(Y * dBB) + 2 * float((C @ X @ dC.T)[0, 0])
-        grad[k] = d / (2 * val) if val > 0 else 0.0
-    return val, grad
+    P = _poly(loop, omega_n)
+    Y = L.solve(C.T @ C, transpose=True)
+    dA, dB, dC = P.first(G)
+    act = P.active
+    grad = np.zeros(ng)
+    Jk = np.zeros(ng)
+    Mk = {}
+    for k in act:
+        Qk = dB[k] @ B.T + B @ dB[k].T
+        M = dA[k] @ X + X @ dA[k].T + Qk
+        Mk[k] = M
+        Jk[k] = 2 * float((dC[k] @ X @ C.T)[0, 0]) + float(np.sum(Y * M))
+    if val > 0:
+        grad = Jk / (2 * val)
+    if not hessian:
+        return val, grad
+    H = np.zeros((ng, ng))
+    if val <= 0:
+        return val, grad, H
+    d2A, d2B, d2C = (m[np.ix_(act, act)] for m in P.second())
+    dA, dB, dC = dA[act], dB[act], dC[act][:, 0, :]             # (na, Na, Na), (na, Na, ns), (na, Na)
+    Xk = np.array([L.solve(Mk[k]) for k in act])                # (na, Na, Na)
+    c = C[0]
+    XkC = Xk @ c                                                # X_k C^T, (na, Na)
+    a = dC @ XkC.T                                              # a[k, l] = C_k X_l C^T
+    YA = Y @ dA                                                 # Y A_k
+    t = np.einsum("lij,kji->kl", YA, Xk)                        # tr(Y A_l X_k)
+    YdB = Y @ dB
+    q = np.einsum("kia,lia->kl", YdB, dB)                       # tr(Y B_k B_l^T)
+    J = (2 * np.einsum("kli,i->kl", d2C[:, :, 0, :], X @ c) + 2 * (a + a.T) + 2 * dC @ X @ dC.T
+         + 2 * (t + t.T) + 2 * np.einsum("klij,ji->kl", d2A, X @ Y)
+         + 2 * np.einsum("klia,ia->kl", d2B, Y @ B) + (q + q.T))
+    Ha = J / (2 * val) - np.outer(Jk[act], Jk[act]) / (4 * val ** 3)
+    H[np.ix_(act, act)] = 0.5 * (Ha + Ha.T)
+    return val, grad, H
