@@ -85,3 +85,42 @@ def test_summary_says_what_the_seed_table_says():
     R.seed_statistics["init20"] = SeedStatistics(20, dict(full), 20)
     assert "every criterion holds on every seed" in _seed_caveat(R)
     assert _seed_caveat(SimpleNamespace(seed_statistics=None)) == ""
+
+
+def test_frontier_reuses_the_robust_design_and_continues_from_looser_neighbours():
+    """The frontier's rows at the configured bounds are the robust design (no re-solve); the
+    second pass starts a row from its looser neighbour only when that one did better, never
+    from the robust design again (it is every row's first start)."""
+    from types import SimpleNamespace
+
+    from beamnlp.studies.robust import FRONTIER, _Frontier
+
+    problem = problem_from_config("configs/robust.yaml")
+    F = _Frontier(problem)
+    assert F.rows == [(k, v) for k, vals in FRONTIER for v in vals]
+    assert [F.rows[i] for i, s in enumerate(F.same) if s] == [("min_stiffness", 40.0), ("max_noise_gain", 40.0)]
+    own = F.own_tasks()
+    assert {F.rows[i][1] for i, _, _ in own} == {None} and len(own) == 2 * (1 + problem.multistart)
+    robust = SimpleNamespace(success=True, pi=146.0, gains=dict(NEAR), objective="sensitivity")
+    cont = F.continuation_tasks(robust)
+    assert sorted(i for i, _, _ in cont) == [i for i, s in enumerate(F.same) if not s]
+    assert all(t[3] == {"phase1": False} for _, _, t in cont)
+
+    def res(pi, ok=True):
+        return SimpleNamespace(success=ok, pi=pi, gains=dict(NEAR), objective="sensitivity")
+
+    pis = {("min_stiffness", None): 66.0, ("min_stiffness", 16.0): 71.0, ("min_stiffness", 32.2): 70.0,
+           ("min_stiffness", 60.0): None, ("max_noise_gain", None): 57.0, ("max_noise_gain", 60.0): 50.0,
+           ("max_noise_gain", 30.0): None}
+    F.best = [(res(pis[r]) if pis.get(r) else res(float("nan"), ok=False), "x", 1, 0.0) if not s else None
+              for r, s in zip(F.rows, F.same)]
+    F.reuse(robust)
+    assert F.best[3][0] is robust and F.best[3][2] == 0
+    nb = {(F.rows[i], lb) for i, lb, _ in F.neighbour_tasks()}
+    # 16 from None (66 < 71); 32.2 not from 16 (71 > 70); 60 and 30 not from the robust design;
+    # noise 60 not from None (57 > 50)
+    assert nb == {(("min_stiffness", 16.0), "from min_stiffness = None")}
+
+
+NEAR = {"G_sys": 1.0, "G_th": 16.48, "G_ST1": 13.80, "G_ST2": -13.25, "G_ST3": 3.449, "G_thdot": 100.0,
+        "G_est_th": 0.5254, "G_lp_ST1": 5.0, "G_lp_ST2": 20.0, "G_lp_ST3": 5.0}

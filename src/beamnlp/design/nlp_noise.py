@@ -93,7 +93,8 @@ def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S):
 
 class _Poly:
     """Exact quadratic coefficients of (A_a, B_a, C_a) in the gains: f(G) = c + sum_k b_k G_k
-    + 1/2 sum_kl H_kl G_k G_l for each of the three matrices (stacked as one flat vector)."""
+    + 1/2 sum_kl H_kl G_k G_l for the three matrices (stacked as one flat vector), identified
+    from ``noise_system`` at 0, e_k, 2 e_k and e_k + e_l."""
 
     def __init__(self, loop, omega_n: float):
         ng = loop.n_gains
@@ -120,13 +121,16 @@ class _Poly:
         self.active = np.array([k for k in range(ng) if np.any(self.b[k]) or np.any(H[k])], dtype=int)
 
     def split(self, v):
-        """(A, B, C) views of one flat vector."""
+        """(A, B, C) views of one flat vector (or of a stack of them)."""
         return tuple(v[..., self.sizes[i]:self.sizes[i + 1]].reshape(v.shape[:-1] + self.shapes[i])
                      for i in range(3))
 
-    def first(self, G):
-        """d(A, B, C)/dG_k for every gain k, each stacked (ng, ...)."""
-        return self.split(self.b + np.einsum("klv,l->kv", self.H, G))
+    def at(self, G):
+        """((A, B, C) at G, their first derivatives d/dG_k stacked (ng, ...))."""
+        HG = np.tensordot(G, self.H, axes=(0, 0))               # (ng, size): sum_k G_k H_kl
+        d1 = self.b + HG
+        v = self.c + G @ self.b + 0.5 * (G @ HG)
+        return self.split(v), self.split(d1)
 
     def second(self):
         """d2(A, B, C)/dG_k dG_l (constant), each stacked (ng, ng, ...)."""
@@ -148,13 +152,15 @@ def _poly(loop, omega_n: float) -> _Poly:
 
 class _Lyap:
     """Solves A X + X A^T + M = 0 (and the transposed equation) for many M with one real
-    Schur form A = U T U^T."""
+    Schur form A = U T U^T; ``max_real``: the largest real part of A's eigenvalues (the
+    diagonal of T: LAPACK's 2 x 2 blocks are in standard form, equal diagonal entries)."""
 
     def __init__(self, A):
-        self.T, self.U = schur(A, output="real")
+        self.T, self.U = schur(A, output="real", check_finite=False)
+        self.max_real = float(np.max(np.diag(self.T)))
 
     def solve(self, M, transpose: bool = False):
-        """X with A X + X A^T = -M (``transpose``: A^T X + X A = -M)."""
+        """X with A X + X A^T = -M (``transpose``: A^T X + X A = -M); M symmetric."""
         U, T = self.U, self.T
         F = -(U.T @ M @ U)
         Z, scale, info = dtrsyl(T, T, F, trana="T" if transpose else "N",
@@ -170,55 +176,57 @@ def noise_gain(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, gradient: bool =
     """H2 gain (V RMS per V/sqrt(Hz)) from strain noise to V_a; with ``gradient``, also d/dG;
     with ``hessian``, also d2/dG2 (then the gradient too): (value, grad) or (value, grad, hess).
 
-    Returns ``inf`` (and NaN derivatives) when the closed loop is not asymptotically stable.
+    Returns ``inf`` (and NaN derivatives) when the closed loop is not asymptotically stable
+    or the gains are not finite.
     """
     G = np.asarray(G, dtype=float)
     ng = len(G)
     gradient = gradient or hessian
-    A, B, C = noise_system(loop, G, omega_n)
-    if np.max(np.linalg.eigvals(A).real) >= 0:
+
+    def unstable():
         if not gradient:
             return np.inf
         nan_g = np.full(ng, np.nan)
         return (np.inf, nan_g, np.full((ng, ng), np.nan)) if hessian else (np.inf, nan_g)
+
+    if not np.all(np.isfinite(G)):
+        return unstable()
+    P = _poly(loop, omega_n)
+    (A, B, C), (dA, dB, dC) = P.at(G)
     L = _Lyap(A)
+    if not L.max_real < 0:
+        return unstable()
     X = L.solve(B @ B.T)
-    h2sq = float(max((C @ X @ C.T)[0, 0], 0.0))
+    c = C[0]
+    h2sq = float(max(c @ X @ c, 0.0))
     val = np.sqrt(h2sq)
     if not gradient:
         return val
-    P = _poly(loop, omega_n)
-    Y = L.solve(C.T @ C, transpose=True)
-    dA, dB, dC = P.first(G)
     act = P.active
-    grad = np.zeros(ng)
+    Y = L.solve(np.outer(c, c), transpose=True)
+    dA, dB, dC = dA[act], dB[act], dC[act][:, 0, :]            # (na, Na, Na), (na, Na, ns), (na, Na)
+    XC, XY, YB = X @ c, X @ Y, Y @ B
+    # J_k = 2 C_k X C^T + tr(Y M_k), tr(Y M_k) = 2 tr(Y A_k X) + 2 tr(Y B_k B^T)
+    Jk_a = 2 * dC @ XC + 2 * np.einsum("kij,ji->k", dA, XY) + 2 * np.einsum("kia,ia->k", dB, YB)
     Jk = np.zeros(ng)
-    Mk = {}
-    for k in act:
-        Qk = dB[k] @ B.T + B @ dB[k].T
-        M = dA[k] @ X + X @ dA[k].T + Qk
-        Mk[k] = M
-        Jk[k] = 2 * float((dC[k] @ X @ C.T)[0, 0]) + float(np.sum(Y * M))
-    if val > 0:
-        grad = Jk / (2 * val)
+    Jk[act] = Jk_a
+    grad = Jk / (2 * val) if val > 0 else np.zeros(ng)
     if not hessian:
         return val, grad
     H = np.zeros((ng, ng))
     if val <= 0:
         return val, grad, H
     d2A, d2B, d2C = (m[np.ix_(act, act)] for m in P.second())
-    dA, dB, dC = dA[act], dB[act], dC[act][:, 0, :]             # (na, Na, Na), (na, Na, ns), (na, Na)
-    Xk = np.array([L.solve(Mk[k]) for k in act])                # (na, Na, Na)
-    c = C[0]
+    AX = dA @ X
+    BBk = dB @ B.T
+    Xk = np.array([L.solve(AX[a] + AX[a].T + BBk[a] + BBk[a].T) for a in range(len(act))])
     XkC = Xk @ c                                                # X_k C^T, (na, Na)
-    a = dC @ XkC.T                                              # a[k, l] = C_k X_l C^T
-    YA = Y @ dA                                                 # Y A_k
-    t = np.einsum("lij,kji->kl", YA, Xk)                        # tr(Y A_l X_k)
-    YdB = Y @ dB
-    q = np.einsum("kia,lia->kl", YdB, dB)                       # tr(Y B_k B_l^T)
-    J = (2 * np.einsum("kli,i->kl", d2C[:, :, 0, :], X @ c) + 2 * (a + a.T) + 2 * dC @ X @ dC.T
-         + 2 * (t + t.T) + 2 * np.einsum("klij,ji->kl", d2A, X @ Y)
-         + 2 * np.einsum("klia,ia->kl", d2B, Y @ B) + (q + q.T))
-    Ha = J / (2 * val) - np.outer(Jk[act], Jk[act]) / (4 * val ** 3)
+    a_ = dC @ XkC.T                                             # a[k, l] = C_k X_l C^T
+    t = np.einsum("lij,kji->kl", Y @ dA, Xk)                    # tr(Y A_l X_k)
+    q = np.einsum("kia,lia->kl", Y @ dB, dB)                    # tr(Y B_k B_l^T)
+    J = (2 * np.einsum("kli,i->kl", d2C[:, :, 0, :], XC) + 2 * (a_ + a_.T) + 2 * dC @ X @ dC.T
+         + 2 * (t + t.T) + 2 * np.einsum("klij,ji->kl", d2A, XY)
+         + 2 * np.einsum("klia,ia->kl", d2B, YB) + (q + q.T))
+    Ha = J / (2 * val) - np.outer(Jk_a, Jk_a) / (4 * val ** 3)
     H[np.ix_(act, act)] = 0.5 * (Ha + Ha.T)
     return val, grad, H

@@ -183,11 +183,52 @@ def _candidate_from_result(label, problem: DesignProblem, res, source) -> Candid
                      design=res.to_json())
 
 
-def _design_task(problem):
-    """One IPOPT design of the study (top level: a pool or Dask can run it); (result, wall s)."""
+#: the frontier: each bound moved to these values (None: the constraint removed), the rest as configured
+FRONTIER = (("min_stiffness", (None, 16.0, 32.2, 40.0, 60.0)), ("max_noise_gain", (None, 60.0, 40.0, 30.0)))
+#: looseness of a frontier bound: +1 a larger value is looser (None loosest of all)
+LOOSER = {"min_stiffness": -1, "max_noise_gain": +1}
+
+
+def _task(task):
+    """Every task of the study's batches (top level: a pool or Dask can run it), by kind:
+
+    * ``("multistart", problem)``: the robust design, as ``beamnlp design`` makes it
+      (``design.multistart``; its batch runs serially inside a worker); (result, wall s);
+    * ``("design", problem)``: one IPOPT design as configured (its own ``multistart``); (result, wall s);
+    * ``("start", problem, G, options)``: one IPOPT solve from gains G (a frontier start); result;
+    * ``("sim", candidate, init, ref, seed, effects, keep)``: one nonlinear run, ``_sim_task``."""
+    kind = task[0]
+    if kind == "sim":
+        return _sim_task(task[1:])
     t0 = time.perf_counter()
-    res = solve(problem, "ipopt")
-    return res, time.perf_counter() - t0
+    if kind == "multistart":
+        from ..design.multistart import multistart
+        res = multistart(task[1], solver="ipopt", executor=1)
+        return res, time.perf_counter() - t0
+    if kind == "design":
+        return solve(task[1], "ipopt"), time.perf_counter() - t0
+    if kind == "start":
+        from ..design.multistart import solve_from
+        _, problem, G, options = task
+        return solve_from(problem, G, "ipopt", options)
+    raise ValueError(f"unknown task kind {kind!r}")
+
+
+def _batch(tasks, keys, ex: ExecutorSettings, desc: str) -> list:
+    from ..executor import run_batch
+    return run_batch(_task, tasks, workers=ex.workers, scheduler=ex.scheduler, desc=desc, keys=keys)
+
+
+def _needed(r):
+    """A design the study needs: a task that raised stops it here (bad input re-raised)."""
+    from ..errors import InputError
+    from ..executor import TaskError
+
+    if isinstance(r, TaskError):
+        if isinstance(r.exception, InputError):
+            raise r.exception
+        raise RuntimeError(f"robust study: design {r}")
+    return r
 
 
 def _thesis_style_problems(configs: Path) -> list:
@@ -200,22 +241,6 @@ def _thesis_style_problems(configs: Path) -> list:
         if objective:
             pr = replace(pr, objective=objective)
         out.append((label, pr, f"configs/{cfg}"))
-    return out
-
-
-def _solve_designs(problems, workers, scheduler) -> list:
-    """IPOPT on every problem as one batch, (result, wall s) in order."""
-    from ..executor import TaskError, run_batch
-
-    out = run_batch(_design_task, [p for _, p in problems], workers=workers, scheduler=scheduler,
-                    desc="robust designs", keys=[label for label, _ in problems])
-    from ..errors import InputError
-
-    for r in out:                 # every design of the study is needed: a failed task stops it here
-        if isinstance(r, TaskError):
-            if isinstance(r.exception, InputError):
-                raise r.exception
-            raise RuntimeError(f"robust study: design {r}")
     return out
 
 
@@ -235,44 +260,109 @@ def _thesis_style_from(solved) -> list:
 def thesis_style_candidates(configs: Path, workers=None, scheduler=None) -> list:
     """The project's min-gain-norm, min-sensitivity (full) and partial designs, and Table 8.1."""
     probs = _thesis_style_problems(configs)
-    solved = _solve_designs([(label, pr) for label, pr, _ in probs], workers, scheduler)
+    ex = ExecutorSettings(workers, scheduler)
+    solved = [_needed(r) for r in _batch([("design", pr) for _, pr, _ in probs], [lb for lb, _, _ in probs],
+                                         ex, "robust designs")]
     return _thesis_style_from(list(zip(probs, solved)))
 
 
-def _frontier_task(task) -> dict:
-    """One frontier point: re-solve with one bound moved, simulate the 45 deg slew (top level)."""
-    problem, key, v = task
-    pr = replace(problem, **{key: v})
-    t0 = time.perf_counter()
-    res = solve(pr, "ipopt")
+# ---------------------------------------------------------------------------- the frontier
+class _Frontier:
+    """What each constraint costs: the robust problem re-solved with one bound moved.
+
+    A row whose problem is the configured one (the bound moved to its configured value) *is*
+    the robust design: reused, not solved again. Every other row is solved from
+
+    1. the robust design's gains (continuation: for a looser bound a feasible start; phase 1
+       off, as for ``design.multistart.reference_chain``'s polish);
+    2. for a removed constraint (None), also from the problem's own starts (the configured
+       start and its ``multistart`` random starts, as the configured solve would);
+    3. then, as a second batch, from its looser neighbour's answer when that is better than
+       its own (a nearly feasible start for a slightly tighter bound; phase 1 off too);
+
+    each start one single-start IPOPT task (``design.multistart.solve_from``: one start is no
+    evidence of infeasibility, so a row no start solves is ``not_converged``). The row's answer
+    is the best (``design.multistart.pick_best``); ``started_from`` names its start."""
+
+    def __init__(self, problem: DesignProblem):
+        self.problem = problem
+        self.rows = [(key, v) for key, values in FRONTIER for v in values]
+        self.probs = [replace(problem, **{key: v}) for key, v in self.rows]
+        self.same = [getattr(problem, key) == v for key, v in self.rows]
+        self.best = [None] * len(self.rows)          # (DesignResult, started_from, n starts)
+
+    def own_tasks(self) -> list:
+        """(row, label, task) of every row's own starts (they do not need the robust design)."""
+        from ..design.nlp import random_starts
+        out = []
+        for i, ((key, v), pr) in enumerate(zip(self.rows, self.probs)):
+            if v is None:
+                starts = [pr.start_vector()] + random_starts(pr, pr.multistart, pr.seed)
+                out += [(i, "own start" if k == 0 else f"own random start {k}", ("start", pr, G, None))
+                        for k, G in enumerate(starts)]
+        return out
+
+    def continuation_tasks(self, robust_res) -> list:
+        G = self.problem.loop.gains_vector(robust_res.gains)
+        return [(i, "robust design", ("start", pr, G, {"phase1": False}))
+                for i, pr in enumerate(self.probs) if not self.same[i]]
+
+    def take(self, jobs, results):
+        from ..design.multistart import pick_best
+        from ..design.problem import make_result
+        from ..executor import TaskError
+
+        for (i, label, _), r in zip(jobs, results):
+            pr = self.probs[i]
+            if isinstance(r, TaskError):
+                r = make_result(pr, np.full(pr.loop.n_gains, np.nan), solver="ipopt", status_hint="failed",
+                                wall=0.0, iterations=0, message=f"task failed: {r.error}")
+            cur = self.best[i]
+            n, wall = (cur[2] + 1, cur[3] + r.wall_time_s) if cur else (1, r.wall_time_s)
+            if cur is None or pick_best([cur[0], r], pr.objective) == 1:
+                self.best[i] = (r, label, n, wall)
+            else:
+                self.best[i] = (cur[0], cur[1], n, wall)
+
+    def reuse(self, robust_res):
+        for i, same in enumerate(self.same):
+            if same:
+                self.best[i] = (robust_res, "the robust design (the same problem)", 0, 0.0)
+
+    def neighbour_tasks(self) -> list:
+        """Second pass: each row from its looser neighbour's answer, when that is better."""
+        from ..design.multistart import objective_value
+        out = []
+        for key, values in FRONTIER:
+            idx = [i for i, (k, _) in enumerate(self.rows) if k == key]
+            order = sorted(idx, key=lambda i: (self.rows[i][1] is not None,
+                                               -LOOSER[key] * (self.rows[i][1] or 0.0)))   # loosest first
+            for a, b in zip(order[:-1], order[1:]):
+                ra, rb = self.best[a][0], self.best[b][0]
+                if self.same[b] or self.same[a] or not ra.success:   # the robust design: tried already
+                    continue
+                obj = self.probs[b].objective
+                if not rb.success or objective_value(ra, obj) < objective_value(rb, obj) - 1e-9:
+                    G = self.probs[a].loop.gains_vector(ra.gains)
+                    out.append((b, f"from {key} = {_fmt_bound(self.rows[a][1])}",
+                                ("start", self.probs[b], G, {"phase1": False})))
+        return out
+
+    def answers(self) -> list:
+        """(row index, problem, result, started_from, starts, summed wall s) of every row."""
+        return [(i, self.probs[i], *self.best[i]) for i in range(len(self.rows))]
+
+
+def _fmt_bound(v) -> str:
+    return "None" if v is None else f"{v:g}"
+
+
+def _frontier_row(key, v, pr, res, started_from, n, wall, slew) -> "FrontierRow":
     G = pr.loop.gains_vector(res.gains) if res.success else None
-    row = {"vary": key, "value": v, "status": res.status, "pi": res.pi,
-           "stiffness": pr.loop.position_stiffness(G) if G is not None else None,
-           "noise_gain": max(noise_gain(lp, G) for lp in pr.loops) if G is not None else None,
-           "wall_s": time.perf_counter() - t0}
-    if res.success:
-        c = _candidate_from_result(f"{key}={v}", pr, res, "frontier")
-        _, m = simulate_candidate(c, 0.0, 45.0)
-        row.update({"final_error_deg": m.get("final_error_deg"), "va_hf_rms_v": m.get("va_hf_rms_v"),
-                    "settle_theta_s": m.get("settle_theta_s")})
-    return row
-
-
-def frontier(problem: DesignProblem, stiffness=(None, 16.0, 32.2, 40.0, 60.0),
-             noise=(None, 60.0, 40.0, 30.0), workers=None, scheduler=None) -> list:
-    """What each constraint costs: re-solve with one bound moved, the rest as configured (one batch)."""
-    from ..executor import TaskError, run_batch
-
-    tasks = [(problem, key, v) for key, values in (("min_stiffness", stiffness), ("max_noise_gain", noise))
-             for v in values]
-    rows = run_batch(_frontier_task, tasks, workers=workers, scheduler=scheduler, desc="robust frontier",
-                     keys=[f"{k} = {v}" for _, k, v in tasks])
-    for i, ((_, key, v), row) in enumerate(zip(tasks, rows)):
-        if isinstance(row, TaskError):
-            rows[i] = row = {"vary": key, "value": v, "status": "failed", "pi": float("nan"),
-                             "stiffness": None, "noise_gain": None, "wall_s": 0.0, "error": row.error}
-        log.info("   frontier %s = %s: %s, PI %.4g", key, v, row["status"], row["pi"])
-    return rows
+    return FrontierRow(key, v, res.status, res.pi,
+                       pr.loop.position_stiffness(G) if G is not None else None,
+                       max(noise_gain(lp, G) for lp in pr.loops) if G is not None else None,
+                       wall, slew, None, started_from, n)
 
 
 def _sim_task(task):
@@ -284,19 +374,27 @@ def _sim_task(task):
     return (r if keep else None), m
 
 
-def _run_sims(tasks, workers, scheduler) -> list:
-    from ..executor import TaskError, run_batch
-
-    keys = [f"{c.label} {init:g}->{ref:g} deg, seed {s}" + (f", hub {e['hub_damping']['c_lb_in_s']}" if e else "")
+def _sim_keys(tasks) -> list:
+    return [f"{c.label} {init:g}->{ref:g} deg, seed {s}" + (f", hub {e['hub_damping']['c_lb_in_s']}" if e else "")
             for c, init, ref, s, e, _ in tasks]
-    out = run_batch(_sim_task, tasks, workers=workers, scheduler=scheduler, desc="robust verification",
-                    keys=keys)
+
+
+def _sim_results(out) -> list:
+    from ..executor import TaskError
+    out = list(out)
     for i, r in enumerate(out):
         if isinstance(r, TaskError):     # reported by the executor; here a failed run fails every criterion
             log.warning("   run failed: %s", r)
             out[i] = (None, {"diverged": True, "error": r.error})
     return out
 
+
+def _run_sims(tasks, workers, scheduler) -> list:
+    from ..executor import run_batch
+
+    out = run_batch(_sim_task, tasks, workers=workers, scheduler=scheduler, desc="robust verification",
+                    keys=_sim_keys(tasks))
+    return _sim_results(out)
 
 
 # ---------------------------------------------------------------------------- the result
@@ -396,7 +494,9 @@ class HubVariantRun:
 class FrontierRow:
     """One frontier point: the robust problem re-solved with one bound ``vary`` moved to
     ``value`` (None: removed); ``slew``: the 45 deg slew's final error, V_a above the split
-    and settling time when the design solved; ``error``: a failed task's message."""
+    and settling time when the design solved; ``error``: a failed task's message;
+    ``started_from``: the start of the answer (``_Frontier``), ``starts``: how many starts were
+    solved for the row (0: the robust design reused), ``wall_s`` their summed solve time."""
 
     vary: str
     value: float | None
@@ -407,17 +507,13 @@ class FrontierRow:
     wall_s: float
     slew: dict | None = None
     error: str | None = None
-
-    @classmethod
-    def of(cls, row: dict) -> "FrontierRow":
-        """From ``_frontier_task``'s record (the executor's transport)."""
-        slew = {k: row[k] for k in ("final_error_deg", "va_hf_rms_v", "settle_theta_s") if k in row} or None
-        return cls(row["vary"], row["value"], row["status"], row["pi"], row["stiffness"], row["noise_gain"],
-                   row["wall_s"], slew, row.get("error"))
+    started_from: str = ""
+    starts: int = 0
 
     def to_json(self) -> dict:
         d = {"vary": self.vary, "value": self.value, "status": self.status, "pi": self.pi,
-             "stiffness": self.stiffness, "noise_gain": self.noise_gain, "wall_s": self.wall_s}
+             "stiffness": self.stiffness, "noise_gain": self.noise_gain, "wall_s": self.wall_s,
+             "started_from": self.started_from, "starts": self.starts}
         if self.error is not None:
             d["error"] = self.error
         d.update(self.slew or {})
@@ -479,17 +575,9 @@ class _Designs:
     candidates: list
 
 
-def _designs(config: Path, configs_dir: Path, quick: bool, ex: ExecutorSettings) -> _Designs:
-    """The robust design, the thesis-style ones and the integral-action one: one batch of IPOPT."""
-    problem = problem_from_config(config)
-    log.info("robust design: %s (%d plants)", config, len(problem.loops))
-    styles = _thesis_style_problems(configs_dir)
-    alt = configs_dir / "robust_integral.yaml"
-    pr_i = problem_from_config(alt) if alt.is_file() and not quick else None
-    jobs = [("robust design", problem)] + [(label, pr) for label, pr, _ in styles]
-    if pr_i is not None:
-        jobs.append(("integral action", pr_i))
-    solved = _solve_designs(jobs, ex.workers, ex.scheduler)
+def _designs_from(problem, config, solved, styles, pr_i, alt) -> _Designs:
+    """The candidates from batch 1's designs: the robust one, the thesis-style ones, the robust
+    gains without the shaper and the integral-action one."""
     res, design_s = solved[0]
     log.info("   %s: PI %.4g, max Re %.4g, %.1f s", res.status, res.pi, res.max_real, design_s)
     if not res.success:
@@ -502,7 +590,7 @@ def _designs(config: Path, configs_dir: Path, quick: bool, ex: ExecutorSettings)
         cands.append(replace(robust, label="robust gains, step reference (no shaper)", shaper=None))
     if pr_i is not None:
         # the other road to a small final error: integral action instead of a stiff loop
-        res_i, wall_i = solved[-1]
+        res_i, wall_i = solved[1 + len(styles)]
         log.info("   integral action instead of stiffness: %s, PI %.4g, %.1f s", res_i.status, res_i.pi, wall_i)
         if res_i.success:
             cands.append(_candidate_from_result("integral action, no stiffness bound", pr_i, res_i, str(alt)))
@@ -603,27 +691,92 @@ def run(config_path=Path("configs/robust.yaml"), *, configs=None, quick: bool = 
     """Design ``config_path`` with IPOPT, verify it and the thesis-style designs (from the folder
     ``configs``, default the config's) in the nonlinear simulator, map the frontier.
 
-    ``seeds``: the noise seeds of the verification table (default (1, 2, 3), (1,) with ``quick``)."""
+    ``seeds``: the noise seeds of the verification table (default (1, 2, 3), (1,) with ``quick``).
+
+    Four batches of the executor, each of independent tasks: (1) the robust design (the
+    multistart of ``beamnlp design``), the thesis-style and integral-action designs and the
+    frontier's own starts; (2) every verification run and the frontier's continuation from the
+    robust design; (3) the frontier rows from their looser neighbours; (4) the frontier slews."""
     ex = ExecutorSettings.of(executor)
     t_start = time.perf_counter()
     config = Path(config_path)
     configs_dir = Path(configs) if configs is not None else config.parent
     seeds = tuple(seeds) if seeds is not None else ((1,) if quick else (1, 2, 3))
-    D = _designs(config, configs_dir, quick, ex)
-    ok = bool(D.res.success)
     nseed = 5 if quick else 20
+    problem = problem_from_config(config)
+    log.info("robust design: %s (%d plants)", config, len(problem.loops))
+    styles = _thesis_style_problems(configs_dir)
+    alt = configs_dir / "robust_integral.yaml"
+    pr_i = problem_from_config(alt) if alt.is_file() and not quick else None
+    F = None if quick else _Frontier(problem)
+
+    # 1. designs, and the frontier's own starts (they do not need the robust design)
+    jobs = [("robust design", ("multistart", problem))] + [(label, ("design", pr)) for label, pr, _ in styles]
+    if pr_i is not None:
+        jobs.append(("integral action", ("design", pr_i)))
+    own = F.own_tasks() if F is not None else []
+    # the long tasks first (the robust multistart, the designs with several starts), so that
+    # the short ones fill the end of the batch; the results are put back in job order
+    order = sorted(range(len(jobs)), key=lambda j: (j != 0, jobs[j][1][1].multistart == 0, j))
+    tasks = [jobs[j][1] for j in order] + [t for _, _, t in own]
+    keys = [jobs[j][0] for j in order] + [f"frontier {_row_key(F, i)}: {lb}" for i, lb, _ in own]
+    out = _batch(tasks, keys, ex, "robust designs")
+    solved = [None] * len(jobs)
+    for j, r in zip(order, out):
+        solved[j] = _needed(r)
+    D = _designs_from(problem, config, solved, styles, pr_i, alt)
+    ok = bool(D.res.success)
+    if F is not None:
+        F.take(own, out[len(jobs):])
+
+    # 2. the verification runs, and the frontier from the robust design
     T = _verification_tasks(D.candidates, seeds, nseed, ok)
-    T.run(ex)
+    cont = F.continuation_tasks(D.res) if F is not None and ok else []
+    out = _batch([("sim",) + t for t in T.tasks] + [t for _, _, t in cont],
+                 _sim_keys(T.tasks) + [f"frontier {_row_key(F, i)}: {lb}" for i, lb, _ in cont], ex,
+                 "robust verification")
+    T.runs = _sim_results(out[:len(T.tasks)])
     cands = [_candidate_result(ci, c, T) for ci, c in enumerate(D.candidates)]
     result = RobustResult(str(config), D.res, D.design_s, seeds, cands, D.robust if ok else None,
                           D.problem.max_real, quick=quick)
     if ok:
         result.seed_statistics = _seed_statistics(T, nseed)
         result.hub_variants = _hub_variants(T)
-        if not quick:
-            log.info("frontier:")
-            result.frontier = [FrontierRow.of(r) for r in frontier(D.problem, workers=ex.workers,
-                                                                    scheduler=ex.scheduler)]
+        if F is not None:
+            F.take(cont, out[len(T.tasks):])
+            F.reuse(D.res)
+            result.frontier = _finish_frontier(F, T, ex)
     result.wall_s = time.perf_counter() - t_start
     log.info("robust study done in %.0f s", result.wall_s)
     return result
+
+
+def _row_key(F: _Frontier, i: int) -> str:
+    key, v = F.rows[i]
+    return f"{key} = {_fmt_bound(v)}"
+
+
+def _finish_frontier(F: _Frontier, T: _Tasks, ex: ExecutorSettings) -> list:
+    """Batches 3 and 4: the rows from their looser neighbours, then the 45 deg slew of every
+    row's answer (the reused rows: the robust design's own run, seed 1, already made)."""
+    log.info("frontier:")
+    nb = F.neighbour_tasks()
+    if nb:
+        F.take(nb, _batch([t for _, _, t in nb], [f"frontier {_row_key(F, i)}: {lb}" for i, lb, _ in nb], ex,
+                          "robust frontier"))
+    answers = F.answers()
+    todo = [(i, _candidate_from_result(_row_key(F, i), pr, res, "frontier"))
+            for i, pr, res, *_ in answers if res.success and not F.same[i]]
+    sims = [("sim", c, 0.0, 45.0, 1, None, False) for _, c in todo]
+    got = dict(zip([i for i, _ in todo], _sim_results(_batch(sims, _sim_keys([t[1:] for t in sims]), ex,
+                                                                 "robust frontier slews")))) if sims else {}
+    rows = []
+    for i, pr, res, started, n, wall in answers:
+        key, v = F.rows[i]
+        m = T.get(0, "slew45", 1)[1] if F.same[i] else (got[i][1] if i in got else None)
+        slew = {k: m.get(k) for k in ("final_error_deg", "va_hf_rms_v", "settle_theta_s")} if m else None
+        row = _frontier_row(key, v, pr, res, started, n, wall, slew)
+        log.info("   frontier %s = %s: %s, PI %.4g (from %s, %d starts)", key, _fmt_bound(v), row.status, row.pi,
+                 started, n)
+        rows.append(row)
+    return rows
