@@ -104,7 +104,9 @@ def test_frontier_reuses_the_robust_design_and_continues_from_looser_neighbours(
     robust = SimpleNamespace(success=True, pi=146.0, gains=dict(NEAR), objective="sensitivity")
     cont = F.continuation_tasks(robust)
     assert sorted(i for i, _, _ in cont) == [i for i, s in enumerate(F.same) if not s]
-    assert all(t[3] == {"phase1": False} for _, _, t in cont)
+    assert all(t[3]["phase1"] is False for _, _, t in cont)
+    capped = {F.rows[i] for i, _, t in cont if "max_iter" in t[3]}
+    assert capped == {("min_stiffness", 60.0), ("max_noise_gain", 30.0)}      # the tighter rows only
 
     def res(pi, ok=True):
         return SimpleNamespace(success=ok, pi=pi, gains=dict(NEAR), objective="sensitivity")

@@ -187,6 +187,10 @@ def _candidate_from_result(label, problem: DesignProblem, res, source) -> Candid
 FRONTIER = (("min_stiffness", (None, 16.0, 32.2, 40.0, 60.0)), ("max_noise_gain", (None, 60.0, 40.0, 30.0)))
 #: looseness of a frontier bound: +1 a larger value is looser (None loosest of all)
 LOOSER = {"min_stiffness": -1, "max_noise_gain": +1}
+#: IPOPT iterations for a row tighter than configured (the robust design violates its bound;
+#: it is the row's only start). Such rows did not converge in 5 x 500 iterations before
+#: (stiffness 60, noise 30) and take 15-20 s of CPU each at 500; None: IPOPT's default (500)
+FRONTIER_TIGHT_MAX_ITER = 150
 
 
 def _task(task):
@@ -274,7 +278,8 @@ class _Frontier:
     the robust design: reused, not solved again. Every other row is solved from
 
     1. the robust design's gains (continuation: for a looser bound a feasible start; phase 1
-       off, as for ``design.multistart.reference_chain``'s polish);
+       off, as for ``design.multistart.reference_chain``'s polish; for a tighter bound, its only
+       start, with at most ``FRONTIER_TIGHT_MAX_ITER`` IPOPT iterations);
     2. for a removed constraint (None), also from the problem's own starts (the configured
        start and its ``multistart`` random starts, as the configured solve would);
     3. then, as a second batch, from its looser neighbour's answer when that is better than
@@ -302,10 +307,24 @@ class _Frontier:
                         for k, G in enumerate(starts)]
         return out
 
+    def tighter(self, i: int) -> bool:
+        """Row i's bound is tighter than the configured one."""
+        key, v = self.rows[i]
+        conf = getattr(self.problem, key)
+        return v is not None and conf is not None and LOOSER[key] * (v - conf) < 0
+
     def continuation_tasks(self, robust_res) -> list:
         G = self.problem.loop.gains_vector(robust_res.gains)
-        return [(i, "robust design", ("start", pr, G, {"phase1": False}))
-                for i, pr in enumerate(self.probs) if not self.same[i]]
+        out = []
+        for i, pr in enumerate(self.probs):
+            if self.same[i]:
+                continue
+            if self.tighter(i) and FRONTIER_TIGHT_MAX_ITER is not None:
+                out.append((i, f"robust design (at most {FRONTIER_TIGHT_MAX_ITER} iterations)",
+                            ("start", pr, G, {"phase1": False, "max_iter": int(FRONTIER_TIGHT_MAX_ITER)})))
+            else:
+                out.append((i, "robust design", ("start", pr, G, {"phase1": False})))
+        return out
 
     def take(self, jobs, results):
         from ..design.multistart import pick_best
