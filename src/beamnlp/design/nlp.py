@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -57,7 +57,8 @@ from .problem import DesignProblem, make_result
 
 log = logging.getLogger(__name__)
 
-__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains", "random_starts"]
+__all__ = ["solve", "IpoptOptions", "IpoptRun", "infeasibility_evidence", "best_max_real", "noise_gain", "free_gains",
+           "random_starts", "unit_gsys"]
 
 #: |G_i| <= this for every gain without a configured bound (``gain_bound`` option; None = off).
 #: Unbounded, the NLP can wander to gains of 1e4 and more where the eigenvalue rows are
@@ -126,6 +127,31 @@ def free_gains(problem: DesignProblem, objective: str | None = None):
         sys_fixed = True
     free = [i for i in range(len(G0)) if i not in fixed]
     return np.array(free, dtype=int), G0, sys_fixed
+
+
+def unit_gsys(problem: DesignProblem) -> DesignProblem:
+    """``problem`` started from the same closed loop with G_sys = 1, when IPOPT fixes G_sys.
+
+    Only the products G_sys G_j enter A(G), so G_sys -> 1, G_j -> G_sys G_j (every bilinear
+    gain) is the same closed loop, PI and spectrum. It gives the gain bound (``gain_bound``,
+    100) one meaning in every run: it bounds the loop gains G_sys G_j as the plant sees them.
+    Fixed at another value, G_sys scaled the box instead (a run polished from the reference
+    iterator's answer, G_sys 4.77 on the example preset, ended with G_sys G_thdot = 101.9 and
+    no gain reported on its bound, a run from G_sys = 1 at G_thdot = 100 on it: the same
+    limit). Left alone when a bilinear gain has a configured bound or a fixed nonzero value
+    (their meaning is tied to the configured G_sys), or when G_sys is free."""
+    _, G0, sys_fixed = free_gains(problem)
+    s = float(G0[0])
+    lp = problem.loop
+    bil = [int(k) for k in lp.i_bil]
+    tied = any(problem.names[k] in problem.bounds or problem.fixed.get(problem.names[k], 0.0) != 0.0
+               for k in bil)
+    if not sys_fixed or tied or s in (0.0, 1.0) or not np.isfinite(s) or "G_sys" in problem.fixed:
+        return problem
+    G = np.array(G0, dtype=float)
+    G[bil] *= s
+    G[0] = 1.0
+    return replace(problem, start=lp.gains_dict(G))
 
 
 def random_starts(problem: DesignProblem, count: int, seed: int) -> list:
@@ -777,19 +803,31 @@ def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     return ok
 
 
+#: the evidence runs floor s this far (1/s) below max_real: reaching it answers the question
+EVIDENCE_FLOOR_MARGIN = 0.05
+
+
 def best_max_real(problem: DesignProblem, starts=None, gain_bound=DEFAULT_GAIN_BOUND, hessian="exact",
-                  **ipopt_opts):
+                  stop_at: float | None = None, **ipopt_opts):
     """Smallest max Re(lambda) over all plants the NLP reaches within the gain bounds.
 
     minimise s subject to Re lambda_i(G) <= s (all i, all plants), gains within bounds and
     fixed values. Returns (max_real, G, ipopt return status) of the best of ``starts``
     (default: the problem's start). A local answer: it shows what the NLP can reach.
+
+    ``stop_at``: the question is only "can max Re(lambda) reach stop_at?" -- s is floored just
+    below it (each run stops there) and no further start runs once one got there. Evidence of
+    infeasibility asks exactly that; it made a failed scipy solve on the experimental preset
+    take 38 s (ten full runs), against about 1 s for the solve itself.
     """
     ipopt_opts = {"max_iter": 200, **ipopt_opts}
+    s_floor = -np.inf if stop_at is None else float(stop_at) - EVIDENCE_FLOOR_MARGIN
     b = _Builder(problem, problem.objective, "eig", ipopt_opts, NOISE_BANDWIDTH_RAD_S, 1e-3,
-                 minimise_max_real=True, gain_bound=gain_bound, hessian=hessian)
+                 minimise_max_real=True, gain_bound=gain_bound, hessian=hessian, s_floor=s_floor)
     best = None
     for G0 in (starts or [problem.start_vector()]):
+        if best is not None and stop_at is not None and best[0] <= stop_at:
+            break
         G0 = np.asarray(G0, dtype=float)
         if np.all(np.isfinite(G0)):
             mr0 = _max_real(problem, G0)
@@ -811,9 +849,10 @@ def infeasibility_evidence(problem: DesignProblem, starts=(), *, seed: int = 0, 
     starts = [np.asarray(G, dtype=float) for G in starts if np.all(np.isfinite(G))]
     if len(starts) < MIN_EVIDENCE_STARTS:
         starts += random_starts(problem, MIN_EVIDENCE_STARTS - len(starts), seed + 104729)
-    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, **ipopt_opts)
+    mr, Gb, ret = best_max_real(problem, starts, gain_bound=gain_bound, stop_at=problem.max_real, **ipopt_opts)
     return {"best_max_real": float(mr), "starts": len(starts), "gains": problem.loop.gains_dict(Gb),
-            "bound": problem.max_real, "ipopt_status": ret}
+            "bound": problem.max_real, "ipopt_status": ret,
+            "stopped_at_bound": bool(mr <= problem.max_real)}
 
 
 def solve(problem: DesignProblem, **options):
@@ -834,6 +873,7 @@ def _solve(problem: DesignProblem, **options):
     noise_bandwidth (rad/s), verbose; any other key is an IPOPT option (``max_iter``, ``tol``
     ...). An option IPOPT does not know is a ``ConfigError`` naming ``solver_options``."""
     t0 = time.perf_counter()
+    problem = unit_gsys(problem)
     o = IpoptOptions.build(problem, options)
     try:
         main, pre = _builders(problem, o)
