@@ -286,10 +286,9 @@ def _notes(R: RobustResult) -> list:
             "- 'integral action, no stiffness bound' (configs/robust_integral.yaml) is the other road to a "
             "small final error: the integrator winds up while the hub is stuck, breaks it free, and the hub "
             "sticks again on the other side: a friction limit cycle (hunting), which the stiff loop avoids. "
-            "Its design is one IPOPT solve from the start configured there (where an earlier 5-start "
-            "search went; see the config).",
-            "- The thesis-style designs are solved as their configs say (configs/experimental.yaml: one "
-            "start; configs/partial_*.yaml: their multistart), one IPOPT call each.",
+            "Its config starts it where an earlier 5-start search went (see the config).",
+            "- Every design here is what `beamnlp design <config>` gives (the project's default multistart, "
+            "docs/nlp.md); 'min gain norm (full)' is configs/experimental.yaml with `objective: gain_norm`.",
             "- The shaper sits outside the loop and changes no closed-loop eigenvalue; its triple pole "
             f"at −ω is left of {w['max_real']}.",
             "- ST1 settling uses the noise-free strain of the simulated beam (the measured one carries the "

@@ -196,9 +196,9 @@ FRONTIER_TIGHT_MAX_ITER = 150
 def _task(task):
     """Every task of the study's batches (top level: a pool or Dask can run it), by kind:
 
-    * ``("multistart", problem)``: the robust design, as ``beamnlp design`` makes it
-      (``design.multistart``; its batch runs serially inside a worker); (result, wall s);
-    * ``("design", problem)``: one IPOPT design as configured (its own ``multistart``); (result, wall s);
+    * ``("multistart", problem)``: a design as ``beamnlp design`` makes it (``design.multistart``;
+      its batch runs serially inside a worker); (result, wall s);
+    * ``("design", problem)``: one IPOPT call (``beamnlp design --single``); (result, wall s);
     * ``("start", problem, G, options)``: one IPOPT solve from gains G (a frontier start); result;
     * ``("sim", candidate, init, ref, seed, effects, keep)``: one nonlinear run, ``_sim_task``."""
     kind = task[0]
@@ -265,7 +265,7 @@ def thesis_style_candidates(configs: Path, workers=None, scheduler=None) -> list
     """The project's min-gain-norm, min-sensitivity (full) and partial designs, and Table 8.1."""
     probs = _thesis_style_problems(configs)
     ex = ExecutorSettings(workers, scheduler)
-    solved = [_needed(r) for r in _batch([("design", pr) for _, pr, _ in probs], [lb for lb, _, _ in probs],
+    solved = [_needed(r) for r in _batch([("multistart", pr) for _, pr, _ in probs], [lb for lb, _, _ in probs],
                                          ex, "robust designs")]
     return _thesis_style_from(list(zip(probs, solved)))
 
@@ -712,9 +712,9 @@ def run(config_path=Path("configs/robust.yaml"), *, configs=None, quick: bool = 
 
     ``seeds``: the noise seeds of the verification table (default (1, 2, 3), (1,) with ``quick``).
 
-    Four batches of the executor, each of independent tasks: (1) the robust design (the
-    multistart of ``beamnlp design``), the thesis-style and integral-action designs and the
-    frontier's own starts; (2) every verification run and the frontier's continuation from the
+    Four batches of the executor, each of independent tasks: (1) the robust, thesis-style and
+    integral-action designs (each the multistart of ``beamnlp design``) and the frontier's own
+    starts; (2) every verification run and the frontier's continuation from the
     robust design; (3) the frontier rows from their looser neighbours; (4) the frontier slews."""
     ex = ExecutorSettings.of(executor)
     t_start = time.perf_counter()
@@ -730,9 +730,10 @@ def run(config_path=Path("configs/robust.yaml"), *, configs=None, quick: bool = 
     F = None if quick else _Frontier(problem)
 
     # 1. designs, and the frontier's own starts (they do not need the robust design)
-    jobs = [("robust design", ("multistart", problem))] + [(label, ("design", pr)) for label, pr, _ in styles]
+    # every design is what ``beamnlp design <config>`` gives: the project's default multistart
+    jobs = [("robust design", ("multistart", problem))] + [(label, ("multistart", pr)) for label, pr, _ in styles]
     if pr_i is not None:
-        jobs.append(("integral action", ("design", pr_i)))
+        jobs.append(("integral action", ("multistart", pr_i)))
     own = F.own_tasks() if F is not None else []
     # the long tasks first (the robust multistart, the designs with several starts), so that
     # the short ones fill the end of the batch; the results are put back in job order
