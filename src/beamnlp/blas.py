@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import sys
 from contextlib import contextmanager
 
 _PAIRS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
@@ -25,6 +26,8 @@ _PAIRS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads6
           ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
           ("openblas_get_num_threads", "openblas_set_num_threads"))
 _LIBS: dict = {}
+#: (len(sys.modules) at the last scan, its result)
+_SCAN: list = [-1, []]
 #: set to "keep" to leave the BLAS thread counts alone
 ENV_BLAS_THREADS = "BEAMNLP_BLAS_THREADS"
 
@@ -32,8 +35,12 @@ __all__ = ["single_thread_blas", "ENV_BLAS_THREADS"]
 
 
 def _libraries():
-    """(get, set) entry points of every OpenBLAS loaded now (scanned each call: scipy's copy may
-    load after numpy's; the handles are cached per library path)."""
+    """(get, set) entry points of every OpenBLAS loaded now (scanned again whenever a module was
+    imported since the last scan: scipy's copy may load after numpy's; the handles are cached
+    per library path)."""
+    n_mod = len(sys.modules)
+    if _SCAN[0] == n_mod:
+        return _SCAN[1]
     try:
         with open("/proc/self/maps") as fh:
             paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()
@@ -46,6 +53,7 @@ def _libraries():
             _LIBS[p] = _entry_points(p)
         if _LIBS[p] is not None:
             found.append(_LIBS[p])
+    _SCAN[:] = [n_mod, found]
     return found
 
 

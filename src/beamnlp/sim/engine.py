@@ -54,6 +54,27 @@ STICK_VELOCITY = 1e-6
 EVENT_BITS = 14
 
 
+def _kernel():
+    """The compiled step loop (``beamnlp.sim._kernel.run_steps``), or None without numba (or
+    with ``BEAMNLP_SIM_KERNEL=python``): then ``_Sim._run_fast``, the same steps in numpy."""
+    global _KERNEL
+    if _KERNEL is None:
+        import os
+
+        _KERNEL = False
+        if os.environ.get("BEAMNLP_SIM_KERNEL", "") != "python":
+            try:
+                from ._kernel import run_steps
+            except ImportError:
+                pass
+            else:
+                _KERNEL = run_steps
+    return _KERNEL or None
+
+
+_KERNEL = None
+
+
 class SimulationDiverged(FloatingPointError):
     """A run whose record left the range where its numbers mean anything (non-finite, or
     beyond any rig's volts): what a caller scoring models treats as a diverged model."""
@@ -236,7 +257,7 @@ class _Record:
     """The logged record: per grid point (command, input, friction, stuck) and the state at
     every sample (the step's state vector itself: it is not changed once recorded)."""
 
-    __slots__ = ("rec_at", "at", "z", "cmd", "u", "f", "stuck")
+    __slots__ = ("rec_at", "rec_arr", "at", "z", "cmd", "u", "f", "stuck")
 
     def __init__(self, sim, K1):
         ns = len(sim.sample_idx)
@@ -245,6 +266,7 @@ class _Record:
         rec_at[sim.sample_idx] = np.arange(ns)
         ks = np.flatnonzero(rec_at >= 0)
         self.rec_at, self.at = rec_at.tolist(), (ks, rec_at[ks])
+        self.rec_arr = rec_at
         self.z = [None] * ns
         self.cmd, self.u, self.f, self.stuck = [0.0] * K1, [0.0] * K1, [0.0] * K1, [False] * K1
 
@@ -467,14 +489,232 @@ class _Sim:
         self.rec_rng = np.random.default_rng(s_rec)
 
     # ----------------------------------------------------------------- run
-    def run(self) -> SimResult:
-        """Step the state over the grid (``_step``); the record on the experiment's samples."""
-        inp = self._inputs()
+    def run(self, fast: bool = True) -> SimResult:
+        """Step the state over the grid (``_step``); the record on the experiment's samples.
+
+        ``fast``: a run without the nonlinear terms and without a sampled law goes through
+        ``_run_fast``, the same arithmetic as ``_step`` with less work per step (the records are
+        bit for bit those of the ``_step`` loop, tests/test_sim_fast.py); False forces ``_step``.
+        """
+        kern = _kernel() if fast and not self.nonlinear and not self.sampled else None
+        inp = self._inputs(lists=kern is None)
         st = self._initial_state()
         rec = _Record(self, len(self.grid))
-        for k in range(len(self.grid)):
-            self._step(k, st, inp, rec)
+        if kern is not None:
+            self._run_kernel(st, inp, rec, kern)
+        elif fast and not self.nonlinear and not self.sampled:
+            self._run_fast(st, inp, rec)
+        else:
+            for k in range(len(self.grid)):
+                self._step(k, st, inp, rec)
         return self._result(st, rec)
+
+    def _run_kernel(self, st, inp, rec, kern):
+        """``_step`` over the grid by the compiled loop (``beamnlp.sim._kernel.run_steps``); the
+        steps it hands back (a stick-slip event, a step of non-standard length) are advanced
+        here by ``_advance``."""
+        n, N, K1 = self.n, self.N, len(self.grid)
+        eff = self.eff
+        f64 = lambda x: np.ascontiguousarray(x, dtype=float)   # noqa: E731
+        none_f, none_i = np.zeros(0), np.zeros(0, dtype=np.int64)
+        mode = {"linear": 0, "split": 1, "open": 2}[self.mode]
+        Phi_s, G0_s, G1_s = inp.disc_slip
+        Phi_l, G0_l, G1_l = inp.disc_lock if inp.disc_lock is not None else inp.disc_slip
+        has_g1 = G1_s is not None
+        G1u_s = f64(G1_s[:, IU]) if has_g1 else np.zeros(N)
+        G1u_l = f64(G1_l[:, IU]) if G1_l is not None else np.zeros(N)
+        kz = f64(self.kz) if self.kz is not None else np.zeros(N)
+        cmd_const = inp.cmd_const if inp.cmd_const is not None else np.zeros(K1)
+        smooth = inp.smooth if inp.smooth is not None else np.zeros(K1)
+        fd = self.foh_delay
+        fs_j, fe_j = (inp.fs_j, inp.fe_j) if fd else (none_i, none_i)
+        fs_w, fe_w = (inp.fs_w, inp.fe_w) if fd else (none_f, none_f)
+        u_open, u_end, va_log = (inp.u_open, inp.u_end, inp.va_log) if self.open else (none_f, none_f, none_f)
+        rcmd, ru, rf = np.zeros(K1), np.zeros(K1), np.zeros(K1)
+        rstuck = np.zeros(K1, dtype=np.bool_)
+        RZ = np.zeros((len(rec.z), N))
+        rec_at, std, grid, V = rec.rec_arr, inp.std, inp.grid, inp.V
+        sat = eff.saturation_volts
+        z = f64(st.z).copy()
+        ev = st.events
+        st_f = np.array([st.d, st.theta_lock])
+        st_i = np.array([int(st.lock), st.dptr, st.stuck_steps, ev["stick"], ev["breakaway"], ev["reversal"]],
+                        dtype=np.int64)
+        out = np.zeros(3)
+        args = (eff.friction, fd, sat is not None, float(sat or 0.0), float(eff.offset_volts),
+                float(eff.delay_s), float(eff.friction_lb_in), float(eff.stiction_lb_in), STICK_VELOCITY,
+                1e-6 * self.h, n, kz, cmd_const, smooth, V, grid, std, fs_j, fs_w, fe_j, fe_w,
+                u_open, u_end, va_log, f64(Phi_s), f64(G0_s), G1u_s, f64(Phi_l), f64(G0_l), G1u_l, has_g1,
+                f64(self.tz), float(self.tb), rec_at, rcmd, ru, rf, rstuck, RZ, z, st_f, st_i, out)
+
+        def to_state():
+            st.z = z.copy()
+            st.lock, st.dptr, st.stuck_steps = bool(st_i[0]), int(st_i[1]), int(st_i[2])
+            ev["stick"], ev["breakaway"], ev["reversal"] = int(st_i[3]), int(st_i[4]), int(st_i[5])
+            st.d, st.theta_lock = float(st_f[0]), float(st_f[1])
+
+        k = 0
+        while True:
+            k = kern(k, mode, *args)
+            if k >= K1:
+                break
+            to_state()
+            self._advance(k, st, inp, inp.V[k], float(out[0]), float(out[1]), float(out[2]), None)
+            z[:] = st.z
+            st_f[:] = (st.d, st.theta_lock)
+            st_i[:] = (int(st.lock), st.dptr, st.stuck_steps, ev["stick"], ev["breakaway"], ev["reversal"])
+            k += 1
+        to_state()
+        rec.cmd, rec.u, rec.f, rec.stuck = rcmd, ru, rf, rstuck
+        rec.z = RZ
+
+    def _run_fast(self, st, inp, rec):
+        """``_step`` over the whole grid for a continuous law or the open loop, no nonlinear terms.
+
+        The same floating-point operations in the same order as ``_step`` / ``_advance`` /
+        ``_amp_input`` / ``_delayed_ramp`` (inlined); only work whose result nobody reads is
+        skipped: the command, amplifier input and friction torque are recorded at the samples
+        only (``_result`` reads nothing else), and the ramp's input vector is built only for an
+        event. With the continuous law inside the linear system (``linear``), the amplifier
+        input's column of Gamma0 is exactly zero, so when the held input vector is the same at
+        every step (no sensor noise, a step reference) Gamma0 v is computed once per
+        (stick/slip, friction torque) and reused, and the command is evaluated only where it is
+        read (samples, the stuck hub, a hub at rest for the Karnopp check, an event).
+        """
+        n, K1, nv = self.n, len(self.grid), self.nv
+        eff = self.eff
+        friction, f_k, off = eff.friction, eff.friction_lb_in, eff.offset_volts
+        sat, D = eff.saturation_volts, eff.delay_s
+        mode = self.mode
+        linear, split, openl = mode == "linear", mode == "split", mode == "open"
+        foh_delay = self.foh_delay
+        kz, cmd_const, smooth, V = self.kz, inp.cmd_const, inp.smooth, inp.V
+        grid, std, keys, dts = inp.grid, inp.std, inp.keys, inp.dts
+        fs_j, fs_w, fe_j, fe_w = inp.fs_j, inp.fs_w, inp.fe_j, inp.fe_w
+        tol = 1e-6 * self.h
+        rec_at, rz, rcmd, ru, rf, rstuck = rec.rec_at, rec.z, rec.cmd, rec.u, rec.f, rec.stuck
+        slip, lockd = inp.disc_slip, inp.disc_lock
+        g1u = {id(d): d[2][:, IU].copy() for d in (slip, lockd) if d is not None and d[2] is not None}
+        hold = bool(linear and K1 > 1 and np.all(V == V[0]) and not slip[1][:, IU].any()
+                    and (lockd is None or not lockd[1][:, IU].any()))
+        V0 = V[0].copy() if hold else None
+        gcache = {}
+        u_open, u_end, va_log = inp.u_open, inp.u_end, inp.va_log
+        for k in range(K1):
+            z = st.z
+            j = rec_at[k]
+            # the command and the amplifier input (``_command``, ``_amp_input``)
+            ramp_u = 0.0
+            if linear:
+                if not hold or j >= 0 or st.lock or (friction and abs(z[n]) < STICK_VELOCITY):
+                    vcmd = float(kz @ z) + cmd_const[k]
+                    rcmd[k] = vcmd
+                    u = vcmd + off
+                else:
+                    u = None
+            elif split:
+                sz = float(kz @ z)
+                smooth[k] = sz
+                rcmd[k] = sz + cmd_const[k]
+                tk = grid[k] - D
+                dptr = st.dptr
+                while dptr + 1 <= k and grid[dptr + 1] <= tk + tol:
+                    dptr += 1
+                st.dptr = dptr
+                started = grid[0] <= tk + tol
+                u = (rcmd[dptr] if started else 0.0) + off
+                if sat is not None:
+                    u = min(max(u, -sat), sat)
+                if foh_delay and k + 1 < K1 and started:        # ``_delayed_ramp``
+                    i = fe_j[k]
+                    s_end = smooth[i]
+                    w = fe_w[k]
+                    if w:
+                        s_end += w * (smooth[i + 1] - s_end)
+                    w = fs_w[k]
+                    if w:
+                        i = fs_j[k]
+                        s0 = smooth[i]
+                        u = s0 + w * (smooth[i + 1] - s0) + cmd_const[i] + off
+                        if sat is not None:
+                            u = min(max(u, -sat), sat)
+                    u_fin = s_end + cmd_const[dptr] + off
+                    if sat is not None:
+                        u_fin = min(max(u_fin, -sat), sat)
+                    ramp_u = u_fin - u
+            else:
+                rcmd[k] = va_log[k]
+                u = u_open[k]
+            # the friction torque (``_friction``; a slipping hub that is not at rest needs no u)
+            if friction:
+                if st.lock or abs(z[n]) < STICK_VELOCITY:
+                    tau_f = self._friction(u, None, st)
+                else:
+                    tau_f = -f_k * st.d
+            else:
+                tau_f = 0.0
+            lock = st.lock
+            if j >= 0:
+                ru[k] = u
+                rf[k] = tau_f
+                rstuck[k] = lock
+                rz[j] = st.z
+            if k + 1 == K1:
+                break
+            # ``_advance``
+            tv = 0.0 if lock else tau_f
+            hk = dts[k]
+            r_u = 0.0
+            if hold and std[k]:
+                Phi, G0, G1 = lockd if lock else slip
+                key = (lock, tv)
+                g = gcache.get(key)
+                if g is None:
+                    v = V0.copy()
+                    v[IT] = tv
+                    g = gcache[key] = G0 @ v
+                znew = Phi @ z + g
+                v = None
+            else:
+                v = V0.copy() if hold else V[k]
+                if u is None:
+                    u = float(kz @ z) + cmd_const[k] + off
+                v[IU] = u
+                v[IT] = tv
+                if std[k]:
+                    d = lockd if lock else slip
+                    Phi, G0, G1 = d
+                    G1u = g1u.get(id(d))
+                else:
+                    Phi, G0, G1 = self._disc_cached("lock" if lock else "slip", keys[k], hk)
+                    G1u = G1[:, IU] if G1 is not None else None
+                znew = Phi @ z + G0 @ v
+                if G1 is not None:
+                    r_u = ramp_u
+                    if openl:
+                        r_u = u_end[k + 1] - u_open[k]
+                    if r_u != 0.0:
+                        znew += G1u * r_u
+            if lock:
+                znew[0] = st.theta_lock
+                znew[n] = 0.0
+                st.stuck_steps += 1
+            elif friction and st.d * znew[n] < 0.0:
+                if v is None:          # the event's input vector as ``_advance`` holds it
+                    if u is None:
+                        u = float(kz @ z) + cmd_const[k] + off
+                    v = V0.copy()
+                    v[IU] = u
+                    v[IT] = tv
+                ramp = inp.ramp
+                if r_u != 0.0:
+                    ramp = np.zeros(nv)
+                    ramp[IU] = r_u
+                znew, st.lock, st.d, ev = self._event(z, znew, v, hk, st.d, ramp, k, u, None, cmd_const)
+                st.events[ev] += 1
+                if st.lock:
+                    st.theta_lock = znew[0]
+            st.z = znew
 
     def _initial_state(self) -> "_State":
         n, law = self.n, self.law
@@ -492,15 +732,17 @@ class _Sim:
                 st.theta_lock = z[0]
         return st
 
-    def _inputs(self) -> "_Inputs":
-        """Everything about the inputs that does not depend on the state, per grid point."""
+    def _inputs(self, lists: bool = True) -> "_Inputs":
+        """Everything about the inputs that does not depend on the state, per grid point (as
+        plain lists for the Python step loops; ``lists=False``: numpy arrays, for the kernel)."""
+        L = (lambda a: a.tolist()) if lists else (lambda a: a)    # noqa: E731
         grid, law, eff = self.grid, self.law, self.eff
         K = len(grid) - 1
         D, off, sat = eff.delay_s, eff.offset_volts, eff.saturation_volts
         tol = 1e-6 * self.h
         dts = np.diff(grid)
         keys = np.round(dts / self.h, 6)
-        inp = _Inputs(grid=grid.tolist(), dts=dts.tolist(), keys=keys.tolist(), std=(keys == 1.0).tolist())
+        inp = _Inputs(grid=L(grid), dts=L(dts), keys=L(keys), std=L(keys == 1.0))
         # the input vector of every step (held over it): the noise, the reference and the offset
         # are known in advance; the amplifier input, the friction torque and the nonlinear
         # forces are set at each step
@@ -519,16 +761,16 @@ class _Sim:
         if eff.friction:
             inp.disc_lock = self._disc_cached("lock", 1.0, self.h)
         if self.mode in ("linear", "split"):          # V_cmd = kz . z + cmd_const[k]
-            inp.cmd_const = (law.Gs * r_grid + self.noise @ law.Kn).tolist()
-            inp.smooth = [0.0] * (K + 1)
+            inp.cmd_const = L(law.Gs * r_grid + self.noise @ law.Kn)
+            inp.smooth = [0.0] * (K + 1) if lists else np.zeros(K + 1)
         if self.sampled:
             # the analog estimator discretized ramp-invariantly (exact for m linear between
             # control instants): xi_k = a xi_k-1 + c0 m_k-1 + c1 (m_k - m_k-1)
             lt = law.lam * self.Tc
             a_d = np.exp(-lt)
             inp.est = (a_d, -(1.0 - a_d) * law.g0, -law.g0 * (1.0 - (1.0 - a_d) / np.where(lt > 0, lt, 1.0)))
-            inp.r_grid = r_grid.tolist()
-            inp.is_ctrl = self.is_ctrl.tolist()
+            inp.r_grid = L(r_grid)
+            inp.is_ctrl = L(self.is_ctrl)
         if self.open:
             texp = np.asarray(self.exp.t, dtype=float)
             va = np.asarray(self.exp.channels["Va"], dtype=float)
@@ -542,8 +784,8 @@ class _Sim:
             if sat is not None:
                 u_open = np.clip(u_open, -sat, sat)
                 u_end = np.clip(u_end, -sat, sat)
-            inp.u_open, inp.u_end = u_open.tolist(), u_end.tolist()
-            inp.va_log = np.interp(grid, texp, va).tolist()
+            inp.u_open, inp.u_end = L(u_open), L(u_end)
+            inp.va_log = L(np.interp(grid, texp, va))
         if self.foh_delay:
             # where t_k - D and t_k+1 - D fall on the grid: index j and weight w of
             # (1 - w) g_j + w g_j+1 (w = 0 on a grid point, the usual case)
@@ -552,7 +794,7 @@ class _Sim:
                 jn = np.minimum(j + 1, K)
                 span = grid[jn] - grid[j]
                 w = np.where((grid[j] < tq - tol) & (span > 0), (tq - grid[j]) / np.where(span > 0, span, 1.0), 0.0)
-                return j.tolist(), w.tolist()
+                return L(j), L(w)
 
             inp.fs_j, inp.fs_w = locate(grid - D)
             inp.fe_j, inp.fe_w = locate(np.concatenate([grid[1:], grid[-1:]]) - D)
@@ -751,7 +993,7 @@ class _Sim:
         out_m = np.zeros((len(self.sample_idx), 4))
         out_x = np.zeros((len(self.sample_idx), 2 * n))
         if len(js):
-            Z = np.array([rec.z[j] for j in js])
+            Z = rec.z[js] if isinstance(rec.z, np.ndarray) else np.array([rec.z[j] for j in js])
             out_x[js] = Z[:, :2 * n]
             out_m[js] = np.matmul(self.Tm, Z[:, :n, None])[:, :, 0] + self.noise[ks]
         channels = recorded_channels(out_va, out_m, self.rec_noise, self.rec_rng)
