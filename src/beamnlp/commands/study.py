@@ -167,7 +167,7 @@ def run(args) -> int:
                 mod = importlib.import_module(f"beamnlp.commands.{part}")
                 p = argparse.ArgumentParser(prog=f"beamnlp {part}")
                 mod.add_arguments(p)
-                ex = _executor.argv(args) if part in ("compare", "robust", "ist") else []
+                ex = _executor.argv(args) if part in ("thesis", "compare", "robust", "ist") else []
                 rc = int(mod.run(p.parse_args(_argv(part, out, args.quick) + ex)) or 0)
         except (InputError, DiagnosisError, RuntimeError, ValueError, ArithmeticError, OSError) as exc:
             # a part that fails this way has failed (its row names it); the others still run. A

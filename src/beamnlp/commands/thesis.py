@@ -19,6 +19,8 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="reduced sweep of b (3 values), no SLSQP cross-check")
     p.add_argument("--json", help="also write results.json here")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    from . import _executor
+    _executor.add_arguments(p)
 
 
 def _print_summary(R) -> None:
@@ -38,8 +40,11 @@ def _print_summary(R) -> None:
 def run(args) -> int:
     from ..outputs import check_output_file, staged_dir
     from ..reports import thesis as report
+    from ..studies import ExecutorSettings
     from ..studies import thesis as study
+    from . import _executor
 
+    workers, scheduler = _executor.settings(args)   # --workers/--scheduler, then the environment
     out = Path(getattr(args, "out", None) or "results/thesis")
     if getattr(args, "json", None):
         check_output_file(args.json, "--json")
@@ -50,7 +55,8 @@ def run(args) -> int:
         logger.setLevel(logging.WARNING)
     try:
         with staged_dir(out) as tmp:        # checked now; the report appears only when the study ends
-            R = study.run(quick=bool(getattr(args, "quick", False)))
+            R = study.run(quick=bool(getattr(args, "quick", False)), executor=ExecutorSettings(workers, scheduler),
+                          progress=not quiet)
             report.write(R, tmp)
     finally:
         logger.setLevel(level)

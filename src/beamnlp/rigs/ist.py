@@ -331,10 +331,17 @@ def simulate_linear(plant, t: np.ndarray, u: np.ndarray, q0=None, qdot0=None, *,
         x[:len(q0)] = q0
     if qdot0 is not None:
         x[n:n + len(qdot0)] = qdot0
+    # x_k+1 = (Ad x_k + g0 u_k) + g1 du_k, the products g0 u_k and g1 du_k formed for all k at
+    # once (the same multiplications) and the sums taken in the same order, in place
     X = np.empty((len(t), ns))
-    for k in range(len(t)):
-        X[k] = x
-        x = Ad @ x + g0 * u[k] + g1 * du[k]
+    GU = u[:, None] * g0[None, :]
+    GD = du[:, None] * g1[None, :]
+    X[0] = x
+    tmp = np.empty(ns)
+    for k in range(len(t) - 1):
+        np.matmul(Ad, X[k], out=tmp)
+        tmp += GU[k]
+        np.add(tmp, GD[k], out=X[k + 1])
     Y = X @ Cy.T
     return {c: Y[:, i] for i, c in enumerate(("Thm", "ST1", "ST2", "ST3"))}
 

@@ -165,3 +165,21 @@ def run_steps(k0, mode, friction, foh_delay, has_sat, sat, off, D, f_k, f_s, sti
         for i in range(N):
             z[i] = znew[i]
     return K1
+
+
+@njit(cache=True, nogil=True)
+def linear_response(Ad, g0, g1, u, du, x0, X):
+    """X[k] = x_k of x_k+1 = Ad x_k + g0 u_k + g1 du_k from x_0 = x0 (``rigs.ist.simulate_linear``)."""
+    ns = x0.shape[0]
+    x = x0.copy()
+    xn = np.empty(ns)
+    for k in range(u.shape[0]):
+        for i in range(ns):
+            X[k, i] = x[i]
+        for i in range(ns):
+            acc = 0.0
+            for j in range(ns):
+                acc += Ad[i, j] * x[j]
+            xn[i] = acc + g0[i] * u[k] + g1[i] * du[k]
+        for i in range(ns):
+            x[i] = xn[i]

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from ..blas import single_thread_blas
 from ..design.problem import DesignProblem, evaluate
 from ..design.solvers import solve
 from ..loop.closedloop import ClosedLoop, Structure
@@ -58,11 +59,8 @@ def make_problem(plant_name: str, b: float, objective: str, structure: str = "fu
 
 
 
-def ipopt_runs(name: str, min_norm_gains: dict | None, quick: bool = False) -> dict:
-    """IPOPT on the same problems: both objectives from the default start, and min sensitivity
-    from the reference's min-gain-norm point (the same start as the reference's stage two).
-    ``quick``: only the latter, with phase 1."""
-    out = {}
+def _ipopt_specs(min_norm_gains: dict | None, quick: bool = False) -> list:
+    """(key, start, solver options) of the IPOPT runs of ``ipopt_runs``, in its order."""
     runs = [] if quick else [("gain_norm", None, {}), ("sensitivity", None, {})]
     if min_norm_gains:
         # IPOPT's own procedure (phase 1 first moves the point 0.2 1/s inside), and from the
@@ -70,15 +68,23 @@ def ipopt_runs(name: str, min_norm_gains: dict | None, quick: bool = False) -> d
         runs.append(("sensitivity_from_min_norm", dict(min_norm_gains), {}))
         if not quick:
             runs.append(("sensitivity_from_min_norm_no_phase1", dict(min_norm_gains), {"phase1": False}))
-    for key, start, opts in runs:
-        obj = "gain_norm" if key == "gain_norm" else "sensitivity"
-        p = make_problem(name, B_MAIN, obj, start=start, solver="ipopt")
-        r = solve(p, **opts)
-        out[key] = IpoptRun(r.status, r.message, r.pi, r.gain_norm, r.max_real, r.wall_time_s, r.gains,
-                            recheck(p, r.gains) if r.gains and None not in r.gains.values() else None)
-    return out
+    return runs
 
 
+def ipopt_run(name: str, key: str, start: dict | None, opts: dict) -> IpoptRun:
+    """One IPOPT run of ``ipopt_runs``."""
+    obj = "gain_norm" if key == "gain_norm" else "sensitivity"
+    p = make_problem(name, B_MAIN, obj, start=start, solver="ipopt")
+    r = solve(p, **opts)
+    return IpoptRun(r.status, r.message, r.pi, r.gain_norm, r.max_real, r.wall_time_s, r.gains,
+                    recheck(p, r.gains) if r.gains and None not in r.gains.values() else None)
+
+
+def ipopt_runs(name: str, min_norm_gains: dict | None, quick: bool = False) -> dict:
+    """IPOPT on the same problems: both objectives from the default start, and min sensitivity
+    from the reference's min-gain-norm point (the same start as the reference's stage two).
+    ``quick``: only the latter, with phase 1."""
+    return {key: ipopt_run(name, key, start, opts) for key, start, opts in _ipopt_specs(min_norm_gains, quick)}
 
 
 def _gvec(problem, gains: dict) -> np.ndarray:
@@ -250,32 +256,31 @@ def bridge_scale_fit(plant_name: str) -> "BridgeFit":
 
 
 
-def scaled_plant_study(beta) -> dict:
-    """The b = 2.5 designs again, on plants whose strain bridges are scaled by ``beta``."""
+def scaled_run(name: str, beta) -> "ScaledRun":
+    """The b = 2.5 design of preset ``name`` again, its strain bridges scaled by ``beta``."""
     from dataclasses import replace
 
-    out = {}
-    for name in ("example", "experimental"):
-        base = preset(name)
-        inst = replace(base.instruments,
-                       bridge_gain=tuple(float(g * b) for g, b in zip(base.instruments.bridge_gain, beta)))
-        loop = ClosedLoop(preset(name, instruments=inst), Structure.named("full"))
-        p = DesignProblem(loops=[loop], max_real=-B_MAIN, estimator_window=WINDOW,
-                          min_imag_lowest=MIN_IMAG_LOWEST[name], objective="sensitivity", solver="reference",
-                          source=f"{name}/scaled bridges")
-        r = solve(p)
-        rc = recheck(p, r.gains)
-        s1 = stage_one(r)
-        s1d = s1.to_json() if s1 is not None else {}
-        out[name] = ScaledRun(r.status, r.message, r.gains, r.pi, r.gain_norm, rc["max_real"],
-                              rc["meets_constraint"],
-                              {"status": s1d.get("status"), "pi": s1d.get("pi"),
-                               "gain_norm": s1d.get("gain_norm"), "gains": s1d.get("gains")},
-                              r.eigenvalues, r.wall_time_s)
-        log.info("scaled bridges, %s: %s, PI %s -> %s", name, r.status, s1d.get("pi"), r.pi)
-    return out
+    base = preset(name)
+    inst = replace(base.instruments,
+                   bridge_gain=tuple(float(g * b) for g, b in zip(base.instruments.bridge_gain, beta)))
+    loop = ClosedLoop(preset(name, instruments=inst), Structure.named("full"))
+    p = DesignProblem(loops=[loop], max_real=-B_MAIN, estimator_window=WINDOW,
+                      min_imag_lowest=MIN_IMAG_LOWEST[name], objective="sensitivity", solver="reference",
+                      source=f"{name}/scaled bridges")
+    r = solve(p)
+    rc = recheck(p, r.gains)
+    s1 = stage_one(r)
+    s1d = s1.to_json() if s1 is not None else {}
+    log.info("scaled bridges, %s: %s, PI %s -> %s", name, r.status, s1d.get("pi"), r.pi)
+    return ScaledRun(r.status, r.message, r.gains, r.pi, r.gain_norm, rc["max_real"], rc["meets_constraint"],
+                     {"status": s1d.get("status"), "pi": s1d.get("pi"),
+                      "gain_norm": s1d.get("gain_norm"), "gains": s1d.get("gains")},
+                     r.eigenvalues, r.wall_time_s)
 
 
+def scaled_plant_study(beta) -> dict:
+    """The b = 2.5 designs again, on plants whose strain bridges are scaled by ``beta``."""
+    return {name: scaled_run(name, beta) for name in ("example", "experimental")}
 
 
 START_GTH = (0.05, 0.1, 0.2, 0.3, 0.5)
@@ -284,26 +289,23 @@ START_OTHERS = 0.1
 START_FIXED = {"G_sys": 1.0, "G_est_th": 4.0, "G_est_ST2": 4.5, "G_est_ST3": 5.0}
 
 
+def start_row(name: str, gth: float) -> "StartRow":
+    """Both stages at b = 2.5 from the small start with this G_th (``start_sensitivity``)."""
+    start = {k: START_OTHERS for k in FULL_NAMES}
+    start.update({"G_sys": START_FIXED["G_sys"], "G_th": float(gth),
+                  **{k: v for k, v in START_FIXED.items() if k != "G_sys"}})
+    p = make_problem(name, B_MAIN, "sensitivity", start=start)
+    r = solve(p)
+    s1 = stage_one(r)
+    rc = recheck(p, r.gains)
+    return StartRow(float(gth), r.status, r.message, s1 and s1.status, s1 and s1.pi,
+                    s1 and s1.gain_norm, r.pi, r.gain_norm, rc["meets_constraint"])
+
+
 def start_sensitivity(gth_values=START_GTH) -> dict:
     """Both stages at b = 2.5 from small starts differing in G_th only (others 0.1, G_sys 1,
     estimators 4, 4.5, 5 -- the default start after its spread)."""
-    out = {}
-    for name in ("example", "experimental"):
-        rows = []
-        for gth in gth_values:
-            start = {k: START_OTHERS for k in FULL_NAMES}
-            start.update({"G_sys": START_FIXED["G_sys"], "G_th": float(gth),
-                          **{k: v for k, v in START_FIXED.items() if k != "G_sys"}})
-            p = make_problem(name, B_MAIN, "sensitivity", start=start)
-            r = solve(p)
-            s1 = stage_one(r)
-            rc = recheck(p, r.gains)
-            rows.append(StartRow(float(gth), r.status, r.message, s1 and s1.status, s1 and s1.pi,
-                                 s1 and s1.gain_norm, r.pi, r.gain_norm, rc["meets_constraint"]))
-        out[name] = rows
-    return out
-
-
+    return {name: [start_row(name, gth) for gth in gth_values] for name in ("example", "experimental")}
 
 
 def local_pi_check(problem, gains: dict, maxiter: int = 1000) -> "LocalPiCheck":
@@ -327,8 +329,12 @@ def local_pi_check(problem, gains: dict, maxiter: int = 1000) -> "LocalPiCheck":
         ev = np.sort(np.linalg.eigvals(loop.A(G)).real)
         return problem.max_real - ev
 
-    res = minimize(f, G0, jac=g, method="SLSQP", constraints=[{"type": "ineq", "fun": cons}],
-                   options={"maxiter": maxiter})
+    # one BLAS thread, wherever this runs: the 1000 SLSQP iterations amplify the rounding of the
+    # eigen-derivatives, which depends on OpenBLAS's thread count (PI 7788 with 2 threads, 1.7e7
+    # with one, on the example preset), and the executor's workers run single-threaded
+    with single_thread_blas():
+        res = minimize(f, G0, jac=g, method="SLSQP", constraints=[{"type": "ineq", "fun": cons}],
+                       options={"maxiter": maxiter})
     ev = np.linalg.eigvals(loop.A(res.x))
     return LocalPiCheck(float(res.fun), float(np.max(ev.real)), bool(res.success), str(res.message),
                         float(np.sum(np.abs(res.x))),
@@ -380,11 +386,14 @@ def _thesis_numbers(name: str) -> dict:
     return th
 
 
-def preset_study(name: str, quick: bool) -> PresetStudy:
-    """Both objectives at B_MAIN, the stage-two figures, the SLSQP cross-check and IPOPT."""
+def preset_study(name: str, quick: bool, r_gn=None, ipopt: bool = True) -> PresetStudy:
+    """Both objectives at B_MAIN, the stage-two figures, the SLSQP cross-check and IPOPT.
+    ``r_gn``: the minimum-gain-norm solve if already made; ``ipopt=False`` leaves the IPOPT
+    runs (``ipopt_run``) to the caller."""
     log.info("%s: minimum gain norm and minimum sensitivity at b = %s", name, B_MAIN)
     p_gn = make_problem(name, B_MAIN, "gain_norm")
-    r_gn = solve(p_gn)
+    if r_gn is None:
+        r_gn = solve(p_gn)
     p_s = make_problem(name, B_MAIN, "sensitivity")
     r_s = solve(p_s)
     P = PresetStudy(name, design_record(p_gn, r_gn, tables=True), design_record(p_s, r_s, tables=True),
@@ -400,8 +409,9 @@ def preset_study(name: str, quick: bool) -> PresetStudy:
                 P.local_pi_check = local_pi_check(p_gn, r_gn.gains)
             except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:   # diagnostic only
                 P.local_pi_check_error = str(exc)
-    log.info("%s: IPOPT on the same problems", name)
-    P.ipopt = ipopt_runs(name, r_gn.gains if r_gn.success else None, quick=quick)
+    if ipopt:
+        log.info("%s: IPOPT on the same problems", name)
+        P.ipopt = ipopt_runs(name, r_gn.gains if r_gn.success else None, quick=quick)
     return P
 
 
@@ -448,19 +458,24 @@ def bridge_fit_study() -> BridgeFitStudy:
     return BridgeFitStudy(fits, table_rms("experimental", bex), table_rms("experimental", bex, damping="none"))
 
 
+CH8_KEYS = ("robust_start", "small_start")
+
+
+def chapter8_case(key: str) -> DesignRecord:
+    """One case of ``chapter8``: from the robust gains (``robust_start``) or small gains."""
+    start = {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES} if key == "robust_start" else None
+    # the whole set, as configs/thesis/chapter8_*: the single estimator pole keeps its share
+    # > 1/2 by the reference's share rows (without them stage one stalled at share 0.50)
+    p = make_problem("experimental", B_MAIN, "sensitivity", "partial", start=start)
+    rec = design_record(p, solve(p))
+    rec.start, rec.has_start = start, True
+    return rec
+
+
 def chapter8() -> dict:
     """Partial output feedback from the robust gains (Table 8.1 restricted) and from small gains."""
     log.info("chapter 8: partial output feedback from the robust gains and from small gains")
-    robust_start = {k: v for k, v in THESIS["table_8_1"].items() if k in PARTIAL_NAMES}
-    out = {}
-    for key, start in (("robust_start", robust_start), ("small_start", None)):
-        # the whole set, as configs/thesis/chapter8_*: the single estimator pole keeps its share
-        # > 1/2 by the reference's share rows (without them stage one stalled at share 0.50)
-        p = make_problem("experimental", B_MAIN, "sensitivity", "partial", start=start)
-        rec = design_record(p, solve(p))
-        rec.start, rec.has_start = start, True
-        out[key] = rec
-    return out
+    return {key: chapter8_case(key) for key in CH8_KEYS}
 
 
 def _feasible_claims(presets, sweep, ch8, starts, scaled) -> list:
@@ -492,24 +507,70 @@ def checks(presets, sweep, ch8, starts, scaled) -> Checks:
                   bool(all(d.status and d.reason for d in ch8.values())))
 
 
+def _task(task):
+    """One independent piece of the study, as an executor task: (kind, args) -> its result."""
+    kind, args = task
+    return {"preset": preset_study, "ipopt": ipopt_run, "sweep": sweep_b, "start": start_row,
+            "scaled": scaled_run, "ch8": chapter8_case}[kind](*args)
+
+
 def run(config_path=None, *, quick: bool = False, executor=None, progress=True) -> ThesisResult:
-    """The whole study (``config_path``: none; the study's problems are the thesis's own)."""
+    """The whole study (``config_path``: none; the study's problems are the thesis's own).
+
+    Its independent pieces (the preset studies, each IPOPT run, the sweeps, the small starts,
+    the scaled-bridge designs, the Chapter 8 cases) run as one batch of the executor
+    (``beamnlp.executor.run_batch``, longest first); each is the same call as in the serial
+    study, so the results do not depend on where they ran. The minimum-gain-norm solves that
+    start IPOPT and the bridge-scale fit that the scaled designs need come first, here.
+    """
+    from ..executor import TaskError, run_batch
+
     t_start = time.perf_counter()
-    presets, sweep = {}, {}
-    for name in ("example", "experimental"):
-        presets[name] = preset_study(name, quick)
-        sweep[name] = sweep_b(name, SWEEP_QUICK if quick else SWEEP_FULL, executor)
-    published = published_evaluations()
-    starts = None
-    if not quick:
-        log.info("start sensitivity: the b = %s designs from other small starts", B_MAIN)
-        starts = start_sensitivity()
+    ex = ExecutorSettings.of(executor)
+    names = ("example", "experimental")
+    r_gn = {name: solve(make_problem(name, B_MAIN, "gain_norm")) for name in names}
     bf = bridge_fit_study()
-    scaled = None
+    tasks, keys = [], []
+
+    def add(key, kind, *args):
+        keys.append(key)
+        tasks.append((kind, args))
+
+    for name in names:
+        gn = r_gn[name].gains if r_gn[name].success else None
+        for key, start, opts in _ipopt_specs(gn, quick):
+            add(f"{name}/ipopt/{key}", "ipopt", name, key, start, opts)
+    for name in names:
+        add(f"{name}/sweep", "sweep", name, SWEEP_QUICK if quick else SWEEP_FULL, ExecutorSettings(1))
+        add(f"{name}/preset", "preset", name, quick, r_gn[name], False)
     if not quick:
-        log.info("the b = %s designs with the example's fitted scale factors", B_MAIN)
-        scaled = ScaledBridges(bf.fits["example"].beta, scaled_plant_study(bf.fits["example"].beta))
-    ch8 = chapter8()
+        for name in names:
+            add(f"{name}/scaled", "scaled", name, bf.fits["example"].beta)
+            for gth in START_GTH:
+                add(f"{name}/start G_th={gth}", "start", name, gth)
+    for key in CH8_KEYS:
+        add(f"chapter8/{key}", "ch8", key)
+    rows = run_batch(_task, tasks, workers=ex.workers, scheduler=ex.scheduler, desc="thesis", keys=keys,
+                     progress=progress)
+    for r in rows:
+        if isinstance(r, TaskError):
+            if r.exception is not None:
+                raise r.exception
+            raise RuntimeError(str(r))
+    got = dict(zip(keys, rows))
+    presets, sweep = {}, {}
+    for name in names:
+        P = got[f"{name}/preset"]
+        P.ipopt = {k: got[f"{name}/ipopt/{k}"] for k, _, _ in
+                   _ipopt_specs(r_gn[name].gains if r_gn[name].success else None, quick)}
+        presets[name] = P
+        sweep[name] = got[f"{name}/sweep"]
+    published = published_evaluations()
+    starts = scaled = None
+    if not quick:
+        starts = {name: [got[f"{name}/start G_th={gth}"] for gth in START_GTH] for name in names}
+        scaled = ScaledBridges(bf.fits["example"].beta, {name: got[f"{name}/scaled"] for name in names})
+    ch8 = {key: got[f"chapter8/{key}"] for key in CH8_KEYS}
     return ThesisResult(B_MAIN, bool(quick), presets, sweep, published, ch8,
                         checks(presets, sweep, ch8, starts, scaled), bf, starts, scaled,
                         time.perf_counter() - t_start)
