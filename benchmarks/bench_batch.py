@@ -1,7 +1,7 @@
 """Benchmark: the batches of independent runs on 1 worker, 2 workers and a Dask LocalCluster(2).
 
     PYTHONPATH=src python benchmarks/bench_batch.py [--repeat N] [--starts N] [--seeds N] [--no-blind]
-        [--blind-cases DIR] [--blind-n N] [--only compare,robust,blind,trivial]
+        [--blind-cases DIR] [--blind-n N] [--blind-repeat N] [--only compare,robust,blind,trivial]
 
 In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spawn pool, a
 ``LocalCluster(n_workers=2)`` started here):
@@ -12,17 +12,20 @@ In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spaw
 * ``robust``: the robust verification batch (``studies.robust._sim_task``): the committed
   robust design (results/robust/design.json) and Table 8.1 x 2 manoeuvres x ``--seeds`` noise
   seeds, nonlinear simulations on the rig;
-* ``blind``: ``diagnose_all`` on the first ``--blind-n`` cases of a generated blind set
-  (``--blind-cases``, default results/diagnosis/blind/eval/cases, made by ``python
-  benchmarks/blind/generate.py configs/blind/eval.yaml``), one diagnosis per task; the per-case
-  results go to a temporary folder;
+* ``blind``: ``diagnose_all`` on the first ``--blind-n`` cases (default all 32) of a generated
+  blind set (``--blind-cases``, default results/diagnosis/blind/eval/cases, made by ``python
+  benchmarks/blind/generate.py configs/blind/eval.yaml``; when that folder is missing the eval set
+  is generated into a temporary folder first, bit for bit the same cases), one diagnosis per
+  task, timed ``--blind-repeat`` times (default 1); the per-case results go to a temporary folder;
 * ``trivial``: 200 tasks that return at once, for the per-task overhead of each backend.
 
 The pool and the cluster are started once before the timed batches (both stay warm between
 batches, as in one ``beamnlp study``); their start-up times are printed separately.
 
-Prints median wall times over ``--repeat`` runs, ratios against 1 worker, a check that the
-results are the same on every backend (wall-time fields stripped), and the projection for
+Prints the load average before and after (the machine's other jobs: a load above the core
+count means the timings are contended), median wall times over ``--repeat`` runs, ratios
+against 1 worker, a check that the results are the same on every backend (wall-time fields
+stripped), and the projection for
 1000 blind cases on a 64-core Dask cluster: (measured cost of one blind case on 1 worker, from
 the ``blind`` batch; with ``--no-blind``, the shared friction example standing in) x 1000 / 64 + 1000 x (per-task overhead on the
 LocalCluster) / 64 + the fixed per-batch overhead on the LocalCluster.
@@ -80,7 +83,8 @@ def main(argv=None):
                     "the shared friction example)")
     ap.add_argument("--blind-cases", default=str(ROOT / "results" / "diagnosis" / "blind" / "eval" / "cases"),
                     help="a generated blind set's cases folder (read only)")
-    ap.add_argument("--blind-n", type=int, default=4, help="cases of the blind set in the batch")
+    ap.add_argument("--blind-n", type=int, default=32, help="cases of the blind set in the batch")
+    ap.add_argument("--blind-repeat", type=int, default=1, help="timed runs of the blind batch per backend")
     ap.add_argument("--only", default=None, help="comma-separated batches to time (default: all)")
     a = ap.parse_args(argv)
 
@@ -92,6 +96,9 @@ def main(argv=None):
     from beamnlp.studies.compare import run_comparison
     from beamnlp.studies.robust import _sim_task
 
+    import os
+
+    load0 = os.getloadavg()
     base = problem_from_config(ROOT / "configs" / "experimental.yaml")
     rtasks = _robust_tasks(a.seeds)
     t0 = time.perf_counter()
@@ -115,19 +122,30 @@ def main(argv=None):
     tmp = None
     if not a.no_blind:
         src = Path(a.blind_cases)
+        if not src.is_dir():
+            from beamnlp.diagnosis.blind import generate, load_config
+
+            tmp = Path(tempfile.mkdtemp(prefix="bench_blind_"))
+            src = tmp / "eval" / "cases"
+            t0 = time.perf_counter()
+            generate(load_config(ROOT / "configs" / "blind" / "eval.yaml"), src, tmp / "eval" / "answers.json")
+            print(f"bench_batch: {a.blind_cases} missing; generated configs/blind/eval.yaml into {src} "
+                  f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
         names = sorted(p.name for p in src.iterdir() if (p / "case.yaml").is_file())[:a.blind_n]
         if not names:
             raise SystemExit(f"bench_batch: no blind cases in {src} (python benchmarks/blind/generate.py "
                              "configs/blind/eval.yaml)")
-        tmp = Path(tempfile.mkdtemp(prefix="bench_blind_"))
+        tmp = tmp or Path(tempfile.mkdtemp(prefix="bench_blind_"))
         batches["blind"] = (lambda kw: diagnose_all(src, tmp / "results", progress=None, only=names, **kw),
                             lambda out: out, len(names))
     if a.only:
         batches = {b: v for b, v in batches.items() if b in a.only.split(",") or b == "trivial"}
     times = {b: {n: [] for n, _ in backends} for b in batches}
     same = {}
-    for r in range(a.repeat):
+    for r in range(max(a.repeat, a.blind_repeat)):
         for b, (run, key, _) in batches.items():
+            if r >= (a.blind_repeat if b == "blind" else a.repeat):
+                continue
             ref = None
             for name, kw in backends:
                 t0 = time.perf_counter()
@@ -148,7 +166,12 @@ def main(argv=None):
     if tmp is not None:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    print(f"bench_batch: medians over {a.repeat} runs; 2 cores shared with other jobs (timings contended)")
+    load1 = os.getloadavg()
+    ncpu = os.cpu_count() or 1
+    busy = load0[0] > 0.5 * ncpu
+    print(f"bench_batch: medians over {a.repeat} runs (blind: {a.blind_repeat}); load average (1 min) "
+          f"{load0[0]:.2f} before, {load1[0]:.2f} after (the bench's own included), on {ncpu} cores: "
+          + ("other jobs were running before the start (timings contended)" if busy else "quiet at the start"))
     print(f"start-up, once per process and not in the batch times: LocalCluster(2) {cluster_start:.2f} s; "
           f"2-process pool incl. imports and 2 warm-up tasks {pool_start:.2f} s")
     print("| batch | tasks | " + " | ".join(n for n, _ in backends) + " | ratio 2 workers / 1 | ratio LocalCluster / 1 | same results |")
