@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -186,6 +187,21 @@ class Evaluator:
             gaps.append(metrics.gap(metrics.nrmse(self.exps[i], s)))
         v = float(np.mean(gaps))
         return v if np.isfinite(v) else PENALTY
+
+
+def _dot(a, b) -> float:
+    """sum(a * b), correctly rounded (``math.fsum``): the same bits whatever the arrays' memory
+    alignment, which BLAS's dot and gemm kernels are not (one ulp apart on a Dask worker)."""
+    return math.fsum((np.asarray(a, dtype=float) * np.asarray(b, dtype=float)).tolist())
+
+
+def _lag1(x) -> float:
+    """Lag-1 autocorrelation of ``x`` (``np.corrcoef(x[:-1], x[1:])[0, 1]``) with ``_dot``'s sums."""
+    a, b = np.asarray(x[:-1], dtype=float), np.asarray(x[1:], dtype=float)
+    a = a - math.fsum(a.tolist()) / len(a)
+    b = b - math.fsum(b.tolist()) / len(b)
+    den = math.sqrt(_dot(a, a) * _dot(b, b))
+    return float(np.clip(_dot(a, b) / den, -1.0, 1.0)) if den > 0 else float("nan")
 
 
 def _fed_back(exp, channel) -> bool:
@@ -811,12 +827,13 @@ class Diagnosis:
             J.append(-(rp - rm) / (vp - vm))
         J = np.array(J).T
         n, p = J.shape
-        rho = [np.corrcoef(x[:-1], x[1:])[0, 1] for x in base_parts if len(x) > 2 and np.std(x) > 0]
+        rho = [_lag1(x) for x in base_parts if len(x) > 2 and np.std(x) > 0]
         rho1 = float(np.clip(np.nanmean(rho), 0.0, 0.999)) if rho else 0.0
         n_eff = max(p + 1.0, n * (1 - rho1) / (1 + rho1))
-        s2 = float(r0 @ r0) / max(n_eff - p, 1.0)
+        s2 = _dot(r0, r0) / max(n_eff - p, 1.0)
         try:
-            cov = s2 * np.linalg.inv(J.T @ J) * (n / n_eff)
+            JtJ = np.array([[_dot(J[:, a], J[:, b]) for b in range(p)] for a in range(p)])
+            cov = s2 * np.linalg.inv(JtJ) * (n / n_eff)
         except np.linalg.LinAlgError:
             return {}
         out = {}
