@@ -121,8 +121,12 @@ def _fast_design(monkeypatch):
     import beamnlp.commands.design as design
     from beamnlp.design.problem import make_result
 
-    monkeypatch.setattr(design, "solve", lambda p: make_result(
-        p, p.start_vector(), solver=p.solver, status_hint="feasible", wall=0.0, iterations=0))
+    def fake(p, **_):
+        return make_result(p, p.start_vector(), solver=p.solver, status_hint="feasible", wall=0.0, iterations=0)
+    # the input handling is under test, not the solver: both the --single solve and the default
+    # multistart are replaced (the multistart used to run for real here, 40 s of the suite)
+    monkeypatch.setattr(design, "solve", fake)
+    monkeypatch.setattr(design, "multistart", fake)
 
 
 @given(data=st.data(), which=st.sampled_from(["configs/experimental.yaml", "configs/sim/slew45.yaml",
