@@ -2,6 +2,7 @@
 
     PYTHONPATH=src python benchmarks/bench_batch.py [--repeat N] [--starts N] [--seeds N] [--no-blind]
         [--blind-cases DIR] [--blind-n N] [--blind-repeat N] [--only compare,robust,blind,trivial]
+    PYTHONPATH=src python benchmarks/bench_batch.py --main-job    # beamnlp study, 1 worker vs 2
 
 In one run, for each backend (``workers=1`` in-process, ``workers=2`` local spawn pool, a
 ``LocalCluster(n_workers=2)`` started here):
@@ -56,6 +57,40 @@ def trivial(x):
     return x
 
 
+def main_job(out_root: Path) -> int:
+    """``beamnlp study`` (the main job) with 1 worker and with 2, each in a fresh process:
+    wall times, and whether every JSON the two runs wrote is the same (wall-time fields and
+    file paths stripped). Prints a table; 0 if the results agree."""
+    import os
+    import subprocess
+    load0 = os.getloadavg()[0]
+    walls, files = {}, {}
+    for w in (1, 2):
+        out = out_root / f"workers{w}"
+        t0 = time.perf_counter()
+        rc = subprocess.run([sys.executable, "-m", "beamnlp", "-q", "study", "--out", str(out), "--workers", str(w)],
+                            stdout=subprocess.DEVNULL).returncode
+        walls[w] = (time.perf_counter() - t0, rc)
+        files[w] = {str(f.relative_to(out)): f for f in sorted(out.rglob("*.json"))}
+        print(f"main job, {w} worker(s): exit {rc}, {walls[w][0]:.1f} s", file=sys.stderr, flush=True)
+
+    def norm(path, root):
+        text = path.read_text().replace(str(root), "OUT")
+        return json.dumps(_strip(json.loads(text)), sort_keys=False)
+
+    names = sorted(set(files[1]) | set(files[2]))
+    differ = [n for n in names if n not in files[1] or n not in files[2]
+              or norm(files[1][n], out_root / "workers1") != norm(files[2][n], out_root / "workers2")]
+    print(f"bench_batch --main-job: load average (1 min) {load0:.2f} at the start, on {os.cpu_count()} cores")
+    print("| main job (`beamnlp study`) | 1 worker | 2 workers | ratio 2 / 1 | same results |")
+    print("|---|---|---|---|---|")
+    print(f"| wall time | {walls[1][0]:.1f} s (exit {walls[1][1]}) | {walls[2][0]:.1f} s (exit {walls[2][1]}) | "
+          f"{walls[2][0] / walls[1][0]:.2f} | {'yes' if not differ else 'NO'} ({len(names)} JSON files) |")
+    for n in differ:
+        print(f"  differs: {n}")
+    return 0 if not differ else 1
+
+
 def _robust_tasks(n_seeds):
     from beamnlp.design.problem import problem_from_config
     from beamnlp.loop.closedloop import Structure
@@ -86,7 +121,13 @@ def main(argv=None):
     ap.add_argument("--blind-n", type=int, default=32, help="cases of the blind set in the batch")
     ap.add_argument("--blind-repeat", type=int, default=1, help="timed runs of the blind batch per backend")
     ap.add_argument("--only", default=None, help="comma-separated batches to time (default: all)")
+    ap.add_argument("--main-job", action="store_true",
+                    help="instead: the whole main job (beamnlp study) with 1 worker and with 2, and whether "
+                         "their JSON results agree (several minutes)")
     a = ap.parse_args(argv)
+    if a.main_job:
+        with tempfile.TemporaryDirectory() as d:
+            return main_job(Path(d))
 
     from dask.distributed import LocalCluster
 
