@@ -47,7 +47,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def _strip(x):
     if isinstance(x, dict):
         return {k: _strip(v) for k, v in x.items()
-                if not (k in ("wall_time_s", "median_time_s", "wall_s") or (k.startswith("time_") and k.endswith("_s")))}
+                if not (k in ("wall_time_s", "median_time_s", "wall_s") or k.endswith("_wall_s")
+                        or (k.startswith("time_") and k.endswith("_s")))}
     if isinstance(x, list):
         return [_strip(v) for v in x]
     return x
