@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, modal_derivatives, sensitivity, third_derivatives
+from ..spectral.eigen import derivatives, eigen, modal_second, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
 
 
@@ -172,16 +172,13 @@ class NLPModel:
         return self._cache[key]
 
     def _At(self, p):
-        """W dA V of plant p over ALL gains (the first-derivative half of ``_modal``), cached
-        with the point: the eigenvalue, share and lowest-pair gradients all start from it."""
+        """W dA V of plant p over ALL gains (the first half of ``_modal``), cached with the
+        point: the eigenvalue, share and lowest-pair gradients all start from it."""
         key = ("At", p)
         if key not in self._cache:
-            if ("modal", p) in self._cache:
-                self._cache[key] = self._cache[("modal", p)][0]
-            else:
-                G, specs = self._spectra(self._x)
-                W, V = specs[p].left, specs[p].right
-                self._cache[key] = W[None] @ self._dA(self.loops[p], G) @ V[None]
+            G, specs = self._spectra(self._x)
+            W, V = specs[p].left, specs[p].right
+            self._cache[key] = W[None] @ self._dA(self.loops[p], G) @ V[None]
         return self._cache[key]
 
     def _modal(self, p):
@@ -192,7 +189,7 @@ class NLPModel:
         if key not in self._cache:
             G, specs = self._spectra(self._x)
             lp = self.loops[p]
-            self._cache[key] = modal_derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs())
+            self._cache[key] = (self._At(p), modal_second(specs[p], lp.n_gains, lp.d2A_pairs()))
         return self._cache[key]
 
     def _At_free(self, p):
@@ -208,19 +205,9 @@ class NLPModel:
         key = ("modal_free", p)
         if key not in self._cache:
             G, specs = self._spectra(self._x)
-            lp = self.loops[p]
             pos = {int(k): i for i, k in enumerate(self.free)}
-            pairs = [(pos[k], pos[l], M) for k, l, M in lp.d2A_pairs() if k in pos and l in pos]
-            At = self._At_free(p)
-            nx, N = At.shape[0], At.shape[1]
-            Akl = np.zeros((nx, nx, N, N), dtype=complex)
-            W, V = specs[p].left, specs[p].right
-            for k, l, M in pairs:
-                T = W @ M @ V
-                Akl[k, l] += T
-                if k != l:
-                    Akl[l, k] += T
-            self._cache[key] = (At, Akl)
+            pairs = [(pos[k], pos[l], M) for k, l, M in self.loops[p].d2A_pairs() if k in pos and l in pos]
+            self._cache[key] = (self._At_free(p), modal_second(specs[p], self.nx, pairs))
         return self._cache[key]
 
     def _spectra(self, x):

@@ -151,15 +151,21 @@ def modal_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=()):
     At[k] = W dA_k V, shape (p, N, N), and Akl[k, l] = W d2A_kl V, shape (p, p, N, N) complex,
     from the nonzero second derivatives ``d2A_pairs`` = [(k, l, d2A/dG_k dG_l), ...] (k <= l)."""
     W, V = spec.left, spec.right
-    N, p = len(spec.values), dA.shape[0]
-    At = W[None] @ dA @ V[None]
+    return W[None] @ dA @ V[None], modal_second(spec, dA.shape[0], d2A_pairs)
+
+
+def modal_second(spec: Spectrum, p: int, d2A_pairs=()) -> np.ndarray:
+    """Akl[k, l] = W d2A_kl V, shape (p, p, N, N) complex, the second half of
+    ``modal_derivatives`` (for a caller that has At already), from the pairs numbered 0..p-1."""
+    W, V = spec.left, spec.right
+    N = len(spec.values)
     Akl = np.zeros((p, p, N, N), dtype=complex)
     for k, l, M in d2A_pairs:
         T = W @ M @ V
         Akl[k, l] += T
         if k != l:
             Akl[l, k] += T
-    return At, Akl
+    return Akl
 
 
 def third_derivatives(spec: Spectrum, dA: np.ndarray, d2A_pairs=(), index=None, modal=None) -> np.ndarray:
