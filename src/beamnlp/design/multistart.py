@@ -31,9 +31,9 @@ log = logging.getLogger(__name__)
 #: The IPOPT run from the small start is a knife edge: perturbing that start by 1e-13 (relative)
 #: moved its answer from PI 27.41 to 127.9 on experimental and from 40.57 to 1099 on example
 #: (docs/nlp.md, "Best known"). On experimental the reference chain of the small start wins
-#: (25.85; 12 random IPOPT starts: best 316.7), on example random starts do (40.57 from 3 of 12
-#: random IPOPT starts, the chain of the small start 48.18): two random starts (each also
-#: chained) are the diversity the default pays for
+#: (25.85; 12 random IPOPT starts: best 316.7); on partial_min_pi random starts do (38.611 from 4
+#: of 24, the chain of the small start 1630.4); on example both reach 40.57. Two plain random
+#: IPOPT starts are the diversity the default pays for
 DEFAULT_RANDOM_STARTS = 2
 #: warm restarts: the best successful points so far, perturbed, solved again (a second batch);
 #: off by default: they never won (restarts near PI 25.85 ended at 841 and 464 on experimental)
@@ -53,7 +53,7 @@ DEFAULT_SEED = 0
 class Start:
     """One starting point of a multistart: where it comes from and the gains."""
 
-    kind: str                      # default | random | restart | neighbour | given
+    kind: str                      # default | reference-chain | random | restart | neighbour | given
     G: np.ndarray
     label: str = ""
 
@@ -156,9 +156,6 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind == "reference-chain":
         return reference_chain(problem, G, solver, options)
-    if kind == "random+chain":
-        both = [solve_from(problem, G, solver, options), reference_chain(problem, G, solver, options)]
-        return both[pick_best(both, problem.objective)]
     return solve_from(problem, G, solver, options)
 
 
@@ -172,31 +169,29 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
     ref = solve_from(problem, G, "reference")
     if solver == "reference":
         return ref
+    chain = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s}}
     if not ref.success:
-        direct = solve_from(problem, G, solver, options)
-        extra = dict(direct.extra)
-        extra["chain"] = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s},
-                          "note": f"the reference iterator ended {ref.status}; {solver} ran from the start itself"}
-        return replace(direct, extra=extra, wall_time_s=ref.wall_time_s + direct.wall_time_s)
-    opts = dict(options or {})
-    G_ref = problem.loop.gains_vector(ref.gains)
-    runs = []
-    if solver == "ipopt":
-        opts.setdefault("phase1", False)
-        if "strategy" not in opts and "strategy" not in problem.solver_options:
-            # from a feasible point near a minimum, the exact-Hessian run alone first; the
-            # solver's default strategy only when that is not certified (``optimal``: IPOPT's
-            # test, the recheck and the independent KKT test). Experimental preset: 75 iterations,
-            # PI 32.45 -> 25.85 certified, against 250 for the default strategy to the same point;
-            # partial_min_pi: the exact run stays at 1342.6, the default strategy reaches 39.78
-            runs.append(solve_from(problem, G_ref, solver, {**opts, "strategy": "exact-first", "fallback": False}))
-    if not runs or runs[0].status != "optimal":
-        runs.append(solve_from(problem, G_ref, solver, opts))
-    both = runs + [ref]
+        chain["note"] = f"the reference iterator ended {ref.status}; {solver} ran from the start itself"
+        runs, cands = [solve_from(problem, G, solver, options)], []
+    else:
+        opts = dict(options or {})
+        G_ref = problem.loop.gains_vector(ref.gains)
+        runs, cands = [], [ref]
+        if solver == "ipopt":
+            opts.setdefault("phase1", False)
+            if "strategy" not in opts and "strategy" not in problem.solver_options:
+                # from a feasible point near a minimum, the exact-Hessian run alone first; the
+                # solver's default strategy only when that is not certified (``optimal``: IPOPT's
+                # test, the recheck and the independent KKT test). Experimental preset: 75 iterations,
+                # PI 32.45 -> 25.85 certified, against 250 for the default strategy to the same point;
+                # partial_min_pi: the exact run stays at 1342.6, the default strategy reaches 39.78
+                runs.append(solve_from(problem, G_ref, solver, {**opts, "strategy": "exact-first", "fallback": False}))
+        if not runs or runs[0].status != "optimal":
+            runs.append(solve_from(problem, G_ref, solver, opts))
+    both = runs + cands
     best = both[pick_best(both, problem.objective)]
-    extra = dict(best.extra)
-    extra["chain"] = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s},
-                      solver: [{"status": r.status, "pi": r.pi, "wall_time_s": r.wall_time_s} for r in runs]}
+    chain[solver] = [{"status": r.status, "pi": r.pi, "wall_time_s": r.wall_time_s} for r in runs]
+    extra = {**best.extra, "chain": chain}
     return replace(best, extra=extra, wall_time_s=ref.wall_time_s + sum(r.wall_time_s for r in runs))
 
 
@@ -266,8 +261,8 @@ def default_starts(problem: DesignProblem, count: int, seed: int, solver: str = 
         out = [Start("reference-chain", G0, f"reference iterator's answer from the {label}, then {solver}")]
     else:
         out = [Start("default", G0, label)]
-    # a random start is one run of the solver from it (the chain from a random start, tried as
-    # "random+chain", doubled the cost for next to nothing: on experimental its 12 starts' best
+    # a random start is one run of the solver from it (the chain from a random start as well,
+    # tried before, doubled the cost for next to nothing: on experimental its 12 starts' best
     # was PI 238.8, on example 40.5706 against 40.5716 from plain IPOPT starts, 0.003 % lower)
     out += [Start("random", G, f"random {k + 1} (seed {seed})")
             for k, G in enumerate(random_starts(problem, count, seed))]

@@ -300,8 +300,12 @@ def best_known(results: dict, rows) -> tuple:
     and how far each solver's single default run (``results``) is from it (percent)."""
     pis = [r.pi for r in rows if r.success and np.isfinite(r.pi)]
     best = min(pis) if pis else None
-    gap = {s: (100.0 * (r.pi - best) / best if best and r.success else None) for s, r in results.items()}
-    return best, gap
+    return best, {s: _gap_percent(r, best) for s, r in results.items()}
+
+
+def _gap_percent(row, best) -> float | None:
+    """How far a successful row's PI is above ``best`` (percent; None for a failed row or no best)."""
+    return 100.0 * (row.pi - best) / best if best and row.success else None
 
 
 def _default_design(base: DesignProblem, name: str, ex: ExecutorSettings, quick: bool = False) -> tuple:
@@ -345,7 +349,7 @@ def run_comparison(base: DesignProblem, *, quick=False, n_starts=STARTS, seed=0,
         dd, n_dd = _default_design(base, name, ex, quick) if "ipopt" in solvers else (None, 0)
         best, gap = best_known(results, list(results.values()) + [r for s in solvers for r in mine[s]]
                                + ([dd] if dd is not None else []))
-        dgap = (100.0 * (dd.pi - best) / best if dd is not None and best and dd.success else None)
+        dgap = _gap_percent(dd, best) if dd is not None else None
         thesis.append(ThesisCase(_case_name(name), name, THESIS_B, results, best, gap, dd, n_dd, dgap))
         starts.append(StartsCase(_case_name(name), name, n_starts, {s: Spread.of(mine[s]) for s in solvers}))
     sweep = _sweeps(replace(base, multistart=0), QUICK_SWEEP if quick else SWEEP, solvers, progress, ex)
