@@ -81,3 +81,42 @@ def test_infeasibility_evidence_stops_once_the_bound_is_reached():
     assert evd["stopped_at_bound"] and evd["best_max_real"] <= p.max_real
     G = p.loop.gains_vector(evd["gains"])
     assert np.max(np.linalg.eigvals(p.loop.A(G)).real) == pytest.approx(evd["best_max_real"], abs=1e-9)
+
+
+def test_reference_chain_leaves_a_peak_command_to_the_solver(monkeypatch):
+    """The iterator does not handle ``peak_command``: the chain runs it without the command,
+    rechecks its answer with the command, and IPOPT starts from that answer with the rows."""
+    from dataclasses import replace
+
+    import beamnlp.design.multistart as ms
+    from beamnlp.config import Ctx
+    from beamnlp.design.nlp_peak import parse_peak_command, peak_command_v
+    base = problem_from_config(CFG)
+    ref = ms.solve_from(base, base.start_vector(), "reference")
+    assert ref.success
+    G_ref = base.loop.gains_vector(ref.gains)
+    pc0 = parse_peak_command({"manoeuvre": "slew", "v_max": 1e6, "horizon_s": 0.3, "step_s": 0.01}, Ctx("t"))
+    peak_ref = peak_command_v(base.loop, G_ref, pc0)
+    # a command the iterator's answer breaks by 20 %
+    p = replace(base, peak_command={**pc0, "v_max": 0.8 * peak_ref})
+    assert ms.chain_applies(p, "ipopt")
+    seen = []
+    real = ms.solve_from
+
+    def spy(problem, G, solver=None, options=None):
+        seen.append((solver, problem.peak_command is not None, np.array(G, dtype=float)))
+        return real(problem, G, solver, options if solver == "reference" else {**(options or {}), "max_iter": 60})
+    monkeypatch.setattr(ms, "solve_from", spy)
+    r = ms.reference_chain(p, p.start_vector(), "ipopt")
+    assert seen[0][:2] == ("reference", False)            # the iterator ran without the command
+    assert all(s == "ipopt" and has for s, has, _ in seen[1:])
+    assert np.allclose(seen[1][2], G_ref)                  # IPOPT started from its answer
+    cr = r.extra["chain"]["reference"]
+    assert cr["meets_peak_command"] is False and cr["peak_command_v"] == pytest.approx(peak_ref, rel=1e-9)
+    # whatever won is rechecked with the command: never the iterator's over-limit answer
+    if r.success:
+        G = p.loop.gains_vector(r.gains)
+        assert r.solver == "ipopt"
+        assert peak_command_v(p.loop, G, p.peak_command) <= p.peak_command["v_max"] * (1 + 1e-6)
+    else:
+        assert r.status in STATUSES

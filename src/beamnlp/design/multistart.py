@@ -43,6 +43,12 @@ DEFAULT_RESTARTS = 0
 #: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6); the
 #: winning runs on the shipped configs took at most 161 per stage (example, random starts)
 MULTISTART_MAX_ITER = 200
+#: IPOPT's strategy from a random start (when neither the options nor the config set one): the
+#: exact-Hessian run alone, no Gauss-Newton stage or fallback. Six seed-0 starts per config
+#: (max_iter 200): partial_min_pi 3 of 6 at the best known 38.611 in 4.6 s against 3 of 6 in
+#: 7.4 s with the default strategy; experimental best 40.56 in 8.1 s against 28.11 in 16.5 s,
+#: where the chain (25.85) wins either way
+RANDOM_START_IPOPT = {"strategy": "exact-first", "fallback": False}
 #: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
 RESTART_SPREAD = 0.15
 #: seed of the default random starts (``multistart: {seed: S}`` overrides)
@@ -156,7 +162,28 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind == "reference-chain":
         return reference_chain(problem, G, solver, options)
+    if kind == "random" and solver == "ipopt" and "strategy" not in (options or {}) \
+            and "strategy" not in problem.solver_options:
+        options = {**RANDOM_START_IPOPT, **(options or {})}
     return solve_from(problem, G, solver, options)
+
+
+def _reference_run(problem: DesignProblem, G):
+    """(the iterator's run from G, the candidate it gives ``problem``): the run is on ``problem``
+    without its peak command, which the iterator does not handle, and its answer is rechecked on
+    the whole problem (``make_result``): a candidate only when it meets the command too."""
+    if problem.peak_command is None:
+        ref = solve_from(problem, G, "reference")
+        return ref, ref
+    from .problem import make_result
+    ref = solve_from(replace(problem, peak_command=None), G, "reference")
+    if not ref.success:
+        return ref, ref
+    cand = make_result(problem, problem.loop.gains_vector(ref.gains), solver="reference",
+                       status_hint=ref.status, wall=ref.wall_time_s, iterations=ref.iterations,
+                       message=ref.message + "; rechecked with the peak command",
+                       nfev=ref.function_evaluations, extra=ref.extra)
+    return ref, cand
 
 
 def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> DesignResult:
@@ -165,18 +192,23 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
     experimental preset with the thesis set, PI 32.45 -> 127.9 with it, 25.85 without).
 
     Returns the better of the two (``pick_best``); the result names the solver that made it.
-    When the iterator finds nothing from G, ``solver`` runs from G itself instead."""
-    ref = solve_from(problem, G, "reference")
+    When the iterator finds nothing from G, ``solver`` runs from G itself instead. A peak
+    command is left out of the iterator's run and kept for the solver's (``_reference_run``):
+    the solver starts from the iterator's answer whether or not it meets the command."""
     if solver == "reference":
-        return ref
+        return solve_from(problem, G, "reference")
+    ref, cand = _reference_run(problem, G)
     chain = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s}}
+    if problem.peak_command is not None and ref.success:
+        chain["reference"]["peak_command_v"] = cand.extra.get("recheck", {}).get("peak_command_v")
+        chain["reference"]["meets_peak_command"] = cand.success
     if not ref.success:
         chain["note"] = f"the reference iterator ended {ref.status}; {solver} ran from the start itself"
         runs, cands = [solve_from(problem, G, solver, options)], []
     else:
         opts = dict(options or {})
         G_ref = problem.loop.gains_vector(ref.gains)
-        runs, cands = [], [ref]
+        runs, cands = [], ([cand] if cand.success else [])
         if solver == "ipopt":
             opts.setdefault("phase1", False)
             if "strategy" not in opts and "strategy" not in problem.solver_options:
@@ -238,9 +270,10 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
 # ---------------------------------------------------------------------- the start set
 def chain_applies(problem: DesignProblem, solver: str) -> bool:
     """Whether ``reference_chain`` can start ``solver`` on ``problem``: the reference iterator
-    handles its objective and constraints (no noise bound, no peak command) and is not the solver."""
+    handles its objective and constraints (no noise bound; a peak command it leaves to the solver,
+    ``reference_chain``) and is not the solver."""
     return solver != "reference" and problem.objective in ("sensitivity", "gain_norm") \
-        and problem.max_noise_gain is None and problem.peak_command is None
+        and problem.max_noise_gain is None
 
 
 def default_starts(problem: DesignProblem, count: int, seed: int, solver: str = "ipopt") -> list:
