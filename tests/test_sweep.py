@@ -30,3 +30,18 @@ def test_six_point_b_sweep_is_monotone_and_rechecked():
         assert pt.started_from in pt.tried
     d = res.to_json()
     assert d["key"] == "max_real" and len(d["points"]) == 6
+
+
+def test_ipopt_own_start_of_every_point_goes_through_the_reference_chain(monkeypatch):
+    # the sweep's tasks used to drop the start's kind, so IPOPT's own start never went through
+    # the reference iterator (b = 2.5 on configs/experimental.yaml: 127.87 instead of 25.85)
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    chained = []
+
+    def fake_chain(problem, G, solver, options=None):
+        chained.append(problem.max_real)
+        return ms.solve_from(problem, G, solver, {**(options or {}), "max_iter": 3})
+    monkeypatch.setattr(ms, "reference_chain", fake_chain)
+    sweep(p, "max_real", [-2.0, -2.5], solver="ipopt", executor=1)
+    assert sorted(chained) == [-2.5, -2.0]

@@ -43,8 +43,10 @@ DEFAULT_RESTARTS = 0
 #: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6); the
 #: winning runs on the shipped configs took at most 161 per stage (example, random starts)
 MULTISTART_MAX_ITER = 200
-#: IPOPT's strategy from a random start (when neither the options nor the config set one): the
-#: exact-Hessian run alone, no Gauss-Newton stage or fallback. Six seed-0 starts per config
+#: IPOPT's strategy from a random start and from a sweep neighbour's solution (when neither the
+#: options nor the config set one): the exact-Hessian run alone, no Gauss-Newton stage or fallback
+#: (a neighbour's solution is near a minimum: the 11-point b sweep's neighbour runs took 14-200
+#: iterations with it, 537-1100 with the default strategy, for the same points). Six seed-0 starts per config
 #: (max_iter 200): partial_min_pi 3 of 6 at the best known 38.611 in 4.6 s against 3 of 6 in
 #: 7.4 s with the default strategy; experimental best 40.56 in 8.1 s against 28.11 in 16.5 s,
 #: where the chain (25.85) wins either way
@@ -162,7 +164,7 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind == "reference-chain":
         return reference_chain(problem, G, solver, options)
-    if kind == "random" and solver == "ipopt" and "strategy" not in (options or {}) \
+    if kind in ("random", "neighbour") and solver == "ipopt" and "strategy" not in (options or {}) \
             and "strategy" not in problem.solver_options:
         options = {**RANDOM_START_IPOPT, **(options or {})}
     return solve_from(problem, G, solver, options)
