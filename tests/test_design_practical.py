@@ -203,3 +203,38 @@ def test_exact_share_hessian_against_finite_differences(objective):
     H, Hf = m.share_hess(x), m.share_hess_fd(x)
     assert H.shape == (3, len(x), len(x)) and np.max(np.abs(H)) > 1e-2
     assert np.max(np.abs(H - Hf)) < 1e-6 * np.max(np.abs(H))
+
+
+def test_pot_noise_gain_derivatives_recheck_and_config(tmp_path):
+    """max_pot_noise_gain: the H2 gain from pot noise to V_a, exact gradient and Hessian (central
+    differences), grows with the hub-rate gain, is rechecked, and a bad value names its key."""
+    from beamnlp.design.nlp_noise import POT, noise_gain
+    from beamnlp.design.problem import evaluate
+    from beamnlp.errors import ConfigError
+    p = problem_from_config(CONFIGS / "example.yaml")
+    assert p.max_pot_noise_gain is not None
+    G = p.loop.gains_vector({"G_sys": 1.3, "G_th": 64.2, "G_ST1": 15.0, "G_ST2": 5.5, "G_ST3": -16.1,
+                             "G_thdot": 26.5, "G_ST2dot": -47.9, "G_ST3dot": -65.5, "G_est_th": 4.9,
+                             "G_est_ST2": 4.3, "G_est_ST3": 4.7})
+    v, g, H = noise_gain(p.loop, G, hessian=True, channels=POT)
+    gf, Hf = np.zeros_like(g), np.zeros_like(H)
+    for k in range(len(G)):
+        e = np.zeros_like(G)
+        e[k] = 1e-6 * max(1.0, abs(G[k]))
+        gf[k] = (noise_gain(p.loop, G + e, channels=POT) - noise_gain(p.loop, G - e, channels=POT)) / (2 * e[k])
+        Hf[:, k] = (noise_gain(p.loop, G + e, gradient=True, channels=POT)[1]
+                    - noise_gain(p.loop, G - e, gradient=True, channels=POT)[1]) / (2 * e[k])
+    assert np.max(np.abs(g - gf)) <= 1e-6 * np.max(np.abs(g))
+    assert np.max(np.abs(H - Hf)) <= 1e-4 * np.max(np.abs(H))
+    k = p.names.index("G_thdot")
+    assert g[k] > 0                                   # more rate gain, more pot noise on V_a
+    # the recheck reports it and fails a design above the budget
+    G2 = G.copy()
+    G2[k] *= 4.0
+    d = evaluate(p, G2)
+    assert d.details["pot_noise_gain"][0] == pytest.approx(noise_gain(p.loop, G2, channels=POT))
+    assert d.details["pot_noise_gain"][0] > p.max_pot_noise_gain and "max_pot_noise_gain" in d.details["violated"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant: example\ncontroller: {structure: full}\nconstraints: {max_real: -2.5, max_pot_noise_gain: -1}\n")
+    with pytest.raises(ConfigError, match="max_pot_noise_gain"):
+        problem_from_config(bad)

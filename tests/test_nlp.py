@@ -208,7 +208,10 @@ def test_thesis_cases_feasible_and_no_worse_than_reference(cfg):
     assert r.success and ok and mr <= -2.5 + 1e-6
     assert pi == pytest.approx(r.pi)
     ref = pytest.importorskip("beamnlp.design.reference")
-    rr = ref.solve(p)
+    # the iterator does not take the pot-noise budget (configs/example.yaml): its run is the
+    # chain's, without it (the iterator's answer meets the budget, which is set just above it)
+    from dataclasses import replace
+    rr = ref.solve(replace(p, max_pot_noise_gain=None, peak_command=None))
     print(f"{cfg}: default design PI {r.pi:.4g} ({r.status}, {r.solver}), reference PI {rr.pi:.4g} ({rr.status})")
     # IPOPT made the answer (not the reference's own answer passed through) and it is lower
     assert r.solver == "ipopt" and r.pi < rr.pi

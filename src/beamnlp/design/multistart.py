@@ -170,20 +170,31 @@ def _start_task(task) -> DesignResult:
     return solve_from(problem, G, solver, options)
 
 
+#: constraints the reference iterator does not handle and the chain leaves to the solver
+SOLVER_ONLY = ("peak_command", "max_pot_noise_gain")
+
+
+def _solver_only(problem: DesignProblem) -> dict:
+    """The SOLVER_ONLY constraints ``problem`` sets (name -> value)."""
+    return {k: getattr(problem, k) for k in SOLVER_ONLY if getattr(problem, k) is not None}
+
+
 def _reference_run(problem: DesignProblem, G):
     """(the iterator's run from G, the candidate it gives ``problem``): the run is on ``problem``
-    without its peak command, which the iterator does not handle, and its answer is rechecked on
-    the whole problem (``make_result``): a candidate only when it meets the command too."""
-    if problem.peak_command is None:
+    without the constraints the iterator does not handle (``SOLVER_ONLY``: the peak command, the
+    pot-noise gain), and its answer is rechecked on the whole problem (``make_result``): a
+    candidate only when it meets those too."""
+    own = _solver_only(problem)
+    if not own:
         ref = solve_from(problem, G, "reference")
         return ref, ref
     from .problem import make_result
-    ref = solve_from(replace(problem, peak_command=None), G, "reference")
+    ref = solve_from(replace(problem, **{k: None for k in own}), G, "reference")
     if not ref.success:
         return ref, ref
     cand = make_result(problem, problem.loop.gains_vector(ref.gains), solver="reference",
                        status_hint=ref.status, wall=ref.wall_time_s, iterations=ref.iterations,
-                       message=ref.message + "; rechecked with the peak command",
+                       message=ref.message + "; rechecked with " + ", ".join(own),
                        nfev=ref.function_evaluations, extra=ref.extra)
     return ref, cand
 
@@ -195,15 +206,20 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
 
     Returns the better of the two (``pick_best``); the result names the solver that made it.
     When the iterator finds nothing from G, ``solver`` runs from G itself instead. A peak
-    command is left out of the iterator's run and kept for the solver's (``_reference_run``):
-    the solver starts from the iterator's answer whether or not it meets the command."""
+    command and a pot-noise bound are left out of the iterator's run and kept for the solver's
+    (``_reference_run``): the solver starts from the iterator's answer whether or not it meets them."""
     if solver == "reference":
         return solve_from(problem, G, "reference")
     ref, cand = _reference_run(problem, G)
     chain = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s}}
-    if problem.peak_command is not None and ref.success:
-        chain["reference"]["peak_command_v"] = cand.extra.get("recheck", {}).get("peak_command_v")
-        chain["reference"]["meets_peak_command"] = cand.success
+    if _solver_only(problem) and ref.success:
+        rc = cand.extra.get("recheck", {})
+        if problem.peak_command is not None:
+            chain["reference"]["peak_command_v"] = rc.get("peak_command_v")
+            chain["reference"]["meets_peak_command"] = cand.success
+        if problem.max_pot_noise_gain is not None:
+            chain["reference"]["pot_noise_gain"] = rc.get("pot_noise_gain")
+        chain["reference"]["meets_solver_only_constraints"] = cand.success
     if not ref.success:
         chain["note"] = f"the reference iterator ended {ref.status}; {solver} ran from the start itself"
         runs, cands = [solve_from(problem, G, solver, options)], []

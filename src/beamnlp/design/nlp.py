@@ -12,6 +12,7 @@ norm, see below). Bounds: ``gains.bounds`` and G_est_* >= 1e-3 (a stable estimat
                |Im lambda_low| >= min_imag_lowest  the lowest-frequency pair (tracked from the run's start)
                B1 G_sys G_th G_pot >= min_stiffness
                H2(strain noise -> V_a) <= max_noise_gain      on every plant
+               H2(pot noise -> V_a) <= max_pot_noise_gain      on every plant (exact Hessian)
 
 Formulations (``solver_options: {formulation: ...}``; docs/nlp.md has the measurements):
 
@@ -52,7 +53,7 @@ import numpy as np
 
 from .nlp_callbacks import NumpyCallback
 from .nlp_model import NLPModel
-from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 from .problem import DesignProblem, make_result
 
 log = logging.getLogger(__name__)
@@ -356,6 +357,17 @@ class _Builder:
             r.parts.append(cb(x))
             r.lbg += [-np.inf] * npl
             r.ubg += [problem.max_noise_gain] * npl
+        if problem.max_pot_noise_gain is not None:
+            # the pot's noise gain has exact Hessians (``noise_gain(..., hessian=True)``): the NLP
+            # keeps its exact-Hessian mode with this row
+            npl = len(problem.loops)
+            cb = NumpyCallback("pot_noise", nx, npl, lambda v: m.pot_noise(v)[0], lambda v: m.pot_noise(v)[1],
+                               m.pot_noise_hess if r.exact else None)
+            self.keep.append(cb)
+            r.callbacks = True
+            r.parts.append(cb(x))
+            r.lbg += [-np.inf] * npl
+            r.ubg += [problem.max_pot_noise_gain] * npl
 
     def _objective_expr(self, r, x, s_var, stiff, reg):
         """The objective: s (best_max_real), the phase-1 penalty, log PI, gain norm or -stiffness."""
@@ -800,6 +812,10 @@ def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     if ok and problem.max_noise_gain is not None:
         om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
         ok = all(noise_gain(lp, G, om) <= problem.max_noise_gain * (1 + 1e-6) + tol for lp in problem.loops)
+    if ok and problem.max_pot_noise_gain is not None:
+        om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
+        ok = all(noise_gain(lp, G, om, channels=POT) <= problem.max_pot_noise_gain * (1 + 1e-6) + tol
+                 for lp in problem.loops)
     return ok
 
 
@@ -901,6 +917,8 @@ def _solve(problem: DesignProblem, **options):
         extra.update(more)
     if problem.max_noise_gain is not None:
         extra["noise_gain"] = [noise_gain(lp, best.G, o.noise_bandwidth) for lp in problem.loops]
+    if problem.max_pot_noise_gain is not None:
+        extra["pot_noise_gain"] = [noise_gain(lp, best.G, o.noise_bandwidth, channels=POT) for lp in problem.loops]
     wall = time.perf_counter() - t0
     return make_result(problem, best.G, solver="ipopt", status_hint=hint, wall=wall,
                        iterations=best.iterations_all, message=message, nfev=totals.nfev,

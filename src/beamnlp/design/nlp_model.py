@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, modal_second, sensitivity, third_derivatives
-from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 
 
 def _clusters(lam, tol=1e-6):
@@ -561,3 +561,21 @@ class NLPModel:
                 jac.append(g[self.free])
             self._cache["noise"] = (np.array(vals), np.array(jac))
         return self._cache["noise"]
+
+    def pot_noise(self, x):
+        """(H2 gain, d/dx) from potentiometer noise to V_a on every plant (one row per plant)."""
+        G = self._point(x)
+        if "pot_noise" not in self._cache:
+            vals, jac, hess = [], [], []
+            for lp in self.loops:
+                v, g, H = noise_gain(lp, G, self.omega_n, hessian=True, channels=POT)
+                vals.append(v)
+                jac.append(g[self.free])
+                hess.append(H[np.ix_(self.free, self.free)])
+            self._cache["pot_noise"] = (np.array(vals), np.array(jac), np.array(hess))
+        return self._cache["pot_noise"][:2]
+
+    def pot_noise_hess(self, x):
+        """(plants, nx, nx): exact Hessians of ``pot_noise`` (``noise_gain(..., hessian=True)``)."""
+        self.pot_noise(x)
+        return np.nan_to_num(self._cache["pot_noise"][2])

@@ -49,16 +49,22 @@ from scipy.linalg.lapack import dtrsyl
 NOISE_BANDWIDTH_RAD_S = 2 * np.pi * 100.0
 
 STRAIN = ("ST1", "ST2", "ST3")
+#: the hub potentiometer: ``max_pot_noise_gain`` bounds the H2 gain from its noise to V_a (the
+#: same first-order sensor model; the hub-rate estimate differentiates it, so this gain grows
+#: with the rate gain G_thdot, which no strain or command limit bounds on the example preset)
+POT = ("Thm",)
 
 
-def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S):
-    """(A_a, B_a, C_a) of the noise-to-V_a system described in the module docstring."""
+def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, channels=STRAIN):
+    """(A_a, B_a, C_a) of the noise-to-V_a system described in the module docstring, the noise
+    on ``channels`` (the strain channels by default; ``POT`` for the potentiometer)."""
     G = np.asarray(G, dtype=float)
+    channels = tuple(channels)
     s = loop.structure
     p = loop.plant
     n = p.n
     N = loop.n_states
-    ns = len(STRAIN)
+    ns = len(channels)
     Na = N + ns
     Minv_b = loop._mb
     A = np.zeros((Na, Na))
@@ -71,20 +77,20 @@ def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S):
     C[0, :N] = loop.va_row(G)[0]           # V_a = G_sys (r - GP m - GV w [+ G_int x_I]) on the state
     lowpass = getattr(s, "lowpass", ())
     for j, ch in enumerate(s.position):
-        if ch in STRAIN and ch in lowpass:
+        if ch in channels and ch in lowpass:
             # low-passed channel: the noise enters the filter x' = G_lp (m + n - x), not V_a
-            c = STRAIN.index(ch)
+            c = channels.index(ch)
             k = lowpass.index(ch)
             row = 2 * n + len(s.rate) + (1 if getattr(s, "integral", False) else 0) + k
             A[row, N + c] += G[loop.i_lp[k]]
-        elif ch in STRAIN:
-            c = STRAIN.index(ch)
+        elif ch in channels:
+            c = channels.index(ch)
             gj = G[loop.i_pos[j]]
             A[n:2 * n, N + c] += -gs * gj * Minv_b
             C[0, N + c] += -gs * gj
     for j, ch in enumerate(s.rate):
-        if ch in STRAIN:
-            c = STRAIN.index(ch)
+        if ch in channels:
+            c = channels.index(ch)
             g0 = G[loop.i_est[j]]
             A[2 * n + j, N + c] += -g0 * omega_n
             B[2 * n + j, c] += g0 * omega_n
@@ -96,14 +102,14 @@ class _Poly:
     + 1/2 sum_kl H_kl G_k G_l for the three matrices (stacked as one flat vector), identified
     from ``noise_system`` at 0, e_k, 2 e_k and e_k + e_l."""
 
-    def __init__(self, loop, omega_n: float):
+    def __init__(self, loop, omega_n: float, channels=STRAIN):
         ng = loop.n_gains
-        A, B, C = noise_system(loop, np.zeros(ng), omega_n)
+        A, B, C = noise_system(loop, np.zeros(ng), omega_n, channels)
         self.shapes = (A.shape, B.shape, C.shape)
         self.sizes = np.cumsum([0, A.size, B.size, C.size])
 
         def f(G):
-            return np.concatenate([m.ravel() for m in noise_system(loop, G, omega_n)])
+            return np.concatenate([m.ravel() for m in noise_system(loop, G, omega_n, channels)])
 
         eye = np.eye(ng)
         c = f(np.zeros(ng))
@@ -141,11 +147,11 @@ class _Poly:
 _POLY: dict = {}
 
 
-def _poly(loop, omega_n: float) -> _Poly:
-    key = (id(loop), float(omega_n))
+def _poly(loop, omega_n: float, channels=STRAIN) -> _Poly:
+    key = (id(loop), float(omega_n), tuple(channels))
     p = _POLY.get(key)
     if p is None:
-        p = _POLY[key] = _Poly(loop, omega_n)
+        p = _POLY[key] = _Poly(loop, omega_n, channels)
         weakref.finalize(loop, _POLY.pop, key, None)
     return p
 
@@ -172,8 +178,9 @@ class _Lyap:
 
 
 def noise_gain(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, gradient: bool = False,
-               hessian: bool = False):
-    """H2 gain (V RMS per V/sqrt(Hz)) from strain noise to V_a; with ``gradient``, also d/dG;
+               hessian: bool = False, channels=STRAIN):
+    """H2 gain (V RMS per V/sqrt(Hz)) from the noise on ``channels`` (strain by default, ``POT``:
+    the potentiometer) to V_a; with ``gradient``, also d/dG;
     with ``hessian``, also d2/dG2 (then the gradient too): (value, grad) or (value, grad, hess).
 
     Returns ``inf`` (and NaN derivatives) when the closed loop is not asymptotically stable
@@ -191,7 +198,7 @@ def noise_gain(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, gradient: bool =
 
     if not np.all(np.isfinite(G)):
         return unstable()
-    P = _poly(loop, omega_n)
+    P = _poly(loop, omega_n, channels)
     (A, B, C), (dA, dB, dC) = P.at(G)
     L = _Lyap(A)
     if not L.max_real < 0:

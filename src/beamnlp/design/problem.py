@@ -14,6 +14,7 @@ constraints:
   min_imag_lowest: 3.0           # the lowest-frequency oscillatory pair keeps |Im lambda| >= this (rad/s)
   min_stiffness: 1.0             # own: B1 G_sys G_th G_pot >= this (lb in / rad)
   max_noise_gain: 0.1            # own: H2 gain from strain noise to V_a (V per V/sqrt(Hz))
+  max_pot_noise_gain: 3400.0     # own: H2 gain from pot noise to V_a (same units, nlp_noise.POT)
   peak_command: {manoeuvre: slew, v_max: 10.0}   # own: |V_a| <= v_max in that response (nlp_peak.py)
 objective: sensitivity           # sensitivity | gain_norm | stiffness (own: maximise stiffness)
 solver: ipopt                    # ipopt | reference | scipy
@@ -64,6 +65,8 @@ class DesignProblem:
     start: dict | None = None
     min_stiffness: float | None = None
     max_noise_gain: float | None = None
+    #: H2 gain from potentiometer noise to V_a <= this, on every plant (``nlp_noise.POT``)
+    max_pot_noise_gain: float | None = None
     multistart: int = 0
     seed: int = 0
     #: the config gave ``multistart:`` (then ``beamnlp design`` uses its count, else its default)
@@ -236,6 +239,14 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
         details["noise_gain"] = ng
         if max(ng) > problem.max_noise_gain * (1 + 1e-6) + tol:
             ok = False
+    if problem.max_pot_noise_gain is not None:
+        from .nlp_noise import POT, noise_gain
+
+        pg = [float(noise_gain(lp, G, channels=POT)) for lp in problem.loops]
+        details["pot_noise_gain"] = pg
+        if max(pg) > problem.max_pot_noise_gain * (1 + 1e-6) + tol:
+            ok = False
+            details.setdefault("violated", []).append("max_pot_noise_gain")
     if problem.peak_command is not None:
         from .nlp_peak import peak_command_v
 
@@ -444,13 +455,13 @@ def problem_from_config(path: str | Path, solver_override: str | None = None) ->
     opts = data.get("solver_options", {}) or {}
     from .options_check import check_solver_options
     check_solver_options(opts, ctx.sub("solver_options"))
-    min_stiffness, max_noise_gain = _gain_constraints(cons, cc)
+    min_stiffness, max_noise_gain, max_pot_noise_gain = _gain_constraints(cons, cc)
     count, seed = _multistart(ms, mc)
     return DesignProblem(
         loops=loops, max_real=max_real, estimator_window=win, min_imag_lowest=min_imag, objective=objective, solver=solver,
         fixed=fixed, bounds=bounds, start=start,
         min_stiffness=min_stiffness, max_noise_gain=max_noise_gain,
-        multistart=count, seed=seed,
+        max_pot_noise_gain=max_pot_noise_gain, multistart=count, seed=seed,
         multistart_set="multistart" in data and "count" in ms,
         solver_options=opts, source=str(path), prefilter=prefilter,
         peak_command=_peak_command(cons.get("peak_command"), cc.sub("peak_command")))
@@ -489,7 +500,7 @@ def _constraints_section(data: dict, ctx: Ctx):
         cons = dict(cons)
         allow_nn = as_bool(cons.pop("allow_nonnegative_max_real"), cc.sub("allow_nonnegative_max_real"))
     check_keys(cons, {"max_real", "estimator_window", "min_imag_lowest", "min_stiffness", "max_noise_gain",
-                      "peak_command"}, cc)
+                      "max_pot_noise_gain", "peak_command"}, cc)
     return cons, cc, allow_nn
 
 
@@ -513,9 +524,11 @@ def _spectral_constraints(cons: dict, cc: Ctx, structure: Structure, allow_nn: b
 
 
 def _gain_constraints(cons: dict, cc: Ctx):
-    """The constraints on the gains themselves: (min_stiffness, max_noise_gain), each or None."""
+    """The constraints on the gains themselves: (min_stiffness, max_noise_gain,
+    max_pot_noise_gain), each or None."""
     return (as_float(cons.get("min_stiffness"), cc.sub("min_stiffness"), allow_none=True),
-            as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0, allow_none=True))
+            as_float(cons.get("max_noise_gain"), cc.sub("max_noise_gain"), min=0.0, allow_none=True),
+            as_float(cons.get("max_pot_noise_gain"), cc.sub("max_pot_noise_gain"), min=0.0, allow_none=True))
 
 
 def _solver(data: dict, ctx: Ctx, solver_override: str | None) -> str:

@@ -803,6 +803,10 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
         return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0,
                            message="max_noise_gain is not supported by the reference iterator")
+    if problem.max_pot_noise_gain is not None:
+        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                           wall=time.perf_counter() - t0, iterations=0,
+                           message="max_pot_noise_gain is not supported by the reference iterator (use ipopt)")
     if problem.peak_command is not None:
         return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
                            wall=time.perf_counter() - t0, iterations=0,

@@ -91,6 +91,9 @@ def _constraint_list(problem, m, nz: int, stiff, gain_norm: bool) -> list:
             lambda z: stiff.grad(z).reshape(1, -1))
     if problem.max_noise_gain is not None:
         add(lambda z: problem.max_noise_gain - m.noise(z[:nx])[0], lambda z: -pad(m.noise(z[:nx])[1], nz))
+    if problem.max_pot_noise_gain is not None:
+        add(lambda z: problem.max_pot_noise_gain - m.pot_noise(z[:nx])[0],
+            lambda z: -pad(m.pot_noise(z[:nx])[1], nz))
     if gain_norm:
         E = np.hstack([-np.eye(nx), np.eye(nx)])
         F = np.hstack([np.eye(nx), np.eye(nx)])

@@ -36,7 +36,8 @@ from .problem import DesignProblem, DesignResult, make_result
 log = logging.getLogger(__name__)
 
 #: +1: a larger value is looser; -1: a smaller value is looser
-LOOSER = {"max_real": +1, "max_noise_gain": +1, "min_stiffness": -1, "min_imag_lowest": -1}
+LOOSER = {"max_real": +1, "max_noise_gain": +1, "max_pot_noise_gain": +1, "min_stiffness": -1,
+          "min_imag_lowest": -1}
 
 
 @dataclass
