@@ -238,3 +238,28 @@ def test_pot_noise_gain_derivatives_recheck_and_config(tmp_path):
     bad.write_text("plant: example\ncontroller: {structure: full}\nconstraints: {max_real: -2.5, max_pot_noise_gain: -1}\n")
     with pytest.raises(ConfigError, match="max_pot_noise_gain"):
         problem_from_config(bad)
+
+
+def test_kkt_certificate_counts_the_active_peak_command_samples():
+    """A design whose peak command binds is a KKT point only with the peak rows: the independent
+    test (kkt.kkt_check) includes the active samples, so IPOPT's certified answer stays
+    ``optimal``; without them the same point fails the test."""
+    from beamnlp.config import Ctx
+    from beamnlp.design.kkt import kkt_check
+    from beamnlp.design.multistart import reference_chain, solve_from
+    from beamnlp.design.nlp_peak import parse_peak_command, peak_command_v
+    base = problem_from_config(CONFIGS / "thesis" / "experimental_sensitivity.yaml")
+    ref = solve_from(base, base.start_vector(), "reference")
+    pc0 = parse_peak_command({"manoeuvre": "slew", "v_max": 1e6, "horizon_s": 0.3, "step_s": 0.01}, Ctx("t"))
+    pk = peak_command_v(base.loop, base.loop.gains_vector(ref.gains), pc0)
+    p = replace(base, peak_command={**pc0, "v_max": 0.8 * pk})
+    r = reference_chain(p, p.start_vector(), "ipopt", {"max_iter": 200})
+    assert r.success
+    G = p.loop.gains_vector(r.gains)
+    assert peak_command_v(p.loop, G, p.peak_command) == pytest.approx(p.peak_command["v_max"], rel=1e-4)
+    with_rows = kkt_check(p, G, 100.0)
+    without = kkt_check(replace(p, peak_command=None), G, 100.0)
+    assert with_rows.n_active > without.n_active
+    assert with_rows.residual < without.residual
+    if r.status == "optimal":                 # IPOPT's test and the independent one agree
+        assert with_rows.certified

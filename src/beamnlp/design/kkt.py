@@ -11,7 +11,9 @@ one, computed here from the returned gains alone (nothing of the solver's state 
   (on every plant), the estimator eigenvalues within ``ACTIVE_TOL`` of a window edge, the
   lowest pair's |Im lambda| within ``ACTIVE_TOL`` of ``min_imag_lowest``, the stiffness floor,
   the noise H2 gain of every plant within ``ACTIVE_TOL`` (relative) of ``max_noise_gain``
-  (its exact gradient from ``nlp_noise.noise_gain``), and the gain bounds within
+  (its exact gradient from ``nlp_noise.noise_gain``; the pot's, ``max_pot_noise_gain``, too), the
+  peak-command samples within ``ACTIVE_TOL`` (relative) of ``v_max`` (the NLP's rows of
+  ``nlp_peak``, differentiated by CasADi), and the gain bounds within
   ``ACTIVE_TOL`` (relative) of a bound;
 * stationarity: multipliers mu >= 0 by non-negative least squares for
   grad f + sum_i mu_i grad c_i = 0 (c_i <= 0 the active constraints), over the free gains
@@ -84,7 +86,7 @@ def kkt_check(problem: DesignProblem, G, gain_bound: float | None = None, *,
     grads, grad_f, why = _spectral_rows(problem, G, split_window)
     if why:
         return KKTCheck(False, np.nan, 0, len(free), why)
-    why = _noise_rows(problem, G, grads)
+    why = _noise_rows(problem, G, grads) or _peak_rows(problem, G, grads)
     if why:
         return KKTCheck(False, np.nan, len(grads), len(free), why)
     loop = problem.loop
@@ -194,6 +196,30 @@ def _noise_rows(problem: DesignProblem, G, grads: list) -> str:
                 if not np.all(np.isfinite(g)):
                     return "non-finite noise-gain gradient"
                 grads.append(np.asarray(g, dtype=float))
+    return ""
+
+
+def _peak_rows(problem: DesignProblem, G, grads: list) -> str:
+    """Append the gradient of every active peak-command sample (|V_a(t_k)| <= v_max along the
+    manoeuvre's linear response, ``nlp_peak``: the NLP's own rows, their Jacobian by CasADi's AD)
+    to ``grads``; a reason when one is not finite."""
+    pc = problem.peak_command
+    if pc is None:
+        return ""
+    import casadi as ca
+
+    from .nlp_peak import V_MARGIN, response_function
+    f = response_function(problem.loop, pc, G)
+    Gs = ca.MX.sym("G", len(G))
+    jf = ca.Function("peak_jac", [Gs], [f(Gs), ca.jacobian(f(Gs), Gs)])
+    u, J = (np.asarray(m, dtype=float) for m in jf(np.asarray(G, dtype=float)))
+    u = u.ravel()
+    v = float(pc["v_max"]) * (1.0 - V_MARGIN)
+    tol = ACTIVE_TOL * max(1.0, v)
+    for k in np.flatnonzero(np.abs(u) >= v - tol):
+        if not np.all(np.isfinite(J[k])):
+            return "non-finite peak-command gradient"
+        grads.append(np.sign(u[k]) * J[k])
     return ""
 
 
