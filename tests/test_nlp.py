@@ -475,3 +475,30 @@ def test_ipopt_on_the_thesis_set_rechecks_and_is_not_called_optimal_on_a_subwind
     assert det["lowest_pair_imag"] >= p.min_imag_lowest - 1e-6
     assert min(det["estimator_shares"]) > 0.5
     assert all(-55 - 1e-6 <= e <= -35 + 1e-6 for e in det["estimator_eigs"])
+
+
+def test_value_only_rows_equal_the_rows_values_bit_for_bit():
+    """Trial points of IPOPT's line search get the window, share and floor values without any
+    eigenvector derivative (``window_values``, ``share_values``, ``imag_value``): the same
+    numbers as the rows' values, whichever is asked first at a point."""
+    from beamnlp.design.nlp import free_gains
+    from beamnlp.design.nlp_model import NLPModel
+    from beamnlp.design.problem import problem_from_config
+    p = problem_from_config("configs/thesis/experimental_sensitivity.yaml")
+    free, G0, _ = free_gains(p)
+    rng = np.random.default_rng(3)
+    for first in ("values", "rows"):
+        m = NLPModel(p, free, G0)
+        m.reset_tracking()
+        for _ in range(3):
+            x = G0[free] * (1 + 0.3 * rng.standard_normal(len(free)))
+            if first == "values":
+                vals = (m.window_values(x), m.share_values(x), m.imag_value(x))
+                assert "share" not in m._cache and ("At_free", 0) not in m._cache   # no derivatives made
+                rows = (m.window_rows(x)[0], m.share_rows(x)[0], m.imag_rows(x)[0])
+            else:
+                rows = (m.window_rows(x)[0], m.share_rows(x)[0], m.imag_rows(x)[0])
+                vals = (m.window_values(x), m.share_values(x), m.imag_value(x))
+            for a, b in zip(vals, rows):
+                assert np.array_equal(a, b)
+            m.commit(x)

@@ -302,7 +302,7 @@ class _Builder:
         problem, m, nx = self.problem, self.model, self.model.nx
         if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
-            cb = NumpyCallback("window", nx, nw, lambda v: m.window_rows(v)[0], lambda v: m.window_rows(v)[1],
+            cb = NumpyCallback("window", nx, nw, m.window_values, lambda v: m.window_rows(v)[1],
                                m.window_hess if r.exact else None)
             self.keep.append(cb)
             r.callbacks = True
@@ -311,7 +311,7 @@ class _Builder:
             r.lbg += wl
             r.ubg += wh
             # ... and each keeps more than half of its participation in the estimator states
-            cb = NumpyCallback("share", nx, nw, lambda v: m.share_rows(v)[0], lambda v: m.share_rows(v)[1],
+            cb = NumpyCallback("share", nx, nw, m.share_values, lambda v: m.share_rows(v)[1],
                                m.share_hess if r.exact else None)
             self.keep.append(cb)
             r.parts.append(cb(x))
@@ -322,7 +322,7 @@ class _Builder:
         """|Im lambda| of the lowest-frequency pair >= min_imag_lowest."""
         problem, m, nx = self.problem, self.model, self.model.nx
         if problem.min_imag_lowest is not None:
-            cb = NumpyCallback("imag_low", nx, 1, lambda v: m.imag_rows(v)[0], lambda v: m.imag_rows(v)[1],
+            cb = NumpyCallback("imag_low", nx, 1, m.imag_value, lambda v: m.imag_rows(v)[1],
                                m.imag_hess if r.exact else None)
             self.keep.append(cb)
             r.callbacks = True

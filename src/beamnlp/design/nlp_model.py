@@ -426,6 +426,11 @@ class NLPModel:
         slots = self._est_slots(x)
         return vals[slots], jac[slots]
 
+    def window_values(self, x):
+        """The values of ``window_rows`` only (a line-search trial point needs nothing more): no
+        eigenvector products, the same numbers."""
+        return self.eig_values(x)[self._est_slots(x)]
+
     def _est_slots(self, x):
         from .problem import estimator_eigenvalues
         self.eig_values(x)
@@ -457,6 +462,26 @@ class NLPModel:
                 jac.append(g)
             self._cache["share"] = (np.array(vals), np.array(jac).reshape(len(vals), self.nx))
         return self._cache["share"]
+
+    def share_values(self, x):
+        """The values of ``share_rows`` only (trial points): the shares of the estimator
+        eigenvalues from the eigenvectors alone, with the operations of ``_share_and_grad``."""
+        G, specs = self._spectra(x)
+        if "share" in self._cache:
+            return self._cache["share"][0]
+        if "share_v" not in self._cache:
+            spec = specs[0]
+            slots = self._est_slots(x)
+            order = self._cache["order"][0]
+            mask = np.zeros(len(spec.values), dtype=bool)
+            mask[self.loops[0].estimator_state_slice()] = True
+            vals = []
+            for sl in slots:
+                j = int(order[sl])
+                a = np.abs(spec.left[j] * spec.right[:, j])
+                vals.append(float(a[mask].sum()) / float(a.sum()))
+            self._cache["share_v"] = np.array(vals)
+        return self._cache["share_v"]
 
     def share_hess(self, x):
         """(n_est, nx, nx): exact Hessians of ``share_rows`` (``_share_hessians``).
@@ -541,6 +566,14 @@ class NLPModel:
             d = sg * self._At_free(0)[:, j, j].imag
             self._cache["imag"] = (np.array([v]), np.asarray(d, dtype=float).reshape(1, self.nx))
         return self._cache["imag"]
+
+    def imag_value(self, x):
+        """The value of ``imag_rows`` only (trial points)."""
+        G, specs = self._spectra(x)
+        if "imag" in self._cache:
+            return self._cache["imag"][0]
+        _, j, _ = self._low(x)
+        return np.array([abs(specs[0].values[j].imag)])
 
     def imag_hess(self, x):
         """(1, nx, nx): exact Hessian of ``imag_rows`` (second eigenvalue derivatives)."""
