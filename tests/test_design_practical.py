@@ -263,3 +263,21 @@ def test_kkt_certificate_counts_the_active_peak_command_samples():
     assert with_rows.residual < without.residual
     if r.status == "optimal":                 # IPOPT's test and the independent one agree
         assert with_rows.certified
+
+
+def test_example_default_design_is_held_by_the_pot_noise_budget_not_a_gain_bound(tmp_path, capsys):
+    """configs/example.yaml: min PI used to put G_thdot on the solver's bound 100; with the
+    pot-noise budget the design is off every gain bound, the budget binds, and the summary says
+    so (the reference chain alone: ``--starts 0``)."""
+    from beamnlp.design.nlp_noise import POT, noise_gain
+    out = tmp_path / "ex.json"
+    rc = main(["design", str(CONFIGS / "example.yaml"), "--starts", "0", "--workers", "1", "--json", str(out)])
+    d = json.loads(out.read_text())
+    assert rc == 0 and d["status"] in ("optimal", "feasible")
+    p = problem_from_config(CONFIGS / "example.yaml")
+    G = p.loop.gains_vector(d["gains"])
+    assert d["bound_active"] == [] and np.max(np.abs(G)) < 99.0
+    pot = noise_gain(p.loop, G, channels=POT)                 # recomputed here
+    assert pot == pytest.approx(p.max_pot_noise_gain, rel=1e-4)
+    assert np.max(np.linalg.eigvals(p.loop.A(G)).real) <= p.max_real + 1e-6
+    assert "pot-noise gain: " in capsys.readouterr().out

@@ -64,9 +64,28 @@ def run(args) -> int:
         print(f"  {k:10s} {v:.6g}" if v is not None else f"  {k:10s} -")
     if res.bound_active:
         print(f"on a gain bound: {', '.join(res.bound_active)} (the bound, not the constraints, sets it)")
+    for line in _limits(problem, res):
+        print(line)
     if args.json:
         write_json(args.json, res.to_json())
     return 0 if res.success else 1
+
+
+def _limits(problem, res) -> list:
+    """One line per configured physical limit of the design (the noise gains, the peak command):
+    its value at the returned gains (the recheck's) against the limit, and whether it binds."""
+    rc = res.extra.get("recheck", {}) if res.extra else {}
+    rows = []
+    for key, what, limit in (("noise_gain", "strain-noise gain", problem.max_noise_gain),
+                             ("pot_noise_gain", "pot-noise gain", problem.max_pot_noise_gain),
+                             ("peak_command_v", "peak command (V)", (problem.peak_command or {}).get("v_max"))):
+        v = rc.get(key)
+        if limit is None or v is None:
+            continue
+        v = max(v) if isinstance(v, list) else v
+        binds = v >= limit * (1 - 1e-4)
+        rows.append(f"{what}: {v:.6g} of {limit:g}" + (" (on its limit: it sets the design)" if binds else ""))
+    return rows
 
 
 def _f(v):
