@@ -502,3 +502,33 @@ def test_value_only_rows_equal_the_rows_values_bit_for_bit():
             for a, b in zip(vals, rows):
                 assert np.array_equal(a, b)
             m.commit(x)
+
+
+def test_resplit_window_moves_inner_edges_to_the_midpoints_between_estimator_poles():
+    """A pole on an inner sub-window edge (a restriction of the formulation, not of the problem)
+    gets new sub-windows with the inner edges midway between neighbouring poles; a point with
+    every pole strictly inside its sub-window (or only on the outer window) gets none."""
+    from beamnlp.design.nlp import resplit_window
+    from beamnlp.design.nlp_model import NLPModel
+    from beamnlp.design.problem import estimator_window_eigs
+    from beamnlp.spectral.eigen import eigen
+    p = problem_from_config("configs/example.yaml")
+    # the example's design before the re-split: poles -35 (outer edge), -48.333 (inner edge), -54.59
+    G = p.loop.gains_vector({"G_sys": 1.0, "G_th": 64.2115, "G_ST1": 15.0451, "G_ST2": 5.46706,
+                             "G_ST3": -16.112, "G_thdot": 26.4774, "G_ST2dot": -47.8843,
+                             "G_ST3dot": -65.5358, "G_est_th": 4.91165, "G_est_ST2": 4.29573,
+                             "G_est_ST3": 4.71175})
+    r = sorted(estimator_window_eigs(p.loop, eigen(p.loop.A(G))), reverse=True)
+    equal = NLPModel.window_bounds(p.estimator_window, 3)
+    # move the inner edge onto the middle pole, as IPOPT leaves it
+    cur = ([equal[0][0], r[1], equal[0][2]], [equal[1][0], equal[1][1], r[1]])
+    new = resplit_window(p, G, cur)
+    assert new is not None
+    lows, highs = new
+    assert highs[0] == cur[1][0] and lows[-1] == cur[0][-1]            # the outer window is kept
+    assert lows[0] == highs[1] == pytest.approx(0.5 * (r[0] + r[1]))
+    assert lows[1] == highs[2] == pytest.approx(0.5 * (r[1] + r[2]))
+    for k in range(3):
+        assert lows[k] <= r[k] <= highs[k]
+    # every pole inside its sub-window: nothing to re-split
+    assert resplit_window(p, G, new) is None

@@ -300,6 +300,7 @@ class _Builder:
     def _window_rows(self, r, x):
         """The estimator window and the share rule (docs/formats.md section 2)."""
         problem, m, nx = self.problem, self.model, self.model.nx
+        self.window_slice = None
         if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
             cb = NumpyCallback("window", nx, nw, m.window_values, lambda v: m.window_rows(v)[1],
@@ -307,6 +308,7 @@ class _Builder:
             self.keep.append(cb)
             r.callbacks = True
             r.parts.append(cb(x))
+            self.window_slice = slice(len(r.lbg), len(r.lbg) + nw)
             wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
             r.lbg += wl
             r.ubg += wh
@@ -513,13 +515,18 @@ class _Builder:
         return [np.array([Lm[i, j] for i, j in idx]), np.array([Rm[i, j] for i, j in idx])]
 
     # ------------------------------------------------------------ run
-    def run(self, G_start, max_real=None):
+    def run(self, G_start, max_real=None, window=None):
         """One IPOPT run from G_start: dict with x (free gains), G, ret, iterations, time.
 
-        ``max_real`` replaces the problem's bound on the eigenvalue rows (continuation)."""
+        ``max_real`` replaces the problem's bound on the eigenvalue rows (continuation);
+        ``window`` = (lows, highs) the estimator sub-windows (``resplit_window``)."""
         ubg = self.ubg.copy()
+        lbg = self.lbg
         if max_real is not None and self.eig_slice is not None:
             ubg[self.eig_slice] = max_real
+        if window is not None and self.window_slice is not None:
+            lbg = self.lbg.copy()
+            lbg[self.window_slice], ubg[self.window_slice] = window
         x0 = self.x0(G_start)
         nxg = self.model.nx
         x0[:nxg] = np.clip(_undegenerate(self.model, x0[:nxg]), self.lbx[:nxg], self.ubx[:nxg])
@@ -530,7 +537,7 @@ class _Builder:
         t0 = time.perf_counter()
         ev0 = self.model.evals
         try:
-            sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=ubg)
+            sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
             stats = self.solver.stats()
             t_eval = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp"))
             X = np.asarray(sol["x"]).ravel()
@@ -545,7 +552,7 @@ class _Builder:
         self.model.on_iterate = None
         self._best = self._best_checked()
         xg = X[:self.model.nx]
-        viol = self._violation(g, ubg)
+        viol = self._violation(g, ubg, lbg)
         return IpoptRun(x=xg, G=self.model.embed(xg), f=f, ret=ret, iterations=iters, time=wall,
                         t_eval=min(t_eval, wall), violation=viol, nfev=self.model.evals - ev0,
                         s=float(X[self.model.nx]) if self.minimise_max_real else None,
@@ -582,11 +589,12 @@ class _Builder:
                 return (f, G)
         return None
 
-    def _violation(self, g, ubg=None):
+    def _violation(self, g, ubg=None, lbg=None):
         if not np.all(np.isfinite(g)):
             return np.inf
         ubg = self.ubg if ubg is None else ubg
-        v = np.maximum(self.lbg - g, 0.0) + np.maximum(g - ubg, 0.0)
+        lbg = self.lbg if lbg is None else lbg
+        v = np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0)
         return float(np.max(v)) if len(v) else 0.0
 
 
@@ -969,6 +977,59 @@ class _Totals:
     t_evals: float = 0.0
 
 
+#: at most this many re-splits of the estimator sub-windows after a run (``resplit_window``)
+RESPLIT_ROUNDS = 3
+#: an estimator pole this close (1/s) to an inner sub-window edge sits on it
+EDGE_TOL = 1e-5
+
+
+def resplit_window(problem: DesignProblem, G, current):
+    """New estimator sub-windows when an estimator pole of G sits on an inner edge of
+    ``current`` = (lows, highs) (rightmost sub-window first), else None.
+
+    The window is split into one sub-window per estimator pole so that the poles cannot pass
+    each other and merge into a pair (``NLPModel.window_bounds``). An inner edge is a
+    restriction of the formulation, not of the problem: a pole on one is not at a KKT point of
+    the problem (kkt.kkt_check), and IPOPT stops there. The new inner edges are the midpoints
+    between neighbouring poles, so every pole starts inside its own sub-window again and the
+    run can go on from G; None when two poles are already within 1e-3 1/s (they would merge)."""
+    from .problem import estimator_window_eigs
+    from ..spectral.eigen import eigen
+    lows, highs = (list(map(float, v)) for v in current)
+    n = len(lows)
+    if n < 2:
+        return None
+    r = sorted(estimator_window_eigs(problem.loop, eigen(problem.loop.A(G))), reverse=True)[:n]
+    if len(r) < n:
+        return None
+    on_inner = any(abs(r[k] - highs[k]) < EDGE_TOL for k in range(1, n)) or \
+        any(abs(r[k] - lows[k]) < EDGE_TOL for k in range(n - 1))
+    if not on_inner or min(r[k] - r[k + 1] for k in range(n - 1)) < 1e-3:
+        return None
+    mids = [0.5 * (r[k] + r[k + 1]) for k in range(n - 1)]
+    return [*mids, lows[-1]], [highs[0], *mids]
+
+
+def _resplit_runs(problem, main, r):
+    """Up to RESPLIT_ROUNDS runs of ``main`` from the best run's point with re-split estimator
+    sub-windows (``resplit_window``), each kept when it is feasible and lowers the objective."""
+    if main.window_slice is None or not r.feasible or not np.all(np.isfinite(r.G)):
+        return r, []
+    cur = NLPModel.window_bounds(problem.estimator_window, main.window_slice.stop - main.window_slice.start)
+    tries = []
+    for k in range(RESPLIT_ROUNDS):
+        new = resplit_window(problem, r.G, cur)
+        if new is None:
+            break
+        rr = _assess(problem, main, main.run(r.G, window=new))
+        rr.label = f"estimator sub-windows re-split {k + 1}"
+        tries.append(rr)
+        if not (rr.feasible and np.isfinite(rr.f) and rr.f < r.f - 1e-9 * max(1.0, abs(r.f))):
+            break
+        r, cur = rr, new
+    return r, tries
+
+
 def _run_start(problem, o: IpoptOptions, main, pre, alt_builder, si: int, G0, totals: _Totals) -> IpoptRun:
     """Phase 1 (when needed) and the strategy's phase-2 runs from start ``si``: the start's best
     run, with the phases that led there and their totals; ``totals`` gathers them too."""
@@ -978,6 +1039,9 @@ def _run_start(problem, o: IpoptOptions, main, pre, alt_builder, si: int, G0, to
         phases.append(r1)
     r, tries = _strategy_runs(problem, main, pre, Gs, o.strategy, bool(o.fallback), alt_builder)
     phases += tries
+    if main.objective == "sensitivity" and problem.estimator_window is not None:
+        r, more = _resplit_runs(problem, main, r)
+        phases += more
     for p in phases:
         totals.iterations += p.iterations
         totals.nfev += p.nfev
