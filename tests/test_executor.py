@@ -4,6 +4,7 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -310,3 +311,17 @@ def test_warm_pool_starts_the_kept_pool_without_waiting():
     assert run_batch(abs, [-1, -2, 3], workers=2, progress=False) == [1, 2, 3]
     assert warm_pool(1) is False                       # serial: no pool
     shutdown_pool()
+
+
+def test_a_command_does_not_leave_its_backend_behind(monkeypatch, tmp_path):
+    """``beamnlp ... --workers 1`` run in-process (cli.main) sets the default backend for its own
+    batches only: afterwards the environment decides again."""
+    from beamnlp.cli import main
+    from beamnlp.executor import get_defaults
+    before = get_defaults()
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "thesis" / "experimental_sensitivity.yaml"
+    main(["design", str(cfg), "--single", "--workers", "1", "--quiet", "--json", str(tmp_path / "d.json")])
+    assert get_defaults() == before
+    monkeypatch.setenv("BEAMNLP_WORKERS", "3")
+    monkeypatch.delenv("BEAMNLP_DASK_SCHEDULER", raising=False)
+    assert resolve(None, None) == (3, None)

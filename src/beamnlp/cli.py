@@ -155,10 +155,16 @@ def main(argv=None) -> int:
         sys.stderr.write(f"beamnlp: error: {exc}\n")
         return 2
     saved = _setup_logging(level)
+    from .executor import get_defaults, set_defaults
+    saved_backend = get_defaults()
     try:
         return _run(args, mods)
     finally:
         _restore_logging(saved)
+        # a command sets the process's default backend from --workers / --scheduler for the
+        # batches it runs; a caller of main() in the same process (a script, a test) gets its
+        # own back (it used to keep the command's: BEAMNLP_WORKERS was then ignored)
+        set_defaults(*saved_backend)
 
 
 def _run(args, mods) -> int:

@@ -137,6 +137,11 @@ def set_defaults(workers=None, scheduler=None):
     _DEFAULTS["scheduler"] = check_scheduler(scheduler)
 
 
+def get_defaults() -> tuple:
+    """(workers, scheduler) that ``set_defaults`` set (None, None: not set)."""
+    return _DEFAULTS["workers"], _DEFAULTS["scheduler"]
+
+
 def resolve(workers=None, scheduler=None) -> tuple:
     """(workers, scheduler) after the precedence argument > nested task > set_defaults >
     environment > default."""
