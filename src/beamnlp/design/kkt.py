@@ -38,7 +38,8 @@ from scipy.optimize import nnls
 
 from ..spectral.eigen import derivatives, eigen, sensitivity
 from .nlp_model import _share_and_grad
-from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, noise_gain
+from .nlp_noise import limits as noise_limits
 from .problem import DesignProblem, estimator_eigenvalues, lowest_pair_imag
 
 #: a constraint within this distance of its bound counts as active (1/s, rad/s; relative for gains)
@@ -186,10 +187,7 @@ def _noise_rows(problem: DesignProblem, G, grads: list) -> str:
     """Append the gradient of every active noise-gain row (H2 gain <= max_noise_gain, on every
     plant, at the solvers' sensor bandwidth) to ``grads``; a reason when one is not finite."""
     om = float((problem.solver_options or {}).get("noise_bandwidth", NOISE_BANDWIDTH_RAD_S))
-    for bound, channels in ((problem.max_noise_gain, STRAIN), (problem.max_pot_noise_gain, POT)):
-        if bound is None:
-            continue
-        bound = float(bound)
+    for _, _, bound, channels in noise_limits(problem):
         for lp in problem.loops:
             v, g = noise_gain(lp, G, om, gradient=True, channels=channels)
             if v >= bound - ACTIVE_TOL * max(1.0, abs(bound)):

@@ -164,10 +164,22 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind == "reference-chain":
         return reference_chain(problem, G, solver, options)
-    if kind in ("random", "neighbour") and solver == "ipopt" and "strategy" not in (options or {}) \
-            and "strategy" not in problem.solver_options:
+    if kind in ("random", "neighbour") and solver == "ipopt" and not _user_sets(problem, options, "strategy"):
         options = {**RANDOM_START_IPOPT, **(options or {})}
     return solve_from(problem, G, solver, options)
+
+
+def _user_sets(problem: DesignProblem, options, key: str) -> bool:
+    """Whether the caller's ``options`` or the config's ``solver_options`` set ``key``."""
+    return key in (options or {}) or key in problem.solver_options
+
+
+def capped_options(problem: DesignProblem, solver: str, options=None):
+    """``options`` with IPOPT's ``max_iter`` at MULTISTART_MAX_ITER unless the caller or the
+    config sets one (every run of a multistart or a sweep is one of several)."""
+    if solver != "ipopt" or _user_sets(problem, options, "max_iter"):
+        return options
+    return {**(options or {}), "max_iter": MULTISTART_MAX_ITER}
 
 
 #: constraints the reference iterator does not handle and the chain leaves to the solver
@@ -229,7 +241,7 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
         runs, cands = [], ([cand] if cand.success else [])
         if solver == "ipopt":
             opts.setdefault("phase1", False)
-            if "strategy" not in opts and "strategy" not in problem.solver_options:
+            if not _user_sets(problem, opts, "strategy"):
                 # from a feasible point near a minimum, the exact-Hessian run alone first; the
                 # solver's default strategy only when that is not certified (``optimal``: IPOPT's
                 # test, the recheck and the independent KKT test). Experimental preset: 75 iterations,
@@ -362,10 +374,7 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
         count = problem.multistart if problem.multistart_set else DEFAULT_RANDOM_STARTS
     count = int(count)
     seed = problem.seed if seed is None else int(seed)
-    if solver == "ipopt":
-        options = dict(options or {})
-        if "max_iter" not in options and "max_iter" not in problem.solver_options:
-            options["max_iter"] = MULTISTART_MAX_ITER
+    options = capped_options(problem, solver, options)
     starts = default_starts(problem, count, seed, solver) + list(extra_starts or [])
     results = run_starts(problem, starts, solver=solver, options=options, executor=executor,
                          progress=progress, desc=f"design starts ({solver})")

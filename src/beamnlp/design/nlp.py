@@ -51,10 +51,12 @@ from dataclasses import dataclass, field, fields, replace
 import casadi as ca
 import numpy as np
 
+from ..spectral.eigen import eigen
 from .nlp_callbacks import NumpyCallback
 from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
-from .problem import DesignProblem, make_result
+from .nlp_noise import limits as noise_limits
+from .problem import DesignProblem, estimator_window_eigs, make_result
 
 log = logging.getLogger(__name__)
 
@@ -350,26 +352,21 @@ class _Builder:
             r.parts.append(stiff)
             r.lbg.append(problem.min_stiffness)
             r.ubg.append(np.inf)
-        if problem.max_noise_gain is not None:
+        for key, _, bound, channels in noise_limits(problem):
+            # the strain noise gain has no Hessian wired (it switches the NLP to limited-memory
+            # Hessians, _NLPRows.exact); the pot's has its exact one
+            exact_row = channels == POT
             npl = len(problem.loops)
-            cb = NumpyCallback("noise", nx, npl, lambda v: m.noise(v)[0], lambda v: m.noise(v)[1])
+            cb = NumpyCallback("pot_noise" if exact_row else "noise", nx, npl,
+                               lambda v, c=channels: m.noise_gains(v, c, 0)[0],
+                               lambda v, c=channels: m.noise_gains(v, c, 1)[1],
+                               m.pot_noise_hess if exact_row and r.exact else None)
             self.keep.append(cb)
             r.callbacks = True
-            r.exact = False
+            r.exact = r.exact and exact_row
             r.parts.append(cb(x))
             r.lbg += [-np.inf] * npl
-            r.ubg += [problem.max_noise_gain] * npl
-        if problem.max_pot_noise_gain is not None:
-            # the pot's noise gain has exact Hessians (``noise_gain(..., hessian=True)``): the NLP
-            # keeps its exact-Hessian mode with this row
-            npl = len(problem.loops)
-            cb = NumpyCallback("pot_noise", nx, npl, lambda v: m.pot_noise(v)[0], lambda v: m.pot_noise(v)[1],
-                               m.pot_noise_hess if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            r.parts.append(cb(x))
-            r.lbg += [-np.inf] * npl
-            r.ubg += [problem.max_pot_noise_gain] * npl
+            r.ubg += [bound] * npl
 
     def _objective_expr(self, r, x, s_var, stiff, reg):
         """The objective: s (best_max_real), the phase-1 penalty, log PI, gain norm or -stiffness."""
@@ -817,13 +814,10 @@ def _feasible(problem, G, model=None, tol=FEAS_TOL) -> bool:
     """Own feasibility check of a gain vector, on every plant, with every configured constraint."""
     from .problem import evaluate
     ok = evaluate(problem, G, tol=tol).feasible
-    if ok and problem.max_noise_gain is not None:
+    if ok:      # the noise gains again at the solver's own sensor bandwidth
         om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
-        ok = all(noise_gain(lp, G, om) <= problem.max_noise_gain * (1 + 1e-6) + tol for lp in problem.loops)
-    if ok and problem.max_pot_noise_gain is not None:
-        om = model.omega_n if model is not None else NOISE_BANDWIDTH_RAD_S
-        ok = all(noise_gain(lp, G, om, channels=POT) <= problem.max_pot_noise_gain * (1 + 1e-6) + tol
-                 for lp in problem.loops)
+        ok = all(noise_gain(lp, G, om, channels=channels) <= bound * (1 + 1e-6) + tol
+                 for _, _, bound, channels in noise_limits(problem) for lp in problem.loops)
     return ok
 
 
@@ -923,10 +917,8 @@ def _solve(problem: DesignProblem, **options):
     if not good:
         hint, message, more = _no_feasible_start(problem, o, starts, runs, message)
         extra.update(more)
-    if problem.max_noise_gain is not None:
-        extra["noise_gain"] = [noise_gain(lp, best.G, o.noise_bandwidth) for lp in problem.loops]
-    if problem.max_pot_noise_gain is not None:
-        extra["pot_noise_gain"] = [noise_gain(lp, best.G, o.noise_bandwidth, channels=POT) for lp in problem.loops]
+    for _, detail, _, channels in noise_limits(problem):
+        extra[detail] = [noise_gain(lp, best.G, o.noise_bandwidth, channels=channels) for lp in problem.loops]
     wall = time.perf_counter() - t0
     return make_result(problem, best.G, solver="ipopt", status_hint=hint, wall=wall,
                        iterations=best.iterations_all, message=message, nfev=totals.nfev,
@@ -993,8 +985,6 @@ def resplit_window(problem: DesignProblem, G, current):
     the problem (kkt.kkt_check), and IPOPT stops there. The new inner edges are the midpoints
     between neighbouring poles, so every pole starts inside its own sub-window again and the
     run can go on from G; None when two poles are already within 1e-3 1/s (they would merge)."""
-    from .problem import estimator_window_eigs
-    from ..spectral.eigen import eigen
     lows, highs = (list(map(float, v)) for v in current)
     n = len(lows)
     if n < 2:
@@ -1015,7 +1005,7 @@ def _resplit_runs(problem, main, r):
     sub-windows (``resplit_window``), each kept when it is feasible and lowers the objective."""
     if main.window_slice is None or not r.feasible or not np.all(np.isfinite(r.G)):
         return r, []
-    cur = NLPModel.window_bounds(problem.estimator_window, main.window_slice.stop - main.window_slice.start)
+    cur = (main.lbg[main.window_slice], main.ubg[main.window_slice])      # the NLP's own split
     tries = []
     for k in range(RESPLIT_ROUNDS):
         new = resplit_window(problem, r.G, cur)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..spectral.eigen import derivatives, eigen, modal_second, sensitivity, third_derivatives
-from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
+from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
 
 
 def _clusters(lam, tol=1e-6):
@@ -583,32 +583,34 @@ class NLPModel:
         return np.nan_to_num(H).reshape(1, self.nx, self.nx)
 
     # ----------------------------------------------------------------- noise
+    def noise_gains(self, x, channels=STRAIN, order: int = 1):
+        """H2 gains from the noise on ``channels`` to V_a on every plant (one row per plant) and,
+        with ``order`` 1 / 2, d/dx and d2/dx2 (``noise_gain``): (values,), (values, jac) or
+        (values, jac, hess), cached per point and order (a trial point asks for values only)."""
+        G = self._point(x)
+        channels = tuple(channels)
+        key = ("noise", channels, order)
+        if key not in self._cache:
+            outs = [noise_gain(lp, G, self.omega_n, gradient=order >= 1, hessian=order >= 2, channels=channels)
+                    for lp in self.loops]
+            outs = [o if order else (o,) for o in outs]
+            res = [np.array([o[0] for o in outs])]
+            if order >= 1:
+                res.append(np.array([o[1][self.free] for o in outs]))
+            if order >= 2:
+                res.append(np.array([o[2][np.ix_(self.free, self.free)] for o in outs]))
+            for k in range(order + 1):          # the lower orders are the same numbers
+                self._cache.setdefault(("noise", channels, k), tuple(res[:k + 1]))
+        return self._cache[key]
+
     def noise(self, x):
         """(H2 gain, d/dx) from strain noise to V_a on every plant (one row per plant)."""
-        G = self._point(x)
-        if "noise" not in self._cache:
-            vals, jac = [], []
-            for lp in self.loops:
-                v, g = noise_gain(lp, G, self.omega_n, gradient=True)
-                vals.append(v)
-                jac.append(g[self.free])
-            self._cache["noise"] = (np.array(vals), np.array(jac))
-        return self._cache["noise"]
+        return self.noise_gains(x, STRAIN, 1)
 
     def pot_noise(self, x):
         """(H2 gain, d/dx) from potentiometer noise to V_a on every plant (one row per plant)."""
-        G = self._point(x)
-        if "pot_noise" not in self._cache:
-            vals, jac, hess = [], [], []
-            for lp in self.loops:
-                v, g, H = noise_gain(lp, G, self.omega_n, hessian=True, channels=POT)
-                vals.append(v)
-                jac.append(g[self.free])
-                hess.append(H[np.ix_(self.free, self.free)])
-            self._cache["pot_noise"] = (np.array(vals), np.array(jac), np.array(hess))
-        return self._cache["pot_noise"][:2]
+        return self.noise_gains(x, POT, 1)
 
     def pot_noise_hess(self, x):
         """(plants, nx, nx): exact Hessians of ``pot_noise`` (``noise_gain(..., hessian=True)``)."""
-        self.pot_noise(x)
-        return np.nan_to_num(self._cache["pot_noise"][2])
+        return np.nan_to_num(self.noise_gains(x, POT, 2)[2])

@@ -53,6 +53,15 @@ STRAIN = ("ST1", "ST2", "ST3")
 #: same first-order sensor model; the hub-rate estimate differentiates it, so this gain grows
 #: with the rate gain G_thdot, which no strain or command limit bounds on the example preset)
 POT = ("Thm",)
+#: the noise-gain limits of a design problem: (its field / config key, the recheck's detail key,
+#: the noisy channels)
+LIMITS = (("max_noise_gain", "noise_gain", STRAIN), ("max_pot_noise_gain", "pot_noise_gain", POT))
+
+
+def limits(problem) -> list:
+    """[(config key, detail key, bound, channels)] of the noise-gain limits ``problem`` sets."""
+    return [(key, detail, float(getattr(problem, key)), channels) for key, detail, channels in LIMITS
+            if getattr(problem, key, None) is not None]
 
 
 def noise_system(loop, G, omega_n: float = NOISE_BANDWIDTH_RAD_S, channels=STRAIN):

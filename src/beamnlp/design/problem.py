@@ -232,21 +232,15 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
         details["stiffness"] = k
         if k < problem.min_stiffness - tol:
             ok = False
-    if problem.max_noise_gain is not None:
-        from .nlp_noise import noise_gain
+    if problem.max_noise_gain is not None or problem.max_pot_noise_gain is not None:
+        from .nlp_noise import limits, noise_gain
 
-        ng = [float(noise_gain(lp, G)) for lp in problem.loops]
-        details["noise_gain"] = ng
-        if max(ng) > problem.max_noise_gain * (1 + 1e-6) + tol:
-            ok = False
-    if problem.max_pot_noise_gain is not None:
-        from .nlp_noise import POT, noise_gain
-
-        pg = [float(noise_gain(lp, G, channels=POT)) for lp in problem.loops]
-        details["pot_noise_gain"] = pg
-        if max(pg) > problem.max_pot_noise_gain * (1 + 1e-6) + tol:
-            ok = False
-            details.setdefault("violated", []).append("max_pot_noise_gain")
+        for key, detail, bound, channels in limits(problem):
+            ng = [float(noise_gain(lp, G, channels=channels)) for lp in problem.loops]
+            details[detail] = ng
+            if max(ng) > bound * (1 + 1e-6) + tol:
+                ok = False
+                details.setdefault("violated", []).append(key)
     if problem.peak_command is not None:
         from .nlp_peak import peak_command_v
 

@@ -799,18 +799,11 @@ def solve(problem: DesignProblem, **options) -> DesignResult:
                            wall=time.perf_counter() - t0, iterations=0,
                            message=f"objective '{problem.objective}' is not supported by the reference "
                                    "iterator (gain_norm | sensitivity)")
-    if problem.max_noise_gain is not None:
-        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
-                           wall=time.perf_counter() - t0, iterations=0,
-                           message="max_noise_gain is not supported by the reference iterator")
-    if problem.max_pot_noise_gain is not None:
-        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
-                           wall=time.perf_counter() - t0, iterations=0,
-                           message="max_pot_noise_gain is not supported by the reference iterator (use ipopt)")
-    if problem.peak_command is not None:
-        return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
-                           wall=time.perf_counter() - t0, iterations=0,
-                           message="peak_command is not supported by the reference iterator (use ipopt)")
+    for key, hint in (("max_noise_gain", ""), ("max_pot_noise_gain", " (use ipopt)"), ("peak_command", " (use ipopt)")):
+        if getattr(problem, key) is not None:
+            return make_result(problem, problem.start_vector(), solver="reference", status_hint="failed",
+                               wall=time.perf_counter() - t0, iterations=0,
+                               message=f"{key} is not supported by the reference iterator{hint}")
     free, w, lo, hi = _free_and_weights(problem, opts)
     ev = _Evaluator(problem, opts)
     G0 = np.clip(problem.start_vector(), lo, hi)

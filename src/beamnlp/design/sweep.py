@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..executor import TaskError, run_batch
-from .multistart import MULTISTART_MAX_ITER, Start, _settings, _start_task, chain_applies, objective_value, pick_best
+from .multistart import Start, _settings, capped_options, _start_task, chain_applies, objective_value, pick_best
 from .problem import DesignProblem, DesignResult, make_result
 
 log = logging.getLogger(__name__)
@@ -99,9 +99,7 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
         raise ValueError(f"cannot sweep {key!r} (one of {', '.join(LOOSER)})")
     obj = problem.objective
     probs = [_with(problem, key, v) for v in values]
-    if solver == "ipopt" and "max_iter" not in (options or {}) and "max_iter" not in problem.solver_options:
-        # every point is solved from several starts, as a multistart's: the same cap per run
-        options = {**(options or {}), "max_iter": MULTISTART_MAX_ITER}
+    options = capped_options(problem, solver, options)     # the multistart's cap per run
     # 1. own starts: the problem's start plus its random starts, each one task
     from .nlp import random_starts
     # IPOPT takes the small start as ``beamnlp design`` does: through the reference iterator
