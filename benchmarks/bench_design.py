@@ -18,8 +18,12 @@ measures whatever the default path is:
 Every row prints IPOPT's own time (its algorithm and CasADi's glue) beside the time in the
 function evaluations (the numpy callbacks), from the result's ``extra``.
 
+Rows 1 and 2 also print a baseline measured in the same run: the same path without the stall
+stop of a multistart's runs and without the chain's cap on the reference iterator's stage two
+(``--no-baseline`` skips it), and the ratio baseline / default.
+
 Usage: python benchmarks/bench_design.py [--repeats 3] [--modes 3,6,10,15,20] [--skip-modes]
-       [--skip-sweep] [--reference] [--formulations] [--pi-hessian-starts 9]
+       [--skip-sweep] [--no-baseline] [--reference] [--formulations] [--pi-hessian-starts 9]
 """
 from __future__ import annotations
 
@@ -71,7 +75,7 @@ def _row(label, t, res, target):
         print(f"  {'':34s} last run: {sp}")
 
 
-def _median_multistart(problem, repeats):
+def _median_multistart(problem, repeats, options=None):
     """Median wall time of ``beamnlp design``'s path, the default multistart (its starts one
     batch of the local pool, which the first call below has started: a warm pool, as in a
     study; a fresh ``beamnlp design`` process adds the pool's start, printed separately)."""
@@ -79,12 +83,21 @@ def _median_multistart(problem, repeats):
     times, res = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        res = multistart(problem)
+        res = multistart(problem, options=options)
         times.append(time.perf_counter() - t0)
     return statistics.median(times), res
 
 
-def bench_default(repeats: int, reference: bool = False):
+def _baseline(problem):
+    """(problem, options) of the default multistart without the two savings of the seventh
+    session: no stall stop (``stall_iterations: null``) and the chain's reference iterator with
+    its full stage two (``reference: {max_iter_pi: 400}``, the iterator's default)."""
+    so = dict(problem.solver_options)
+    so["reference"] = {**(so.get("reference") or {}), "max_iter_pi": 400}
+    return replace(problem, solver_options=so), {"stall_iterations": None}
+
+
+def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
     from beamnlp.executor import run_batch
     t0 = time.perf_counter()
     run_batch(abs, [-1, -2], progress=False)            # the pool starts (spawn + imports)
@@ -94,6 +107,11 @@ def bench_default(repeats: int, reference: bool = False):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
         t, r = _median_multistart(p, repeats)
         _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
+        if baseline:
+            pb, ob = _baseline(p)
+            tb, rb = _median_multistart(pb, repeats, ob)
+            print(f"  {cfg + ' (baseline: no stall stop, full chain)':34s} {tb:8.3f} s  {rb.status:9s} PI {rb.pi:9.4g}"
+                  f"   ratio baseline / default = {tb / t:.2f}x")
         t1, r1 = _median_time(p, p.solver, repeats)
         print(f"  {cfg + ' (one run, small start)':34s} {t1:8.3f} s  {r1.status:9s} PI {r1.pi:9.4g}")
         if reference:
@@ -101,27 +119,31 @@ def bench_default(repeats: int, reference: bool = False):
             print(f"  {cfg + ' (reference)':34s} {t_ref:8.3f} s  {r_ref.status:9s} PI {r_ref.pi:9.4g}")
 
 
-def bench_sweep(repeats: int):
+def bench_sweep(repeats: int, baseline: bool = True):
     try:
         from beamnlp.design.sweep import sweep
     except ImportError:
         print("11-point b sweep with continuation: n/a (beamnlp.design.sweep is not on this branch)")
         return
     p = problem_from_config(ROOT / "configs" / "experimental.yaml")
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        try:
-            out = sweep(p, "max_real", [-b for b in SWEEP_B])
-        except TypeError as exc:
-            print(f"11-point b sweep with continuation: n/a (sweep's signature: {exc})")
-            return
-        times.append(time.perf_counter() - t0)
-    t = statistics.median(times)
+
+    def timed(options):
+        times, out = [], None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            out = sweep(p, "max_real", [-b for b in SWEEP_B], options=options)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times), out
+
+    t, out = timed(None)
     ok = "met" if t <= 5.0 else "NOT met"
     print(f"11-point b sweep (b = {SWEEP_B[0]} ... {SWEEP_B[-1]}) with continuation, median of {repeats}: "
           f"{t:.3f} s (target <= 5 s: {ok})")
-    print(f"  result: {out!r:.300s}")
+    print("  min PI: " + ", ".join(f"b={-pt.value:g} {pt.result.pi:.4g} {pt.result.status}" for pt in out.points))
+    if baseline:
+        tb, outb = timed({"stall_iterations": None})
+        print(f"  baseline (no stall stop): {tb:.3f} s, ratio baseline / default = {tb / t:.2f}x")
+        print("  min PI: " + ", ".join(f"b={-pt.value:g} {pt.result.pi:.4g} {pt.result.status}" for pt in outb.points))
 
 
 def _modes_problem(base, n):
@@ -222,14 +244,16 @@ def main(argv=None):
     ap.add_argument("--modes", default="3,6,10,15,20")
     ap.add_argument("--skip-modes", action="store_true")
     ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="skip the baseline rows (the default without the stall stop and the chain cap)")
     ap.add_argument("--reference", action="store_true", help="also time the reference iterator")
     ap.add_argument("--formulations", action="store_true", help="also compare the formulation variants")
     ap.add_argument("--pi-hessian-starts", type=int, default=0, metavar="N",
                     help="also compare exact vs Gauss-Newton PI Hessians over N random starts")
     a = ap.parse_args(argv)
-    bench_default(a.repeats, a.reference)
+    bench_default(a.repeats, a.reference, not a.no_baseline)
     if not a.skip_sweep:
-        bench_sweep(a.repeats)
+        bench_sweep(a.repeats, not a.no_baseline)
     if a.formulations:
         bench_formulations()
     if a.pi_hessian_starts:

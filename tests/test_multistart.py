@@ -120,3 +120,37 @@ def test_reference_chain_leaves_a_peak_command_to_the_solver(monkeypatch):
         assert peak_command_v(p.loop, G, p.peak_command) <= p.peak_command["v_max"] * (1 + 1e-6)
     else:
         assert r.status in STATUSES
+
+
+def test_the_design_chain_caps_the_iterator_the_sweep_chain_does_not(monkeypatch):
+    """The chain of a design's small start runs the reference iterator with its stage two capped
+    (CHAIN_REFERENCE_MAX_ITER_PI), a sweep's own start with the full iterator, and a config's own
+    ``reference: {max_iter_pi: ...}`` wins over the cap."""
+    from dataclasses import replace
+
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CFG)
+    seen = []
+    real = ms.solve_from
+
+    def spy(problem, G, solver=None, options=None):
+        if solver == "reference":
+            seen.append(dict(options or {}))
+            return real(problem, G, solver, options)
+        return real(problem, G, solver, {**(options or {}), "max_iter": 5})
+    monkeypatch.setattr(ms, "solve_from", spy)
+    ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain"))
+    ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain-full"))
+    own = replace(p, solver_options={"reference": {"max_iter_pi": 7}})
+    ms._start_task((own, own.start_vector(), "ipopt", None, "reference-chain"))
+    assert seen == [{"max_iter_pi": ms.CHAIN_REFERENCE_MAX_ITER_PI}, {}, {}]
+
+
+def test_multistart_runs_get_the_cap_and_the_stall_stop_unless_set():
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CFG)
+    assert ms.capped_options(p, "ipopt") == {"max_iter": ms.MULTISTART_MAX_ITER,
+                                             "stall_iterations": ms.MULTISTART_STALL_ITER}
+    assert ms.capped_options(p, "ipopt", {"stall_iterations": None, "max_iter": 9}) == \
+        {"stall_iterations": None, "max_iter": 9}
+    assert ms.capped_options(p, "scipy", {"maxiter": 3}) == {"maxiter": 3}

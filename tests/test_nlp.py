@@ -337,7 +337,10 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
 @pytest.mark.parametrize("opt,key", [("strategy: newton-first", "strategy"),
                                      ("pi_hessian: newton", "pi_hessian"),
                                      ("gauss_newton_max_iter: abc", "gauss_newton_max_iter"),
-                                     ("gauss_newton_max_iter: 0", "gauss_newton_max_iter")])
+                                     ("gauss_newton_max_iter: 0", "gauss_newton_max_iter"),
+                                     ("stall_iterations: 0", "stall_iterations"),
+                                     ("stall_iterations: 2.5", "stall_iterations"),
+                                     ("stall_tol: -1", "stall_tol")])
 def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
     cfg = _cfg(tmp_path, f"plant: experimental\nsolver_options: {{{opt}}}\n")
     before = cfg.read_bytes()
@@ -532,3 +535,40 @@ def test_resplit_window_moves_inner_edges_to_the_midpoints_between_estimator_pol
         assert lows[k] <= r[k] <= highs[k]
     # every pole inside its sub-window: nothing to re-split
     assert resplit_window(p, G, new) is None
+
+
+def test_stall_stop_counts_feasible_iterates_only():
+    """nlp_callbacks.StallStop: ``window`` feasible iterates in a row without a relative
+    improvement of the best feasible objective stop the run; infeasible ones neither count nor
+    reset the count."""
+    from beamnlp.design.nlp_callbacks import StallStop
+    cb = StallStop("t", 1, 1, 3, 1e-4, 1e-6)
+    cb.reset([-np.inf], [0.0])
+
+    def step(f, g):
+        return int(np.asarray(cb.eval([np.zeros(1), np.array([f]), np.array([g]), np.zeros(1),
+                                       np.zeros(1), np.zeros(0)])[0]))
+    assert step(5.0, 1.0) == 0                 # infeasible: no best yet, nothing counts
+    assert [step(4.0, -1.0), step(4.0, -1.0), step(3.99999, -1.0)] == [0, 0, 0]   # 1e-5 relative: flat
+    assert step(9.0, 2.0) == 0                 # infeasible in between: not counted
+    assert step(4.0, -1.0) == 1                # the third flat feasible iterate stops it
+    assert cb.stopped_at == 6
+    cb.reset([-np.inf], [0.0])                 # a new run starts afresh
+    assert [step(4.0, -1.0), step(3.0, -1.0), step(2.0, -1.0), step(2.0, -1.0), step(2.0, -1.0)] == [0] * 5
+    assert step(2.0, -1.0) == 1
+
+
+def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():
+    """A random start of the experimental preset (configs/experimental.yaml) that crawls (IPOPT's barrier parameter stuck,
+    its steps cut) from about iteration 60 to the cap: with the stall stop it ends sooner, at the
+    same best feasible PI, uncertified."""
+    from beamnlp.design import multistart as ms
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    G = ms.default_starts(p, 1, 0)[1].G
+    opts = {**ms.RANDOM_START_IPOPT, "max_iter": 200}
+    full = ms.solve_from(p, G, "ipopt", opts)
+    cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_iterations": ms.MULTISTART_STALL_ITER})
+    assert "User_Requested_Stop" in cut.extra["ipopt_status"]
+    assert full.status == cut.status == "feasible"
+    assert cut.iterations < full.iterations
+    assert cut.pi == pytest.approx(full.pi, rel=1e-9)

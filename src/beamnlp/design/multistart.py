@@ -43,6 +43,13 @@ DEFAULT_RESTARTS = 0
 #: that ended worst (experimental, small start: 989 iterations in three stages to PI 228.6); the
 #: winning runs on the shipped configs took at most 161 per stage (example, random starts)
 MULTISTART_MAX_ITER = 200
+#: ... and its stall stop (``nlp.IpoptOptions.stall_iterations``, a run's own setting wins): a
+#: run whose best feasible log PI has not improved by 1e-4 (relative) for this many iterations
+#: stops there, where it would have ended at the cap. 50: on the default start and six seed-0
+#: random starts of each shipped config every run ended at the same PI and status as without
+#: the stop (30 cut two runs that improved later: partial_min_pi 38.61 -> 8532, experimental
+#: 45.94 -> 15688), and it cut the capped crawls (experimental: 200 -> 111 and 162 iterations)
+MULTISTART_STALL_ITER = 50
 #: IPOPT's strategy from a random start and from a sweep neighbour's solution (when neither the
 #: options nor the config set one): the exact-Hessian run alone, no Gauss-Newton stage or fallback
 #: (a neighbour's solution is near a minimum: the 11-point b sweep's neighbour runs took 14-200
@@ -61,7 +68,7 @@ DEFAULT_SEED = 0
 class Start:
     """One starting point of a multistart: where it comes from and the gains."""
 
-    kind: str                      # default | reference-chain | random | restart | neighbour | given
+    kind: str                      # default | reference-chain (-full) | random | restart | neighbour | given
     G: np.ndarray
     label: str = ""
 
@@ -162,8 +169,9 @@ def _start_task(task) -> DesignResult:
     """One start of a batch (top level, so that a process pool or Dask can run it)."""
     problem, G, solver, options = task[:4]
     kind = task[4] if len(task) > 4 else "given"
-    if kind == "reference-chain":
-        return reference_chain(problem, G, solver, options)
+    if kind in ("reference-chain", "reference-chain-full"):
+        cap = CHAIN_REFERENCE_MAX_ITER_PI if kind == "reference-chain" else None
+        return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap)
     if kind in ("random", "neighbour") and solver == "ipopt" and not _user_sets(problem, options, "strategy"):
         options = {**RANDOM_START_IPOPT, **(options or {})}
     return solve_from(problem, G, solver, options)
@@ -175,12 +183,29 @@ def _user_sets(problem: DesignProblem, options, key: str) -> bool:
 
 
 def capped_options(problem: DesignProblem, solver: str, options=None):
-    """``options`` with IPOPT's ``max_iter`` at MULTISTART_MAX_ITER unless the caller or the
-    config sets one (every run of a multistart or a sweep is one of several)."""
-    if solver != "ipopt" or _user_sets(problem, options, "max_iter"):
+    """``options`` with IPOPT's ``max_iter`` at MULTISTART_MAX_ITER and its stall stop at
+    MULTISTART_STALL_ITER, each unless the caller or the config sets it (every run of a
+    multistart or a sweep is one of several)."""
+    if solver != "ipopt":
         return options
-    return {**(options or {}), "max_iter": MULTISTART_MAX_ITER}
+    out = dict(options or {})
+    if not _user_sets(problem, options, "max_iter"):
+        out["max_iter"] = MULTISTART_MAX_ITER
+    if not _user_sets(problem, options, "stall_iterations"):
+        out["stall_iterations"] = MULTISTART_STALL_ITER
+    return out
 
+
+#: the reference iterator's stage-two cap in the chain of a design's small start
+#: (``reference.Options.max_iter_pi``; the config's own setting wins): there the chain needs a
+#: feasible start in the right basin, the solver goes on from it, and random starts run beside
+#: it. Capped at 20 PI steps the example preset's chain reached the same certified 42.68411 in
+#: 1.1 s against 3.2 s with the iterator's full 400 (iterator 52.51 instead of 48.18);
+#: experimental (25.8514) and partial_min_pi (1630.4) are unchanged, their iterator stops before
+#: 20. A sweep's own starts (kind ``reference-chain-full``) keep the full iterator: each is its
+#: point's only own start, and capped they ended worse at four of the 11 b values (b = 3.5: 595.3
+#: against 375.8)
+CHAIN_REFERENCE_MAX_ITER_PI = 20
 
 #: constraints the reference iterator does not handle and the chain leaves to the solver
 SOLVER_ONLY = ("peak_command", "max_pot_noise_gain")
@@ -191,17 +216,19 @@ def _solver_only(problem: DesignProblem) -> dict:
     return {k: getattr(problem, k) for k in SOLVER_ONLY if getattr(problem, k) is not None}
 
 
-def _reference_run(problem: DesignProblem, G):
+def _reference_run(problem: DesignProblem, G, max_iter_pi=None):
     """(the iterator's run from G, the candidate it gives ``problem``): the run is on ``problem``
     without the constraints the iterator does not handle (``SOLVER_ONLY``: the peak command, the
     pot-noise gain), and its answer is rechecked on the whole problem (``make_result``): a
     candidate only when it meets those too."""
     own = _solver_only(problem)
+    ref_opts = {} if max_iter_pi is None or _user_sets(problem, problem.solver_options.get("reference") or {},
+                                                        "max_iter_pi") else {"max_iter_pi": int(max_iter_pi)}
     if not own:
-        ref = solve_from(problem, G, "reference")
+        ref = solve_from(problem, G, "reference", ref_opts)
         return ref, ref
     from .problem import make_result
-    ref = solve_from(replace(problem, **{k: None for k in own}), G, "reference")
+    ref = solve_from(replace(problem, **{k: None for k in own}), G, "reference", ref_opts)
     if not ref.success:
         return ref, ref
     cand = make_result(problem, problem.loop.gains_vector(ref.gains), solver="reference",
@@ -211,7 +238,8 @@ def _reference_run(problem: DesignProblem, G):
     return ref, cand
 
 
-def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> DesignResult:
+def reference_chain(problem: DesignProblem, G, solver: str, options=None,
+                    reference_max_iter_pi: int | None = None) -> DesignResult:
     """The thesis's iterator from G, then ``solver`` from its answer (phase 1 off: the answer
     is feasible already, and phase 1's push 0.2 1/s inside moved it into a worse basin: on the
     experimental preset with the thesis set, PI 32.45 -> 127.9 with it, 25.85 without).
@@ -219,10 +247,11 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None) -> Des
     Returns the better of the two (``pick_best``); the result names the solver that made it.
     When the iterator finds nothing from G, ``solver`` runs from G itself instead. A peak
     command and a pot-noise bound are left out of the iterator's run and kept for the solver's
-    (``_reference_run``): the solver starts from the iterator's answer whether or not it meets them."""
+    (``_reference_run``): the solver starts from the iterator's answer whether or not it meets them.
+    ``reference_max_iter_pi`` caps the iterator's stage two (CHAIN_REFERENCE_MAX_ITER_PI)."""
     if solver == "reference":
         return solve_from(problem, G, "reference")
-    ref, cand = _reference_run(problem, G)
+    ref, cand = _reference_run(problem, G, reference_max_iter_pi)
     chain = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s}}
     if _solver_only(problem) and ref.success:
         rc = cand.extra.get("recheck", {})

@@ -52,7 +52,7 @@ import casadi as ca
 import numpy as np
 
 from ..spectral.eigen import eigen
-from .nlp_callbacks import NumpyCallback
+from .nlp_callbacks import NumpyCallback, StallStop
 from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 from .nlp_noise import limits as noise_limits
@@ -221,8 +221,9 @@ class _Builder:
                  omega_n: float, eps: float, minimise_max_real: bool = False,
                  gain_bound: float | None = DEFAULT_GAIN_BOUND, hessian: str = "exact",
                  s_floor: float = -np.inf, reg: float = 0.0, tracking: bool = True,
-                 log_pi: bool = True, pi_hessian: str = "exact"):
+                 log_pi: bool = True, pi_hessian: str = "exact", stall: tuple | None = None):
         self.problem = problem
+        self.stall = stall
         self.objective = objective
         self.formulation = formulation
         self.minimise_max_real = minimise_max_real
@@ -437,7 +438,13 @@ class _Builder:
         for k, v in ipopt_opts.items():
             opts[k if "." in k else f"ipopt.{k}"] = v
         self.callbacks = callbacks
-        self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": ca.vertcat(*parts)}, opts)
+        g = ca.vertcat(*parts)
+        self._stall = None
+        if self.stall is not None and not self.minimise_max_real and self.objective != "penalty":
+            self._stall = StallStop("stall", int(X.numel()), int(g.numel()), self.stall[0], self.stall[1],
+                                    FEAS_TOL)
+            opts["iteration_callback"] = self._stall
+        self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
 
     # ------------------------------------------------------------ symbolic pieces
@@ -531,6 +538,8 @@ class _Builder:
         self._cands = []
         self.model.on_iterate = self._record if self.eig_slice is not None else None
         self._ubg_run = ubg
+        if self._stall is not None:
+            self._stall.reset(lbg, ubg)
         t0 = time.perf_counter()
         ev0 = self.model.evals
         try:
@@ -759,6 +768,11 @@ class IpoptOptions:
     verbose: bool = False
     #: no feasible start: gather the evidence an ``infeasible`` status needs (10 NLP runs)
     infeasibility_evidence: bool = True
+    #: stop a run once its best feasible objective has not improved (by ``stall_tol``,
+    #: relative) for this many iterations (None: off; a multistart's runs set it,
+    #: ``multistart.capped_options``); ``nlp_callbacks.StallStop``
+    stall_iterations: int | None = None
+    stall_tol: float = 1e-4
     #: IPOPT's own options (``max_iter``, ``tol`` ...)
     ipopt: dict = field(default_factory=dict)
 
@@ -790,6 +804,14 @@ class IpoptOptions:
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 1:
             raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
                               file=problem.source, key="solver_options.gauss_newton_max_iter")
+        w = o.stall_iterations
+        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1):
+            raise ConfigError(f"stall_iterations must be an integer >= 1 or null, not {w!r}",
+                              file=problem.source, key="solver_options.stall_iterations")
+        t = o.stall_tol
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t) or t < 0:
+            raise ConfigError(f"stall_tol must be a number >= 0, not {t!r}",
+                              file=problem.source, key="solver_options.stall_tol")
         if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
             o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
         return o
@@ -930,11 +952,16 @@ def _builders(problem: DesignProblem, o: IpoptOptions):
     Raises ValueError / RuntimeError when CasADi cannot build them (a bad IPOPT option too)."""
     variant = {"tracking": o.tracking, "log_pi": o.log_pi, "pi_hessian": o.pi_hessian}
     main = _Builder(problem, problem.objective, o.formulation, o.ipopt, o.noise_bandwidth,
-                    o.lyapunov_eps, gain_bound=o.gain_bound, hessian=o.hessian, **variant)
+                    o.lyapunov_eps, gain_bound=o.gain_bound, hessian=o.hessian, stall=_stall(o), **variant)
     pre = _Builder(problem, "penalty", o.formulation, o.ipopt, o.noise_bandwidth, o.lyapunov_eps,
                    gain_bound=o.gain_bound, hessian=o.phase1_hessian, reg=float(o.phase1_reg),
                    **variant) if o.phase1 else None
     return main, pre
+
+
+def _stall(o: IpoptOptions):
+    """(window, tol) of the stall stop, or None when off."""
+    return None if o.stall_iterations is None else (int(o.stall_iterations), float(o.stall_tol))
 
 
 class _GaussNewtonBuilder:
@@ -954,7 +981,7 @@ class _GaussNewtonBuilder:
             self._built = _Builder(self.problem, self.problem.objective, o.formulation, opts_gn,
                                    o.noise_bandwidth, o.lyapunov_eps, gain_bound=o.gain_bound,
                                    hessian=o.hessian, tracking=o.tracking, log_pi=o.log_pi,
-                                   pi_hessian="gauss-newton")
+                                   pi_hessian="gauss-newton", stall=_stall(o))
         return self._built
 
 

@@ -163,3 +163,68 @@ class NumpyCallback(ca.Callback):
     def get_jacobian(self, name, inames, onames, opts):
         self._jac = _Jacobian(name, self.nx, self.ny, self.jacfun, opts, self.hessfun, self.reporter)
         return self._jac
+
+
+class StallStop(ca.Callback):
+    """IPOPT's ``iteration_callback``: asks IPOPT to stop (``User_Requested_Stop``) once
+    ``window`` feasible iterates in a row have not improved the run's best feasible objective
+    by more than ``rel_tol`` (relative, at least ``rel_tol`` absolute). Infeasible iterates
+    neither count nor reset the count: a run that leaves the feasible set and comes back lower
+    is exploring, not stalled (the example preset's chain: 48.18 -> 42.68 that way).
+
+    A run of a multistart that crawls in a narrow valley (IPOPT cutting its steps with its
+    barrier parameter stuck) ends where it would have ended at its iteration cap, only sooner;
+    the run's best feasible iterate is kept by the builder as before (``_Builder._record``).
+    Call ``reset(lbg, ubg)`` before each run."""
+
+    def __init__(self, name, nx, ng, window, rel_tol, feas_tol):
+        ca.Callback.__init__(self)
+        self.nx, self.ng = nx, ng
+        self.window, self.rel_tol, self.feas_tol = int(window), float(rel_tol), float(feas_tol)
+        self.lbg = np.full(ng, -np.inf)
+        self.ubg = np.full(ng, np.inf)
+        self.reset(self.lbg, self.ubg)
+        self.construct(name, {})
+
+    def reset(self, lbg, ubg):
+        self.lbg, self.ubg = np.asarray(lbg, dtype=float), np.asarray(ubg, dtype=float)
+        self.k, self.best, self.flat, self.stopped_at = 0, np.inf, 0, None
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.dense(1)
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.k += 1
+        names = ca.nlpsol_out()
+        f = float(np.asarray(arg[names.index("f")], dtype=float).ravel()[0])
+        g = np.asarray(arg[names.index("g")], dtype=float).ravel()
+        viol = float(np.max(np.maximum(self.lbg - g, 0.0) + np.maximum(g - self.ubg, 0.0))) if len(g) else 0.0
+        if np.isfinite(f) and np.all(np.isfinite(g)) and viol <= self.feas_tol:
+            if not np.isfinite(self.best) or f < self.best - self.rel_tol * max(1.0, abs(self.best)):
+                self.flat = 0
+            else:
+                self.flat += 1
+            self.best = min(self.best, f)
+        if self.flat >= self.window:
+            self.stopped_at = self.k
+            return [1]
+        return [0]

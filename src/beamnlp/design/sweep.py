@@ -104,7 +104,8 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
     from .nlp import random_starts
     # IPOPT takes the small start as ``beamnlp design`` does: through the reference iterator
     # where it applies (scipy keeps its own run, so that a comparison's scipy rows are scipy's)
-    own = [[Start("reference-chain" if solver == "ipopt" and chain_applies(p, solver) else "default",
+    # (the chain with the full iterator: each is its point's only own start, multistart.CHAIN_REFERENCE_MAX_ITER_PI)
+    own = [[Start("reference-chain-full" if solver == "ipopt" and chain_applies(p, solver) else "default",
                   p.start_vector(), "own start")]
            + [Start("random", G, f"own random start {k + 1}")
               for k, G in enumerate(random_starts(p, p.multistart if solver != "reference" else 0, p.seed))]
