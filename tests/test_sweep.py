@@ -39,8 +39,9 @@ def test_ipopt_own_start_of_every_point_goes_through_the_reference_chain(monkeyp
     p = problem_from_config(CONFIGS / "experimental.yaml")
     chained = []
 
-    def fake_chain(problem, G, solver, options=None):
+    def fake_chain(problem, G, solver, options=None, reference_max_iter_pi=None):
         chained.append(problem.max_real)
+        assert reference_max_iter_pi is None         # a sweep's own start: the full iterator
         return ms.solve_from(problem, G, solver, {**(options or {}), "max_iter": 3})
     monkeypatch.setattr(ms, "reference_chain", fake_chain)
     sweep(p, "max_real", [-2.0, -2.5], solver="ipopt", executor=1)
