@@ -139,8 +139,10 @@ def test_the_design_chain_caps_the_iterator_the_sweep_chain_does_not(monkeypatch
             return real(problem, G, solver, options)
         return real(problem, G, solver, {**(options or {}), "max_iter": 5})
     monkeypatch.setattr(ms, "solve_from", spy)
-    ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain"))
-    ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain-full"))
+    capped = ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain"))
+    assert capped.extra["chain"]["reference"]["max_iter_pi"] == ms.CHAIN_REFERENCE_MAX_ITER_PI
+    full = ms._start_task((p, p.start_vector(), "ipopt", None, "reference-chain-full"))
+    assert "max_iter_pi" not in full.extra["chain"]["reference"]
     own = replace(p, solver_options={"reference": {"max_iter_pi": 7}})
     ms._start_task((own, own.start_vector(), "ipopt", None, "reference-chain"))
     assert seen == [{"max_iter_pi": ms.CHAIN_REFERENCE_MAX_ITER_PI}, {}, {}]

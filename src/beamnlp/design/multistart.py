@@ -253,6 +253,8 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None,
         return solve_from(problem, G, "reference")
     ref, cand = _reference_run(problem, G, reference_max_iter_pi)
     chain = {"reference": {"status": ref.status, "pi": ref.pi, "wall_time_s": ref.wall_time_s}}
+    if reference_max_iter_pi is not None:
+        chain["reference"]["max_iter_pi"] = ref.extra.get("options", {}).get("max_iter_pi")
     if _solver_only(problem) and ref.success:
         rc = cand.extra.get("recheck", {})
         if problem.peak_command is not None:

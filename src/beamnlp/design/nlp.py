@@ -551,6 +551,9 @@ class _Builder:
             g = np.asarray(sol["g"]).ravel()
             ret = stats.get("return_status", "unknown")
             iters = int(stats.get("iter_count", 0))
+            if ret == "User_Requested_Stop" and self._stall is not None and self._stall.stopped_at is not None:
+                ret += (f" (stall stop: {self._stall.window} feasible iterates without lowering the best "
+                        f"feasible objective by {self._stall.rel_tol:g})")
         except RuntimeError as exc:          # a callback raised or IPOPT gave up hard
             X, f, g, ret, iters = x0, np.nan, np.full(len(self.lbg), np.nan), f"error: {exc}", 0
             t_eval = 0.0
