@@ -156,3 +156,25 @@ def test_multistart_runs_get_the_cap_and_the_stall_stop_unless_set():
     assert ms.capped_options(p, "ipopt", {"stall_iterations": None, "max_iter": 9}) == \
         {"stall_iterations": None, "max_iter": 9}
     assert ms.capped_options(p, "scipy", {"maxiter": 3}) == {"maxiter": 3}
+
+
+def test_run_starts_submits_chains_last_and_returns_start_order(monkeypatch):
+    """A pool hands out tasks in submission order: the chains (usually the shortest tasks) go
+    last, and the results still come back in the order of the starts."""
+    import beamnlp.executor as ex
+    from beamnlp.design.problem import make_result
+    p = problem_from_config(CFG)
+    starts = [Start("reference-chain", p.start_vector(), "chain")] + \
+        [Start("random", G, f"random {k}") for k, G in enumerate(random_starts(p, 2, 3))]
+    submitted = []
+
+    def fake_batch(fn, tasks, **kw):
+        submitted.extend(t[4] for t in tasks)
+        return [make_result(p, t[1], solver="ipopt", status_hint="feasible", wall=0.0, iterations=0,
+                            message=t[4]) for t in tasks]
+    monkeypatch.setattr(ex, "run_batch", fake_batch)
+    res = run_starts(p, starts, executor=1)
+    assert submitted == ["random", "random", "reference-chain"]
+    for s, r in zip(starts, res):
+        assert r.message.startswith(s.kind)
+        assert np.allclose(p.loop.gains_vector(r.gains), s.G)

@@ -165,6 +165,10 @@ def solve_from(problem: DesignProblem, G, solver: str | None = None, options: di
     return solve(single_start_problem(problem, G), solver, **opts)
 
 
+#: start kinds submitted after the others (``run_starts``)
+SUBMIT_LAST = ("reference-chain", "reference-chain-full")
+
+
 def _start_task(task) -> DesignResult:
     """One start of a batch (top level, so that a process pool or Dask can run it)."""
     problem, G, solver, options = task[:4]
@@ -313,10 +317,17 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
 
     solver = solver or problem.solver
     workers, scheduler = _settings(executor)
-    tasks = [(problem, s.G, solver, options, s.kind) for s in starts]
-    keys = [f"{desc} {i} ({s.kind})" for i, s in enumerate(starts)]
-    out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc=desc, keys=keys,
+    # chains last: a pool hands out tasks in submission order, and a chain (from the iterator's
+    # feasible answer) is usually the shortest task, so it fills in behind the random starts;
+    # the results come back in start order all the same
+    order = sorted(range(len(starts)), key=lambda i: (starts[i].kind in SUBMIT_LAST, i))
+    tasks = [(problem, starts[i].G, solver, options, starts[i].kind) for i in order]
+    keys = [f"{desc} {i} ({starts[i].kind})" for i in order]
+    got = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc=desc, keys=keys,
                     progress=progress)
+    out = [None] * len(starts)
+    for i, r in zip(order, got):
+        out[i] = r
     res = []
     for s, r in zip(starts, out):
         if isinstance(r, TaskError):
