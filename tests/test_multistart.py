@@ -164,8 +164,8 @@ def test_run_starts_submits_chains_last_and_returns_start_order(monkeypatch):
     import beamnlp.executor as ex
     from beamnlp.design.problem import make_result
     p = problem_from_config(CFG)
-    starts = [Start("reference-chain", p.start_vector(), "chain")] + \
-        [Start("random", G, f"random {k}") for k, G in enumerate(random_starts(p, 2, 3))]
+    Gs = random_starts(p, 3, 3)          # (not the small start: its PI is not finite, a warning)
+    starts = [Start("reference-chain", Gs[2], "chain")] + [Start("random", G, f"random {k}") for k, G in enumerate(Gs[:2])]
     submitted = []
 
     def fake_batch(fn, tasks, **kw):
