@@ -20,7 +20,8 @@ function evaluations (the numpy callbacks), from the result's ``extra``.
 
 Rows 1 and 2 also print a baseline measured in the same run: the same path without the stall
 stop of a multistart's runs and without the chain's cap on the reference iterator's stage two
-(``--no-baseline`` skips it), and the ratio baseline / default.
+(``--no-baseline`` skips it), and the ratio baseline / default; for row 1 the default and the
+baseline runs alternate, so that a drift of the machine's speed does not bias the ratio.
 
 Usage: python benchmarks/bench_design.py [--repeats 3] [--modes 3,6,10,15,20] [--skip-modes]
        [--skip-sweep] [--no-baseline] [--reference] [--formulations] [--pi-hessian-starts 9]
@@ -105,13 +106,26 @@ def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
     print(f"default design (`beamnlp design`: design.multistart.multistart on a warm pool), median of {repeats}:")
     for cfg in ("experimental", "example"):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
-        t, r = _median_multistart(p, repeats)
-        _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
-        if baseline:
+        if not baseline:
+            t, r = _median_multistart(p, repeats)
+            _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
+        else:
+            # interleaved (default, baseline, baseline, default, ...), so that a drift of the
+            # machine's speed during the run does not bias the ratio
             pb, ob = _baseline(p)
-            tb, rb = _median_multistart(pb, repeats, ob)
+            ts, tbs = [], []
+            for k in range(repeats):
+                for which in ((0, 1) if k % 2 == 0 else (1, 0)):
+                    tt, rr = _median_multistart(*((p, 1) if which == 0 else (pb, 1, ob)))
+                    (ts if which == 0 else tbs).append(tt)
+                    if which == 0:
+                        r = rr
+                    else:
+                        rb = rr
+            t, tb = statistics.median(ts), statistics.median(tbs)
+            _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
             print(f"  {cfg + ' (baseline: no stall stop, full chain)':34s} {tb:8.3f} s  {rb.status:9s} PI {rb.pi:9.4g}"
-                  f"   ratio baseline / default = {tb / t:.2f}x")
+                  f"   ratio baseline / default = {tb / t:.2f}x (interleaved runs)")
         t1, r1 = _median_time(p, p.solver, repeats)
         print(f"  {cfg + ' (one run, small start)':34s} {t1:8.3f} s  {r1.status:9s} PI {r1.pi:9.4g}")
         if reference:
