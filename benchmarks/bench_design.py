@@ -113,16 +113,14 @@ def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
             # interleaved (default, baseline, baseline, default, ...), so that a drift of the
             # machine's speed during the run does not bias the ratio
             pb, ob = _baseline(p)
-            ts, tbs = [], []
+            runs = {"default": (p, None), "baseline": (pb, ob)}
+            times, last = {"default": [], "baseline": []}, {}
             for k in range(repeats):
-                for which in ((0, 1) if k % 2 == 0 else (1, 0)):
-                    tt, rr = _median_multistart(*((p, 1) if which == 0 else (pb, 1, ob)))
-                    (ts if which == 0 else tbs).append(tt)
-                    if which == 0:
-                        r = rr
-                    else:
-                        rb = rr
-            t, tb = statistics.median(ts), statistics.median(tbs)
+                for name in (("default", "baseline") if k % 2 == 0 else ("baseline", "default")):
+                    tt, last[name] = _median_multistart(runs[name][0], 1, runs[name][1])
+                    times[name].append(tt)
+            t, tb = statistics.median(times["default"]), statistics.median(times["baseline"])
+            r, rb = last["default"], last["baseline"]
             _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
             print(f"  {cfg + ' (baseline: no stall stop, full chain)':34s} {tb:8.3f} s  {rb.status:9s} PI {rb.pi:9.4g}"
                   f"   ratio baseline / default = {tb / t:.2f}x (interleaved runs)")

@@ -542,8 +542,8 @@ def test_stall_stop_counts_feasible_iterates_only():
     improvement of the best feasible objective stop the run; infeasible ones neither count nor
     reset the count."""
     from beamnlp.design.nlp_callbacks import StallStop
-    cb = StallStop("t", 1, 1, 3, 1e-4, 1e-6)
-    cb.reset([-np.inf], [0.0])
+    cb = StallStop("t", 1, 1, 3, 1e-4, lambda g: bool(g[0] <= 1e-6))      # feasible: g <= 0
+    cb.reset()
 
     def step(f, g):
         return int(np.asarray(cb.eval([np.zeros(1), np.array([f]), np.array([g]), np.zeros(1),
@@ -553,7 +553,7 @@ def test_stall_stop_counts_feasible_iterates_only():
     assert step(9.0, 2.0) == 0                 # infeasible in between: not counted
     assert step(4.0, -1.0) == 1                # the third flat feasible iterate stops it
     assert cb.stopped_at == 6
-    cb.reset([-np.inf], [0.0])                 # a new run starts afresh
+    cb.reset()                                 # a new run starts afresh
     assert [step(4.0, -1.0), step(3.0, -1.0), step(2.0, -1.0), step(2.0, -1.0), step(2.0, -1.0)] == [0] * 5
     assert step(2.0, -1.0) == 1
 

@@ -165,15 +165,17 @@ def solve_from(problem: DesignProblem, G, solver: str | None = None, options: di
     return solve(single_start_problem(problem, G), solver, **opts)
 
 
+#: the kinds of start that run ``reference_chain`` (the full iterator for the second)
+CHAIN_KINDS = ("reference-chain", "reference-chain-full")
 #: start kinds submitted after the others (``run_starts``)
-SUBMIT_LAST = ("reference-chain", "reference-chain-full")
+SUBMIT_LAST = CHAIN_KINDS
 
 
 def _start_task(task) -> DesignResult:
     """One start of a batch (top level, so that a process pool or Dask can run it)."""
     problem, G, solver, options = task[:4]
     kind = task[4] if len(task) > 4 else "given"
-    if kind in ("reference-chain", "reference-chain-full"):
+    if kind in CHAIN_KINDS:
         cap = CHAIN_REFERENCE_MAX_ITER_PI if kind == "reference-chain" else None
         return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap)
     if kind in ("random", "neighbour") and solver == "ipopt" and not _user_sets(problem, options, "strategy"):

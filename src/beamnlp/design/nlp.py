@@ -442,7 +442,7 @@ class _Builder:
         self._stall = None
         if self.stall is not None and not self.minimise_max_real and self.objective != "penalty":
             self._stall = StallStop("stall", int(X.numel()), int(g.numel()), self.stall[0], self.stall[1],
-                                    FEAS_TOL)
+                                    lambda gv: self._violation(gv, self._ubg_run, self._lbg_run) <= FEAS_TOL)
             opts["iteration_callback"] = self._stall
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
@@ -537,9 +537,9 @@ class _Builder:
         self.model.reset_tracking()
         self._cands = []
         self.model.on_iterate = self._record if self.eig_slice is not None else None
-        self._ubg_run = ubg
+        self._ubg_run, self._lbg_run = ubg, lbg
         if self._stall is not None:
-            self._stall.reset(lbg, ubg)
+            self._stall.reset()
         t0 = time.perf_counter()
         ev0 = self.model.evals
         try:
@@ -781,8 +781,9 @@ class IpoptOptions:
 
     @classmethod
     def build(cls, problem: DesignProblem, options: dict | None = None) -> "IpoptOptions":
+        from ..config import Ctx
         from ..errors import ConfigError
-        from .options_check import other_solver_keys
+        from .options_check import SCHEMA, other_solver_keys
 
         opts = dict(problem.solver_options or {})
         opts.update(options or {})
@@ -807,14 +808,9 @@ class IpoptOptions:
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 1:
             raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
                               file=problem.source, key="solver_options.gauss_newton_max_iter")
-        w = o.stall_iterations
-        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, np.integer)) or w < 1):
-            raise ConfigError(f"stall_iterations must be an integer >= 1 or null, not {w!r}",
-                              file=problem.source, key="solver_options.stall_iterations")
-        t = o.stall_tol
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t) or t < 0:
-            raise ConfigError(f"stall_tol must be a number >= 0, not {t!r}",
-                              file=problem.source, key="solver_options.stall_tol")
+        ctx = Ctx(problem.source, "solver_options")
+        for k in ("stall_iterations", "stall_tol"):        # keywords too, by the config's rules
+            SCHEMA[k](getattr(o, k), ctx.sub(k))
         if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
             o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
         return o

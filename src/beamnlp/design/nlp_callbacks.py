@@ -171,23 +171,24 @@ class StallStop(ca.Callback):
     by more than ``rel_tol`` (relative, at least ``rel_tol`` absolute). Infeasible iterates
     neither count nor reset the count: a run that leaves the feasible set and comes back lower
     is exploring, not stalled (the example preset's chain: 48.18 -> 42.68 that way).
+    ``is_feasible(g)`` says whether the constraint values g of an iterate meet the run's bounds
+    (the builder's own violation test).
 
     A run of a multistart that crawls in a narrow valley (IPOPT cutting its steps with its
     barrier parameter stuck) ends where it would have ended at its iteration cap, only sooner;
     the run's best feasible iterate is kept by the builder as before (``_Builder._record``).
-    Call ``reset(lbg, ubg)`` before each run."""
+    Call ``reset()`` before each run."""
 
-    def __init__(self, name, nx, ng, window, rel_tol, feas_tol):
+    _F, _G = ca.nlpsol_out().index("f"), ca.nlpsol_out().index("g")
+
+    def __init__(self, name, nx, ng, window, rel_tol, is_feasible):
         ca.Callback.__init__(self)
         self.nx, self.ng = nx, ng
-        self.window, self.rel_tol, self.feas_tol = int(window), float(rel_tol), float(feas_tol)
-        self.lbg = np.full(ng, -np.inf)
-        self.ubg = np.full(ng, np.inf)
-        self.reset(self.lbg, self.ubg)
+        self.window, self.rel_tol, self.is_feasible = int(window), float(rel_tol), is_feasible
+        self.reset()
         self.construct(name, {})
 
-    def reset(self, lbg, ubg):
-        self.lbg, self.ubg = np.asarray(lbg, dtype=float), np.asarray(ubg, dtype=float)
+    def reset(self):
         self.k, self.best, self.flat, self.stopped_at = 0, np.inf, 0, None
 
     def get_n_in(self):
@@ -214,11 +215,9 @@ class StallStop(ca.Callback):
 
     def eval(self, arg):
         self.k += 1
-        names = ca.nlpsol_out()
-        f = float(np.asarray(arg[names.index("f")], dtype=float).ravel()[0])
-        g = np.asarray(arg[names.index("g")], dtype=float).ravel()
-        viol = float(np.max(np.maximum(self.lbg - g, 0.0) + np.maximum(g - self.ubg, 0.0))) if len(g) else 0.0
-        if np.isfinite(f) and np.all(np.isfinite(g)) and viol <= self.feas_tol:
+        f = float(np.asarray(arg[self._F], dtype=float).ravel()[0])
+        g = np.asarray(arg[self._G], dtype=float).ravel()
+        if np.isfinite(f) and self.is_feasible(g):
             if not np.isfinite(self.best) or f < self.best - self.rel_tol * max(1.0, abs(self.best)):
                 self.flat = 0
             else:
