@@ -340,7 +340,8 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
                                      ("gauss_newton_max_iter: 0", "gauss_newton_max_iter"),
                                      ("stall_iterations: 0", "stall_iterations"),
                                      ("stall_iterations: 2.5", "stall_iterations"),
-                                     ("stall_tol: -1", "stall_tol")])
+                                     ("stall_tol: -1", "stall_tol"),
+                                     ("stall_valid_iterations: 0", "stall_valid_iterations")])
 def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
     cfg = _cfg(tmp_path, f"plant: experimental\nsolver_options: {{{opt}}}\n")
     before = cfg.read_bytes()
@@ -556,6 +557,52 @@ def test_stall_stop_counts_feasible_iterates_only():
     cb.reset()                                 # a new run starts afresh
     assert [step(4.0, -1.0), step(3.0, -1.0), step(2.0, -1.0), step(2.0, -1.0), step(2.0, -1.0)] == [0] * 5
     assert step(2.0, -1.0) == 1
+
+
+def test_stall_stop_valid_rule_counts_every_iterate_against_the_best_valid_one():
+    """The second rule of nlp_callbacks.StallStop: ``valid_window`` iterates in a row, feasible
+    or not, without lowering the best objective of the valid iterates (feasible and ``is_valid``)
+    stop the run; a feasible iterate that the recheck's rule rejects does not reset the count."""
+    from beamnlp.design.nlp_callbacks import StallStop
+    # feasible: g <= 0; valid: also x >= 0 (x stands in for the recheck's estimator rule)
+    cb = StallStop("t", 1, 1, None, 1e-4, lambda g: bool(g[0] <= 1e-6), 3, lambda x: bool(x[0] >= 0))
+    cb.reset()
+
+    def step(f, g, x=1.0):
+        return int(np.asarray(cb.eval([np.array([x]), np.array([f]), np.array([g]), np.zeros(1),
+                                       np.zeros(1), np.zeros(0)])[0]))
+    assert step(5.0, -1.0) == 0                # valid: the first best
+    assert step(1.0, -1.0, x=-1.0) == 0        # feasible, lower, but not valid: counts 1
+    assert step(0.5, 2.0) == 0                 # infeasible: counts 2
+    assert step(4.0, -1.0) == 0                # valid and lower: the count starts again
+    assert [step(9.0, 2.0), step(3.0, -1.0, x=-1.0)] == [0, 0]
+    assert step(4.0, -1.0) == 1                # the third iterate without a valid improvement
+    assert cb.stopped_at == 7 and "3 iterates" in cb.describe()
+    cb.reset()
+    assert [step(9.0, 2.0), step(9.0, 2.0)] == [0, 0]
+    assert step(9.0, 2.0) == 1                 # never valid: given up after the window too
+    # the feasible-iterates rule off (window None) never stops a run by itself
+    cb = StallStop("t", 1, 1, None, 1e-4, lambda g: True)
+    cb.reset()
+    assert all(step(1.0, -1.0) == 0 for _ in range(20))
+
+
+def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
+    """The example preset's first seed-0 random start (the longest task of its default design):
+    184 iterations after phase 1 and only 7 NLP-feasible iterates, none meeting the recheck's
+    estimator rule until the very end. With the second stall rule (a multistart's random
+    starts) it ends sooner; the multistart's answer is the chain's either way."""
+    from beamnlp.design import multistart as ms
+    p = problem_from_config(str(CONFIGS / "example.yaml"))
+    G = ms.default_starts(p, 1, 0)[1].G
+    opts = {**ms.RANDOM_START_IPOPT, **ms.capped_options(p, "ipopt")}
+    full = ms.solve_from(p, G, "ipopt", {**opts, "stall_valid_iterations": None})
+    cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_valid_iterations": ms.RANDOM_START_STALL_VALID})
+    assert "valid iterates" in cut.extra["ipopt_status"]
+    assert cut.iterations < full.iterations
+    # no point the recheck accepts was given up: the cut run found none better than the full one
+    assert not (cut.status in ("optimal", "feasible") and full.status in ("optimal", "feasible")
+                and cut.pi > full.pi * (1 + 1e-9))
 
 
 def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():

@@ -58,6 +58,13 @@ MULTISTART_STALL_ITER = 50
 #: 7.4 s with the default strategy; experimental best 40.56 in 8.1 s against 28.11 in 16.5 s,
 #: where the chain (25.85) wins either way
 RANDOM_START_IPOPT = {"strategy": "exact-first", "fallback": False}
+#: ... and the second rule of their stall stop (``nlp.IpoptOptions.stall_valid_iterations``, a
+#: run's own setting wins): such a run ends once this many iterates in a row, feasible or not,
+#: have not lowered the best log PI of the iterates the recheck would accept. 100: simulated on
+#: 12 seed-1000 random starts per shipped config (docs/nlp.md "Speed"), it cut 20-29 % of the
+#: iterations on the two presets and 2 % on partial_min_pi, and changed the answer of no run
+#: that ended below PI 600 (80 cut two: example 50.59, experimental 316.5)
+RANDOM_START_STALL_VALID = 100
 #: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
 RESTART_SPREAD = 0.15
 #: seed of the default random starts (``multistart: {seed: S}`` overrides)
@@ -178,8 +185,11 @@ def _start_task(task) -> DesignResult:
     if kind in CHAIN_KINDS:
         cap = CHAIN_REFERENCE_MAX_ITER_PI if kind == "reference-chain" else None
         return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap)
-    if kind in ("random", "neighbour") and solver == "ipopt" and not _user_sets(problem, options, "strategy"):
-        options = {**RANDOM_START_IPOPT, **(options or {})}
+    if kind in ("random", "neighbour") and solver == "ipopt":
+        if not _user_sets(problem, options, "strategy"):
+            options = {**RANDOM_START_IPOPT, **(options or {})}
+        if not _user_sets(problem, options, "stall_valid_iterations"):
+            options = {**(options or {}), "stall_valid_iterations": RANDOM_START_STALL_VALID}
     return solve_from(problem, G, solver, options)
 
 

@@ -442,7 +442,10 @@ class _Builder:
         self._stall = None
         if self.stall is not None and not self.minimise_max_real and self.objective != "penalty":
             self._stall = StallStop("stall", int(X.numel()), int(g.numel()), self.stall[0], self.stall[1],
-                                    lambda gv: self._violation(gv, self._ubg_run, self._lbg_run) <= FEAS_TOL)
+                                    lambda gv: self._violation(gv, self._ubg_run, self._lbg_run) <= FEAS_TOL,
+                                    self.stall[2], self._estimator_rule_holds if (
+                                        self.problem.estimator_window is not None
+                                        or self.problem.min_imag_lowest is not None) else None)
             opts["iteration_callback"] = self._stall
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
@@ -552,8 +555,7 @@ class _Builder:
             ret = stats.get("return_status", "unknown")
             iters = int(stats.get("iter_count", 0))
             if ret == "User_Requested_Stop" and self._stall is not None and self._stall.stopped_at is not None:
-                ret += (f" (stall stop: {self._stall.window} feasible iterates without lowering the best "
-                        f"feasible objective by {self._stall.rel_tol:g})")
+                ret += f" ({self._stall.describe()})"
         except RuntimeError as exc:          # a callback raised or IPOPT gave up hard
             X, f, g, ret, iters = x0, np.nan, np.full(len(self.lbg), np.nan), f"error: {exc}", 0
             t_eval = 0.0
@@ -597,6 +599,24 @@ class _Builder:
             if _feasible(self.problem, G, self.model):
                 return (f, G)
         return None
+
+    def _estimator_rule_holds(self, X) -> bool:
+        """The recheck's estimator rule at the iterate X (gains first), as ``problem.evaluate``
+        applies it: the estimator eigenvalues identified by their shares inside the window
+        with shares > 1/2, and the floor on the lowest pair. The NLP's window and share rows
+        follow the eigenvalues they started on, so an iterate can meet them while the recheck
+        identifies other eigenvalues (two estimator poles merged into a pair, finding 2 of
+        docs/nlp.md "Speed")."""
+        from .problem import estimator_eigenvalues, lowest_pair_imag
+        _, specs = self.model._spectra(X[:self.model.nx])
+        spec = specs[0]
+        est, share = estimator_eigenvalues(self.problem.loop, spec)
+        if self.problem.estimator_window is not None:
+            lo, hi = self.problem.estimator_window
+            if any(not (lo - FEAS_TOL <= spec.values[j].real <= hi + FEAS_TOL) or share[j] <= 0.5 for j in est):
+                return False
+        return self.problem.min_imag_lowest is None or \
+            lowest_pair_imag(spec, est) >= self.problem.min_imag_lowest - FEAS_TOL
 
     def _violation(self, g, ubg=None, lbg=None):
         if not np.all(np.isfinite(g)):
@@ -776,6 +796,10 @@ class IpoptOptions:
     #: ``multistart.capped_options``); ``nlp_callbacks.StallStop``
     stall_iterations: int | None = None
     stall_tol: float = 1e-4
+    #: ... and once this many iterates in a row, feasible or not, have not improved the best
+    #: objective of the valid iterates (None: off; a multistart's random starts and a sweep's
+    #: neighbour starts set it, ``multistart.RANDOM_START_STALL_VALID``)
+    stall_valid_iterations: int | None = None
     #: IPOPT's own options (``max_iter``, ``tol`` ...)
     ipopt: dict = field(default_factory=dict)
 
@@ -809,7 +833,7 @@ class IpoptOptions:
             raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
                               file=problem.source, key="solver_options.gauss_newton_max_iter")
         ctx = Ctx(problem.source, "solver_options")
-        for k in ("stall_iterations", "stall_tol"):        # keywords too, by the config's rules
+        for k in ("stall_iterations", "stall_tol", "stall_valid_iterations"):   # keywords too, as in a config
             SCHEMA[k](getattr(o, k), ctx.sub(k))
         if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
             o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
@@ -959,8 +983,10 @@ def _builders(problem: DesignProblem, o: IpoptOptions):
 
 
 def _stall(o: IpoptOptions):
-    """(window, tol) of the stall stop, or None when off."""
-    return None if o.stall_iterations is None else (int(o.stall_iterations), float(o.stall_tol))
+    """(feasible window, tol, valid window) of the stall stop, or None when both are off."""
+    if o.stall_iterations is None and o.stall_valid_iterations is None:
+        return None
+    return (o.stall_iterations, float(o.stall_tol), o.stall_valid_iterations)
 
 
 class _GaussNewtonBuilder:

@@ -177,19 +177,32 @@ class StallStop(ca.Callback):
     A run of a multistart that crawls in a narrow valley (IPOPT cutting its steps with its
     barrier parameter stuck) ends where it would have ended at its iteration cap, only sooner;
     the run's best feasible iterate is kept by the builder as before (``_Builder._record``).
+
+    ``valid_window`` (with ``is_valid(x)``, the recheck's estimator rule at the gains x) adds a
+    second rule, for runs that wander: stop once ``valid_window`` iterates in a row, feasible or
+    not, have not lowered the best objective among the *valid* iterates (feasible and meeting
+    that rule). A random start that never reaches a point the recheck accepts (the example
+    preset's first seed-0 start: 7 NLP-feasible iterates of 184, none valid) is given up then
+    instead of at its cap. Either window may be None (that rule off).
     Call ``reset()`` before each run."""
 
-    _F, _G = ca.nlpsol_out().index("f"), ca.nlpsol_out().index("g")
+    _F, _G, _X = (ca.nlpsol_out().index(n) for n in ("f", "g", "x"))
 
-    def __init__(self, name, nx, ng, window, rel_tol, is_feasible):
+    def __init__(self, name, nx, ng, window, rel_tol, is_feasible, valid_window=None, is_valid=None):
         ca.Callback.__init__(self)
         self.nx, self.ng = nx, ng
-        self.window, self.rel_tol, self.is_feasible = int(window), float(rel_tol), is_feasible
+        self.window = None if window is None else int(window)
+        self.valid_window = None if valid_window is None else int(valid_window)
+        self.rel_tol, self.is_feasible, self.is_valid = float(rel_tol), is_feasible, is_valid
         self.reset()
         self.construct(name, {})
 
     def reset(self):
         self.k, self.best, self.flat, self.stopped_at = 0, np.inf, 0, None
+        self.best_valid, self.since_valid, self.rule = np.inf, 0, None
+
+    def _lower(self, f, best) -> bool:
+        return not np.isfinite(best) or f < best - self.rel_tol * max(1.0, abs(best))
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -217,13 +230,30 @@ class StallStop(ca.Callback):
         self.k += 1
         f = float(np.asarray(arg[self._F], dtype=float).ravel()[0])
         g = np.asarray(arg[self._G], dtype=float).ravel()
-        if np.isfinite(f) and self.is_feasible(g):
-            if not np.isfinite(self.best) or f < self.best - self.rel_tol * max(1.0, abs(self.best)):
-                self.flat = 0
-            else:
-                self.flat += 1
+        feasible = bool(np.isfinite(f) and self.is_feasible(g))
+        if feasible:
+            self.flat = 0 if self._lower(f, self.best) else self.flat + 1
             self.best = min(self.best, f)
-        if self.flat >= self.window:
-            self.stopped_at = self.k
-            return [1]
+        if self.valid_window is not None:
+            valid = feasible and (self.is_valid is None or self.is_valid(
+                np.asarray(arg[self._X], dtype=float).ravel()))
+            if valid and self._lower(f, self.best_valid):
+                self.since_valid = 0
+            else:
+                self.since_valid += 1
+            if valid:
+                self.best_valid = min(self.best_valid, f)
+        for rule, count, window in (("feasible", self.flat, self.window),
+                                    ("valid", self.since_valid, self.valid_window)):
+            if window is not None and count >= window:
+                self.stopped_at, self.rule = self.k, rule
+                return [1]
         return [0]
+
+    def describe(self) -> str:
+        """What stopped the run (for the result's message)."""
+        if self.rule == "valid":
+            return (f"stall stop: {self.valid_window} iterates without lowering the best objective "
+                    f"of the valid iterates by {self.rel_tol:g}")
+        return (f"stall stop: {self.window} feasible iterates without lowering the best feasible "
+                f"objective by {self.rel_tol:g}")

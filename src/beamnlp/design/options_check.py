@@ -55,6 +55,7 @@ SCHEMA = {
     "strategy": _choice("gauss-newton-first", "exact-first"),
     "gauss_newton_max_iter": _int(1), "phase1_reg": _NONNEG,
     "stall_iterations": lambda v, c: None if v is None else _int(1)(v, c), "stall_tol": _NONNEG,
+    "stall_valid_iterations": lambda v, c: None if v is None else _int(1)(v, c),
     "maxiter": _int(1), "ftol": _pos,
     # IPOPT's own, typed
     "max_iter": _int(0), "tol": _pos, "acceptable_tol": _pos, "constr_viol_tol": _pos,

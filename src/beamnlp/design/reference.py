@@ -373,14 +373,17 @@ class _Evaluator:
                 return Point.failed(G, "repeated eigenvalues (their derivatives do not exist): "
                                     + ", ".join(f"{spec.values[i]:.4g}"
                                                 for i, _ in spec.repeated[:3]))
-            der = derivatives(spec, loop.dA(G), loop.d2A_pairs(), second=(second and li == 0))
+            # dA in the eigenvector basis once, for the derivatives and the share rows alike
+            dAl = loop.dA(G)
+            At = spec.left[None] @ dAl @ spec.right[None]
+            der = derivatives(spec, dAl, loop.d2A_pairs(), second=(second and li == 0), modal=(At, None))
             if li == 0:
                 sens = sensitivity(G, spec, der, gradient=second)
                 pi, pi_grad = sens.pi, sens.grad
             est, share = estimator_eigenvalues(loop, spec)
             if li == 0 and est:
                 est_share = float(min(share[j] for j in est))
-            rows += self._loop_rows(li, loop, G, spec, der, est)
+            rows += self._loop_rows(li, loop, G, spec, der, est, At)
         rows += self._stiffness_rows(G)
         R = _stack(rows)
         if not (np.all(np.isfinite(R.y)) and np.all(np.isfinite(R.grad))):
@@ -388,12 +391,12 @@ class _Evaluator:
         return Point(G, R, float(np.sum(R.violation())), float(pi), pi_grad, True,
                      est_share=est_share)
 
-    def _loop_rows(self, li, loop, G, spec, der, est) -> list[_Row]:
+    def _loop_rows(self, li, loop, G, spec, der, est, At=None) -> list[_Row]:
         """The rows of plant ``li`` (0 = nominal), in the order the corrections see them:
-        eigenvalue rows, share rows, pair floors, then the imag row."""
+        eigenvalue rows, share rows, pair floors, then the imag row (``At``: W dA V at G)."""
         rows = self._eigen_rows(li, spec, der, est)
         if li == 0 and est and self.o.share_rows and self.p.estimator_window is not None:
-            rows += self._share_rows(loop, G, spec, est)
+            rows += self._share_rows(loop, G, spec, est, At)
         if self.o.pair_floor > 0:
             rows += self._pair_rows(li, spec, der, est)
         if li == 0:
@@ -418,13 +421,13 @@ class _Evaluator:
             rows.append(_Row(kind, lam[j].real, lo, hi, der.d1[j].real, lam=lam[j] + 1e6 * li))
         return rows
 
-    def _share_rows(self, loop, G, spec, est) -> list[_Row]:
+    def _share_rows(self, loop, G, spec, est, At=None) -> list[_Row]:
         """``share``: each estimator eigenvalue's participation in the estimator states
         >= SHARE_MIN (the window rule)."""
-        dAl = loop.dA(G)
+        dAl = loop.dA(G) if At is None else None
         rows = []
         for j in est:
-            v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl)
+            v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl, At)
             rows.append(_Row("share", v, SHARE_MIN, np.inf, g))
         return rows
 
