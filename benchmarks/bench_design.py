@@ -90,12 +90,17 @@ def _median_multistart(problem, repeats, options=None):
 
 
 def _baseline(problem):
-    """(problem, options) of the default multistart without the two savings of the seventh
-    session: no stall stop (``stall_iterations: null``) and the chain's reference iterator with
-    its full stage two (``reference: {max_iter_pi: 400}``, the iterator's default)."""
+    """(problem, options) of the default multistart without the savings of the seventh and
+    eighth sessions: no stall stop (``stall_iterations: null``, ``stall_valid_iterations: null``)
+    and the chain's reference iterator with its full stage two (``reference: {max_iter_pi: 400}``,
+    the iterator's default)."""
     so = dict(problem.solver_options)
     so["reference"] = {**(so.get("reference") or {}), "max_iter_pi": 400}
-    return replace(problem, solver_options=so), {"stall_iterations": None}
+    return replace(problem, solver_options=so), NO_STALL
+
+
+#: both rules of the stall stop off (``nlp_callbacks.StallStop``)
+NO_STALL = {"stall_iterations": None, "stall_valid_iterations": None}
 
 
 def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
@@ -122,7 +127,7 @@ def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
             t, tb = statistics.median(times["default"]), statistics.median(times["baseline"])
             r, rb = last["default"], last["baseline"]
             _row(f"{cfg} ({p.solver}, {r.extra['multistart']['n_starts']} starts)", t, r, 2.0)
-            print(f"  {cfg + ' (baseline: no stall stop, full chain)':34s} {tb:8.3f} s  {rb.status:9s} PI {rb.pi:9.4g}"
+            print(f"  {cfg + ' (baseline: no stall stops, full chain)':34s} {tb:8.3f} s  {rb.status:9s} PI {rb.pi:9.4g}"
                   f"   ratio baseline / default = {tb / t:.2f}x (interleaved runs)")
         t1, r1 = _median_time(p, p.solver, repeats)
         print(f"  {cfg + ' (one run, small start)':34s} {t1:8.3f} s  {r1.status:9s} PI {r1.pi:9.4g}")
@@ -153,8 +158,8 @@ def bench_sweep(repeats: int, baseline: bool = True):
           f"{t:.3f} s (target <= 5 s: {ok})")
     print("  min PI: " + ", ".join(f"b={-pt.value:g} {pt.result.pi:.4g} {pt.result.status}" for pt in out.points))
     if baseline:
-        tb, outb = timed({"stall_iterations": None})
-        print(f"  baseline (no stall stop): {tb:.3f} s, ratio baseline / default = {tb / t:.2f}x")
+        tb, outb = timed(NO_STALL)
+        print(f"  baseline (no stall stops): {tb:.3f} s, ratio baseline / default = {tb / t:.2f}x")
         print("  min PI: " + ", ".join(f"b={-pt.value:g} {pt.result.pi:.4g} {pt.result.status}" for pt in outb.points))
 
 

@@ -587,6 +587,23 @@ def test_stall_stop_valid_rule_counts_every_iterate_against_the_best_valid_one()
     assert all(step(1.0, -1.0) == 0 for _ in range(20))
 
 
+def test_spectra_at_leaves_the_current_point_alone():
+    """NLPModel.spectra_at (the stall stop's estimator rule): the spectra at another point,
+    without evicting the current point's cache or counting an evaluation; at the current point
+    the cached spectra themselves."""
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    free, G0, _ = nlp.free_gains(p)
+    m = NLPModel(p, free, G0)
+    x = TABLE_7_6[free]
+    m.eig_rows(x)
+    key, cache, evals = m._key, m._cache, m.evals
+    y = x * 1.01
+    other = m.spectra_at(y)[0]
+    assert (m._key, m._cache, m.evals) == (key, cache, evals)
+    assert np.allclose(np.sort_complex(other.values), np.sort_complex(np.linalg.eigvals(p.loop.A(m.embed(y)))))
+    assert m.spectra_at(x) is m._cache["spec"]
+
+
 def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
     """The example preset's first seed-0 random start (the longest task of its default design):
     184 iterations after phase 1 and only 7 NLP-feasible iterates, none meeting the recheck's

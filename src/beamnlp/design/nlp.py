@@ -608,8 +608,7 @@ class _Builder:
         identifies other eigenvalues (two estimator poles merged into a pair, finding 2 of
         docs/nlp.md "Speed")."""
         from .problem import estimator_eigenvalues, lowest_pair_imag
-        _, specs = self.model._spectra(X[:self.model.nx])
-        spec = specs[0]
+        spec = self.model.spectra_at(X[:self.model.nx])[0]
         est, share = estimator_eigenvalues(self.problem.loop, spec)
         if self.problem.estimator_window is not None:
             lo, hi = self.problem.estimator_window
