@@ -827,13 +827,10 @@ class IpoptOptions:
             if getattr(o, k) not in vals:
                 raise ConfigError(f"unknown {k} {getattr(o, k)!r} (one of {', '.join(vals)})",
                                   file=problem.source, key=f"solver_options.{k}")
-        g = o.gauss_newton_max_iter
-        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 1:
-            raise ConfigError(f"gauss_newton_max_iter must be an integer >= 1, not {g!r}",
-                              file=problem.source, key="solver_options.gauss_newton_max_iter")
         ctx = Ctx(problem.source, "solver_options")
-        for k in ("stall_iterations", "stall_tol", "stall_valid_iterations"):   # keywords too, as in a config
-            SCHEMA[k](getattr(o, k), ctx.sub(k))
+        for k in ("gauss_newton_max_iter", "stall_iterations", "stall_tol", "stall_valid_iterations"):
+            SCHEMA[k](getattr(o, k), ctx.sub(k))            # keywords too, as in a config
+        g = o.gauss_newton_max_iter
         if "max_iter" in ipopt:             # a user's iteration cap caps this stage too
             o.gauss_newton_max_iter = min(int(g), int(ipopt["max_iter"]))
         return o
