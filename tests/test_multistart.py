@@ -51,7 +51,8 @@ def test_design_json_records_starts_certified_and_spread(tmp_path):
     assert sp["successes"] == len(pis)
     assert sp["pi_min"] == min(pis) and sp["pi_max"] == max(pis) and sp["pi_min"] <= sp["pi_median"] <= sp["pi_max"]
     assert d["pi"] == sp["pi_min"]
-    assert {"kind", "status", "pi", "wall_time_s"} <= set(ms["starts"][0])
+    assert {"kind", "status", "pi", "wall_time_s", "message"} <= set(ms["starts"][0])
+    assert all(isinstance(s["message"], str) and s["message"] for s in ms["starts"])   # how each run ended
 
 
 def test_reference_chain_falls_back_to_the_solver_when_the_iterator_finds_nothing(monkeypatch):

@@ -94,6 +94,9 @@ class StartRun:
     max_real: float
     iterations: int
     wall_time_s: float
+    #: the solver's own word on how the run ended (e.g. IPOPT's return status, with the stall
+    #: stop's rule when that ended it)
+    message: str = ""
 
 
 @dataclass
@@ -474,7 +477,7 @@ def _assemble(problem, solver, seed, starts, results, wall) -> DesignResult:
     runs = [StartRun(index=i, kind=s.kind, label=s.label, status=r.status, pi=float(r.pi),
                      gain_norm=float(r.gain_norm), objective_value=objective_value(r, obj),
                      max_real=float(r.max_real), iterations=int(r.iterations),
-                     wall_time_s=float(r.wall_time_s))
+                     wall_time_s=float(r.wall_time_s), message=str(r.message))
             for i, (s, r) in enumerate(zip(starts, results))]
     ok = [r for r in results if r.success and np.isfinite(r.pi)]
     pis = np.array([r.pi for r in ok])
