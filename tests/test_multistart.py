@@ -159,6 +159,31 @@ def test_multistart_runs_get_the_cap_and_the_stall_stop_unless_set():
     assert ms.capped_options(p, "scipy", {"maxiter": 3}) == {"maxiter": 3}
 
 
+def test_random_and_neighbour_starts_get_the_valid_stall_rule_unless_set(monkeypatch):
+    """multistart._start_task: IPOPT runs from a random start or a sweep neighbour get
+    ``stall_valid_iterations`` = RANDOM_START_STALL_VALID (with the exact-first strategy); the
+    caller's or the config's own value wins, None included; other kinds and solvers do not get it."""
+    from dataclasses import replace
+
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CFG)
+    seen = []
+    monkeypatch.setattr(ms, "solve_from", lambda problem, G, solver, options=None: seen.append(dict(options or {})))
+    G = p.start_vector()
+    for kind in ("random", "neighbour"):
+        ms._start_task((p, G, "ipopt", {"max_iter": 5}, kind))
+        assert seen[-1]["stall_valid_iterations"] == ms.RANDOM_START_STALL_VALID
+        assert seen[-1]["strategy"] == "exact-first" and seen[-1]["max_iter"] == 5
+    ms._start_task((p, G, "ipopt", {"stall_valid_iterations": None}, "random"))
+    assert seen[-1]["stall_valid_iterations"] is None
+    own = replace(p, solver_options={**p.solver_options, "stall_valid_iterations": 7})
+    ms._start_task((own, G, "ipopt", None, "random"))
+    assert "stall_valid_iterations" not in seen[-1]          # the config's 7 applies in the solve
+    ms._start_task((p, G, "ipopt", None, "default"))
+    ms._start_task((p, G, "scipy", None, "random"))
+    assert all("stall_valid_iterations" not in o for o in seen[-2:])
+
+
 def test_run_starts_submits_chains_last_and_returns_start_order(monkeypatch):
     """A pool hands out tasks in submission order: the chains (usually the shortest tasks) go
     last, and the results still come back in the order of the starts."""

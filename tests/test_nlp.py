@@ -581,34 +581,38 @@ def test_stall_stop_valid_rule_counts_every_iterate_against_the_best_valid_one()
     cb.reset()
     assert [step(9.0, 2.0), step(9.0, 2.0)] == [0, 0]
     assert step(9.0, 2.0) == 1                 # never valid: given up after the window too
-    # the feasible-iterates rule off (window None) never stops a run by itself
+    # both rules off (both windows None): never stops a run
     cb = StallStop("t", 1, 1, None, 1e-4, lambda g: True)
     cb.reset()
     assert all(step(1.0, -1.0) == 0 for _ in range(20))
 
 
-def test_spectra_at_leaves_the_current_point_alone():
-    """NLPModel.spectra_at (the stall stop's estimator rule): the spectra at another point,
-    without evicting the current point's cache or counting an evaluation; at the current point
-    the cached spectra themselves."""
+def test_spectrum_at_leaves_the_current_point_alone():
+    """NLPModel.spectrum_at (the stall stop's estimator rule): the spectrum at another point,
+    without evicting or changing the current point's cache or counting an evaluation; at the
+    current point the cached spectrum itself."""
     p = problem_from_config(str(CONFIGS / "experimental.yaml"))
     free, G0, _ = nlp.free_gains(p)
     m = NLPModel(p, free, G0)
     x = TABLE_7_6[free]
     m.eig_rows(x)
     key, cache, evals = m._key, m._cache, m.evals
+    entries = {k: id(v) for k, v in cache.items()}
     y = x * 1.01
-    other = m.spectra_at(y)[0]
-    assert (m._key, m._cache, m.evals) == (key, cache, evals)
+    other = m.spectrum_at(y)
+    assert m._key == key and m._cache is cache and m.evals == evals
+    assert {k: id(v) for k, v in m._cache.items()} == entries
     assert np.allclose(np.sort_complex(other.values), np.sort_complex(np.linalg.eigvals(p.loop.A(m.embed(y)))))
-    assert m.spectra_at(x) is m._cache["spec"]
+    assert not np.allclose(np.sort_complex(other.values), np.sort_complex(cache["spec"][0].values))
+    assert m.spectrum_at(x) is m._cache["spec"][0]
 
 
 def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
     """The example preset's first seed-0 random start (the longest task of its default design):
     184 iterations after phase 1 and only 7 NLP-feasible iterates, none meeting the recheck's
     estimator rule until the very end. With the second stall rule (a multistart's random
-    starts) it ends sooner; the multistart's answer is the chain's either way."""
+    starts) it ends sooner, and what it gives up is a poor point: the full run's best valid
+    iterate is far above the chain's certified 42.684 (docs/nlp.md)."""
     from beamnlp.design import multistart as ms
     p = problem_from_config(str(CONFIGS / "example.yaml"))
     G = ms.default_starts(p, 1, 0)[1].G
@@ -617,9 +621,9 @@ def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
     cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_valid_iterations": ms.RANDOM_START_STALL_VALID})
     assert "valid iterates" in cut.extra["ipopt_status"]
     assert cut.iterations < full.iterations
-    # no point the recheck accepts was given up: the cut run found none better than the full one
-    assert not (cut.status in ("optimal", "feasible") and full.status in ("optimal", "feasible")
-                and cut.pi > full.pi * (1 + 1e-9))
+    # what the cut gives up: the full run's answer, valid but poor (PI 2050.9)
+    assert full.status == "feasible" and full.pi > 10 * 42.684
+    assert cut.status != "optimal"
 
 
 def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():

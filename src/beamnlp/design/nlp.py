@@ -608,7 +608,7 @@ class _Builder:
         identifies other eigenvalues (two estimator poles merged into a pair, finding 2 of
         docs/nlp.md "Speed")."""
         from .problem import estimator_eigenvalues, lowest_pair_imag
-        spec = self.model.spectra_at(X[:self.model.nx])[0]
+        spec = self.model.spectrum_at(X[:self.model.nx])
         est, share = estimator_eigenvalues(self.problem.loop, spec)
         if self.problem.estimator_window is not None:
             lo, hi = self.problem.estimator_window
@@ -829,6 +829,8 @@ class IpoptOptions:
                                   file=problem.source, key=f"solver_options.{k}")
         ctx = Ctx(problem.source, "solver_options")
         for k in ("gauss_newton_max_iter", "stall_iterations", "stall_tol", "stall_valid_iterations"):
+            if isinstance(getattr(o, k), np.integer):        # a keyword caller's numpy integer
+                setattr(o, k, int(getattr(o, k)))
             SCHEMA[k](getattr(o, k), ctx.sub(k))            # keywords too, as in a config
         g = o.gauss_newton_max_iter
         if "max_iter" in ipopt:             # a user's iteration cap caps this stage too

@@ -220,16 +220,15 @@ class NLPModel:
             self._cache["spec"] = out
         return G, self._cache["spec"]
 
-    def spectra_at(self, x):
-        """The spectra at x without making x the current point: the current point's cache
-        (and with it the tracked row order computed there) is left as it is, and the
-        evaluation count does not change. For checks outside IPOPT's evaluations (the stall
-        stop's estimator rule)."""
+    def spectrum_at(self, x, plant: int = 0):
+        """The spectrum of plant ``plant`` at x without making x the current point: the
+        current point's cache (and with it the tracked row order computed there) is left as it
+        is, and the evaluation count does not change. For checks outside IPOPT's evaluations
+        (the stall stop's estimator rule)."""
         x = np.asarray(x, dtype=float).ravel()
         if x.tobytes() == self._key and "spec" in self._cache:
-            return self._cache["spec"]
-        G = self.embed(x)
-        return [eigen(lp.A(G)) for lp in self.loops]
+            return self._cache["spec"][plant]
+        return eigen(self.loops[plant].A(self.embed(x)))
 
     # ----------------------------------------------------------------- eigenvalues
     def eig_values(self, x):
