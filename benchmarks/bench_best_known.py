@@ -25,6 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = [ROOT / "configs" / n for n in ("experimental.yaml", "example.yaml", "partial_min_pi.yaml")]
 
 
+#: the solver options that make a bench run plain (see ``main``)
+PLAIN = {"ipopt": {"stall_iterations": None, "stall_valid_iterations": None}}
+
+
 def main(argv=None):
     from beamnlp.design.multistart import Start, multistart, objective_value, run_starts
     from beamnlp.design.nlp import random_starts
@@ -53,7 +57,10 @@ def main(argv=None):
         per = {k: int(v) for k, v in (kv.split("=") for kv in a.solver_starts.split(",") if kv)}
         for s in a.solvers.split(","):
             t0 = time.perf_counter()
-            res = run_starts(p, starts[:per.get(s, a.starts)], solver=s, executor=a.workers, desc=f"bench {s}")
+            # plain runs: no iteration cap and no stall stop (a multistart's random starts get the
+            # stop's second rule by default, multistart.RANDOM_START_STALL_VALID)
+            res = run_starts(p, starts[:per.get(s, a.starts)], solver=s, executor=a.workers, desc=f"bench {s}",
+                             options=PLAIN.get(s))
             ok = [r for r in res if r.success and np.isfinite(r.pi)]
             pis = sorted(r.pi for r in ok)
             row["solvers"][s] = {"n": len(res), "successes": len(ok), "optimal": sum(r.status == "optimal" for r in res),
