@@ -298,10 +298,7 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None,
                 # PI 32.45 -> 25.85 certified, against 250 for the default strategy to the same point;
                 # partial_min_pi: the exact run stays at 1342.6, the default strategy reaches 39.78
                 runs.append(solve_from(problem, G_ref, solver, {**opts, "strategy": "exact-first", "fallback": False}))
-        import os
-        _st = float(os.environ.get("SW_STUCK", "0"))
-        _stuck = not runs or not _st or runs[0].pi > _st * ref.pi
-        if (not runs or runs[0].status != "optimal") and not (runs and os.environ.get("SW_NOFB")) and _stuck:
+        if not runs or runs[0].status != "optimal":
             runs.append(solve_from(problem, G_ref, solver, opts))
     both = runs + cands
     best = both[pick_best(both, problem.objective)]

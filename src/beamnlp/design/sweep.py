@@ -105,16 +105,13 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
     # IPOPT takes the small start as ``beamnlp design`` does: through the reference iterator
     # where it applies (scipy keeps its own run, so that a comparison's scipy rows are scipy's)
     # (the chain with the full iterator: each is its point's only own start, multistart.CHAIN_REFERENCE_MAX_ITER_PI)
-    import os
-    _k = os.environ.get("SW_KIND", "reference-chain-full")
-    own = [[Start(_k if solver == "ipopt" and chain_applies(p, solver) else "default",
+    own = [[Start("reference-chain-full" if solver == "ipopt" and chain_applies(p, solver) else "default",
                   p.start_vector(), "own start")]
            + [Start("random", G, f"own random start {k + 1}")
               for k, G in enumerate(random_starts(p, p.multistart if solver != "reference" else 0, p.seed))]
            for p in probs]
     jobs = [(i, s) for i, ss in enumerate(own) for s in ss]
-    _oo = dict(options); _oo.update({"max_iter": int(os.environ["SW_OWN"])} if os.environ.get("SW_OWN") else {})
-    best, tried = _solve_jobs(probs, jobs, solver, _oo, executor, progress, [None] * len(probs),
+    best, tried = _solve_jobs(probs, jobs, solver, options, executor, progress, [None] * len(probs),
                               [[] for _ in probs], "own")
     # 2. continuation passes: tightest -> loosest, then loosest -> tightest
     order = sorted(range(len(values)), key=lambda i: sign * values[i])
