@@ -56,7 +56,7 @@ from .nlp_callbacks import NumpyCallback, StallStop
 from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 from .nlp_noise import limits as noise_limits
-from .problem import DesignProblem, estimator_window_eigs, make_result
+from .problem import DesignProblem, estimator_rule, estimator_window_eigs, make_result
 
 log = logging.getLogger(__name__)
 
@@ -601,21 +601,14 @@ class _Builder:
         return None
 
     def _estimator_rule_holds(self, X) -> bool:
-        """The recheck's estimator rule at the iterate X (gains first), as ``problem.evaluate``
-        applies it: the estimator eigenvalues identified by their shares inside the window
-        with shares > 1/2, and the floor on the lowest pair. The NLP's window and share rows
-        follow the eigenvalues they started on, so an iterate can meet them while the recheck
-        identifies other eigenvalues (two estimator poles merged into a pair, finding 2 of
-        docs/nlp.md "Speed")."""
-        from .problem import estimator_eigenvalues, lowest_pair_imag
+        """The recheck's estimator rule at the iterate X (gains first), the very test
+        ``problem.evaluate`` applies (``problem.estimator_rule``: the estimator eigenvalues
+        identified by their shares inside the window with shares > 1/2, and the floor on the
+        lowest pair). The NLP's window and share rows follow the eigenvalues they started on,
+        so an iterate can meet them while the recheck identifies other eigenvalues (two
+        estimator poles merged into a pair, finding 2 of docs/nlp.md "Speed")."""
         spec = self.model.spectrum_at(X[:self.model.nx])
-        est, share = estimator_eigenvalues(self.problem.loop, spec)
-        if self.problem.estimator_window is not None:
-            lo, hi = self.problem.estimator_window
-            if any(not (lo - FEAS_TOL <= spec.values[j].real <= hi + FEAS_TOL) or share[j] <= 0.5 for j in est):
-                return False
-        return self.problem.min_imag_lowest is None or \
-            lowest_pair_imag(spec, est) >= self.problem.min_imag_lowest - FEAS_TOL
+        return not any(violated for _, _, violated in estimator_rule(self.problem, spec, FEAS_TOL))
 
     def _violation(self, g, ubg=None, lbg=None):
         if not np.all(np.isfinite(g)):

@@ -211,22 +211,11 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
         if not np.isfinite(mr) or mr > problem.max_real + tol:
             ok = False
     spec, der, sens = analyse(problem.loop, G)
-    if problem.estimator_window is not None or problem.min_imag_lowest is not None:
-        est, share = estimator_eigenvalues(problem.loop, spec)
-    if problem.estimator_window is not None:
-        win = [float(spec.values[j].real) for j in est]
-        details["estimator_eigs"] = win
-        details["estimator_shares"] = [float(share[j]) for j in est]
-        lo, hi = problem.estimator_window
-        if any(not (lo - tol <= w <= hi + tol) for w in win) or any(share[j] <= 0.5 for j in est):
+    for key, value, violated in estimator_rule(problem, spec, tol):
+        details[key] = value
+        if violated:
             ok = False
-            details.setdefault("violated", []).append("estimator_window")
-    if problem.min_imag_lowest is not None:
-        im = lowest_pair_imag(spec, est)
-        details["lowest_pair_imag"] = im
-        if im < problem.min_imag_lowest - tol:
-            ok = False
-            details.setdefault("violated", []).append("min_imag_lowest")
+            details.setdefault("violated", []).append(violated)
     if problem.min_stiffness is not None:
         k = problem.loop.position_stiffness(G)
         details["stiffness"] = k
@@ -251,6 +240,27 @@ def evaluate(problem: DesignProblem, G, *, tol: float = 1e-6) -> Recheck:
             ok = False
             details.setdefault("violated", []).append("peak_command")
     return Recheck(ok, max(details["per_plant_max_real"]), spec.values, sens.pi, details)
+
+
+def estimator_rule(problem: DesignProblem, spec, tol: float = 1e-6) -> list:
+    """The estimator window (with the share rule) and the floor on the lowest pair at the
+    nominal plant's spectrum ``spec``, as the recheck applies them: [(detail key, value,
+    the violated bound's name or None)] -- estimator_eigs, estimator_shares (window),
+    lowest_pair_imag (floor), for the bounds ``problem`` sets."""
+    if problem.estimator_window is None and problem.min_imag_lowest is None:
+        return []
+    est, share = estimator_eigenvalues(problem.loop, spec)
+    out = []
+    if problem.estimator_window is not None:
+        win = [float(spec.values[j].real) for j in est]
+        lo, hi = problem.estimator_window
+        bad = any(not (lo - tol <= w <= hi + tol) for w in win) or any(share[j] <= 0.5 for j in est)
+        out += [("estimator_eigs", win, None),
+                ("estimator_shares", [float(share[j]) for j in est], "estimator_window" if bad else None)]
+    if problem.min_imag_lowest is not None:
+        im = lowest_pair_imag(spec, est)
+        out.append(("lowest_pair_imag", im, "min_imag_lowest" if im < problem.min_imag_lowest - tol else None))
+    return out
 
 
 def estimator_eigenvalues(loop: ClosedLoop, spec):
