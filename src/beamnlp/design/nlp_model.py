@@ -613,14 +613,6 @@ class NLPModel:
                 self._cache.setdefault(("noise", channels, k), tuple(res[:k + 1]))
         return self._cache[key]
 
-    def noise(self, x):
-        """(H2 gain, d/dx) from strain noise to V_a on every plant (one row per plant)."""
-        return self.noise_gains(x, STRAIN, 1)
-
-    def pot_noise(self, x):
-        """(H2 gain, d/dx) from potentiometer noise to V_a on every plant (one row per plant)."""
-        return self.noise_gains(x, POT, 1)
-
     def pot_noise_hess(self, x):
         """(plants, nx, nx): exact Hessians of ``pot_noise`` (``noise_gain(..., hessian=True)``)."""
         return np.nan_to_num(self.noise_gains(x, POT, 2)[2])

@@ -25,6 +25,7 @@ from .nlp import (DEFAULT_GAIN_BOUND, FEAS_TOL, PHASE1_MARGIN, _bounds, _feasibl
                   _undegenerate, free_gains, random_starts)
 from .nlp_model import NLPModel
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S
+from .nlp_noise import limits as noise_limits
 from .problem import DesignProblem, make_result
 
 INFEASIBLE_MESSAGES = ("Inequality constraints incompatible", "Positive directional derivative",
@@ -89,11 +90,9 @@ def _constraint_list(problem, m, nz: int, stiff, gain_norm: bool) -> list:
     if problem.min_stiffness is not None and stiff is not None:
         add(lambda z: np.array([stiff.value(z) - problem.min_stiffness]),
             lambda z: stiff.grad(z).reshape(1, -1))
-    if problem.max_noise_gain is not None:
-        add(lambda z: problem.max_noise_gain - m.noise(z[:nx])[0], lambda z: -pad(m.noise(z[:nx])[1], nz))
-    if problem.max_pot_noise_gain is not None:
-        add(lambda z: problem.max_pot_noise_gain - m.pot_noise(z[:nx])[0],
-            lambda z: -pad(m.pot_noise(z[:nx])[1], nz))
+    for _, _, bound, channels in noise_limits(problem):       # the same table as the NLP's rows
+        add(lambda z, b=bound, c=channels: b - m.noise_gains(z[:nx], c, 1)[0],
+            lambda z, c=channels: -pad(m.noise_gains(z[:nx], c, 1)[1], nz))
     if gain_norm:
         E = np.hstack([-np.eye(nx), np.eye(nx)])
         F = np.hstack([np.eye(nx), np.eye(nx)])
