@@ -39,10 +39,88 @@ def test_ipopt_own_start_of_every_point_goes_through_the_reference_chain(monkeyp
     p = problem_from_config(CONFIGS / "experimental.yaml")
     chained = []
 
-    def fake_chain(problem, G, solver, options=None, reference_max_iter_pi=None):
-        chained.append(problem.max_real)
-        assert reference_max_iter_pi is None         # a sweep's own start: the full iterator
+    def fake_chain(problem, G, solver, options=None, reference_max_iter_pi=None, fallback=True):
+        chained.append((problem.max_real, reference_max_iter_pi, fallback))
         return ms.solve_from(problem, G, solver, {**(options or {}), "max_iter": 3})
     monkeypatch.setattr(ms, "reference_chain", fake_chain)
     sweep(p, "max_real", [-2.0, -2.5], solver="ipopt", executor=1)
-    assert sorted(chained) == [-2.5, -2.0]
+    # a sweep's own start: the iterator capped as in ``beamnlp design``, then IPOPT's
+    # exact-Hessian run only (no fallback run: the marches go on from it)
+    cap = ms.CHAIN_REFERENCE_MAX_ITER_PI
+    assert sorted(chained) == [(-2.5, cap, False), (-2.0, cap, False)]
+
+
+def test_a_march_carries_a_good_point_s_design_on_past_poor_neighbours(monkeypatch):
+    # The tightest point finds a good design and its looser neighbours find nothing on their own;
+    # the tightest-first march must run every looser point from that design, carried on point by
+    # point. (One batched pass per direction, as before the marches, ran a point only from its
+    # neighbour's answer before the pass: the loosest point was never run from it.)
+    import beamnlp.design.sweep as sw
+    from beamnlp.design.multistart import solve_from
+    from beamnlp.design.problem import make_result
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    values = [-1.5, -2.0, -2.5]            # -2.5 is the tightest
+    good = {}
+    neighbour_runs = []
+
+    def fake_task(task):
+        prob, G, solver, options, kind = task
+        if kind == "neighbour":
+            neighbour_runs.append((prob.max_real, np.array(G, dtype=float)))
+            # a solver that stays at its start: the point's answer is the start, rechecked
+            return make_result(prob, G, solver=solver, status_hint="feasible", wall=0.0, iterations=0,
+                               message="stayed at its start")
+        if prob.max_real == -2.5:
+            r = solve_from(prob, G, "reference")
+            good["G"] = prob.loop.gains_vector(r.gains)
+            return r
+        return make_result(prob, np.full(prob.loop.n_gains, np.nan), solver=solver, status_hint="failed",
+                           wall=0.0, iterations=0, message="found nothing")
+    monkeypatch.setattr(sw, "_start_task", fake_task)
+    res = sw.sweep(p, "max_real", values, solver="ipopt", executor=1)
+    assert res.points[2].result.success and res.points[2].started_from == "own start"
+    runs = {b: G for b, G in neighbour_runs}
+    assert set(runs) == {-2.0, -1.5}
+    for b in (-2.0, -1.5):
+        np.testing.assert_array_equal(runs[b], good["G"])
+    assert all(pt.result.success for pt in res.points)
+    assert "from value -2" in res.points[0].tried
+    assert res.points[0].started_from in ("from value -2", "solution of value -2")
+
+
+def test_neighbour_runs_start_ipopt_with_a_small_barrier_and_retry_with_the_default(monkeypatch):
+    import beamnlp.design.multistart as ms
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    seen = []
+    monkeypatch.setattr(ms, "solve_from", lambda problem, G, solver=None, options=None: seen.append(dict(options or {})))
+    G = p.start_vector()
+    ms._start_task((p, G, "ipopt", {"max_iter": 200}, "neighbour"))
+    ms._start_task((p, G, "ipopt", {"max_iter": 200}, "neighbour-retry"))
+    ms._start_task((p, G, "ipopt", {"mu_init": 0.5}, "neighbour"))
+    ms._start_task((p, G, "ipopt", None, "random"))
+    assert seen[0]["mu_init"] == ms.NEIGHBOUR_IPOPT["mu_init"] and seen[0]["max_iter"] == 200
+    assert "mu_init" not in seen[1] and seen[1]["strategy"] == "exact-first"
+    assert seen[2]["mu_init"] == 0.5                  # the caller's setting wins
+    assert "mu_init" not in seen[3]                   # random starts keep IPOPT's default
+
+
+def test_a_failed_warm_neighbour_run_is_tried_again_with_ipopt_s_default(monkeypatch):
+    import beamnlp.design.sweep as sw
+    from beamnlp.design.problem import make_result
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    kinds = []
+
+    def fake_task(task):
+        prob, G, solver, options, kind = task
+        kinds.append((prob.max_real, kind))
+        if kind == "neighbour":
+            return make_result(prob, np.full(prob.loop.n_gains, np.nan), solver=solver, status_hint="failed",
+                               wall=0.0, iterations=0, message="failed")
+        from beamnlp.design.multistart import solve_from
+        return solve_from(prob, G, "reference")
+    monkeypatch.setattr(sw, "_start_task", fake_task)
+    res = sw.sweep(p, "max_real", [-2.0, -2.5], solver="ipopt", executor=1)
+    retried = [b for b, k in kinds if k == "neighbour-retry"]
+    warm = [b for b, k in kinds if k == "neighbour"]
+    assert retried and sorted(retried) == sorted(warm)
+    assert any(lab.endswith("IPOPT's default barrier") for pt in res.points for lab in pt.tried)

@@ -58,6 +58,14 @@ MULTISTART_STALL_ITER = 50
 #: 7.4 s with the default strategy; experimental best 40.56 in 8.1 s against 28.11 in 16.5 s,
 #: where the chain (25.85) wins either way
 RANDOM_START_IPOPT = {"strategy": "exact-first", "fallback": False}
+#: ... and, from a sweep neighbour's solution (kind ``neighbour``), IPOPT's barrier parameter
+#: starts small: the start is a neighbour's minimum, so the default mu_init = 0.1 first pushes
+#: the iterate back into the interior and IPOPT then walks the barrier down again. Marching the
+#: 11-point b sweep of configs/experimental.yaml up from b = 2.5's 25.85: 40.39, 65.89, 109.1,
+#: 173.5, all ``optimal``, in 19-56 iterations per point, against 40.39, 65.89, 156.0, 293.1 (the
+#: last two ``feasible``) in 45-70 with the default (docs/nlp.md, "Sweeps by continuation"). A run
+#: from it that fails is tried once more without it (kind ``neighbour-retry``, ``design.sweep``)
+NEIGHBOUR_IPOPT = {"mu_init": 1e-3}
 #: ... and the second rule of their stall stop (``nlp.IpoptOptions.stall_valid_iterations``, a
 #: run's own setting wins): such a run ends once this many iterates in a row, feasible or not,
 #: have not lowered the best log PI of the iterates the recheck would accept. 100: simulated on
@@ -175,8 +183,11 @@ def solve_from(problem: DesignProblem, G, solver: str | None = None, options: di
     return solve(single_start_problem(problem, G), solver, **opts)
 
 
-#: the kinds of start that run ``reference_chain`` (the full iterator for the second)
-CHAIN_KINDS = ("reference-chain", "reference-chain-full")
+#: the kinds of start that run ``reference_chain``: the design's small start (iterator capped at
+#: CHAIN_REFERENCE_MAX_ITER_PI), the full iterator, and a sweep point's own start (capped
+#: iterator, then IPOPT's exact-Hessian run only: the sweep's marches go on from it, see
+#: ``design.sweep``)
+CHAIN_KINDS = ("reference-chain", "reference-chain-full", "reference-chain-sweep")
 #: start kinds submitted after the others (``run_starts``)
 SUBMIT_LAST = CHAIN_KINDS
 
@@ -186,13 +197,16 @@ def _start_task(task) -> DesignResult:
     problem, G, solver, options = task[:4]
     kind = task[4] if len(task) > 4 else "given"
     if kind in CHAIN_KINDS:
-        cap = CHAIN_REFERENCE_MAX_ITER_PI if kind == "reference-chain" else None
-        return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap)
-    if kind in ("random", "neighbour") and solver == "ipopt":
+        cap = None if kind == "reference-chain-full" else CHAIN_REFERENCE_MAX_ITER_PI
+        return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap,
+                               fallback=kind != "reference-chain-sweep")
+    if kind in ("random", "neighbour", "neighbour-retry") and solver == "ipopt":
         if not _user_sets(problem, options, "strategy"):
             options = {**RANDOM_START_IPOPT, **(options or {})}
         if not _user_sets(problem, options, "stall_valid_iterations"):
             options = {**(options or {}), "stall_valid_iterations": RANDOM_START_STALL_VALID}
+        if kind == "neighbour" and not _user_sets(problem, options, "mu_init"):
+            options = {**options, **NEIGHBOUR_IPOPT}
     return solve_from(problem, G, solver, options)
 
 
@@ -258,7 +272,7 @@ def _reference_run(problem: DesignProblem, G, max_iter_pi=None):
 
 
 def reference_chain(problem: DesignProblem, G, solver: str, options=None,
-                    reference_max_iter_pi: int | None = None) -> DesignResult:
+                    reference_max_iter_pi: int | None = None, fallback: bool = True) -> DesignResult:
     """The thesis's iterator from G, then ``solver`` from its answer (phase 1 off: the answer
     is feasible already, and phase 1's push 0.2 1/s inside moved it into a worse basin: on the
     experimental preset with the thesis set, PI 32.45 -> 127.9 with it, 25.85 without).
@@ -267,7 +281,10 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None,
     When the iterator finds nothing from G, ``solver`` runs from G itself instead. A peak
     command and a pot-noise bound are left out of the iterator's run and kept for the solver's
     (``_reference_run``): the solver starts from the iterator's answer whether or not it meets them.
-    ``reference_max_iter_pi`` caps the iterator's stage two (CHAIN_REFERENCE_MAX_ITER_PI)."""
+    ``reference_max_iter_pi`` caps the iterator's stage two (CHAIN_REFERENCE_MAX_ITER_PI).
+    ``fallback=False`` leaves out IPOPT's second run (its default strategy, when the exact-Hessian
+    run from the iterator's answer is not certified): a sweep point's own start, which the
+    sweep's marches go on from."""
     if solver == "reference":
         return solve_from(problem, G, "reference")
     ref, cand = _reference_run(problem, G, reference_max_iter_pi)
@@ -298,7 +315,7 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None,
                 # PI 32.45 -> 25.85 certified, against 250 for the default strategy to the same point;
                 # partial_min_pi: the exact run stays at 1342.6, the default strategy reaches 39.78
                 runs.append(solve_from(problem, G_ref, solver, {**opts, "strategy": "exact-first", "fallback": False}))
-        if not runs or runs[0].status != "optimal":
+        if not runs or (fallback and runs[0].status != "optimal"):
             runs.append(solve_from(problem, G_ref, solver, opts))
     both = runs + cands
     best = both[pick_best(both, problem.objective)]

@@ -307,9 +307,10 @@ def _start_section(R: ThesisResult) -> list:
 def _sweep_section(R: ThesisResult) -> list:
     L = ["## Sweep of b (Figs. 7.1, 7.2, 7.12, 7.13 analogues)", "",
          "Minimum-gain-norm solutions for each b, from small gains and by continuation from the "
-         "neighbouring b's solutions (`beamnlp.design.sweep`: a point is solved again from a neighbour's "
-         "solution when that is better, and a tighter b's solution is kept for a looser b when it is "
-         "better there), so the reported gain norm never gets worse as b loosens. 'met' = status "
+         "neighbouring b's solutions (`beamnlp.design.sweep`: two marches, tightest b first and loosest "
+         "first, each solving every b again from the best design carried from the b before it, unless "
+         "that b's own answer is certified and better; a tighter b's solution is kept for a looser b "
+         "when it is better there), so the reported gain norm never gets worse as b loosens. 'met' = status "
          "optimal/feasible and the independent recheck max Re λ ≤ −b.", ""]
     for name, rows in R.sweep.items():
         L += [f"**{name}**", "", "| b | status | gain norm | PI | max Re λ (recheck) | corrections | s |",
