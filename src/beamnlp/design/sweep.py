@@ -12,7 +12,8 @@ the swept bound. Each point is solved
    far: at each point it solves again from the previous point's carried design when that is
    better (in the objective) than the point's own answer -- an IPOPT run from a neighbour starts
    with a small barrier parameter (``multistart.NEIGHBOUR_IPOPT``), and is tried once more with
-   IPOPT's default when that run fails -- and, marching towards looser points, it also takes the
+   IPOPT's default when that run fails; a failed run of the other solvers is tried once more from
+   the previous point's own answer -- and, marching towards looser points, it also takes the
    tighter point's design itself, rechecked on the looser problem by ``make_result`` (status
    ``feasible``: a constraint-satisfying point, not a certified optimum there; a tighter point's
    feasible set lies inside a looser point's). It carries the best of these on, so one good
@@ -54,8 +55,9 @@ class SweepPoint:
     value: float
     result: DesignResult
     #: labels of the start of the answer: "own start", "from value -2.25" (a neighbour's
-    #: solution as start; "from value -2.25, IPOPT's default barrier" for the retry of a failed
-    #: run), "solution of value -2.75" (a tighter point's solution itself)
+    #: solution as start; "from value -2.25, IPOPT's default barrier" or "from value -2.25, its
+    #: own answer" for the retry of a failed run), "solution of value -2.75" (a tighter point's
+    #: solution itself)
     started_from: str = "own start"
     #: every start this point was solved from (labels), in order
     tried: list = field(default_factory=list)
@@ -209,6 +211,11 @@ def _march(task) -> list:
                 if not r.success and solver == "ipopt" and not _user_sets(probs[k], options, "mu_init"):
                     r = _run_from(probs[k], G, solver, options, "neighbour-retry")
                     out.append((k, label + ", IPOPT's default barrier", r))
+                    cands.append(r)
+                elif not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success:
+                    # the other solvers: once more from the previous point's own answer
+                    r = _run_from(probs[k], _gains(probs[ci], own[ci]), solver, options, "neighbour")
+                    out.append((k, label + ", its own answer", r))
                     cands.append(r)
             if G is not None and sign * (values[k] - values[ci]) > 0:        # k is looser than ci
                 r = _tighter_solution(probs, ci, k, cur, values, key, solver)
