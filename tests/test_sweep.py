@@ -124,3 +124,34 @@ def test_a_failed_warm_neighbour_run_is_tried_again_with_ipopt_s_default(monkeyp
     warm = [b for b, k in kinds if k == "neighbour"]
     assert retried and sorted(retried) == sorted(warm)
     assert any(lab.endswith("IPOPT's default barrier") for pt in res.points for lab in pt.tried)
+
+
+def test_a_march_towards_looser_points_takes_the_tighter_design_for_a_smaller_is_looser_key(monkeypatch):
+    # min_imag_lowest: a smaller floor is looser. Every neighbour run fails here, so what a
+    # tightest-first march gives each looser point is the tighter point's design itself, rechecked
+    # there (and carried on); the loosest-first march never takes a looser point's design.
+    import beamnlp.design.sweep as sw
+    from beamnlp.design.multistart import solve_from
+    from beamnlp.design.problem import make_result
+    p = problem_from_config(CONFIGS / "experimental.yaml")
+    values = [0.5, 0.7, 0.8]                            # 0.8 is the tightest
+    probs = [sw._with(p, "min_imag_lowest", v) for v in values]
+    good = solve_from(probs[2], probs[2].start_vector(), "reference")
+    assert good.success
+    failed = [make_result(q, np.full(q.loop.n_gains, np.nan), solver="reference", status_hint="failed",
+                          wall=0.0, iterations=0, message="found nothing") for q in probs[:2]]
+    own = failed + [good]
+    monkeypatch.setattr(sw, "_start_task", lambda task: make_result(
+        task[0], np.full(task[0].loop.n_gains, np.nan), solver="reference", status_hint="failed", wall=0.0,
+        iterations=0, message="failed"))
+    order = sorted(range(3), key=lambda i: sw.LOOSER["min_imag_lowest"] * values[i])
+    assert order == [2, 1, 0]
+    out = sw._march((probs, order, own, "min_imag_lowest", values, "reference", {}))
+    taken = [(i, lab) for i, lab, r in out if lab.startswith("solution of") and r.success]
+    assert taken == [(1, "solution of value 0.8"), (0, "solution of value 0.7")]
+    G = p.loop.gains_vector(good.gains)
+    for i, lab, r in out:
+        if lab.startswith("solution of"):
+            np.testing.assert_allclose(p.loop.gains_vector(r.gains), G)
+    back = sw._march((probs, order[::-1], own, "min_imag_lowest", values, "reference", {}))
+    assert not [lab for _, lab, _ in back if lab.startswith("solution of")]

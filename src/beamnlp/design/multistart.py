@@ -83,7 +83,8 @@ DEFAULT_SEED = 0
 class Start:
     """One starting point of a multistart: where it comes from and the gains."""
 
-    kind: str                      # default | reference-chain (-full) | random | restart | neighbour | given
+    kind: str                      # default | reference-chain (-full, -sweep) | random | restart |
+    #                                neighbour (-retry) | given
     G: np.ndarray
     label: str = ""
 
@@ -206,7 +207,7 @@ def _start_task(task) -> DesignResult:
         if not _user_sets(problem, options, "stall_valid_iterations"):
             options = {**(options or {}), "stall_valid_iterations": RANDOM_START_STALL_VALID}
         if kind == "neighbour" and not _user_sets(problem, options, "mu_init"):
-            options = {**options, **NEIGHBOUR_IPOPT}
+            options = {**(options or {}), **NEIGHBOUR_IPOPT}
     return solve_from(problem, G, solver, options)
 
 
@@ -235,9 +236,10 @@ def capped_options(problem: DesignProblem, solver: str, options=None):
 #: it. Capped at 20 PI steps the example preset's chain reached the same certified 42.68411 in
 #: 1.1 s against 3.2 s with the iterator's full 400 (iterator 52.51 instead of 48.18);
 #: experimental (25.8514) and partial_min_pi (1630.4) are unchanged, their iterator stops before
-#: 20. A sweep's own starts (kind ``reference-chain-full``) keep the full iterator: each is its
-#: point's only own start, and capped they ended worse at four of the 11 b values (b = 3.5: 595.3
-#: against 375.8)
+#: 20. A sweep's own starts (kind ``reference-chain-sweep``) are capped too since the sweep's
+#: marches (``design.sweep``); before them, with one batched pass per direction, the capped chain
+#: ended worse at four of the 11 b values (b = 3.5: 595.3 against 375.8), so they had kept the full
+#: iterator (kind ``reference-chain-full``, still available)
 CHAIN_REFERENCE_MAX_ITER_PI = 20
 
 #: constraints the reference iterator does not handle and the chain leaves to the solver

@@ -9,11 +9,12 @@ the swept bound. Each point is solved
    for the solvers that have them), all points as one batch of the executor;
 2. then by two marches, one from the tightest point to the loosest and one back, run side by
    side (two tasks of the executor). A march goes point by point and carries the best design so
-   far: at each point it solves again from the previous point's carried design when that is
-   better (in the objective) than the point's own answer -- an IPOPT run from a neighbour starts
-   with a small barrier parameter (``multistart.NEIGHBOUR_IPOPT``), and is tried once more with
-   IPOPT's default when that run fails; a failed run of the other solvers is tried once more from
-   the previous point's own answer -- and, marching towards looser points, it also takes the
+   far: at each point it solves again from the previous point's carried design unless the point's
+   own answer is certified ``optimal`` and better (in the objective) -- an IPOPT run from a
+   neighbour starts with a small barrier parameter (``multistart.NEIGHBOUR_IPOPT``), and is tried
+   once more with IPOPT's default when that run fails; a failed run of the other solvers (and of
+   IPOPT when the caller or config sets ``mu_init``) is tried once more from the previous point's
+   own answer -- and, marching towards looser points, it also takes the
    tighter point's design itself, rechecked on the looser problem by ``make_result`` (status
    ``feasible``: a constraint-satisfying point, not a certified optimum there; a tighter point's
    feasible set lies inside a looser point's). It carries the best of these on, so one good
@@ -212,7 +213,8 @@ def _march(task) -> list:
                     r = _run_from(probs[k], G, solver, options, "neighbour-retry")
                     out.append((k, label + ", IPOPT's default barrier", r))
                     cands.append(r)
-                elif not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success:
+                elif (not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success
+                      and _gains(probs[ci], own[ci]) is not None):
                     # the other solvers: once more from the previous point's own answer
                     r = _run_from(probs[k], _gains(probs[ci], own[ci]), solver, options, "neighbour")
                     out.append((k, label + ", its own answer", r))
