@@ -116,15 +116,13 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
     # IPOPT takes the small start as ``beamnlp design`` does: through the reference iterator
     # (capped, as there; scipy keeps its own run, so that a comparison's scipy rows are scipy's),
     # then its exact-Hessian run only: the marches below go on from every point's answer
-    chained = solver == "ipopt"
-    own = [[Start("reference-chain-sweep" if chained and chain_applies(p, solver) else "default",
+    own = [[Start("reference-chain-sweep" if solver == "ipopt" and chain_applies(p, solver) else "default",
                   p.start_vector(), "own start")]
            + [Start("random", G, f"own random start {k + 1}")
               for k, G in enumerate(random_starts(p, p.multistart if solver != "reference" else 0, p.seed))]
            for p in probs]
     jobs = [(i, s) for i, ss in enumerate(own) for s in ss]
-    best, tried = _solve_jobs(probs, jobs, solver, options, executor, progress, [None] * len(probs),
-                              [[] for _ in probs], "own")
+    best, tried = _solve_own(probs, jobs, solver, options, executor, progress)
     # 2. the marches: tightest -> loosest and loosest -> tightest, side by side
     order = sorted(range(len(values)), key=lambda i: sign * values[i])
     if len(values) > 1:
@@ -141,10 +139,7 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
                             march.error)
                 continue
             for i, label, r in march:
-                tried[i].append(label)
-                cands = [best[i][0]] if best[i] else []
-                if pick_best(cands + [r], obj) == len(cands):
-                    best[i] = (r, label)
+                _keep(best, tried, i, label, r, obj)
     # 3. a tighter point's solution is feasible for a looser one: never worse as it loosens
     for a, b in zip(order[:-1], order[1:]):
         ra = best[a][0] if best[a] else None
@@ -186,8 +181,7 @@ def _run_from(prob, G, solver, options, kind) -> DesignResult:
     except InputError:
         raise
     except Exception as exc:            # noqa: BLE001 -- reported as the run's result
-        return make_result(prob, np.full(prob.loop.n_gains, np.nan), solver=solver, status_hint="failed",
-                           wall=0.0, iterations=0, message=f"run failed: {exc}")
+        return _failed(prob, solver, f"run failed: {exc}")
 
 
 def _march(task) -> list:
@@ -213,12 +207,13 @@ def _march(task) -> list:
                     r = _run_from(probs[k], G, solver, options, "neighbour-retry")
                     out.append((k, label + ", IPOPT's default barrier", r))
                     cands.append(r)
-                elif (not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success
-                      and _gains(probs[ci], own[ci]) is not None):
+                elif not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success:
                     # the other solvers: once more from the previous point's own answer
-                    r = _run_from(probs[k], _gains(probs[ci], own[ci]), solver, options, "neighbour")
-                    out.append((k, label + ", its own answer", r))
-                    cands.append(r)
+                    G_own = _gains(probs[ci], own[ci])
+                    if G_own is not None:
+                        r = _run_from(probs[k], G_own, solver, options, "neighbour")
+                        out.append((k, label + ", its own answer", r))
+                        cands.append(r)
             if G is not None and sign * (values[k] - values[ci]) > 0:        # k is looser than ci
                 r = _tighter_solution(probs, ci, k, cur, values, key, solver)
                 if r.success:
@@ -231,25 +226,35 @@ def _march(task) -> list:
     return out
 
 
-def _solve_jobs(probs, jobs, solver, options, executor, progress, best, tried, desc):
-    """Solve every (point index, Start) of ``jobs`` as one batch; keep each point's best."""
-    best, tried = list(best), [list(t) for t in tried]
+def _failed(prob, solver, message) -> DesignResult:
+    """A failed result of ``prob`` (no gains) that says why."""
+    return make_result(prob, np.full(prob.loop.n_gains, np.nan), solver=solver, status_hint="failed",
+                       wall=0.0, iterations=0, message=message)
+
+
+def _keep(best, tried, i, label, r, obj) -> None:
+    """Record that point ``i`` was solved from ``label`` and keep ``r`` when it beats its best."""
+    tried[i].append(label)
+    cands = [best[i][0]] if best[i] else []
+    if pick_best(cands + [r], obj) == len(cands):
+        best[i] = (r, label)
+
+
+def _solve_own(probs, jobs, solver, options, executor, progress):
+    """Solve every (point index, Start) of ``jobs`` as one batch: (each point's (best result,
+    label) or None, each point's tried labels)."""
+    best, tried = [None] * len(probs), [[] for _ in probs]
     if not jobs:
         return best, tried
     workers, scheduler = _settings(executor)
     # the start's kind goes with it: an own start of IPOPT is a reference chain (``_start_task``)
     tasks = [(probs[i], s.G, solver, options, s.kind) for i, s in jobs]
-    out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc=f"sweep ({desc})",
+    out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc="sweep (own)",
                     keys=[f"point {i}: {s.label}" for i, s in jobs], progress=progress)
     for (i, s), r in zip(jobs, out):
         if isinstance(r, TaskError):
             if isinstance(r.exception, InputError):
                 raise r.exception
-            r = make_result(probs[i], np.full(probs[i].loop.n_gains, np.nan), solver=solver,
-                            status_hint="failed", wall=0.0, iterations=0, message=f"task failed: {r.error}")
-        tried[i].append(s.label)
-        cands = [best[i][0]] if best[i] else []
-        k = pick_best(cands + [r], probs[i].objective)
-        if k == len(cands):
-            best[i] = (r, s.label)
+            r = _failed(probs[i], solver, f"task failed: {r.error}")
+        _keep(best, tried, i, s.label, r, probs[i].objective)
     return best, tried
