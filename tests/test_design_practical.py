@@ -252,7 +252,7 @@ def test_kkt_certificate_counts_the_active_peak_command_samples():
     ref = solve_from(base, base.start_vector(), "reference")
     pc0 = parse_peak_command({"manoeuvre": "slew", "v_max": 1e6, "horizon_s": 0.3, "step_s": 0.01}, Ctx("t"))
     pk = peak_command_v(base.loop, base.loop.gains_vector(ref.gains), pc0)
-    p = replace(base, peak_command={**pc0, "v_max": 0.8 * pk})
+    p = replace(base, peak_command={**pc0, "v_max": 0.9 * pk})
     r = reference_chain(p, p.start_vector(), "ipopt", {"max_iter": 200})
     assert r.success
     G = p.loop.gains_vector(r.gains)

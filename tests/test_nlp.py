@@ -249,34 +249,39 @@ def test_multistart_is_deterministic():
 
 
 def test_every_callback_of_the_nlp_matches_fd_through_casadi():
-    """Each Callback the NLP builds (rows, window, noise, log PI, penalty): CasADi's Jacobian
-    against central differences of the callback's own values, and the Hessian where given."""
+    """The NLP's numpy rows (eigenvalue rows, window, shares, lowest pair, noise, log PI,
+    penalty; one Callback per NLP): CasADi's Jacobian against central differences of the
+    callback's own values, and its exact Hessian (the compiled kernels' second and third
+    eigenvalue derivatives and share Hessians) against central differences of that Jacobian."""
     p = problem_from_config(str(CONFIGS / "experimental.yaml"))
     p.estimator_window = (-60.0, -30.0)
-    p.max_noise_gain = 1e6
-    builders = [nlp._Builder(p, "sensitivity", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3),
+    noisy = replace(p, max_noise_gain=1e6)
+    builders = [nlp._Builder(noisy, "sensitivity", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3),
+                nlp._Builder(p, "sensitivity", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3),
                 nlp._Builder(p, "penalty", "eig", {}, nlp.NOISE_BANDWIDTH_RAD_S, 1e-3, hessian="exact")]
-    names = set()
+    names, hessians = set(), 0
     for b in builders:
         x = TABLE_7_6[b.free]
         b.model.commit(x)
-        for cb in b.keep:
-            names.add(cb.name())
+        cbs = [cb for cb in b.keep if isinstance(cb, NumpyCallback)]
+        assert len(cbs) == 1                       # every family in one callback
+        names.update(b.row_families)
+        for cb in cbs:
             X = ca.MX.sym("x", cb.nx)
             y = cb(X)
             J = np.array(ca.Function("j", [X], [ca.jacobian(y, X)])(x))
             val = lambda z: np.array(cb(z)).ravel()
             assert _close(J, _fd(val, x), rel=1e-5, abs_=1e-6), cb.name()
             if cb.hessfun is not None:
+                hessians += 1
                 lam = ca.MX.sym("l", cb.ny)
-                H = np.array(ca.Function("h", [X, lam], [ca.hessian(ca.dot(lam, y), X)[0]])(x, np.ones(cb.ny)))
-                jac = lambda z: np.array(ca.Function("j", [X], [ca.jacobian(y, X)])(z)).sum(axis=0)
+                w = np.linspace(0.5, 1.5, cb.ny)
+                H = np.array(ca.Function("h", [X, lam], [ca.hessian(ca.dot(lam, y), X)[0]])(x, w))
+                jac = lambda z: w @ np.array(ca.Function("j", [X], [ca.jacobian(y, X)])(z))
                 Hfd = _fd(jac, x, 1e-5)
-                if cb.name() == "log_pi":           # Gauss-Newton: symmetric, not the exact Hessian
-                    assert np.allclose(H, H.T)
-                else:
-                    assert _close(H, Hfd, rel=1e-4, abs_=1e-5), cb.name()
-    assert {"eig_rows", "window", "noise", "log_pi", "penalty"} <= names
+                assert _close(H, Hfd, rel=1e-4, abs_=1e-5), cb.name()
+    assert {"eig_rows", "window", "share", "imag_low", "noise", "log_pi", "penalty"} <= names
+    assert hessians == 2 and builders[0].hessian == "limited-memory"
 
 
 def test_noise_gain_bound_is_met(tmp_path):
@@ -611,8 +616,8 @@ def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
     """The example preset's first seed-0 random start (the longest task of its default design):
     184 iterations after phase 1 and only 7 NLP-feasible iterates, none meeting the recheck's
     estimator rule until the very end. With the second stall rule (a multistart's random
-    starts) it ends sooner, and what it gives up is a poor point: the full run's best valid
-    iterate is far above the chain's certified 42.684 (docs/nlp.md)."""
+    starts) it ends sooner, and what it gives up is a poor point: the full run ends uncertified,
+    no better than the chain's certified 42.684 (docs/nlp.md)."""
     from beamnlp.design import multistart as ms
     p = problem_from_config(str(CONFIGS / "example.yaml"))
     G = ms.default_starts(p, 1, 0)[1].G
@@ -621,15 +626,20 @@ def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
     cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_valid_iterations": ms.RANDOM_START_STALL_VALID})
     assert "valid iterates" in cut.extra["ipopt_status"]
     assert cut.iterations < full.iterations
-    # what the cut gives up: the full run's answer, valid but poor (PI 2050.9)
-    assert full.status == "feasible" and full.pi > 10 * 42.684
+    # what the cut gives up: the full run ends uncertified too (at its iteration cap, PI 183.5
+    # since the compiled kernels, 2050.9 before: the path of such a run is chaotic), and no
+    # better than the chain's certified 42.684
+    assert full.status != "optimal" and not (full.success and full.pi < 42.684)
     assert cut.status != "optimal"
 
 
 def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():
-    """A random start of the experimental preset (configs/experimental.yaml) that crawls (IPOPT's barrier parameter stuck,
-    its steps cut) from about iteration 60 to the cap: with the stall stop it ends sooner, at the
-    same best feasible PI, uncertified."""
+    """A random start of the experimental preset (configs/experimental.yaml) that crawls (IPOPT's
+    barrier parameter stuck, its steps cut) to the cap: with the stall stop it ends sooner, at
+    the best feasible point of the iterates it made, uncertified. The two runs take the same path
+    up to the stop, so the full run's answer is at least as good; what the stop gives up is small
+    (since the compiled kernels: 37.01 at iteration 165 against 34.58 at the cap of 200; before
+    them the path was another and both ended at the same PI)."""
     from beamnlp.design import multistart as ms
     p = problem_from_config(str(CONFIGS / "experimental.yaml"))
     G = ms.default_starts(p, 1, 0)[1].G
@@ -639,4 +649,4 @@ def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():
     assert "User_Requested_Stop" in cut.extra["ipopt_status"]
     assert full.status == cut.status == "feasible"
     assert cut.iterations < full.iterations
-    assert cut.pi == pytest.approx(full.pi, rel=1e-9)
+    assert full.pi <= cut.pi * (1 + 1e-9) and cut.pi <= 1.1 * full.pi

@@ -212,6 +212,19 @@ class _NLPRows:
     extra_x: list = field(default_factory=list)
     extra_lb: list = field(default_factory=list)
     extra_ub: list = field(default_factory=list)
+    #: the numpy row families (name, rows, value, Jacobian, Hessian, placeholder), evaluated
+    #: by ONE callback (``_finish``): IPOPT's f, g, gradient, Jacobian and Hessian requests at a
+    #: point are then one Python call each instead of one per family (each call costs tens of
+    #: microseconds of CasADi and Python glue, about a third of an iteration at 11 states)
+    families: list = field(default_factory=list)
+
+    def rows(self, name, n, val, jac, hess):
+        """A placeholder for ``n`` numpy rows, replaced by a slice of the one callback in
+        ``_finish``; ``hess`` None means the family has no second derivatives."""
+        ph = ca.MX.sym(name, n)
+        self.families.append((name, int(n), val, jac, hess, ph))
+        self.callbacks = True
+        return ph
 
 
 class _Builder:
@@ -235,6 +248,7 @@ class _Builder:
         self.model.pi_hessian = pi_hessian
         self.log_pi = log_pi
         self.keep = []
+        self.row_families = []          # names of the numpy row families (``_one_callback``)
         x = ca.MX.sym("x", self.model.nx)
         G = self._G_symbolic(x, G0)
         # exact: second derivatives through the callbacks (Gauss-Newton for the PI); the
@@ -267,11 +281,7 @@ class _Builder:
         if objective == "penalty":
             pass                        # phase 1: the eigenvalues are in the objective
         elif formulation == "eig" or minimise_max_real:
-            cb = NumpyCallback("eig_rows", nx, m.n_eig, m.eig_values, m.eig_jac,
-                               m.eig_hess if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            rows = cb(x)
+            rows = r.rows("eig_rows", m.n_eig, m.eig_values, m.eig_jac, m.eig_hess)
             if minimise_max_real:
                 r.parts.append(rows - s_var)
                 r.lbg += [-np.inf] * m.n_eig
@@ -306,20 +316,15 @@ class _Builder:
         self.window_slice = None
         if problem.estimator_window is not None:
             nw = problem.loop.estimator_state_slice().stop - problem.loop.estimator_state_slice().start
-            cb = NumpyCallback("window", nx, nw, m.window_values, lambda v: m.window_rows(v)[1],
-                               m.window_hess if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            r.parts.append(cb(x))
+            r.parts.append(r.rows("window", nw, m.window_values, lambda v: m.window_rows(v)[1],
+                                  m.window_hess))
             self.window_slice = slice(len(r.lbg), len(r.lbg) + nw)
             wl, wh = NLPModel.window_bounds(problem.estimator_window, nw)
             r.lbg += wl
             r.ubg += wh
             # ... and each keeps more than half of its participation in the estimator states
-            cb = NumpyCallback("share", nx, nw, m.share_values, lambda v: m.share_rows(v)[1],
-                               m.share_hess if r.exact else None)
-            self.keep.append(cb)
-            r.parts.append(cb(x))
+            r.parts.append(r.rows("share", nw, m.share_values, lambda v: m.share_rows(v)[1],
+                                  m.share_hess))
             r.lbg += [SHARE_MIN] * nw
             r.ubg += [np.inf] * nw
 
@@ -327,11 +332,8 @@ class _Builder:
         """|Im lambda| of the lowest-frequency pair >= min_imag_lowest."""
         problem, m, nx = self.problem, self.model, self.model.nx
         if problem.min_imag_lowest is not None:
-            cb = NumpyCallback("imag_low", nx, 1, m.imag_value, lambda v: m.imag_rows(v)[1],
-                               m.imag_hess if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            r.parts.append(cb(x))
+            r.parts.append(r.rows("imag_low", 1, m.imag_value, lambda v: m.imag_rows(v)[1],
+                                  m.imag_hess))
             r.lbg.append(problem.min_imag_lowest)
             r.ubg.append(np.inf)
 
@@ -358,14 +360,11 @@ class _Builder:
             # Hessians, _NLPRows.exact); the pot's has its exact one
             exact_row = channels == POT
             npl = len(problem.loops)
-            cb = NumpyCallback("pot_noise" if exact_row else "noise", nx, npl,
-                               lambda v, c=channels: m.noise_gains(v, c, 0)[0],
-                               lambda v, c=channels: m.noise_gains(v, c, 1)[1],
-                               m.pot_noise_hess if exact_row and r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
             r.exact = r.exact and exact_row
-            r.parts.append(cb(x))
+            r.parts.append(r.rows("pot_noise" if exact_row else "noise", npl,
+                                  lambda v, c=channels: m.noise_gains(v, c, 0)[0],
+                                  lambda v, c=channels: m.noise_gains(v, c, 1)[1],
+                                  m.pot_noise_hess if exact_row else None))
             r.lbg += [-np.inf] * npl
             r.ubg += [bound] * npl
 
@@ -380,25 +379,17 @@ class _Builder:
         elif objective == "penalty":
             # phase 1: sum_i max(0, Re lambda_i - beta)^2 with beta a margin below max_real
             beta = problem.max_real - PHASE1_MARGIN
-            cb = NumpyCallback("penalty", nx, 1, lambda v: m.penalty_value(v, beta),
-                               lambda v: m.penalty(v, beta)[1].reshape(1, -1),
-                               (lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            f = cb(x) + reg * ca.sumsqr(x)
+            f = r.rows("penalty", 1, lambda v: m.penalty_value(v, beta),
+                       lambda v: m.penalty(v, beta)[1].reshape(1, -1),
+                       lambda v: m.penalty(v, beta)[2].reshape(1, nx, nx)) + reg * ca.sumsqr(x)
         elif objective == "sensitivity":
             # log PI: the same minimiser, but PI spans 1e1 ... 1e9 over the search region and
             # log PI's gradient and Hessian are far better scaled for IPOPT
             if log_pi:
-                cb = NumpyCallback("log_pi", nx, 1, lambda v: np.log(m.pi_value(v)),
-                                   lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1),
-                                   m.log_pi_hess if r.exact else None)
+                f = r.rows("log_pi", 1, lambda v: np.log(m.pi_value(v)),
+                           lambda v: (m.pi(v)[1] / m.pi(v)[0]).reshape(1, -1), m.log_pi_hess)
             else:
-                cb = NumpyCallback("pi", nx, 1, m.pi_value, lambda v: m.pi(v)[1].reshape(1, -1),
-                                   m.pi_hess if r.exact else None)
-            self.keep.append(cb)
-            r.callbacks = True
-            f = cb(x)
+                f = r.rows("pi", 1, m.pi_value, lambda v: m.pi(v)[1].reshape(1, -1), m.pi_hess)
         elif objective == "gain_norm":
             t = ca.MX.sym("t", nx)
             r.extra_x.append(t)
@@ -439,6 +430,8 @@ class _Builder:
             opts[k if "." in k else f"ipopt.{k}"] = v
         self.callbacks = callbacks
         g = ca.vertcat(*parts)
+        if r.families:
+            f, g = self._one_callback(r.families, x, f, g, exact)
         self._stall = None
         if self.stall is not None and not self.minimise_max_real and self.objective != "penalty":
             self._stall = StallStop("stall", int(X.numel()), int(g.numel()), self.stall[0], self.stall[1],
@@ -449,6 +442,36 @@ class _Builder:
             opts["iteration_callback"] = self._stall
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
+
+    def _one_callback(self, families, x, f, g, exact):
+        """Every numpy row family as one ``NumpyCallback`` (values, Jacobians and Hessians
+        stacked in the order the families were added, cached per point in the model), its
+        slices substituted for the families' placeholders in f and g."""
+        m, nx = self.model, self.model.nx
+        names = [fam[0] for fam in families]
+        sizes = [fam[1] for fam in families]
+        hessian = exact and all(fam[4] is not None for fam in families)
+
+        def val(v):
+            return m.cached(v, "rows_v", lambda: np.concatenate(
+                [np.asarray(fam[2](v), dtype=float).ravel() for fam in families]))
+
+        def jac(v):
+            return m.cached(v, "rows_j", lambda: np.vstack(
+                [np.asarray(fam[3](v), dtype=float).reshape(n, nx) for fam, n in zip(families, sizes)]))
+
+        def hess(v):
+            return m.cached(v, "rows_h", lambda: np.concatenate(
+                [np.asarray(fam[4](v), dtype=float).reshape(n, nx, nx) for fam, n in zip(families, sizes)]))
+
+        self.row_families = names
+        cb = NumpyCallback("_".join(names), nx, sum(sizes), val, jac, hess if hessian else None)
+        self.keep.append(cb)
+        y = cb(x)
+        edges = np.cumsum([0] + sizes)
+        defs = [y[int(a):int(b)] for a, b in zip(edges[:-1], edges[1:])]
+        f, g = ca.substitute([f, g], [fam[5] for fam in families], defs)
+        return f, g
 
     # ------------------------------------------------------------ symbolic pieces
     def _G_symbolic(self, x, G0):

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, modal_second, sensitivity, third_derivatives
+from ..spectral import _kernels as K
+from ..spectral.eigen import Derivatives, derivatives, eigen, modal_second, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
 
 
@@ -147,6 +148,11 @@ class NLPModel:
         #: called with x at every Jacobian evaluation (IPOPT's accepted iterates)
         self.on_iterate = None
         self.evals = 0            # numbers of distinct points analysed (function evaluations)
+        #: True: the second derivatives, the PI's gradient and Hessian and the shares' come from
+        #: the compiled kernels (``spectral._kernels``); False: from the numpy forms (the
+        #: reference, and the path wherever eigenvalues repeat)
+        self.kernels = True
+        self._pairs = {}
 
     # ----------------------------------------------------------------- helpers
     def embed(self, x) -> np.ndarray:
@@ -155,14 +161,25 @@ class NLPModel:
         return G
 
     def _point(self, x):
+        """Make x the current point (a new x clears the per-point cache); its full gain vector
+        (read-only: it is the point's, shared by every quantity computed there)."""
         x = np.asarray(x, dtype=float).ravel()
-        self._x = x
         key = x.tobytes()
         if key != self._key:
             self._key = key
+            self._x = x
             self._cache = {}
             self.evals += 1
-        return self.embed(x)
+            self._G = self.embed(x)
+            self._G.flags.writeable = False
+        return self._G
+
+    def cached(self, x, key, compute):
+        """compute() once per point x (cached with the point's other quantities)."""
+        self._point(x)
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
 
     def _dA(self, lp, G):
         """dA/dG of loop lp at the current point (cached with the point)."""
@@ -190,6 +207,39 @@ class NLPModel:
             G, specs = self._spectra(self._x)
             lp = self.loops[p]
             self._cache[key] = (self._At(p), modal_second(specs[p], lp.n_gains, lp.d2A_pairs()))
+        return self._cache[key]
+
+    def _pair_data(self, p, free: bool):
+        """(Ms, pk, pl) of plant p's nonzero d2A pairs, over all gains or (``free``) over the
+        free gains (positions in x); constant, so kept for the model's life."""
+        key = (p, free)
+        if key not in self._pairs:
+            pairs = self.loops[p].d2A_pairs()
+            if free:
+                pos = {int(k): i for i, k in enumerate(self.free)}
+                pairs = [(pos[k], pos[l], M) for k, l, M in pairs if k in pos and l in pos]
+            N = self.loops[p].n_states
+            Ms = np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N)
+            self._pairs[key] = (Ms, np.array([k for k, _, _ in pairs], dtype=np.int64),
+                                np.array([l for _, l, _ in pairs], dtype=np.int64))
+        return self._pairs[key]
+
+    def _use_kernels(self, p) -> bool:
+        """The compiled path: on, and plant p's eigenvalues distinct with a finite basis."""
+        if not self.kernels:
+            return False
+        spec = self._spectra(self._x)[1][p]
+        return not spec.repeated and bool(np.all(np.isfinite(spec.left)))
+
+    def _kern(self, p, free: bool = False):
+        """(At, Mt, pk, pl) of plant p for the kernels (contiguous complex), cached with the point."""
+        key = ("kern", p, free)
+        if key not in self._cache:
+            spec = self._spectra(self._x)[1][p]
+            At = np.ascontiguousarray(self._At_free(p) if free else self._At(p), dtype=complex)
+            Ms, pk, pl = self._pair_data(p, free)
+            Mt = K.modal_pairs(np.ascontiguousarray(spec.left), np.ascontiguousarray(spec.right), Ms)
+            self._cache[key] = (At, Mt, pk, pl)
         return self._cache[key]
 
     def _At_free(self, p):
@@ -273,7 +323,12 @@ class NLPModel:
         key = ("d2", p)
         if key not in self._cache:
             lp = self.loops[p]
-            self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=(self._At(p), None))
+            if self._use_kernels(p):
+                At, Mt, pk, pl = self._kern(p)
+                d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()
+                self._cache[key] = Derivatives(specs[p], d1, K.second_all(specs[p].values, At, Mt, pk, pl))
+            else:
+                self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=(self._At(p), None))
         return self._cache[key]
 
     def eig_hess(self, x):
@@ -380,6 +435,15 @@ class NLPModel:
     def pi(self, x):
         """(PI, dPI/dx) of the nominal (first) plant; NaN where eigenvalues coincide."""
         G, specs = self._spectra(x)
+        if "pi" not in self._cache and self._use_kernels(0) and self.pi_hessian == "exact":
+            # value, gradient and exact Hessian in one call (the Hessian is asked for at
+            # nearly every point whose gradient is)
+            spec = specs[0]
+            At, Mt, pk, pl = self._kern(0)
+            v, g, H = K.pi_parts(G, spec.values, At, self._d2(0).d2, Mt, pk, pl,
+                                 np.ascontiguousarray(spec.distinct, dtype=np.int64), True)
+            self._cache["pi"] = (float(v), g[self.free] if np.isfinite(v) else np.full(self.nx, np.nan))
+            self._cache["pi_h"] = np.nan_to_num(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
         if "pi" not in self._cache:
             spec = specs[0]
             der = self._d2(0)
@@ -460,6 +524,20 @@ class NLPModel:
         estimator states (docs/formats.md section 2 asks > 1/2), exact first derivatives from the
         eigenvector derivatives (``_share_and_grad``)."""
         G, specs = self._spectra(x)
+        if "share" not in self._cache and self._use_kernels(0):
+            # values, gradients and exact Hessians in one call
+            spec = specs[0]
+            slots = self._est_slots(x)
+            order = self._cache["order"][0]
+            js = np.array([int(order[sl]) for sl in slots], dtype=np.int64)
+            mask = np.zeros(len(spec.values), dtype=np.bool_)
+            mask[self.loops[0].estimator_state_slice()] = True
+            At, Mt, pk, pl = self._kern(0, free=True)
+            vals, grads, hess = K.shares(spec.values, np.ascontiguousarray(spec.right),
+                                         np.ascontiguousarray(spec.left), At, Mt, pk, pl, js, mask, True)
+            # the values as the trial points get them (bit for bit: the same sums in numpy)
+            self._cache["share"] = (self.share_values(x), grads)
+            self._cache["share_h"] = np.nan_to_num(hess)
         if "share" not in self._cache:
             slots = self._est_slots(x)
             order = self._cache["order"][0]

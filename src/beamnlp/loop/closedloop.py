@@ -195,9 +195,11 @@ class ClosedLoop:
         """Closed-loop state matrix for gain vector G (ordered as ``names``)."""
         G = np.asarray(G, dtype=float)
         gs = G[0]
-        A = self.A0 + gs * np.tensordot(G[self.i_bil], self.P, axes=1)
+        N = self.n_states
+        # a (gains) @ (gains, N*N) product: tensordot's own reshaping, without its overhead
+        A = self.A0 + gs * (G[self.i_bil] @ self.P.reshape(len(self.P), N * N)).reshape(N, N)
         if len(self.E):
-            A = A + np.tensordot(G[self.i_lin], self.E, axes=1)
+            A = A + (G[self.i_lin] @ self.E.reshape(len(self.E), N * N)).reshape(N, N)
         return A
 
     def b_ref(self, G) -> np.ndarray:
@@ -222,7 +224,8 @@ class ClosedLoop:
         """Stack (n_gains, N, N) of dA/dG_k."""
         G = np.asarray(G, dtype=float)
         out = np.zeros((self.n_gains, self.n_states, self.n_states))
-        out[0] = np.tensordot(G[self.i_bil], self.P, axes=1)
+        N = self.n_states
+        out[0] = (G[self.i_bil] @ self.P.reshape(len(self.P), N * N)).reshape(N, N)
         out[self.i_bil] = G[0] * self.P
         out[self.i_lin] = self.E
         return out

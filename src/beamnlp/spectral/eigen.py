@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels
+
 #: relative separation below which two eigenvalues count as repeated
 REPEAT_TOL = 1e-7
 
@@ -75,18 +77,10 @@ def eigen(A: np.ndarray, tol: float = REPEAT_TOL) -> Spectrum:
         W = np.linalg.inv(V)
     except np.linalg.LinAlgError:
         W = np.full_like(V, np.nan)
-    scale = np.maximum(1.0, np.abs(lam))
-    gap = np.abs(lam[:, None] - lam[None, :]) / np.maximum(scale[:, None], scale[None, :])
-    np.fill_diagonal(gap, np.inf)
-    ii, mm = np.nonzero(np.triu(gap < tol))
-    # an ill-conditioned eigenvector basis means a (near) defective matrix, also repeated;
-    # kappa_1(V) = ||V||_1 ||V^-1||_1 (W is V^-1 already, so no SVD is needed)
-    finite = np.all(np.isfinite(W))
-    if not finite or np.abs(V).sum(axis=0).max() * np.abs(W).sum(axis=0).max() > 1e12:
-        extra = [(int(i), int(m)) for i, m in zip(*np.nonzero(np.triu(gap < 1e-4)))]
-    else:
-        extra = []
-    rep = sorted(set([(int(i), int(m)) for i, m in zip(ii, mm)] + extra))
+    # (nearly) coincident pairs: relative gap below tol, or below 1e-4 when the basis is
+    # ill-conditioned (a near defective matrix): kappa_1(V) = ||V||_1 ||V^-1||_1 > 1e12 (W is
+    # V^-1 already, so no SVD is needed); one compiled pass over the pairs
+    rep = [(int(i), int(m)) for i, m in _kernels.repeated_pairs(lam, V, W, float(tol))]
     return Spectrum(lam, V, W, rep)
 
 

@@ -1,0 +1,389 @@
+"""Compiled (numba) kernels of the eigenvalue derivatives the design NLP needs at every point.
+
+The design NLP evaluates, at every IPOPT iterate, the second derivatives of every eigenvalue,
+the exact Hessian of the sensitivity PI (third eigenvalue derivatives) and the exact
+Hessians of the estimator eigenvalues' participation shares. At the thesis's sizes (11 to 45
+states, 11 gains) these are many small complex array operations, and in numpy their cost
+is mostly the per-call overhead of each operation. The kernels below compute the same
+quantities with the formulas of ``spectral.eigen`` (second and third derivatives) and
+``design.nlp_model._share_hessians`` (shares) as plain loops, in one call each.
+
+Two of them also do less arithmetic than the numpy forms:
+
+* ``pi_parts`` never forms the third derivatives d3[e, i, k, l] (p^3 numbers per
+  eigenvalue): the PI Hessian needs only their contraction sum_i u_i d3[e, i, k, l] with
+  u_i = a_ie / r_e, and by the linearity of the formula in the first gain index that is the
+  same expression with the first-index quantities replaced by their u-weighted sums
+  (derivation in ``pi_parts``), O(p N^2 + p^2 N) per eigenvalue instead of O(p^2 N^2 + p^3 N);
+* the share kernel works on one estimator eigenvalue at a time, with no (p, p, N, N) array.
+
+Second derivatives of A are given as the nonzero pairs (``pk[q]``, ``pl[q]``, ``Mt[q]`` =
+W d2A/dG_k dG_l V), as ``ClosedLoop.d2A_pairs`` lists them (k <= l).
+
+Numbers agree with the numpy forms to rounding (tests/test_kernels.py); the numpy forms stay
+the reference. ``error_model="numpy"``: a division by a zero eigenvalue gap gives inf/nan as
+in numpy (repeated eigenvalues are flagged by the caller), not an exception.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def modal_pairs(W, V, Ms):
+    """Mt[q] = W Ms[q] V (complex) for the stack Ms (npairs, N, N) of real matrices."""
+    n = Ms.shape[0]
+    N = V.shape[0]
+    out = np.empty((n, N, N), dtype=np.complex128)
+    for q in range(n):
+        out[q] = np.dot(np.dot(W, Ms[q].astype(np.complex128)), V)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def modal_first(W, V, dA):
+    """At[k] = W dA[k] V (complex), the first derivatives of A in the eigenvector basis."""
+    p = dA.shape[0]
+    N = V.shape[0]
+    out = np.empty((p, N, N), dtype=np.complex128)
+    for k in range(p):
+        out[k] = np.dot(np.dot(W, dA[k].astype(np.complex128)), V)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def second_all(lam, At, Mt, pk, pl):
+    """d2[e, k, l] = d2 lambda_e / dG_k dG_l for every eigenvalue e (``spectral.eigen.derivatives``):
+    (W A_kl V)[e, e] + sum_{m != e} (At_k[e, m] At_l[m, e] + At_l[e, m] At_k[m, e]) / (lambda_e - lambda_m)."""
+    p, N = At.shape[0], At.shape[1]
+    d2 = np.zeros((N, p, p), dtype=np.complex128)
+    inv = np.empty(N, dtype=np.complex128)
+    for e in range(N):
+        for m in range(N):
+            inv[m] = 0.0 if m == e else 1.0 / (lam[e] - lam[m])
+        for k in range(p):
+            for l in range(k, p):
+                s = 0.0j
+                for m in range(N):
+                    s += (At[k, e, m] * At[l, m, e] + At[l, e, m] * At[k, m, e]) * inv[m]
+                d2[e, k, l] = s
+                d2[e, l, k] = s
+        for q in range(Mt.shape[0]):
+            k, l = pk[q], pl[q]
+            d2[e, k, l] += Mt[q, e, e]
+            if k != l:
+                d2[e, l, k] += Mt[q, e, e]
+    return d2
+
+
+@njit(cache=True, error_model="numpy")
+def _d3_contracted(e, u, lam, At, Mt, pk, pl):
+    """T[k, l] = Re sum_i u_i d3 lambda_e / dG_i dG_k dG_l (the third derivatives of
+    ``spectral.eigen.third_derivatives`` contracted over their first index with real u).
+
+    With c_i = dv_e/dG_i (c_i[m] = At_i[m, e] / (lambda_e - lambda_m)), R_i = row e of At_i,
+    B_ik = row e of A~_ik, v_kl = d2 v_e / dG_k dG_l,
+        d3[i, k, l] = B_ik c_l + B_il c_k + B_kl c_i + R_i v_kl + R_k v_il + R_l v_ik,
+    and every term is linear in the quantities of index i, so the u-weighted sum replaces them
+    by Bu_k = sum_i u_i B_ik, c_u, R_u and v_ul = sum_i u_i v_il (v_ul needs A~_u = sum_i u_i
+    A~_i); R_u v_kl = q . (col e of A~_kl + A~_k c_l + A~_l c_k - d_k c_l - d_l c_k) with
+    q = R_u / (lambda_e - lambda), so v_kl itself is never formed."""
+    p, N = At.shape[0], At.shape[1]
+    inv = np.empty(N, dtype=np.complex128)
+    for m in range(N):
+        inv[m] = 0.0 if m == e else 1.0 / (lam[e] - lam[m])
+    c = np.empty((p, N), dtype=np.complex128)
+    d1 = np.empty(p, dtype=np.complex128)
+    for k in range(p):
+        d1[k] = At[k, e, e]
+        for m in range(N):
+            c[k, m] = At[k, m, e] * inv[m]
+    # rows and columns e of the second derivatives of A, dense over (k, l)
+    Brow = np.zeros((p, p, N), dtype=np.complex128)
+    Bcol = np.zeros((p, p, N), dtype=np.complex128)
+    for q in range(Mt.shape[0]):
+        k, l = pk[q], pl[q]
+        for m in range(N):
+            Brow[k, l, m] += Mt[q, e, m]
+            Bcol[k, l, m] += Mt[q, m, e]
+            if k != l:
+                Brow[l, k, m] += Mt[q, e, m]
+                Bcol[l, k, m] += Mt[q, m, e]
+    Ru = np.zeros(N, dtype=np.complex128)
+    cu = np.zeros(N, dtype=np.complex128)
+    d1u = 0.0j
+    Au = np.zeros((N, N), dtype=np.complex128)
+    Bu = np.zeros((p, N), dtype=np.complex128)
+    BuCol = np.zeros((p, N), dtype=np.complex128)
+    for i in range(p):
+        ui = u[i]
+        if ui == 0.0:
+            continue
+        d1u += ui * d1[i]
+        for m in range(N):
+            Ru[m] += ui * At[i, e, m]
+            cu[m] += ui * c[i, m]
+            for n in range(N):
+                Au[m, n] += ui * At[i, m, n]
+        for k in range(p):
+            for m in range(N):
+                Bu[k, m] += ui * Brow[i, k, m]
+                BuCol[k, m] += ui * Bcol[i, k, m]
+    q = Ru * inv
+    qA = np.zeros((p, N), dtype=np.complex128)          # q A~_k
+    vu = np.empty((p, N), dtype=np.complex128)          # v_ul
+    qc = np.zeros(p, dtype=np.complex128)
+    for k in range(p):
+        for n in range(N):
+            s = 0.0j
+            for m in range(N):
+                s += q[m] * At[k, m, n]
+            qA[k, n] = s
+        for m in range(N):
+            s1 = 0.0j
+            s2 = 0.0j
+            for n in range(N):
+                s1 += Au[m, n] * c[k, n]
+                s2 += At[k, m, n] * cu[n]
+            vu[k, m] = (BuCol[k, m] + s1 + s2 - d1u * c[k, m] - d1[k] * cu[m]) * inv[m]
+            qc[k] += q[m] * c[k, m]
+    T = np.empty((p, p))
+    for k in range(p):
+        for l in range(k, p):
+            s = 0.0j
+            for m in range(N):
+                s += (Bu[k, m] * c[l, m] + Bu[l, m] * c[k, m] + Brow[k, l, m] * cu[m]
+                      + q[m] * Bcol[k, l, m] + qA[k, m] * c[l, m] + qA[l, m] * c[k, m]
+                      + At[k, e, m] * vu[l, m] + At[l, e, m] * vu[k, m])
+            s -= d1[k] * qc[l] + d1[l] * qc[k]
+            T[k, l] = s.real
+            T[l, k] = s.real
+    return T
+
+
+@njit(cache=True, error_model="numpy")
+def pi_parts(G, lam, At, d2, Mt, pk, pl, idx, hessian):
+    """(PI, dPI/dG, d2PI/dG2) of the sensitivity PI (``spectral.eigen.sensitivity`` with its
+    ``d3``), over all gains, for the eigenvalues ``idx`` (the distinct ones); the Hessian only
+    when ``hessian`` (else zeros). ``d2`` is ``second_all``'s."""
+    p = At.shape[0]
+    J = idx.shape[0]
+    r = np.empty(J)
+    d = np.empty((p, J))
+    D = np.empty((J, p, p))
+    for j in range(J):
+        e = idx[j]
+        r[j] = lam[e].real
+        for i in range(p):
+            d[i, j] = At[i, e, e].real
+            for k in range(p):
+                D[j, i, k] = d2[e, i, k].real
+    S = np.empty((p, J))
+    pi = 0.0
+    for i in range(p):
+        for j in range(J):
+            S[i, j] = G[i] * d[i, j] / r[j]
+            pi += S[i, j] ** 2
+    # term[i, j, k] = dS_ij / dG_k
+    term = np.empty((p, J, p))
+    for i in range(p):
+        for j in range(J):
+            for k in range(p):
+                term[i, j, k] = G[i] * D[j, i, k] / r[j] - G[i] * d[i, j] / r[j] ** 2 * d[k, j]
+            term[i, j, i] += d[i, j] / r[j]
+    grad = np.zeros(p)
+    for k in range(p):
+        s = 0.0
+        for i in range(p):
+            for j in range(J):
+                s += S[i, j] * term[i, j, k]
+        grad[k] = 2.0 * s
+    H = np.zeros((p, p))
+    if not hessian:
+        return pi, grad, H
+    for k in range(p):
+        for l in range(k, p):
+            s = 0.0
+            for i in range(p):
+                for j in range(J):
+                    s += term[i, j, k] * term[i, j, l]
+            H[k, l] = s
+    for k in range(p):
+        for l in range(k):
+            H[k, l] = H[l, k]
+    # uk[i, j, k] = D_jik / r_j - d_ij d_kj / r_j^2
+    for k in range(p):
+        for l in range(p):
+            s = 0.0
+            for j in range(J):
+                uk_kl = D[j, k, l] / r[j] - d[k, j] * d[l, j] / r[j] ** 2
+                uk_lk = D[j, l, k] / r[j] - d[l, j] * d[k, j] / r[j] ** 2
+                s += S[k, j] * uk_kl + S[l, j] * uk_lk
+            H[k, l] += s
+    u = np.empty(p)
+    b = np.zeros(J)
+    M = np.zeros((J, p))
+    for j in range(J):
+        for i in range(p):
+            a = S[i, j] * G[i]
+            u[i] = a / r[j]
+            b[j] += a * d[i, j] / r[j] ** 2
+            for k in range(p):
+                M[j, k] += a * D[j, i, k] / r[j] ** 2
+        H += _d3_contracted(idx[j], u, lam, At, Mt, pk, pl)
+    for k in range(p):
+        for l in range(p):
+            s = 0.0
+            for j in range(J):
+                s += -M[j, k] * d[l, j] - M[j, l] * d[k, j] - b[j] * D[j, k, l] \
+                    + 2.0 * d[k, j] * (b[j] / r[j]) * d[l, j]
+            H[k, l] += s
+    return pi, grad, 2.0 * H
+
+
+@njit(cache=True, error_model="numpy")
+def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
+    """(values, gradients, Hessians) of the estimator shares s_j = sum_{est} |pi_nj| / sum |pi_nj|,
+    pi_nj = w_jn v_nj, for the eigenvalues ``js`` (``design.nlp_model._share_and_grad`` and
+    ``_share_hessians``; ``At``, ``Mt``, ``pk``, ``pl`` over the free gains; ``mask`` the
+    estimator states). Hessians (symmetrised) only when ``hessian``."""
+    p, N = At.shape[0], At.shape[1]
+    nj = js.shape[0]
+    vals = np.empty(nj)
+    grads = np.zeros((nj, p))
+    hess = np.zeros((nj, p, p))
+    inv = np.empty(N, dtype=np.complex128)
+    C = np.empty((p, N), dtype=np.complex128)
+    Ee = np.empty((p, N), dtype=np.complex128)
+    l1 = np.empty(p, dtype=np.complex128)
+    dv = np.empty((p, N), dtype=np.complex128)
+    dw = np.empty((p, N), dtype=np.complex128)
+    dpi = np.empty((p, N), dtype=np.complex128)
+    re1 = np.empty((p, N))
+    a = np.empty(N)
+    pi = np.empty(N, dtype=np.complex128)
+    Ac = np.empty((p, p, N), dtype=np.complex128)
+    eA = np.empty((p, p, N), dtype=np.complex128)
+    ckl = np.empty(N, dtype=np.complex128)
+    ekl = np.empty(N, dtype=np.complex128)
+    for t in range(nj):
+        j = js[t]
+        for m in range(N):
+            inv[m] = 0.0 if m == j else 1.0 / (lam[j] - lam[m])
+        for k in range(p):
+            l1[k] = At[k, j, j]
+            for m in range(N):
+                C[k, m] = At[k, m, j] * inv[m]
+                Ee[k, m] = At[k, j, m] * inv[m]
+        for k in range(p):
+            for n in range(N):
+                s1 = 0.0j
+                s2 = 0.0j
+                for m in range(N):
+                    s1 += C[k, m] * V[n, m]
+                    s2 += Ee[k, m] * W[m, n]
+                dv[k, n] = s1
+                dw[k, n] = s2
+        E = 0.0
+        T = 0.0
+        for n in range(N):
+            pi[n] = W[j, n] * V[n, j]
+            a[n] = max(abs(pi[n]), 1e-300)
+            T += a[n]
+            if mask[n]:
+                E += a[n]
+        vals[t] = E / T
+        dE = np.zeros(p)
+        dT = np.zeros(p)
+        for k in range(p):
+            for n in range(N):
+                dpi[k, n] = dw[k, n] * V[n, j] + W[j, n] * dv[k, n]
+                re1[k, n] = (np.conj(pi[n]) * dpi[k, n]).real
+                da = re1[k, n] / a[n]
+                dT[k] += da
+                if mask[n]:
+                    dE[k] += da
+            grads[t, k] = (dE[k] * T - E * dT[k]) / T ** 2
+        if not hessian:
+            continue
+        # (A~_k c_l)[m] and (e_l A~_k)[m]
+        for k in range(p):
+            for l in range(p):
+                for m in range(N):
+                    s1 = 0.0j
+                    s2 = 0.0j
+                    for n in range(N):
+                        s1 += At[k, m, n] * C[l, n]
+                        s2 += Ee[l, n] * At[k, n, m]
+                    Ac[k, l, m] = s1
+                    eA[k, l, m] = s2
+        Hs = np.zeros((p, p))
+        for k in range(p):
+            for l in range(k, p):
+                for m in range(N):
+                    ckl[m] = Ac[k, l, m] + Ac[l, k, m] - l1[k] * C[l, m] - l1[l] * C[k, m]
+                    ekl[m] = eA[k, l, m] + eA[l, k, m] - l1[k] * Ee[l, m] - l1[l] * Ee[k, m]
+                for q in range(Mt.shape[0]):
+                    if (pk[q] == k and pl[q] == l) or (pk[q] == l and pl[q] == k):
+                        for m in range(N):
+                            ckl[m] += Mt[q, m, j]
+                            ekl[m] += Mt[q, j, m]
+                for m in range(N):
+                    ckl[m] *= inv[m]
+                    ekl[m] *= inv[m]
+                d2E = 0.0
+                d2T = 0.0
+                for n in range(N):
+                    d2v = 0.0j
+                    d2w = 0.0j
+                    for m in range(N):
+                        d2v += ckl[m] * V[n, m]
+                        d2w += ekl[m] * W[m, n]
+                    d2pi = d2w * V[n, j] + dw[k, n] * dv[l, n] + dw[l, n] * dv[k, n] + W[j, n] * d2v
+                    d2a = ((np.conj(dpi[k, n]) * dpi[l, n]).real + (np.conj(pi[n]) * d2pi).real) / a[n] \
+                        - re1[k, n] * re1[l, n] / a[n] ** 3
+                    d2T += d2a
+                    if mask[n]:
+                        d2E += d2a
+                h = d2E / T - (dE[k] * dT[l] + dT[k] * dE[l]) / T ** 2 - E * d2T / T ** 2 \
+                    + 2.0 * E * dT[k] * dT[l] / T ** 3
+                Hs[k, l] = h
+                Hs[l, k] = h
+        hess[t] = Hs
+    return vals, grads, hess
+
+
+@njit(cache=True, error_model="numpy")
+def repeated_pairs(lam, V, W, tol):
+    """Index pairs (i, m), i < m, of (nearly) coincident eigenvalues, as ``spectral.eigen.eigen``
+    finds them: relative gap below ``tol``, or below 1e-4 when the eigenvector basis is
+    ill-conditioned (kappa_1(V) = ||V||_1 ||W||_1 > 1e12, or W not finite). Sorted."""
+    N = lam.shape[0]
+    finite = True
+    cv = 0.0
+    cw = 0.0
+    for j in range(N):
+        sv = 0.0
+        sw = 0.0
+        for i in range(N):
+            sv += abs(V[i, j])
+            sw += abs(W[i, j])
+            if not np.isfinite(W[i, j].real) or not np.isfinite(W[i, j].imag):
+                finite = False
+        cv = max(cv, sv)
+        cw = max(cw, sw)
+    lim = tol
+    if not finite or cv * cw > 1e12:
+        lim = max(tol, 1e-4)
+    out = np.empty((N * (N - 1) // 2, 2), dtype=np.int64)
+    n = 0
+    for i in range(N):
+        si = max(1.0, abs(lam[i]))
+        for m in range(i + 1, N):
+            g = abs(lam[i] - lam[m]) / max(si, max(1.0, abs(lam[m])))
+            if g < lim:
+                out[n, 0] = i
+                out[n, 1] = m
+                n += 1
+    return out[:n]
