@@ -634,19 +634,24 @@ def test_random_start_that_never_meets_the_recheck_is_given_up_sooner():
 
 
 def test_stall_stop_ends_a_crawling_run_at_its_best_feasible_point():
-    """A random start of the experimental preset (configs/experimental.yaml) that crawls (IPOPT's
+    """A start of the experimental preset (configs/experimental.yaml) whose run crawls (IPOPT's
     barrier parameter stuck, its steps cut) to the cap: with the stall stop it ends sooner, at
-    the best feasible point of the iterates it made, uncertified. The two runs take the same path
-    up to the stop, so the full run's answer is at least as good; what the stop gives up is small
-    (since the compiled kernels: 37.01 at iteration 165 against 34.58 at the cap of 200; before
-    them the path was another and both ended at the same PI)."""
+    the best feasible point of the iterates it made, uncertified. Which seeded start crawls
+    depends on the path, which rounding changes (the compiled kernels moved it from the default
+    start to the first seed-11 random start), so the test takes the first start, in a fixed
+    order, whose cut run is stopped by the rule. The two runs take the same path up to the stop,
+    so the full run's answer is at least as good; what the stop gives up is small (on the seed-11
+    start: the same PI, 14573, at iteration 332 instead of the cap of 500)."""
     from beamnlp.design import multistart as ms
     p = problem_from_config(str(CONFIGS / "experimental.yaml"))
-    G = ms.default_starts(p, 1, 0)[1].G
-    opts = {**ms.RANDOM_START_IPOPT, "max_iter": 200}
+    opts = {**ms.RANDOM_START_IPOPT, "max_iter": 500}
+    for G in [ms.default_starts(p, 1, 0)[1].G] + nlp.random_starts(p, 6, 11):
+        cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_iterations": ms.MULTISTART_STALL_ITER})
+        if "User_Requested_Stop" in cut.extra["ipopt_status"]:
+            break
+    else:
+        pytest.fail("no start of the list crawled into the stall stop")
     full = ms.solve_from(p, G, "ipopt", opts)
-    cut = ms.solve_from(p, G, "ipopt", {**opts, "stall_iterations": ms.MULTISTART_STALL_ITER})
-    assert "User_Requested_Stop" in cut.extra["ipopt_status"]
     assert full.status == cut.status == "feasible"
     assert cut.iterations < full.iterations
     assert full.pi <= cut.pi * (1 + 1e-9) and cut.pi <= 1.1 * full.pi

@@ -24,6 +24,14 @@ log = logging.getLogger(__name__)
 NUMERICAL_ERRORS = (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError)
 
 
+def _frozen(buf) -> np.ndarray:
+    """A read-only copy of a CasADi input buffer: the model may then recognise the same point
+    by identity (``NLPModel._point``) as every row family of one callback evaluates it."""
+    x = np.frombuffer(buf, dtype=np.float64).copy()
+    x.flags.writeable = False
+    return x
+
+
 class _Reporter:
     """One log line per callback family (a function, its Jacobian and Hessian) and solve."""
 
@@ -76,7 +84,7 @@ class _Hessian(ca.Callback):
 
     def eval_buffer(self, arg, res):
         # buffers, not DM conversions (about 3x less overhead per call); column-major
-        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        x = _frozen(arg[0])
 
         def compute():
             H = np.asarray(self.hess(x), dtype=float).reshape(self.ny, self.nx, self.nx)
@@ -118,7 +126,7 @@ class _Jacobian(ca.Callback):
         return True
 
     def eval_buffer(self, arg, res):
-        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        x = _frozen(arg[0])
         return self.reporter.guard(
             x, res[0], lambda: np.asarray(self.jac(x), dtype=float).reshape(self.ny, self.nx).ravel(order="F"))
 
@@ -154,7 +162,7 @@ class NumpyCallback(ca.Callback):
         return True
 
     def eval_buffer(self, arg, res):
-        x = np.frombuffer(arg[0], dtype=np.float64).copy()
+        x = _frozen(arg[0])
         return self.reporter.guard(x, res[0], lambda: np.asarray(self.fun(x), dtype=float).ravel())
 
     def has_jacobian(self):
@@ -226,17 +234,31 @@ class StallStop(ca.Callback):
             return ca.Sparsity.dense(self.ng)
         return ca.Sparsity(0, 0)
 
+    def has_eval_buffer(self):
+        return True
+
+    def eval_buffer(self, arg, res):
+        # buffers, not DM conversions of IPOPT's six outputs (which cost more than the rule)
+        stop = self._step(float(np.frombuffer(arg[self._F], dtype=np.float64)[0]),
+                          np.frombuffer(arg[self._G], dtype=np.float64).copy(),
+                          lambda: np.frombuffer(arg[self._X], dtype=np.float64).copy())
+        np.frombuffer(res[0], dtype=np.float64)[:] = stop
+        return 0
+
     def eval(self, arg):
-        self.k += 1
         f = float(np.asarray(arg[self._F], dtype=float).ravel()[0])
         g = np.asarray(arg[self._G], dtype=float).ravel()
+        return [self._step(f, g, lambda: np.asarray(arg[self._X], dtype=float).ravel())]
+
+    def _step(self, f, g, get_x) -> int:
+        """One iterate (objective f, constraint values g, gains get_x()): 1 asks IPOPT to stop."""
+        self.k += 1
         feasible = bool(np.isfinite(f) and self.is_feasible(g))
         if feasible:
             self.flat = 0 if self._lower(f, self.best) else self.flat + 1
             self.best = min(self.best, f)
         if self.valid_window is not None:
-            valid = feasible and (self.is_valid is None or self.is_valid(
-                np.asarray(arg[self._X], dtype=float).ravel()))
+            valid = feasible and (self.is_valid is None or self.is_valid(get_x()))
             if valid and self._lower(f, self.best_valid):
                 self.since_valid = 0
             else:
@@ -247,8 +269,8 @@ class StallStop(ca.Callback):
                                     ("valid", self.since_valid, self.valid_window)):
             if window is not None and count >= window:
                 self.stopped_at, self.rule = self.k, rule
-                return [1]
-        return [0]
+                return 1
+        return 0
 
     def describe(self) -> str:
         """What stopped the run (for the result's message)."""

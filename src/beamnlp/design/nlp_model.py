@@ -25,6 +25,17 @@ from ..spectral.eigen import Derivatives, derivatives, eigen, modal_second, sens
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
 
 
+def _finite(H, infinite=None):
+    """``np.nan_to_num(H)`` (with ``infinite`` for +-inf when given), without its cost when
+    every entry is finite already (nearly always)."""
+    H = np.asarray(H)
+    if np.isfinite(H).all():
+        return H
+    if infinite is None:
+        return np.nan_to_num(H)
+    return np.nan_to_num(H, nan=0.0, posinf=infinite, neginf=infinite)
+
+
 def _clusters(lam, tol=1e-6):
     """Groups of indices of (nearly) coincident eigenvalues (only groups of two or more)."""
     scale = np.maximum(1.0, np.abs(lam))
@@ -139,6 +150,7 @@ class NLPModel:
         self.omega_n = omega_n
         self.n_eig = sum(lp.n_states for lp in self.loops)
         self._key = None
+        self._xobj = None
         self._cache = {}
         self._ref = {}
         #: False: rows sorted by real part at every point (no tracking; for comparison only)
@@ -163,6 +175,8 @@ class NLPModel:
     def _point(self, x):
         """Make x the current point (a new x clears the per-point cache); its full gain vector
         (read-only: it is the point's, shared by every quantity computed there)."""
+        if x is self._xobj:             # the same array again (the families of one callback)
+            return self._G
         x = np.asarray(x, dtype=float).ravel()
         key = x.tobytes()
         if key != self._key:
@@ -172,6 +186,7 @@ class NLPModel:
             self.evals += 1
             self._G = self.embed(x)
             self._G.flags.writeable = False
+        self._xobj = x if x.base is None and not x.flags.writeable else None
         return self._G
 
     def cached(self, x, key, compute):
@@ -340,7 +355,7 @@ class NLPModel:
         f = self.free
         for p, order in enumerate(self._cache["order"]):
             d2 = self._d2(p).d2.real[order][:, f][:, :, f]
-            out.append(np.nan_to_num(d2, nan=0.0, posinf=0.0, neginf=0.0))
+            out.append(_finite(d2, infinite=0.0))
         H = np.concatenate(out)
         self._cache["eig_h"] = H
         return H
@@ -443,7 +458,7 @@ class NLPModel:
             v, g, H = K.pi_parts(G, spec.values, At, self._d2(0).d2, Mt, pk, pl,
                                  np.ascontiguousarray(spec.distinct, dtype=np.int64), True)
             self._cache["pi"] = (float(v), g[self.free] if np.isfinite(v) else np.full(self.nx, np.nan))
-            self._cache["pi_h"] = np.nan_to_num(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
+            self._cache["pi_h"] = _finite(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
         if "pi" not in self._cache:
             spec = specs[0]
             der = self._d2(0)
@@ -464,7 +479,7 @@ class NLPModel:
             lp = self.loops[0]
             d3 = third_derivatives(spec, self._dA(lp, G), lp.d2A_pairs(), spec.distinct, modal=self._modal(0))
             H = sensitivity(G, spec, der, gradient=True, d3=d3).hess[np.ix_(self.free, self.free)]
-            self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
+            self._cache["pi_h"] = _finite(H).reshape(1, self.nx, self.nx)
         if "pi_h" not in self._cache:
             spec, der, sens = self._cache["pi_parts"]
             idx = spec.distinct
@@ -477,7 +492,7 @@ class NLPModel:
             term[ii, :, ii] += (d / r[None, :])
             Jf = term[:, :, self.free].reshape(-1, self.nx)
             H = 2.0 * Jf.T @ Jf
-            self._cache["pi_h"] = np.nan_to_num(H).reshape(1, self.nx, self.nx)
+            self._cache["pi_h"] = _finite(H).reshape(1, self.nx, self.nx)
         return self._cache["pi_h"]
 
     def log_pi_hess(self, x):
@@ -537,7 +552,7 @@ class NLPModel:
                                          np.ascontiguousarray(spec.left), At, Mt, pk, pl, js, mask, True)
             # the values as the trial points get them (bit for bit: the same sums in numpy)
             self._cache["share"] = (self.share_values(x), grads)
-            self._cache["share_h"] = np.nan_to_num(hess)
+            self._cache["share_h"] = _finite(hess)
         if "share" not in self._cache:
             slots = self._est_slots(x)
             order = self._cache["order"][0]
@@ -586,7 +601,7 @@ class NLPModel:
             order = self._cache["order"][0]
             js = [int(order[sl]) for sl in self._est_slots(x)]
             H = _share_hessians(specs[0], js, lp.estimator_state_slice(), modal)
-            self._cache["share_h"] = np.nan_to_num(H.reshape(len(js), self.nx, self.nx))
+            self._cache["share_h"] = _finite(H.reshape(len(js), self.nx, self.nx))
         return self._cache["share_h"]
 
     def share_hess_fd(self, x, h=1e-6):
@@ -668,7 +683,7 @@ class NLPModel:
         _, j, sg = self._low(x)
         f = self.free
         H = sg * self._d2(0).d2.imag[j][f][:, f]
-        return np.nan_to_num(H).reshape(1, self.nx, self.nx)
+        return _finite(H).reshape(1, self.nx, self.nx)
 
     # ----------------------------------------------------------------- noise
     def noise_gains(self, x, channels=STRAIN, order: int = 1):
@@ -693,4 +708,4 @@ class NLPModel:
 
     def pot_noise_hess(self, x):
         """(plants, nx, nx): exact Hessians of ``pot_noise`` (``noise_gain(..., hessian=True)``)."""
-        return np.nan_to_num(self.noise_gains(x, POT, 2)[2])
+        return _finite(self.noise_gains(x, POT, 2)[2])

@@ -99,23 +99,10 @@ def _d3_contracted(e, u, lam, At, Mt, pk, pl):
         d1[k] = At[k, e, e]
         for m in range(N):
             c[k, m] = At[k, m, e] * inv[m]
-    # rows and columns e of the second derivatives of A, dense over (k, l)
-    Brow = np.zeros((p, p, N), dtype=np.complex128)
-    Bcol = np.zeros((p, p, N), dtype=np.complex128)
-    for q in range(Mt.shape[0]):
-        k, l = pk[q], pl[q]
-        for m in range(N):
-            Brow[k, l, m] += Mt[q, e, m]
-            Bcol[k, l, m] += Mt[q, m, e]
-            if k != l:
-                Brow[l, k, m] += Mt[q, e, m]
-                Bcol[l, k, m] += Mt[q, m, e]
     Ru = np.zeros(N, dtype=np.complex128)
     cu = np.zeros(N, dtype=np.complex128)
     d1u = 0.0j
     Au = np.zeros((N, N), dtype=np.complex128)
-    Bu = np.zeros((p, N), dtype=np.complex128)
-    BuCol = np.zeros((p, N), dtype=np.complex128)
     for i in range(p):
         ui = u[i]
         if ui == 0.0:
@@ -126,20 +113,26 @@ def _d3_contracted(e, u, lam, At, Mt, pk, pl):
             cu[m] += ui * c[i, m]
             for n in range(N):
                 Au[m, n] += ui * At[i, m, n]
-        for k in range(p):
-            for m in range(N):
-                Bu[k, m] += ui * Brow[i, k, m]
-                BuCol[k, m] += ui * Bcol[i, k, m]
     q = Ru * inv
-    qA = np.zeros((p, N), dtype=np.complex128)          # q A~_k
-    vu = np.empty((p, N), dtype=np.complex128)          # v_ul
+    # X = Bu + q A~ (rows), vu = v_u (rows); Bu and the column sums of the pairs directly
+    X = np.zeros((p, N), dtype=np.complex128)
+    BuCol = np.zeros((p, N), dtype=np.complex128)
+    for t in range(Mt.shape[0]):
+        k, l = pk[t], pl[t]
+        for m in range(N):
+            X[l, m] += u[k] * Mt[t, e, m]
+            BuCol[l, m] += u[k] * Mt[t, m, e]
+            if k != l:
+                X[k, m] += u[l] * Mt[t, e, m]
+                BuCol[k, m] += u[l] * Mt[t, m, e]
+    vu = np.empty((p, N), dtype=np.complex128)
     qc = np.zeros(p, dtype=np.complex128)
     for k in range(p):
         for n in range(N):
             s = 0.0j
             for m in range(N):
                 s += q[m] * At[k, m, n]
-            qA[k, n] = s
+            X[k, n] += s
         for m in range(N):
             s1 = 0.0j
             s2 = 0.0j
@@ -148,17 +141,28 @@ def _d3_contracted(e, u, lam, At, Mt, pk, pl):
                 s2 += At[k, m, n] * cu[n]
             vu[k, m] = (BuCol[k, m] + s1 + s2 - d1u * c[k, m] - d1[k] * cu[m]) * inv[m]
             qc[k] += q[m] * c[k, m]
+    # Y[k, l] = X_k . c_l + R_k . vu_l - d_k (q . c_l); T = Re (Y + Y^T) + the pairs' own terms
+    Y = np.empty((p, p), dtype=np.complex128)
+    for k in range(p):
+        for l in range(p):
+            s = 0.0j
+            for m in range(N):
+                s += X[k, m] * c[l, m] + At[k, e, m] * vu[l, m]
+            Y[k, l] = s - d1[k] * qc[l]
     T = np.empty((p, p))
     for k in range(p):
         for l in range(k, p):
-            s = 0.0j
-            for m in range(N):
-                s += (Bu[k, m] * c[l, m] + Bu[l, m] * c[k, m] + Brow[k, l, m] * cu[m]
-                      + q[m] * Bcol[k, l, m] + qA[k, m] * c[l, m] + qA[l, m] * c[k, m]
-                      + At[k, e, m] * vu[l, m] + At[l, e, m] * vu[k, m])
-            s -= d1[k] * qc[l] + d1[l] * qc[k]
-            T[k, l] = s.real
-            T[l, k] = s.real
+            v = (Y[k, l] + Y[l, k]).real
+            T[k, l] = v
+            T[l, k] = v
+    for t in range(Mt.shape[0]):          # B_kl . c_u + q . (column e of A~_kl)
+        k, l = pk[t], pl[t]
+        s = 0.0j
+        for m in range(N):
+            s += Mt[t, e, m] * cu[m] + q[m] * Mt[t, m, e]
+        T[k, l] += s.real
+        if k != l:
+            T[l, k] += s.real
     return T
 
 
@@ -247,7 +251,14 @@ def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
     """(values, gradients, Hessians) of the estimator shares s_j = sum_{est} |pi_nj| / sum |pi_nj|,
     pi_nj = w_jn v_nj, for the eigenvalues ``js`` (``design.nlp_model._share_and_grad`` and
     ``_share_hessians``; ``At``, ``Mt``, ``pk``, ``pl`` over the free gains; ``mask`` the
-    estimator states). Hessians (symmetrised) only when ``hessian``."""
+    estimator states). Hessians (symmetrised) only when ``hessian``.
+
+    The Hessians need the second derivatives of pi only in two weighted sums over the states,
+    sum_n g_n d2pi_kl[n] with g_n = conj(pi_n) / |pi_n| over all states (T) or the estimator
+    states (E); with d2v_kl = sum_m c_kl[m] v_m and d2w_kl = sum_m e_kl[m] w_m (the eigenvector
+    expansion of ``_share_hessians``) these are sums over m of c_kl[m] z_v[m] and e_kl[m] z_w[m]
+    with fixed z_v, z_w, and the A~_k c_l and e_l A~_k products inside c_kl, e_kl then reduce to
+    (z A~_k) . c_l and e_l . (A~_k z): O(p N^2 + p^2 N) per eigenvalue, no (p, p, N) array."""
     p, N = At.shape[0], At.shape[1]
     nj = js.shape[0]
     vals = np.empty(nj)
@@ -263,10 +274,14 @@ def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
     re1 = np.empty((p, N))
     a = np.empty(N)
     pi = np.empty(N, dtype=np.complex128)
-    Ac = np.empty((p, p, N), dtype=np.complex128)
-    eA = np.empty((p, p, N), dtype=np.complex128)
-    ckl = np.empty(N, dtype=np.complex128)
-    ekl = np.empty(N, dtype=np.complex128)
+    gam = np.empty(N, dtype=np.complex128)
+    zeta = np.empty(N, dtype=np.complex128)
+    xi = np.empty(N, dtype=np.complex128)
+    zA = np.empty((p, N), dtype=np.complex128)
+    Ax = np.empty((p, N), dtype=np.complex128)
+    zc = np.empty(p, dtype=np.complex128)
+    xe = np.empty(p, dtype=np.complex128)
+    d2 = np.empty((2, p, p))
     for t in range(nj):
         j = js[t]
         for m in range(N):
@@ -307,50 +322,60 @@ def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
             grads[t, k] = (dE[k] * T - E * dT[k]) / T ** 2
         if not hessian:
             continue
-        # (A~_k c_l)[m] and (e_l A~_k)[m]
-        for k in range(p):
-            for l in range(p):
-                for m in range(N):
+        for variant in range(2):                      # 0: all states (T), 1: estimator states (E)
+            for n in range(N):
+                sel = variant == 0 or mask[n]
+                gam[n] = np.conj(pi[n]) / a[n] if sel else 0.0j
+            for m in range(N):                        # z_v, z_w, times 1/(lambda_j - lambda_m)
+                s1 = 0.0j
+                s2 = 0.0j
+                for n in range(N):
+                    s1 += V[n, m] * gam[n] * W[j, n]
+                    s2 += W[m, n] * gam[n] * V[n, j]
+                zeta[m] = s1 * inv[m]
+                xi[m] = s2 * inv[m]
+            for k in range(p):
+                s3 = 0.0j
+                s4 = 0.0j
+                for n in range(N):
                     s1 = 0.0j
                     s2 = 0.0j
-                    for n in range(N):
-                        s1 += At[k, m, n] * C[l, n]
-                        s2 += Ee[l, n] * At[k, n, m]
-                    Ac[k, l, m] = s1
-                    eA[k, l, m] = s2
-        Hs = np.zeros((p, p))
-        for k in range(p):
-            for l in range(k, p):
-                for m in range(N):
-                    ckl[m] = Ac[k, l, m] + Ac[l, k, m] - l1[k] * C[l, m] - l1[l] * C[k, m]
-                    ekl[m] = eA[k, l, m] + eA[l, k, m] - l1[k] * Ee[l, m] - l1[l] * Ee[k, m]
-                for q in range(Mt.shape[0]):
-                    if (pk[q] == k and pl[q] == l) or (pk[q] == l and pl[q] == k):
-                        for m in range(N):
-                            ckl[m] += Mt[q, m, j]
-                            ekl[m] += Mt[q, j, m]
-                for m in range(N):
-                    ckl[m] *= inv[m]
-                    ekl[m] *= inv[m]
-                d2E = 0.0
-                d2T = 0.0
-                for n in range(N):
-                    d2v = 0.0j
-                    d2w = 0.0j
                     for m in range(N):
-                        d2v += ckl[m] * V[n, m]
-                        d2w += ekl[m] * W[m, n]
-                    d2pi = d2w * V[n, j] + dw[k, n] * dv[l, n] + dw[l, n] * dv[k, n] + W[j, n] * d2v
-                    d2a = ((np.conj(dpi[k, n]) * dpi[l, n]).real + (np.conj(pi[n]) * d2pi).real) / a[n] \
-                        - re1[k, n] * re1[l, n] / a[n] ** 3
-                    d2T += d2a
-                    if mask[n]:
-                        d2E += d2a
-                h = d2E / T - (dE[k] * dT[l] + dT[k] * dE[l]) / T ** 2 - E * d2T / T ** 2 \
-                    + 2.0 * E * dT[k] * dT[l] / T ** 3
-                Hs[k, l] = h
-                Hs[l, k] = h
-        hess[t] = Hs
+                        s1 += zeta[m] * At[k, m, n]
+                        s2 += At[k, n, m] * xi[m]
+                    zA[k, n] = s1
+                    Ax[k, n] = s2
+                    s3 += zeta[n] * C[k, n]
+                    s4 += xi[n] * Ee[k, n]
+                zc[k] = s3
+                xe[k] = s4
+            for k in range(p):
+                for l in range(k, p):
+                    s = 0.0j
+                    r = 0.0
+                    for n in range(N):
+                        s += (zA[k, n] * C[l, n] + zA[l, n] * C[k, n] + Ee[l, n] * Ax[k, n]
+                              + Ee[k, n] * Ax[l, n]
+                              + gam[n] * (dw[k, n] * dv[l, n] + dw[l, n] * dv[k, n]))
+                        if variant == 0 or mask[n]:
+                            r += (np.conj(dpi[k, n]) * dpi[l, n]).real / a[n] \
+                                - re1[k, n] * re1[l, n] / a[n] ** 3
+                    s -= l1[k] * (zc[l] + xe[l]) + l1[l] * (zc[k] + xe[k])
+                    h = r + s.real
+                    d2[variant, k, l] = h
+                    d2[variant, l, k] = h
+            for q in range(Mt.shape[0]):              # the second derivatives of A
+                k, l = pk[q], pl[q]
+                s = 0.0j
+                for m in range(N):
+                    s += zeta[m] * Mt[q, m, j] + xi[m] * Mt[q, j, m]
+                d2[variant, k, l] += s.real
+                if k != l:
+                    d2[variant, l, k] += s.real
+        for k in range(p):
+            for l in range(p):
+                hess[t, k, l] = d2[1, k, l] / T - (dE[k] * dT[l] + dT[k] * dE[l]) / T ** 2 \
+                    - E * d2[0, k, l] / T ** 2 + 2.0 * E * dT[k] * dT[l] / T ** 3
     return vals, grads, hess
 
 
