@@ -441,6 +441,11 @@ class NLPModel:
         G, specs = self._spectra(x)
         if "pi" in self._cache:
             return self._cache["pi"][0]
+        if "pi_v" not in self._cache and self.kernels and not specs[0].repeated:
+            spec = specs[0]
+            self._cache["pi_v"] = float(K.pi_value(G, spec.values, np.ascontiguousarray(spec.right),
+                                                   np.ascontiguousarray(spec.left), self._dA(self.loops[0], G),
+                                                   np.ascontiguousarray(spec.distinct, dtype=np.int64)))
         if "pi_v" not in self._cache:
             lp = self.loops[0]
             der = derivatives(specs[0], self._dA(lp, G), second=False)
@@ -457,6 +462,8 @@ class NLPModel:
             At, Mt, pk, pl = self._kern(0)
             v, g, H = K.pi_parts(G, spec.values, At, self._d2(0).d2, Mt, pk, pl,
                                  np.ascontiguousarray(spec.distinct, dtype=np.int64), True)
+            # the value as the trial points get it (the same sums, bit for bit)
+            v = self.pi_value(x)
             self._cache["pi"] = (float(v), g[self.free] if np.isfinite(v) else np.full(self.nx, np.nan))
             self._cache["pi_h"] = _finite(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
         if "pi" not in self._cache:

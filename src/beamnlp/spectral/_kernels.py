@@ -29,8 +29,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+#: LLVM may reassociate sums and fuse multiply-adds (vectorised reductions); no assumption
+#: about NaN or inf (they still propagate: a repeated eigenvalue's NaN is the caller's signal)
+FAST = {"reassoc", "contract"}
 
-@njit(cache=True, error_model="numpy")
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def modal_pairs(W, V, Ms):
     """Mt[q] = W Ms[q] V (complex) for the stack Ms (npairs, N, N) of real matrices."""
     n = Ms.shape[0]
@@ -41,7 +45,7 @@ def modal_pairs(W, V, Ms):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def modal_first(W, V, dA):
     """At[k] = W dA[k] V (complex), the first derivatives of A in the eigenvector basis."""
     p = dA.shape[0]
@@ -52,7 +56,7 @@ def modal_first(W, V, dA):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def second_all(lam, At, Mt, pk, pl):
     """d2[e, k, l] = d2 lambda_e / dG_k dG_l for every eigenvalue e (``spectral.eigen.derivatives``):
     (W A_kl V)[e, e] + sum_{m != e} (At_k[e, m] At_l[m, e] + At_l[e, m] At_k[m, e]) / (lambda_e - lambda_m)."""
@@ -77,7 +81,7 @@ def second_all(lam, At, Mt, pk, pl):
     return d2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def _d3_contracted(e, u, lam, At, Mt, pk, pl):
     """T[k, l] = Re sum_i u_i d3 lambda_e / dG_i dG_k dG_l (the third derivatives of
     ``spectral.eigen.third_derivatives`` contracted over their first index with real u).
@@ -166,7 +170,7 @@ def _d3_contracted(e, u, lam, At, Mt, pk, pl):
     return T
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def pi_parts(G, lam, At, d2, Mt, pk, pl, idx, hessian):
     """(PI, dPI/dG, d2PI/dG2) of the sensitivity PI (``spectral.eigen.sensitivity`` with its
     ``d3``), over all gains, for the eigenvalues ``idx`` (the distinct ones); the Hessian only
@@ -246,7 +250,7 @@ def pi_parts(G, lam, At, d2, Mt, pk, pl, idx, hessian):
     return pi, grad, 2.0 * H
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
     """(values, gradients, Hessians) of the estimator shares s_j = sum_{est} |pi_nj| / sum |pi_nj|,
     pi_nj = w_jn v_nj, for the eigenvalues ``js`` (``design.nlp_model._share_and_grad`` and
@@ -379,7 +383,7 @@ def shares(lam, V, W, At, Mt, pk, pl, js, mask, hessian):
     return vals, grads, hess
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FAST)
 def repeated_pairs(lam, V, W, tol):
     """Index pairs (i, m), i < m, of (nearly) coincident eigenvalues, as ``spectral.eigen.eigen``
     finds them: relative gap below ``tol``, or below 1e-4 when the eigenvector basis is
@@ -412,3 +416,26 @@ def repeated_pairs(lam, V, W, tol):
                 out[n, 1] = m
                 n += 1
     return out[:n]
+
+
+@njit(cache=True, error_model="numpy", fastmath=FAST)
+def pi_value(G, lam, V, W, dA, idx):
+    """The sensitivity PI alone (a line-search trial point): sum_ij (G_i d_ij / r_j)^2 with
+    d_ij = Re (W dA_i V)[j, j] over the eigenvalues ``idx``, without the full W dA V."""
+    p, N = dA.shape[0], dA.shape[1]
+    pi = 0.0
+    for t in range(idx.shape[0]):
+        e = idx[t]
+        r = lam[e].real
+        for i in range(p):
+            if G[i] == 0.0:
+                continue
+            s = 0.0j
+            for m in range(N):
+                wm = W[e, m]
+                acc = 0.0j
+                for n in range(N):
+                    acc += dA[i, m, n] * V[n, e]
+                s += wm * acc
+            pi += (G[i] * s.real / r) ** 2
+    return pi
