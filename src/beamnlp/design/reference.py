@@ -75,7 +75,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..spectral.eigen import derivatives, eigen, sensitivity
+from ..spectral import _kernels as K
+from ..spectral.eigen import Derivatives, derivatives, eigen, sensitivity
 from .nlp_model import _share_and_grad
 from .problem import DesignProblem, DesignResult, Stage, estimator_eigenvalues, make_result
 
@@ -266,6 +267,19 @@ class Rows:
                                                            np.where(up, hi - margin, lo + margin)))
 
 
+def _pairs(loop):
+    """(Ms, pk, pl) of ``loop.d2A_pairs()`` as arrays for the kernels (kept on the loop)."""
+    got = getattr(loop, "_kernel_pairs", None)
+    if got is None:
+        pairs = loop.d2A_pairs()
+        N = loop.n_states
+        got = (np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N),
+               np.array([k for k, _, _ in pairs], dtype=np.int64),
+               np.array([l for _, l, _ in pairs], dtype=np.int64))
+        loop._kernel_pairs = got
+    return got
+
+
 @dataclass
 class _Row:
     """One constraint row while a point's rows are gathered (``_stack`` makes them ``Rows``)."""
@@ -376,7 +390,16 @@ class _Evaluator:
             # dA in the eigenvector basis once, for the derivatives and the share rows alike
             dAl = loop.dA(G)
             At = spec.left[None] @ dAl @ spec.right[None]
-            der = derivatives(spec, dAl, loop.d2A_pairs(), second=(second and li == 0), modal=(At, None))
+            if second and li == 0:
+                # the second derivatives from the compiled kernel (spectral._kernels)
+                At = np.ascontiguousarray(At, dtype=complex)
+                Ms, pk, pl = _pairs(loop)
+                Mt = K.modal_pairs(np.ascontiguousarray(spec.left, dtype=complex),
+                                   np.ascontiguousarray(spec.right, dtype=complex), Ms)
+                der = Derivatives(spec, np.diagonal(At, axis1=1, axis2=2).T.copy(),
+                                  K.second_all(np.asarray(spec.values, dtype=complex), At, Mt, pk, pl))
+            else:
+                der = derivatives(spec, dAl, loop.d2A_pairs(), second=False, modal=(At, None))
             if li == 0:
                 sens = sensitivity(G, spec, der, gradient=second)
                 pi, pi_grad = sens.pi, sens.grad
@@ -424,10 +447,22 @@ class _Evaluator:
     def _share_rows(self, loop, G, spec, est, At=None) -> list[_Row]:
         """``share``: each estimator eigenvalue's participation in the estimator states
         >= SHARE_MIN (the window rule)."""
-        dAl = loop.dA(G) if At is None else None
+        if At is not None:
+            # values and gradients of every estimator eigenvalue in one compiled call
+            N = len(spec.values)
+            mask = np.zeros(N, dtype=np.bool_)
+            mask[loop.estimator_state_slice()] = True
+            none = np.zeros((0, N, N), dtype=complex)
+            vals, grads, _ = K.shares(np.asarray(spec.values, dtype=complex),
+                                      np.ascontiguousarray(spec.right, dtype=complex),
+                                      np.ascontiguousarray(spec.left, dtype=complex),
+                                      np.ascontiguousarray(At, dtype=complex), none,
+                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                      np.asarray(est, dtype=np.int64), mask, False)
+            return [_Row("share", float(v), SHARE_MIN, np.inf, g) for v, g in zip(vals, grads)]
         rows = []
         for j in est:
-            v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), dAl, At)
+            v, g = _share_and_grad(spec, j, loop.estimator_state_slice(), loop.dA(G), None)
             rows.append(_Row("share", v, SHARE_MIN, np.inf, g))
         return rows
 
