@@ -243,7 +243,10 @@ def test_pot_noise_gain_derivatives_recheck_and_config(tmp_path):
 def test_kkt_certificate_counts_the_active_peak_command_samples():
     """A design whose peak command binds is a KKT point only with the peak rows: the independent
     test (kkt.kkt_check) includes the active samples, so IPOPT's certified answer stays
-    ``optimal``; without them the same point fails the test."""
+    ``optimal``; without them the same point fails the test. The bound is a fraction of the
+    thesis design's peak; which fraction gives a certified answer with the peak binding depends
+    on IPOPT's path (rounding moves it: 0.8 before the compiled kernels, 0.79 since), so the
+    test takes the first fraction, in a fixed order, that does."""
     from beamnlp.config import Ctx
     from beamnlp.design.kkt import kkt_check
     from beamnlp.design.multistart import reference_chain, solve_from
@@ -252,17 +255,20 @@ def test_kkt_certificate_counts_the_active_peak_command_samples():
     ref = solve_from(base, base.start_vector(), "reference")
     pc0 = parse_peak_command({"manoeuvre": "slew", "v_max": 1e6, "horizon_s": 0.3, "step_s": 0.01}, Ctx("t"))
     pk = peak_command_v(base.loop, base.loop.gains_vector(ref.gains), pc0)
-    p = replace(base, peak_command={**pc0, "v_max": 0.9 * pk})
-    r = reference_chain(p, p.start_vector(), "ipopt", {"max_iter": 200})
-    assert r.success
-    G = p.loop.gains_vector(r.gains)
-    assert peak_command_v(p.loop, G, p.peak_command) == pytest.approx(p.peak_command["v_max"], rel=1e-4)
+    for frac in (0.8, 0.79, 0.9, 0.7, 0.85):
+        p = replace(base, peak_command={**pc0, "v_max": frac * pk})
+        r = reference_chain(p, p.start_vector(), "ipopt", {"max_iter": 200})
+        G = p.loop.gains_vector(r.gains) if r.success else None
+        if r.status == "optimal" and peak_command_v(p.loop, G, p.peak_command) == \
+                pytest.approx(p.peak_command["v_max"], rel=1e-4):
+            break
+    else:
+        pytest.fail("no fraction of the list gave a certified design with the peak command binding")
     with_rows = kkt_check(p, G, 100.0)
     without = kkt_check(replace(p, peak_command=None), G, 100.0)
     assert with_rows.n_active > without.n_active
     assert with_rows.residual < without.residual
-    if r.status == "optimal":                 # IPOPT's test and the independent one agree
-        assert with_rows.certified
+    assert with_rows.certified                 # IPOPT's test and the independent one agree
 
 
 def test_example_default_design_is_held_by_the_pot_noise_budget_not_a_gain_bound(tmp_path, capsys):
