@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from beamnlp.design import nlp
+from beamnlp.design.nlp_model import _share_and_grad, _share_hessians, complex_spectrum
 from beamnlp.design.problem import problem_from_config
 from beamnlp.spectral import _kernels as K
-from beamnlp.spectral.eigen import derivatives, eigen, sensitivity
+from beamnlp.spectral.eigen import derivatives, eigen, modal_derivatives, sensitivity, third_derivatives
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -45,7 +46,8 @@ def test_kernels_equal_the_numpy_forms(cfg):
     for G in nlp.random_starts(p, 4, 3):
         x = G[b.free]
         out = _both(b.model, x)
-        if not np.all(np.isfinite(out[False]["pi_hess"])):
+        b.model._point(x)
+        if not b.model._use_kernels(0):          # repeated eigenvalues: numpy on both sides
             continue
         for k, ref in out[False].items():
             got = out[True][k]
@@ -97,3 +99,57 @@ def test_repeated_pairs_find_coincident_and_defective_eigenvalues():
     s = eigen(A)
     assert s.values.dtype == complex and s.repeated == []
     assert eigen(np.diag([1.0, 1.0005, 5.0]), tol=1e-3).repeated == [(0, 1)]
+
+
+def _synthetic(real: bool, seed: int = 0, N: int = 7, p: int = 5):
+    """A random A with a complex (or an all-real) spectrum, random dA and d2A pairs with a
+    diagonal one (k == l) as well as off-diagonal ones."""
+    rng = np.random.default_rng(seed)
+    if real:
+        S = rng.standard_normal((N, N))
+        A = S @ np.diag(-np.arange(1.0, N + 1) * 1.3) @ np.linalg.inv(S)
+    else:
+        A = rng.standard_normal((N, N)) - 2.0 * np.eye(N)
+    dA = rng.standard_normal((p, N, N))
+    pairs = [(1, 1, rng.standard_normal((N, N))), (0, 2, rng.standard_normal((N, N))),
+             (0, 3, rng.standard_normal((N, N)))]
+    G = rng.uniform(0.5, 2.0, p)
+    return A, dA, pairs, G
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_kernels_on_synthetic_matrices_with_diagonal_pairs_and_all_real_spectra(real):
+    """Every kernel against its numpy form on a random matrix, with a k == l second
+    derivative of A (the presets have only k < l) and, for ``real``, an all-real spectrum
+    (LAPACK then returns float arrays; the kernels take them cast to complex)."""
+    A, dA, pairs, G = _synthetic(real)
+    spec = eigen(A)
+    assert (spec.values.dtype == float) == real and not spec.repeated
+    lam, V, W = complex_spectrum(spec)
+    At = K.modal_first(W, V, dA)
+    Ms = np.array([M for _, _, M in pairs])
+    pk = np.array([k for k, _, _ in pairs], dtype=np.int64)
+    pl = np.array([l for _, l, _ in pairs], dtype=np.int64)
+    Mt = K.modal_pairs(W, V, Ms)
+    der = derivatives(spec, dA, pairs)
+    d2 = K.second_all(lam, At, Mt, pk, pl)
+    assert np.allclose(d2, der.d2, rtol=1e-10, atol=1e-10 * np.max(np.abs(der.d2)))
+    idx = spec.distinct.astype(np.int64)
+    d3 = third_derivatives(spec, dA, pairs, spec.distinct)
+    sens = sensitivity(G, spec, der, gradient=True, d3=d3)
+    v, g, H = K.pi_parts(G, lam, At, d2, Mt, pk, pl, idx, True)
+    assert v == pytest.approx(sens.pi, rel=1e-12)
+    assert K.pi_value(G, lam, V, W, dA, idx) == pytest.approx(sens.pi, rel=1e-12)
+    assert np.allclose(g, sens.grad, rtol=1e-9, atol=1e-10 * np.max(np.abs(g)))
+    assert np.allclose(H, sens.hess, rtol=1e-8, atol=1e-9 * np.max(np.abs(H)))
+    est = slice(4, 7)
+    mask = np.zeros(len(lam), dtype=np.bool_)
+    mask[est] = True
+    js = np.array([0, 3, 6], dtype=np.int64)
+    vals, grads, hess = K.shares(lam, V, W, At, Mt, pk, pl, js, mask, True)
+    Href = _share_hessians(spec, js, est, modal_derivatives(spec, dA, pairs))
+    for t, j in enumerate(js):
+        v0, g0 = _share_and_grad(spec, int(j), est, dA)
+        assert vals[t] == pytest.approx(v0, rel=1e-12)
+        assert np.allclose(grads[t], g0, rtol=1e-9, atol=1e-10 * np.max(np.abs(g0)))
+        assert np.allclose(hess[t], Href[t], rtol=1e-8, atol=1e-9 * np.max(np.abs(Href[t])))

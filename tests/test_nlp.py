@@ -657,3 +657,23 @@ def test_stall_stop_ends_a_run_at_its_best_feasible_point():
     assert cut.status == "feasible" and full.success
     assert cut.iterations < full.iterations
     assert full.pi <= cut.pi * (1 + 1e-9)
+
+
+def test_a_run_that_starts_where_the_last_ended_sets_its_tracking_anew():
+    """``reset_tracking`` (the start of every run) also clears the current point's cache: a
+    run starting at the previous run's final x (the re-split window runs do) must commit its
+    tracking reference and report its first iterate, which a cached Jacobian would skip."""
+    p = problem_from_config(str(CONFIGS / "experimental.yaml"))
+    b, _ = nlp._builders(p, nlp.IpoptOptions())
+    m = b.model
+    cb = [c for c in b.keep if isinstance(c, NumpyCallback)][0]
+    x = TABLE_7_6[b.free]
+    seen = []
+    m.on_iterate = seen.append
+    for _ in range(2):
+        m.reset_tracking()
+        assert m._ref == {}
+        cb.fun(x)
+        cb.jacfun(x)
+        assert m._ref                                   # committed at this run's first point
+    assert len(seen) == 2

@@ -465,6 +465,7 @@ class _Builder:
                 [np.asarray(fam[4](v), dtype=float).reshape(n, nx, nx) for fam, n in zip(families, sizes)]))
 
         self.row_families = names
+        m.need_hessians = hessian            # limited-memory: the kernels skip the Hessians
         cb = NumpyCallback("_".join(names), nx, sum(sizes), val, jac, hess if hessian else None)
         self.keep.append(cb)
         y = cb(x)

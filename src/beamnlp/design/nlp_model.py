@@ -25,6 +25,13 @@ from ..spectral.eigen import Derivatives, derivatives, eigen, modal_second, sens
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
 
 
+def complex_spectrum(spec):
+    """(values, right, left) of ``spec`` as contiguous complex arrays, the kernels' types (an
+    all-real spectrum comes from LAPACK as float arrays)."""
+    return (np.ascontiguousarray(spec.values, dtype=complex), np.ascontiguousarray(spec.right, dtype=complex),
+            np.ascontiguousarray(spec.left, dtype=complex))
+
+
 def _finite(H, infinite=None):
     """``np.nan_to_num(H)`` (with ``infinite`` for +-inf when given), without its cost when
     every entry is finite already (nearly always)."""
@@ -164,6 +171,8 @@ class NLPModel:
         #: the compiled kernels (``spectral._kernels``); False: from the numpy forms (the
         #: reference, and the path wherever eigenvalues repeat)
         self.kernels = True
+        #: False when the NLP runs with limited-memory Hessians: the kernels then skip them
+        self.need_hessians = True
         self._pairs = {}
 
     # ----------------------------------------------------------------- helpers
@@ -177,16 +186,18 @@ class NLPModel:
         (read-only: it is the point's, shared by every quantity computed there)."""
         if x is self._xobj:             # the same array again (the families of one callback)
             return self._G
-        x = np.asarray(x, dtype=float).ravel()
-        key = x.tobytes()
+        xa = np.asarray(x, dtype=float).ravel()
+        key = xa.tobytes()
         if key != self._key:
             self._key = key
-            self._x = x
+            self._x = xa.copy()
+            self._x.flags.writeable = False
             self._cache = {}
             self.evals += 1
-            self._G = self.embed(x)
+            self._G = self.embed(xa)
             self._G.flags.writeable = False
-        self._xobj = x if x.base is None and not x.flags.writeable else None
+        # only a read-only array that owns its data cannot change behind the cache's back
+        self._xobj = x if (isinstance(x, np.ndarray) and x.base is None and not x.flags.writeable) else None
         return self._G
 
     def cached(self, x, key, compute):
@@ -253,7 +264,8 @@ class NLPModel:
             spec = self._spectra(self._x)[1][p]
             At = np.ascontiguousarray(self._At_free(p) if free else self._At(p), dtype=complex)
             Ms, pk, pl = self._pair_data(p, free)
-            Mt = K.modal_pairs(np.ascontiguousarray(spec.left), np.ascontiguousarray(spec.right), Ms)
+            _, Vc, Wc = complex_spectrum(spec)
+            Mt = K.modal_pairs(Wc, Vc, Ms)
             self._cache[key] = (At, Mt, pk, pl)
         return self._cache[key]
 
@@ -341,7 +353,8 @@ class NLPModel:
             if self._use_kernels(p):
                 At, Mt, pk, pl = self._kern(p)
                 d1 = np.diagonal(At, axis1=1, axis2=2).T.copy()
-                self._cache[key] = Derivatives(specs[p], d1, K.second_all(specs[p].values, At, Mt, pk, pl))
+                self._cache[key] = Derivatives(specs[p], d1, K.second_all(complex_spectrum(specs[p])[0],
+                                                                          At, Mt, pk, pl))
             else:
                 self._cache[key] = derivatives(specs[p], self._dA(lp, G), lp.d2A_pairs(), modal=(self._At(p), None))
         return self._cache[key]
@@ -361,7 +374,10 @@ class NLPModel:
         return H
 
     def reset_tracking(self):
-        """Forget the eigenvalue identities (at the start of every solver run)."""
+        """Forget the eigenvalue identities (at the start of every solver run), and the current
+        point's cache: a run that starts where the last one ended must set its tracking
+        reference, record its first iterate and choose its window slots anew."""
+        self._key, self._xobj, self._cache = None, None, {}
         self._ref = {}
         self._low_slot = None
         self._win_slots = None
@@ -443,8 +459,8 @@ class NLPModel:
             return self._cache["pi"][0]
         if "pi_v" not in self._cache and self.kernels and not specs[0].repeated:
             spec = specs[0]
-            self._cache["pi_v"] = float(K.pi_value(G, spec.values, np.ascontiguousarray(spec.right),
-                                                   np.ascontiguousarray(spec.left), self._dA(self.loops[0], G),
+            lam, Vc, Wc = complex_spectrum(spec)
+            self._cache["pi_v"] = float(K.pi_value(G, lam, Vc, Wc, self._dA(self.loops[0], G),
                                                    np.ascontiguousarray(spec.distinct, dtype=np.int64)))
         if "pi_v" not in self._cache:
             lp = self.loops[0]
@@ -459,21 +475,27 @@ class NLPModel:
             # value, gradient and exact Hessian in one call (the Hessian is asked for at
             # nearly every point whose gradient is)
             spec = specs[0]
-            At, Mt, pk, pl = self._kern(0)
-            v, g, H = K.pi_parts(G, spec.values, At, self._d2(0).d2, Mt, pk, pl,
-                                 np.ascontiguousarray(spec.distinct, dtype=np.int64), True)
+            _, g, H = self._pi_kernel(G, spec, self.need_hessians)
             # the value as the trial points get it (the same sums, bit for bit)
             v = self.pi_value(x)
             self._cache["pi"] = (float(v), g[self.free] if np.isfinite(v) else np.full(self.nx, np.nan))
-            self._cache["pi_h"] = _finite(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
+            if self.need_hessians:
+                self._cache["pi_h"] = _finite(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
         if "pi" not in self._cache:
             spec = specs[0]
             der = self._d2(0)
             sens = sensitivity(G, spec, der, gradient=True)
             g = sens.grad[self.free] if sens.grad is not None else np.full(self.nx, np.nan)
-            self._cache["pi"] = (sens.pi, g)
+            # the value as the trial points get it (``pi_value``), bit for bit
+            self._cache["pi"] = (float(self.pi_value(x)), g)
             self._cache["pi_parts"] = (spec, der, sens)
         return self._cache["pi"]
+
+    def _pi_kernel(self, G, spec, hessian):
+        """``spectral._kernels.pi_parts`` at the current point (all gains)."""
+        At, Mt, pk, pl = self._kern(0)
+        return K.pi_parts(G, complex_spectrum(spec)[0], At, self._d2(0).d2, Mt, pk, pl,
+                          np.ascontiguousarray(spec.distinct, dtype=np.int64), hessian)
 
     def pi_hess(self, x):
         """Hessian (1, nx, nx) of PI = sum S_ij^2: exact (third eigenvalue derivatives,
@@ -481,6 +503,10 @@ class NLPModel:
         "gauss-newton"`` the PSD part 2 sum_ij dS_ij/dx dS_ij/dx^T only (for comparison)."""
         G = self._point(x)
         self.pi(x)
+        if "pi_h" not in self._cache and self.pi_hessian == "exact" and "pi_parts" not in self._cache:
+            # the gradient came from the kernel without the Hessian (limited-memory NLP)
+            H = self._pi_kernel(G, self._spectra(x)[1][0], True)[2]
+            self._cache["pi_h"] = _finite(H[np.ix_(self.free, self.free)]).reshape(1, self.nx, self.nx)
         if "pi_h" not in self._cache and self.pi_hessian == "exact":
             spec, der, sens = self._cache["pi_parts"]
             lp = self.loops[0]
@@ -555,11 +581,12 @@ class NLPModel:
             mask = np.zeros(len(spec.values), dtype=np.bool_)
             mask[self.loops[0].estimator_state_slice()] = True
             At, Mt, pk, pl = self._kern(0, free=True)
-            vals, grads, hess = K.shares(spec.values, np.ascontiguousarray(spec.right),
-                                         np.ascontiguousarray(spec.left), At, Mt, pk, pl, js, mask, True)
+            lam, Vc, Wc = complex_spectrum(spec)
+            vals, grads, hess = K.shares(lam, Vc, Wc, At, Mt, pk, pl, js, mask, self.need_hessians)
             # the values as the trial points get them (bit for bit: the same sums in numpy)
             self._cache["share"] = (self.share_values(x), grads)
-            self._cache["share_h"] = _finite(hess)
+            if self.need_hessians:
+                self._cache["share_h"] = _finite(hess)
         if "share" not in self._cache:
             slots = self._est_slots(x)
             order = self._cache["order"][0]

@@ -268,16 +268,12 @@ class Rows:
 
 
 def _pairs(loop):
-    """(Ms, pk, pl) of ``loop.d2A_pairs()`` as arrays for the kernels (kept on the loop)."""
-    got = getattr(loop, "_kernel_pairs", None)
-    if got is None:
-        pairs = loop.d2A_pairs()
-        N = loop.n_states
-        got = (np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N),
-               np.array([k for k, _, _ in pairs], dtype=np.int64),
-               np.array([l for _, l, _ in pairs], dtype=np.int64))
-        loop._kernel_pairs = got
-    return got
+    """(Ms, pk, pl) of ``loop.d2A_pairs()`` as arrays for the kernels."""
+    pairs = loop.d2A_pairs()
+    N = loop.n_states
+    return (np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N),
+            np.array([k for k, _, _ in pairs], dtype=np.int64),
+            np.array([l for _, l, _ in pairs], dtype=np.int64))
 
 
 @dataclass
@@ -345,6 +341,7 @@ class _Evaluator:
         self.window = (float(win[0]), float(win[1]))
         self.omega_ref = None
         self.nfev = 0
+        self._kpairs = {}          # plant index -> (Ms, pk, pl) of its d2A pairs, for the kernels
 
     def _subwindows(self, n):
         """The window, split into n equal sub-windows (highest first) when ``estimator_split``:
@@ -393,7 +390,9 @@ class _Evaluator:
             if second and li == 0:
                 # the second derivatives from the compiled kernel (spectral._kernels)
                 At = np.ascontiguousarray(At, dtype=complex)
-                Ms, pk, pl = _pairs(loop)
+                if li not in self._kpairs:
+                    self._kpairs[li] = _pairs(loop)
+                Ms, pk, pl = self._kpairs[li]
                 Mt = K.modal_pairs(np.ascontiguousarray(spec.left, dtype=complex),
                                    np.ascontiguousarray(spec.right, dtype=complex), Ms)
                 der = Derivatives(spec, np.diagonal(At, axis1=1, axis2=2).T.copy(),

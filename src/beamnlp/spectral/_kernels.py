@@ -428,8 +428,6 @@ def pi_value(G, lam, V, W, dA, idx):
         e = idx[t]
         r = lam[e].real
         for i in range(p):
-            if G[i] == 0.0:
-                continue
             s = 0.0j
             for m in range(N):
                 wm = W[e, m]
