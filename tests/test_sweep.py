@@ -99,9 +99,10 @@ def test_neighbour_runs_start_ipopt_with_a_small_barrier_and_retry_with_the_defa
     ms._start_task((p, G, "ipopt", {"mu_init": 0.5}, "neighbour"))
     ms._start_task((p, G, "ipopt", None, "random"))
     assert seen[0]["mu_init"] == ms.NEIGHBOUR_IPOPT["mu_init"] and seen[0]["max_iter"] == 200
-    assert "mu_init" not in seen[1] and seen[1]["strategy"] == "exact-first"
-    assert seen[2]["mu_init"] == 0.5                  # the caller's setting wins
-    assert "mu_init" not in seen[3]                   # random starts keep IPOPT's default
+    assert seen[0]["bound_push"] == seen[0]["bound_frac"] == 1e-8        # the warm start kept
+    assert "mu_init" not in seen[1] and "bound_push" not in seen[1] and seen[1]["strategy"] == "exact-first"
+    assert seen[2]["mu_init"] == 0.5 and seen[2]["bound_push"] == 1e-8   # the caller's setting wins
+    assert "mu_init" not in seen[3] and "bound_push" not in seen[3]      # random starts: IPOPT's default
 
 
 def test_a_failed_warm_neighbour_run_is_tried_again_with_ipopt_s_default(monkeypatch):

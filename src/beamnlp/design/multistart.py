@@ -64,8 +64,14 @@ RANDOM_START_IPOPT = {"strategy": "exact-first", "fallback": False}
 #: 11-point b sweep of configs/experimental.yaml up from b = 2.5's 25.85: 40.39, 65.89, 109.1,
 #: 173.5, all ``optimal``, in 19-56 iterations per point, against 40.39, 65.89, 156.0, 293.1 (the
 #: last two ``feasible``) in 45-70 with the default (docs/nlp.md, "Sweeps by continuation"). A run
-#: from it that fails is tried once more without it (kind ``neighbour-retry``, ``design.sweep``)
-NEIGHBOUR_IPOPT = {"mu_init": 1e-3}
+#: from it that fails is tried once more without it (kind ``neighbour-retry``, ``design.sweep``).
+#: IPOPT's bound push is small too (1e-8 instead of 0.01, absolute and relative): by default IPOPT
+#: moves the start 1 % inside any bound, which loses a warm start whose gains sit on a bound;
+#: with the compiled kernels the 11-point sweep of configs/experimental.yaml gave 5.546 7.311
+#: 8.826 at b = 1.25 ... 1.75 with it against 9.521 (three times) without, and the example's
+#: b = 3.5 183.1 against 1.035e4 (its b = 2.75 ... 3.25 within 3 %; docs/nlp.md). Each key that
+#: the caller or the config sets wins over its value here.
+NEIGHBOUR_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
 #: ... and the second rule of their stall stop (``nlp.IpoptOptions.stall_valid_iterations``, a
 #: run's own setting wins): such a run ends once this many iterates in a row, feasible or not,
 #: have not lowered the best log PI of the iterates the recheck would accept. 100: simulated on
@@ -206,8 +212,9 @@ def _start_task(task) -> DesignResult:
             options = {**RANDOM_START_IPOPT, **(options or {})}
         if not _user_sets(problem, options, "stall_valid_iterations"):
             options = {**(options or {}), "stall_valid_iterations": RANDOM_START_STALL_VALID}
-        if kind == "neighbour" and not _user_sets(problem, options, "mu_init"):
-            options = {**(options or {}), **NEIGHBOUR_IPOPT}
+        if kind == "neighbour":
+            options = {**(options or {}), **{k: v for k, v in NEIGHBOUR_IPOPT.items()
+                                              if not _user_sets(problem, options, k)}}
     return solve_from(problem, G, solver, options)
 
 
