@@ -41,6 +41,13 @@ def _opt_pos(v, c):
 
 _NONNEG = lambda v, c: as_float(v, c, min=0.0)  # noqa: E731
 
+
+def _bound_frac(v, c):
+    x = _pos(v, c)
+    if x > 0.5:
+        raise c.error(f"must be in (0, 0.5], got {x}")
+    return x
+
 #: ipopt (design/nlp.py OWN_OPTIONS) and scipy (design/scipy_solver.py) options, and the
 #: IPOPT options with a known type
 SCHEMA = {
@@ -61,12 +68,14 @@ SCHEMA = {
     "max_iter": _int(0), "tol": _pos, "acceptable_tol": _pos, "constr_viol_tol": _pos,
     "acceptable_iter": _int(0), "print_level": _int(0, 12), "max_cpu_time": _pos,
     "max_wall_time": _pos, "mu_init": _pos, "bound_relax_factor": _NONNEG,
+    "bound_push": _pos, "bound_frac": _bound_frac,
 }
 
 
 #: IPOPT's own options with a known type (also names some fields of the other solvers: max_iter)
 IPOPT_TYPED = ("max_iter", "tol", "acceptable_tol", "constr_viol_tol", "acceptable_iter", "print_level",
-               "max_cpu_time", "max_wall_time", "mu_init", "bound_relax_factor")
+               "max_cpu_time", "max_wall_time", "mu_init", "bound_relax_factor", "bound_push",
+               "bound_frac")
 #: scipy's own options (design/scipy_solver.py)
 SCIPY_KEYS = ("maxiter", "ftol")
 
