@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from beamnlp.design import nlp
-from beamnlp.design.nlp_model import _share_and_grad, _share_hessians, complex_spectrum
+from beamnlp.design.nlp_model import _share_and_grad, _share_hessians
 from beamnlp.design.problem import problem_from_config
 from beamnlp.spectral import _kernels as K
 from beamnlp.spectral.eigen import derivatives, eigen, modal_derivatives, sensitivity, third_derivatives
@@ -67,7 +67,7 @@ def test_pi_hessian_of_the_kernel_matches_finite_differences():
     def parts(Gv, hessian):
         spec = eigen(lp.A(Gv))
         W, V = np.ascontiguousarray(spec.left), np.ascontiguousarray(spec.right)
-        At = K.modal_first(W, V, lp.dA(Gv))
+        At = K.modal_pairs(W, V, lp.dA(Gv))
         pairs = lp.d2A_pairs()
         Ms = np.array([M for _, _, M in pairs])
         pk = np.array([k for k, _, _ in pairs], dtype=np.int64)
@@ -125,8 +125,8 @@ def test_kernels_on_synthetic_matrices_with_diagonal_pairs_and_all_real_spectra(
     A, dA, pairs, G = _synthetic(real)
     spec = eigen(A)
     assert (spec.values.dtype == float) == real and not spec.repeated
-    lam, V, W = complex_spectrum(spec)
-    At = K.modal_first(W, V, dA)
+    lam, V, W = K.complex_spectrum(spec)
+    At = K.modal_pairs(W, V, dA)
     Ms = np.array([M for _, _, M in pairs])
     pk = np.array([k for k, _, _ in pairs], dtype=np.int64)
     pl = np.array([l for _, l, _ in pairs], dtype=np.int64)

@@ -21,15 +21,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..spectral import _kernels as K
+from ..spectral._kernels import complex_spectrum
 from ..spectral.eigen import Derivatives, derivatives, eigen, modal_second, sensitivity, third_derivatives
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, STRAIN, noise_gain
 
 
-def complex_spectrum(spec):
-    """(values, right, left) of ``spec`` as contiguous complex arrays, the kernels' types (an
-    all-real spectrum comes from LAPACK as float arrays)."""
-    return (np.ascontiguousarray(spec.values, dtype=complex), np.ascontiguousarray(spec.right, dtype=complex),
-            np.ascontiguousarray(spec.left, dtype=complex))
+def estimator_mask(loop) -> np.ndarray:
+    """Boolean mask of the estimator states of ``loop`` (the share rule's numerator)."""
+    mask = np.zeros(loop.n_states, dtype=np.bool_)
+    mask[loop.estimator_state_slice()] = True
+    return mask
 
 
 def _finite(H, infinite=None):
@@ -174,6 +175,7 @@ class NLPModel:
         #: False when the NLP runs with limited-memory Hessians: the kernels then skip them
         self.need_hessians = True
         self._pairs = {}
+        self._est_mask = estimator_mask(self.loops[0])     # constant: the nominal plant's
 
     # ----------------------------------------------------------------- helpers
     def embed(self, x) -> np.ndarray:
@@ -240,15 +242,14 @@ class NLPModel:
         free gains (positions in x); constant, so kept for the model's life."""
         key = (p, free)
         if key not in self._pairs:
-            pairs = self.loops[p].d2A_pairs()
-            if free:
-                pos = {int(k): i for i, k in enumerate(self.free)}
-                pairs = [(pos[k], pos[l], M) for k, l, M in pairs if k in pos and l in pos]
-            N = self.loops[p].n_states
-            Ms = np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N)
-            self._pairs[key] = (Ms, np.array([k for k, _, _ in pairs], dtype=np.int64),
-                                np.array([l for _, l, _ in pairs], dtype=np.int64))
+            pairs = self._free_pairs(p) if free else self.loops[p].d2A_pairs()
+            self._pairs[key] = K.pair_arrays(pairs, self.loops[p].n_states)
         return self._pairs[key]
+
+    def _free_pairs(self, p):
+        """Plant p's nonzero d2A pairs between free gains, numbered by their positions in x."""
+        pos = {int(k): i for i, k in enumerate(self.free)}
+        return [(pos[k], pos[l], M) for k, l, M in self.loops[p].d2A_pairs() if k in pos and l in pos]
 
     def _use_kernels(self, p) -> bool:
         """The compiled path: on, and plant p's eigenvalues distinct with a finite basis."""
@@ -282,9 +283,7 @@ class NLPModel:
         key = ("modal_free", p)
         if key not in self._cache:
             G, specs = self._spectra(self._x)
-            pos = {int(k): i for i, k in enumerate(self.free)}
-            pairs = [(pos[k], pos[l], M) for k, l, M in self.loops[p].d2A_pairs() if k in pos and l in pos]
-            self._cache[key] = (self._At_free(p), modal_second(specs[p], self.nx, pairs))
+            self._cache[key] = (self._At_free(p), modal_second(specs[p], self.nx, self._free_pairs(p)))
         return self._cache[key]
 
     def _spectra(self, x):
@@ -578,11 +577,9 @@ class NLPModel:
             slots = self._est_slots(x)
             order = self._cache["order"][0]
             js = np.array([int(order[sl]) for sl in slots], dtype=np.int64)
-            mask = np.zeros(len(spec.values), dtype=np.bool_)
-            mask[self.loops[0].estimator_state_slice()] = True
             At, Mt, pk, pl = self._kern(0, free=True)
             lam, Vc, Wc = complex_spectrum(spec)
-            vals, grads, hess = K.shares(lam, Vc, Wc, At, Mt, pk, pl, js, mask, self.need_hessians)
+            vals, grads, hess = K.shares(lam, Vc, Wc, At, Mt, pk, pl, js, self._est_mask, self.need_hessians)
             # the values as the trial points get them (bit for bit: the same sums in numpy)
             self._cache["share"] = (self.share_values(x), grads)
             if self.need_hessians:
@@ -610,8 +607,7 @@ class NLPModel:
             spec = specs[0]
             slots = self._est_slots(x)
             order = self._cache["order"][0]
-            mask = np.zeros(len(spec.values), dtype=bool)
-            mask[self.loops[0].estimator_state_slice()] = True
+            mask = self._est_mask
             vals = []
             for sl in slots:
                 j = int(order[sl])

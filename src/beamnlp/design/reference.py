@@ -76,8 +76,9 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..spectral import _kernels as K
+from ..spectral._kernels import complex_spectrum
 from ..spectral.eigen import Derivatives, derivatives, eigen, sensitivity
-from .nlp_model import _share_and_grad
+from .nlp_model import _share_and_grad, estimator_mask
 from .problem import DesignProblem, DesignResult, Stage, estimator_eigenvalues, make_result
 
 log = logging.getLogger(__name__)
@@ -267,15 +268,6 @@ class Rows:
                                                            np.where(up, hi - margin, lo + margin)))
 
 
-def _pairs(loop):
-    """(Ms, pk, pl) of ``loop.d2A_pairs()`` as arrays for the kernels."""
-    pairs = loop.d2A_pairs()
-    N = loop.n_states
-    return (np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N),
-            np.array([k for k, _, _ in pairs], dtype=np.int64),
-            np.array([l for _, l, _ in pairs], dtype=np.int64))
-
-
 @dataclass
 class _Row:
     """One constraint row while a point's rows are gathered (``_stack`` makes them ``Rows``)."""
@@ -391,12 +383,12 @@ class _Evaluator:
                 # the second derivatives from the compiled kernel (spectral._kernels)
                 At = np.ascontiguousarray(At, dtype=complex)
                 if li not in self._kpairs:
-                    self._kpairs[li] = _pairs(loop)
+                    self._kpairs[li] = K.pair_arrays(loop.d2A_pairs(), loop.n_states)
                 Ms, pk, pl = self._kpairs[li]
-                Mt = K.modal_pairs(np.ascontiguousarray(spec.left, dtype=complex),
-                                   np.ascontiguousarray(spec.right, dtype=complex), Ms)
+                lam, Vc, Wc = complex_spectrum(spec)
+                Mt = K.modal_pairs(Wc, Vc, Ms)
                 der = Derivatives(spec, np.diagonal(At, axis1=1, axis2=2).T.copy(),
-                                  K.second_all(np.asarray(spec.values, dtype=complex), At, Mt, pk, pl))
+                                  K.second_all(lam, At, Mt, pk, pl))
             else:
                 der = derivatives(spec, dAl, loop.d2A_pairs(), second=False, modal=(At, None))
             if li == 0:
@@ -449,15 +441,11 @@ class _Evaluator:
         if At is not None:
             # values and gradients of every estimator eigenvalue in one compiled call
             N = len(spec.values)
-            mask = np.zeros(N, dtype=np.bool_)
-            mask[loop.estimator_state_slice()] = True
-            none = np.zeros((0, N, N), dtype=complex)
-            vals, grads, _ = K.shares(np.asarray(spec.values, dtype=complex),
-                                      np.ascontiguousarray(spec.right, dtype=complex),
-                                      np.ascontiguousarray(spec.left, dtype=complex),
-                                      np.ascontiguousarray(At, dtype=complex), none,
-                                      np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
-                                      np.asarray(est, dtype=np.int64), mask, False)
+            lam, Vc, Wc = complex_spectrum(spec)
+            Ms, pk, pl = K.pair_arrays([], N)          # no Hessians: no pairs needed
+            vals, grads, _ = K.shares(lam, Vc, Wc, np.ascontiguousarray(At, dtype=complex),
+                                      Ms.astype(complex), pk, pl, np.asarray(est, dtype=np.int64),
+                                      estimator_mask(loop), False)
             return [_Row("share", float(v), SHARE_MIN, np.inf, g) for v, g in zip(vals, grads)]
         rows = []
         for j in est:

@@ -34,25 +34,30 @@ from numba import njit
 FAST = {"reassoc", "contract"}
 
 
+def complex_spectrum(spec):
+    """(values, right, left) of a ``spectral.eigen.Spectrum`` as contiguous complex arrays, the
+    kernels' types (an all-real spectrum comes from LAPACK as float arrays)."""
+    return (np.ascontiguousarray(spec.values, dtype=complex), np.ascontiguousarray(spec.right, dtype=complex),
+            np.ascontiguousarray(spec.left, dtype=complex))
+
+
+def pair_arrays(pairs, N):
+    """(Ms, pk, pl): the d2A pairs [(k, l, M), ...] (``ClosedLoop.d2A_pairs``) as the kernels'
+    arrays, Ms (npairs, N, N) real and the gain indices pk, pl."""
+    return (np.array([M for _, _, M in pairs], dtype=float).reshape(len(pairs), N, N),
+            np.array([k for k, _, _ in pairs], dtype=np.int64),
+            np.array([l for _, l, _ in pairs], dtype=np.int64))
+
+
 @njit(cache=True, error_model="numpy", fastmath=FAST)
 def modal_pairs(W, V, Ms):
-    """Mt[q] = W Ms[q] V (complex) for the stack Ms (npairs, N, N) of real matrices."""
+    """Mt[q] = W Ms[q] V (complex) for a stack Ms (n, N, N) of real matrices: the d2A pairs'
+    matrices, or dA itself (then the first derivatives of A in the eigenvector basis)."""
     n = Ms.shape[0]
     N = V.shape[0]
     out = np.empty((n, N, N), dtype=np.complex128)
     for q in range(n):
         out[q] = np.dot(np.dot(W, Ms[q].astype(np.complex128)), V)
-    return out
-
-
-@njit(cache=True, error_model="numpy", fastmath=FAST)
-def modal_first(W, V, dA):
-    """At[k] = W dA[k] V (complex), the first derivatives of A in the eigenvector basis."""
-    p = dA.shape[0]
-    N = V.shape[0]
-    out = np.empty((p, N, N), dtype=np.complex128)
-    for k in range(p):
-        out[k] = np.dot(np.dot(W, dA[k].astype(np.complex128)), V)
     return out
 
 
