@@ -205,7 +205,6 @@ class _NLPRows:
     """The constraint rows, extra variables and Hessian mode an NLP is built from (``_Builder``)."""
 
     exact: bool
-    callbacks: bool = False
     parts: list = field(default_factory=list)
     lbg: list = field(default_factory=list)
     ubg: list = field(default_factory=list)
@@ -215,15 +214,19 @@ class _NLPRows:
     #: the numpy row families (name, rows, value, Jacobian, Hessian, placeholder), evaluated
     #: by ONE callback (``_finish``): IPOPT's f, g, gradient, Jacobian and Hessian requests at a
     #: point are then one Python call each instead of one per family (each call costs tens of
-    #: microseconds of CasADi and Python glue, about a third of an iteration at 11 states)
+    #: microseconds of CasADi and Python glue)
     families: list = field(default_factory=list)
+
+    @property
+    def callbacks(self) -> bool:
+        """Whether the NLP has numpy rows (CasADi callbacks), derived from the families."""
+        return bool(self.families)
 
     def rows(self, name, n, val, jac, hess):
         """A placeholder for ``n`` numpy rows, replaced by a slice of the one callback in
         ``_finish``; ``hess`` None means the family has no second derivatives."""
         ph = ca.MX.sym(name, n)
         self.families.append((name, int(n), val, jac, hess, ph))
-        self.callbacks = True
         return ph
 
 
