@@ -348,7 +348,12 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
                                      ("stall_tol: -1", "stall_tol"),
                                      ("stall_valid_iterations: 0", "stall_valid_iterations"),
                                      ("bound_push: -1", "bound_push"),
-                                     ("bound_frac: 0.7", "bound_frac")])
+                                     ("bound_frac: 0.7", "bound_frac"),
+                                     ("order_continuation: sometimes", "order_continuation"),
+                                     ("order_continuation: [0]", "order_continuation"),
+                                     ("order_continuation: []", "order_continuation"),
+                                     # the thesis plant has 3 modes: no coarser model of 3
+                                     ("order_continuation: [3]", "order_continuation")])
 def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
     cfg = _cfg(tmp_path, f"plant: experimental\nsolver_options: {{{opt}}}\n")
     before = cfg.read_bytes()

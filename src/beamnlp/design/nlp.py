@@ -819,6 +819,8 @@ class IpoptOptions:
     #: objective of the valid iterates (None: off; a multistart's random starts and a sweep's
     #: neighbour starts set it, ``multistart.RANDOM_START_STALL_VALID``)
     stall_valid_iterations: int | None = None
+    #: continuation in model order: ``auto``, false or a list of mode counts (``order_ladder``)
+    order_continuation: object = "auto"
     #: IPOPT's own options (``max_iter``, ``tol`` ...)
     ipopt: dict = field(default_factory=dict)
 
@@ -848,7 +850,8 @@ class IpoptOptions:
                 raise ConfigError(f"unknown {k} {getattr(o, k)!r} (one of {', '.join(vals)})",
                                   file=problem.source, key=f"solver_options.{k}")
         ctx = Ctx(problem.source, "solver_options")
-        for k in ("gauss_newton_max_iter", "stall_iterations", "stall_tol", "stall_valid_iterations"):
+        for k in ("gauss_newton_max_iter", "stall_iterations", "stall_tol", "stall_valid_iterations",
+                  "order_continuation"):
             if isinstance(getattr(o, k), np.integer):        # a keyword caller's numpy integer
                 setattr(o, k, int(getattr(o, k)))
             SCHEMA[k](getattr(o, k), ctx.sub(k))            # keywords too, as in a config
@@ -937,10 +940,116 @@ def infeasibility_evidence(problem: DesignProblem, starts=(), *, seed: int = 0, 
 
 
 def solve(problem: DesignProblem, **options):
-    """Design gains for ``problem`` with IPOPT (see ``_solve``), with single-threaded BLAS."""
+    """Design gains for ``problem`` with IPOPT (see ``_solve``), with single-threaded BLAS;
+    a plant of more than ORDER_DIRECT_MAX_MODES modes by continuation in model order
+    (``order_ladder``, ``_solve_by_order``)."""
     from .nlp_threads import single_thread_blas
     with single_thread_blas():
+        ladder = order_ladder(problem, options)
+        if ladder:
+            return _solve_by_order(problem, options, ladder)
         return _solve(problem, **options)
+
+
+#: continuation in model order (``solver_options.order_continuation``, default ``auto``): a
+#: plant of at most this many beam modes is designed directly ...
+ORDER_DIRECT_MAX_MODES = 6
+#: ... a larger one first on its truncation to ORDER_FIRST_MODES modes, then on truncations
+#: ORDER_RATIO times larger each (3, 10, 33, ...) below its own count, each from the previous
+#: answer, and last on the whole plant from the last answer. Measured on the experimental
+#: preset with the constraint set of configs/experimental.yaml (exact integrals, one run each,
+#: docs/nlp.md "Continuation in model order"): with 12, 15, 20 and 25 modes this ladder ended
+#: ``optimal`` at PI 97.96, 99.49, 121.4, 124.0 in 0.9-1.6 s, where the direct run ended
+#: ``feasible`` at 9.5e5, 4516, 2.37e4, 5995 in 4.2-39 s; ratios 2 and 1.5 (3, 6, 12, ... and
+#: 3, 4, 6, 9, ...) ended uncertified at 15, 20 and 25 modes
+ORDER_FIRST_MODES = 3
+ORDER_RATIO = 10.0 / 3.0
+#: IPOPT from a coarser model's answer: the exact-Hessian run alone, IPOPT's barrier parameter
+#: and bound push small, as from a sweep neighbour (``multistart.NEIGHBOUR_IPOPT``); each key
+#: the caller or the config sets wins
+WARM_START_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
+ORDER_STEP_IPOPT = {"strategy": "exact-first", "fallback": False, **WARM_START_IPOPT}
+
+
+def _plant_modes(problem: DesignProblem) -> int:
+    return min(lp.plant.n_modes for lp in problem.loops)
+
+
+def order_ladder(problem: DesignProblem, options=None) -> list:
+    """The coarse mode counts a design of ``problem`` goes through before the whole plant
+    (empty: designed directly). ``order_continuation`` (options first, then the config's
+    ``solver_options``): ``auto`` (default; ORDER_DIRECT_MAX_MODES, ORDER_FIRST_MODES,
+    ORDER_RATIO), ``false`` (off) or a list of mode counts, each below the plant's."""
+    from ..errors import ConfigError
+    opts = {**(problem.solver_options or {}), **(options or {})}
+    setting = opts.get("order_continuation", "auto")
+    n = _plant_modes(problem)
+    if setting is False or setting is None:
+        return []
+    if setting in ("auto", True):
+        if n <= ORDER_DIRECT_MAX_MODES:
+            return []
+        out = [ORDER_FIRST_MODES]
+        while out[-1] * ORDER_RATIO < n * (1 - 1e-9):
+            out.append(int(round(out[-1] * ORDER_RATIO)))
+        return out
+    counts = sorted({int(c) for c in setting})
+    if counts and (counts[0] < 1 or counts[-1] >= n):
+        raise ConfigError(f"mode counts must be between 1 and the plant's {n} - 1, got {list(setting)}",
+                          file=problem.source, key="solver_options.order_continuation")
+    return counts
+
+
+def coarse_problem(problem: DesignProblem, n_modes: int) -> DesignProblem:
+    """``problem`` on its plants truncated to ``n_modes`` beam modes (``Plant.truncated``)."""
+    from ..loop.closedloop import ClosedLoop
+    return replace(problem, loops=[ClosedLoop(lp.plant.truncated(n_modes), lp.structure) for lp in problem.loops])
+
+
+def _solve_by_order(problem: DesignProblem, options: dict, ladder: list):
+    """Continuation in model order: ``problem`` on each coarse model of ``ladder`` in turn, the
+    first from the problem's start (and its random starts), each next one and last the whole
+    problem from the previous answer (ORDER_STEP_IPOPT, multistart 0). When the whole
+    problem's run from there fails, it runs again directly, as without continuation. The
+    result is the whole problem's; ``extra["order_continuation"]`` lists the stages."""
+    t0 = time.perf_counter()
+    options = dict(options or {})
+    base = {**options, "order_continuation": False}
+    user = set(options) | set(problem.solver_options or {})
+    warm = {**{k: v for k, v in ORDER_STEP_IPOPT.items() if k not in user}, **base, "multistart": 0,
+            "infeasibility_evidence": False}
+    G, stages, sums = None, [], {"total_iterations": 0, "time_ipopt_runs_s": 0.0,
+                                 "time_function_evaluations_s": 0.0, "time_ipopt_itself_s": 0.0}
+    nfev = 0
+
+    def run(q, modes, label):
+        nonlocal nfev
+        if G is None:
+            r = _solve(q, **base)
+        else:
+            r = _solve(replace(q, start=q.loop.gains_dict(G), multistart=0), **warm)
+        stages.append({"modes": modes, "from": label, "status": r.status, "pi": r.pi,
+                       "iterations": r.extra.get("total_iterations", r.iterations),
+                       "wall_time_s": r.wall_time_s})
+        for k in sums:
+            sums[k] += r.extra.get(k, 0)
+        nfev += r.function_evaluations
+        return r
+
+    n = _plant_modes(problem)
+    prev = "the start"
+    for c in ladder:
+        q = coarse_problem(problem, c)
+        r = run(q, c, prev)
+        if r.success:
+            G, prev = q.loop.gains_vector(r.gains), f"the {c}-mode answer"
+    r = run(problem, n, prev)
+    if not r.success and G is not None:
+        G = None
+        r = run(problem, n, "the start (direct, the continuation's run failed)")
+    extra = {**r.extra, **sums, "order_continuation": {"ladder": list(ladder) + [n], "stages": stages}}
+    return replace(r, wall_time_s=time.perf_counter() - t0, iterations=sums["total_iterations"],
+                    function_evaluations=nfev, extra=extra)
 
 
 def _solve(problem: DesignProblem, **options):

@@ -48,6 +48,16 @@ def _bound_frac(v, c):
         raise c.error(f"must be in (0, 0.5], got {x}")
     return x
 
+def _order(v, c):
+    """``order_continuation``: auto, true, false or a list of mode counts (design/nlp.py
+    ``order_ladder``; that the counts lie below the plant's is checked there)."""
+    if isinstance(v, bool) or v == "auto":
+        return v
+    if isinstance(v, (list, tuple)) and v:
+        return [as_int(x, c.sub(i), min=1, max=MAX_ITER) for i, x in enumerate(v)]
+    raise c.error(f"must be auto, true, false or a non-empty list of mode counts, got {v!r}")
+
+
 #: ipopt (design/nlp.py OWN_OPTIONS) and scipy (design/scipy_solver.py) options, and the
 #: IPOPT options with a known type
 SCHEMA = {
@@ -63,6 +73,7 @@ SCHEMA = {
     "gauss_newton_max_iter": _int(1), "phase1_reg": _NONNEG,
     "stall_iterations": lambda v, c: None if v is None else _int(1)(v, c), "stall_tol": _NONNEG,
     "stall_valid_iterations": lambda v, c: None if v is None else _int(1)(v, c),
+    "order_continuation": _order,
     "maxiter": _int(1), "ftol": _pos,
     # IPOPT's own, typed
     "max_iter": _int(0), "tol": _pos, "acceptable_tol": _pos, "constr_viol_tol": _pos,

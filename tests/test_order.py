@@ -1,0 +1,98 @@
+"""Continuation in model order (design/nlp.py ``order_ladder``, ``_solve_by_order``) and the
+plant truncation it rests on (``Plant.truncated``)."""
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from beamnlp.design import nlp
+from beamnlp.design.problem import evaluate, make_result, problem_from_config
+from beamnlp.errors import ConfigError
+from beamnlp.loop.closedloop import ClosedLoop
+from beamnlp.plant.model import preset
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = ("M", "C", "K", "B", "T", "phi2", "beta_l")
+
+
+@pytest.mark.parametrize("name", ["experimental", "example"])
+def test_truncation_is_the_plant_built_with_fewer_modes(name):
+    whole = preset(name, integrals="exact", count=15)
+    for c in (1, 3, 6, 10, 14):
+        cut, built = whole.truncated(c), preset(name, integrals="exact", count=c)
+        assert cut.n_modes == c
+        for f in FIELDS:
+            np.testing.assert_array_equal(getattr(cut, f), getattr(built, f), err_msg=f"{f}, {c} modes")
+        np.testing.assert_allclose(cut.frequencies(), built.frequencies(), rtol=1e-12)
+    assert whole.truncated(15) is whole
+    for bad in (0, 16):
+        with pytest.raises(ValueError, match="cannot truncate"):
+            whole.truncated(bad)
+
+
+def _modes_problem(n, cfg="experimental"):
+    base = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
+    return replace(base, loops=[ClosedLoop(preset(base.loop.plant.name, integrals="exact", count=n),
+                                           base.loop.structure)])
+
+
+def test_ladder_rule_and_settings():
+    rule = {3: [], 6: [], 7: [3], 10: [3], 12: [3, 10], 20: [3, 10], 33: [3, 10], 34: [3, 10, 33]}
+    for n, ladder in rule.items():
+        assert nlp.order_ladder(_modes_problem(n)) == ladder, n
+    p = _modes_problem(12)
+    assert nlp.order_ladder(p, {"order_continuation": False}) == []
+    assert nlp.order_ladder(p, {"order_continuation": [6, 3, 6]}) == [3, 6]
+    assert nlp.order_ladder(replace(p, solver_options={"order_continuation": [4]})) == [4]
+    # the caller's keyword wins over the config
+    assert nlp.order_ladder(replace(p, solver_options={"order_continuation": [4]}), {"order_continuation": False}) == []
+    with pytest.raises(ConfigError, match="order_continuation"):
+        nlp.order_ladder(p, {"order_continuation": [12]})
+
+
+def test_design_by_continuation_is_the_whole_plants_and_rechecked():
+    """10 modes: the 3-mode design, then the whole plant from it. The answer is the whole
+    problem's: its eigenvalues and PI recomputed here on the 10-mode loop, independently of the
+    solver, agree with the result."""
+    p = _modes_problem(10)
+    r = nlp.solve(p)
+    oc = r.extra["order_continuation"]
+    assert oc["ladder"] == [3, 10]
+    assert [s["modes"] for s in oc["stages"]] == [3, 10]
+    assert oc["stages"][1]["from"] == "the 3-mode answer"
+    assert r.status == oc["stages"][-1]["status"] and r.pi == oc["stages"][-1]["pi"]
+    assert r.iterations == sum(s["iterations"] for s in oc["stages"])
+    G = p.loop.gains_vector(r.gains)
+    ev = np.linalg.eigvals(p.loop.A(G))
+    assert len(ev) == p.loop.n_states == 25
+    assert r.max_real == pytest.approx(ev.real.max(), abs=1e-8)
+    ok, mr, _, pi, _ = evaluate(p, G)
+    assert ok == r.success and pi == pytest.approx(r.pi, rel=1e-9)
+    assert r.success
+    # off: no stages (the direct run itself is the benchmark's, docs/nlp.md)
+    off = nlp.solve(p, order_continuation=False, max_iter=3)
+    assert "order_continuation" not in off.extra
+
+
+def test_failed_continuation_runs_the_whole_problem_directly(monkeypatch):
+    """When the whole problem's run from the coarse answer fails, the design runs again from
+    the problem's own start, as without continuation, and says so."""
+    p = _modes_problem(7)
+    calls = []
+    real = nlp._solve
+
+    def fake(q, **opts):
+        calls.append((q.loop.plant.n_modes, opts.get("multistart")))
+        if q.loop.plant.n_modes == 7 and opts.get("multistart") == 0:        # the warm run fails
+            return make_result(q, np.full(q.loop.n_gains, np.nan), solver="ipopt", status_hint="failed",
+                               wall=0.0, iterations=0, message="stub")
+        return real(q, **({**opts, "max_iter": 30} if q.loop.plant.n_modes == 7 else opts))
+
+    monkeypatch.setattr(nlp, "_solve", fake)
+    r = nlp.solve(p)
+    stages = r.extra["order_continuation"]["stages"]
+    assert [s["modes"] for s in stages] == [3, 7, 7]
+    assert stages[1]["status"] == "failed"
+    assert stages[2]["from"].startswith("the start (direct")
+    assert calls[-1][0] == 7 and calls[-1][1] != 0
