@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from .options_check import WARM_START_IPOPT
 from .problem import DesignProblem, DesignResult
 
 log = logging.getLogger(__name__)
@@ -71,7 +72,7 @@ RANDOM_START_IPOPT = {"strategy": "exact-first", "fallback": False}
 #: 8.826 at b = 1.25 ... 1.75 with it against 9.521 (three times) without, and the example's
 #: b = 3.5 183.1 against 1.035e4 (its b = 2.75 ... 3.25 within 3 %; docs/nlp.md). Each key that
 #: the caller or the config sets wins over its value here.
-NEIGHBOUR_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
+NEIGHBOUR_IPOPT = WARM_START_IPOPT
 #: ... and the second rule of their stall stop (``nlp.IpoptOptions.stall_valid_iterations``, a
 #: run's own setting wins): such a run ends once this many iterates in a row, feasible or not,
 #: have not lowered the best log PI of the iterates the recheck would accept. 100: simulated on

@@ -54,6 +54,7 @@ import numpy as np
 from ..spectral.eigen import eigen
 from .nlp_callbacks import NumpyCallback, StallStop
 from .nlp_model import NLPModel
+from .options_check import WARM_START_IPOPT
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 from .nlp_noise import limits as noise_limits
 from .problem import DesignProblem, estimator_rule, estimator_window_eigs, make_result
@@ -965,9 +966,8 @@ ORDER_DIRECT_MAX_MODES = 6
 ORDER_FIRST_MODES = 3
 ORDER_RATIO = 10.0 / 3.0
 #: IPOPT from a coarser model's answer: the exact-Hessian run alone, IPOPT's barrier parameter
-#: and bound push small, as from a sweep neighbour (``multistart.NEIGHBOUR_IPOPT``); each key
-#: the caller or the config sets wins
-WARM_START_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
+#: and bound push small, as from a sweep neighbour (``options_check.WARM_START_IPOPT``); each
+#: key the caller or the config sets wins
 ORDER_STEP_IPOPT = {"strategy": "exact-first", "fallback": False, **WARM_START_IPOPT}
 
 

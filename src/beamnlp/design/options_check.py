@@ -14,6 +14,10 @@ from dataclasses import MISSING, fields
 
 from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str
 
+#: IPOPT from a point near a minimum (a sweep neighbour's answer, ``multistart.NEIGHBOUR_IPOPT``;
+#: a coarser model's answer, ``nlp.ORDER_STEP_IPOPT``): the barrier parameter and the bound push
+#: small (reasons and measurements at ``multistart.NEIGHBOUR_IPOPT``)
+WARM_START_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
 #: the most random starts a design may ask for (``multistart.count``, ``solver_options.multistart``)
 MAX_MULTISTART = 1000
 MAX_ITER = 1_000_000
