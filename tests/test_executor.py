@@ -11,7 +11,7 @@ import pytest
 
 from beamnlp.cli import main
 from beamnlp.executor import (MAX_WORKERS, ExecutorError, TaskError, check_workers, resolve, run_batch,
-                              task_seed)
+                              run_dynamic, task_seed)
 
 CONFIG = os.path.join(os.path.dirname(__file__), "..", "configs", "experimental.yaml")
 
@@ -73,6 +73,54 @@ def test_same_json_serial_pool_and_dask_local_cluster():
                                   dashboard_address=None) as cluster:
         dask = json.dumps(run_batch(seeded_task, TASKS, scheduler=cluster.scheduler_address, progress=False))
     assert dask == serial
+
+
+def chain_task(task):
+    """A step of a chain: its value from the previous step's (a task built from a result)."""
+    name, k, prev = task
+    if (name, k) == ("c", 2):
+        raise ValueError("step c2 fails")
+    return {"name": name, "k": k, "v": (prev * 31 + k) % 1009, "pid": os.getpid()}
+
+
+def _grow(results_seen):
+    """``more`` of a batch of three chains of four steps each; chain c's step 2 fails and ends it."""
+    def more(i, r):
+        results_seen.append(i)
+        if isinstance(r, TaskError) or r["k"] == 3:
+            return []
+        return [((r["name"], r["k"] + 1, r["v"]), f"{r['name']}{r['k'] + 1}", -1)]
+    return more
+
+
+def _dynamic(**backend):
+    seen = []
+    out = run_dynamic(chain_task, [("a", 0, 1), ("b", 0, 2), ("c", 0, 3)], more=_grow(seen),
+                      keys=["a0", "b0", "c0"], progress=False, **backend)
+    return [r.error if isinstance(r, TaskError) else (r["name"], r["k"], r["v"]) for r in out], seen
+
+
+def test_a_growing_batch_gives_the_same_results_everywhere_in_the_order_the_tasks_were_added():
+    serial, order = _dynamic(workers=1)
+    # serial: the added steps (priority -1) go before the initial tasks still waiting
+    assert order[:4] == [0, 3, 4, 5] and len(serial) == 4 + 4 + 3
+    names = [r if isinstance(r, str) else r[:2] for r in serial]
+    assert names[:3] == [("a", 0), ("b", 0), ("c", 0)]
+    assert "ValueError: step c2 fails" in names
+    v = {("a", 0): 1}
+    for r in serial:                                  # each step from its predecessor's value
+        if isinstance(r, tuple) and r[1] > 0 and r[0] == "a":
+            assert r[2] == (v[("a", r[1] - 1)] * 31 + r[1]) % 1009
+        if isinstance(r, tuple):
+            v[r[:2]] = r[2]
+    pool, _ = _dynamic(workers=2)
+    assert sorted(map(str, pool)) == sorted(map(str, serial))
+    distributed = pytest.importorskip("dask.distributed")
+    _dask_by_value()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        dask, _ = _dynamic(scheduler=cluster.scheduler_address)
+    assert sorted(map(str, dask)) == sorted(map(str, serial))
 
 
 # --- faults ------------------------------------------------------------------------------

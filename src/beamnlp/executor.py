@@ -325,6 +325,144 @@ def run_batch(fn, tasks, *, workers=None, scheduler=None, desc="batch", keys=Non
     return results
 
 
+def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=None, desc="batch", keys=None,
+                progress=True) -> list:
+    """A batch that grows as it runs: ``fn(t)`` for every task, where ``more(index, result)``,
+    called in this process as each result arrives, returns new tasks ``[(task, key, priority),
+    ...]`` that join the batch (a task whose inputs are earlier results: the steps of a sweep's
+    continuation marches, ``design.sweep``). Returns every result (or TaskError) in the order
+    the tasks were added.
+
+    Ready tasks start lowest ``priority`` first (ties: the order they were added; initial
+    tasks take ``priorities``, default their index), and no more tasks are in flight than
+    there are workers, so a task added late with a low priority runs before those still
+    waiting. On Dask the ready tasks go to the scheduler at once, with those priorities. The
+    rules of ``run_batch`` hold (faults, progress, Ctrl-C, nested batches serial); the results
+    do not depend on the backend as long as each task's result depends only on its inputs."""
+    import heapq
+
+    tasks, keys = list(tasks), [str(k) for k in keys] if keys is not None else [str(i) for i in range(len(tasks))]
+    if len(keys) != len(tasks):
+        raise ValueError("run_dynamic: one key per task")
+    prio = list(priorities) if priorities is not None else list(range(len(tasks)))
+    workers, scheduler = resolve(workers, scheduler)
+    results = [None] * len(tasks)
+    ready = [(prio[i], i) for i in range(len(tasks))]
+    heapq.heapify(ready)
+    prog = _Progress(len(tasks), desc, progress)
+
+    def got(i, r):
+        results[i] = r
+        prog.update()
+        if isinstance(r, TaskError):
+            _emit(logging.WARNING, f"{desc}: {r}")
+        for task, key, pr in more(i, r) or ():
+            tasks.append(task)
+            keys.append(str(key))
+            results.append(None)
+            prog.total += 1
+            if prog.bar is not None:
+                prog.bar.total = prog.total
+            heapq.heappush(ready, (pr, len(tasks) - 1))
+
+    if scheduler is not None:
+        backend, runner = f"dask {scheduler}", _dynamic_dask
+    elif workers == 1:
+        backend, runner = "1 process (serial)", _dynamic_serial
+    else:
+        backend, runner = f"{workers} local processes", _dynamic_pool
+    interrupted = False
+    try:
+        if tasks:
+            runner(fn, tasks, keys, ready, got, workers=workers, scheduler=scheduler)
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        prog.close(backend, sum(isinstance(r, TaskError) for r in results), progress, interrupted)
+    return results
+
+
+def _dynamic_serial(fn, tasks, keys, ready, got, **_):
+    import heapq
+
+    while ready:
+        _, i = heapq.heappop(ready)
+        got(i, _call(fn, tasks[i], i, keys[i]))
+
+
+def _dynamic_pool(fn, tasks, keys, ready, got, *, workers, **_):
+    import heapq
+
+    pool = _get_pool(workers)
+    futs, broken = {}, False
+    try:
+        while ready or futs:
+            while ready and len(futs) < workers:
+                _, i = heapq.heappop(ready)
+                futs[pool.submit(_call, fn, tasks[i], i, keys[i])] = i
+            done, _ = wait(set(futs), return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=futs.get):
+                i = futs.pop(f)
+                try:
+                    r = f.result()
+                # as in _run_pool: the worker died or the result could not be sent back
+                except Exception as exc:  # noqa: BLE001
+                    broken = True
+                    r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                                  error=f"{type(exc).__name__}: {exc}", exception=None)
+                got(i, r)
+    except BaseException:
+        for f in futs:
+            f.cancel()
+        shutdown_pool(terminate=True)
+        raise
+    if broken:
+        shutdown_pool(terminate=True)
+
+
+def _dynamic_dask(fn, tasks, keys, ready, got, *, scheduler, **_):
+    import heapq
+
+    from dask.distributed import as_completed
+
+    client, cluster = _dask_client(scheduler)
+    index, futs = {}, []
+
+    def submit_ready(ac=None):
+        while ready:
+            pr, i = heapq.heappop(ready)
+            f = client.submit(_call, fn, tasks[i], i, keys[i], pure=False, priority=-pr)
+            index[f.key] = i
+            futs.append(f)
+            if ac is not None:
+                ac.add(f)
+
+    try:
+        submit_ready()
+        ac = as_completed(list(futs))
+        for f in ac:
+            i = index[f.key]
+            try:
+                r = f.result()
+            # as in _run_dask: the task's failure outside _call on the cluster
+            except Exception as exc:  # noqa: BLE001
+                r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                              error=f"{type(exc).__name__}: {exc}", exception=None)
+            got(i, r)
+            submit_ready(ac)
+    except BaseException:
+        try:
+            client.cancel(futs)
+        except (OSError, RuntimeError, ValueError):  # pragma: no cover - the client is already closing
+            pass
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def _run_serial(fn, tasks, keys, got, **_):
     for i, t in enumerate(tasks):
         got(i, _call(fn, t, i, keys[i]))

@@ -446,6 +446,23 @@ class _Builder:
             opts["iteration_callback"] = self._stall
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
+        # the warm-start solver (``warm_solver``): built when first needed
+        self._nlp, self._user_ipopt, self._warm = (X, f, g, opts), set(ipopt_opts), None
+
+    @property
+    def warm_solver(self):
+        """The same NLP with WARM_START_IPOPT (each key the caller or config sets wins): for a
+        run from a point near a minimum of a slightly different NLP (the re-split sub-windows,
+        ``_resplit_runs``), where IPOPT's default barrier parameter 0.1 and bound push 0.01
+        first push the iterate back into the interior and then walk down again."""
+        if self._warm is None:
+            X, f, g, opts = self._nlp
+            warm = {f"ipopt.{k}": v for k, v in WARM_START_IPOPT.items() if k not in self._user_ipopt}
+            if all(opts.get(k) == v for k, v in warm.items()):
+                self._warm = self.solver
+            else:
+                self._warm = ca.nlpsol("design_warm", "ipopt", {"x": X, "f": f, "g": g}, {**opts, **warm})
+        return self._warm
 
     def _one_callback(self, families, x, f, g, exact):
         """Every numpy row family as one ``NumpyCallback`` (values, Jacobians and Hessians
@@ -550,11 +567,12 @@ class _Builder:
         return [np.array([Lm[i, j] for i, j in idx]), np.array([Rm[i, j] for i, j in idx])]
 
     # ------------------------------------------------------------ run
-    def run(self, G_start, max_real=None, window=None):
+    def run(self, G_start, max_real=None, window=None, warm=False):
         """One IPOPT run from G_start: dict with x (free gains), G, ret, iterations, time.
 
         ``max_real`` replaces the problem's bound on the eigenvalue rows (continuation);
-        ``window`` = (lows, highs) the estimator sub-windows (``resplit_window``)."""
+        ``window`` = (lows, highs) the estimator sub-windows (``resplit_window``); ``warm``:
+        with ``warm_solver``."""
         ubg = self.ubg.copy()
         lbg = self.lbg
         if max_real is not None and self.eig_slice is not None:
@@ -574,8 +592,9 @@ class _Builder:
         t0 = time.perf_counter()
         ev0 = self.model.evals
         try:
-            sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
-            stats = self.solver.stats()
+            solver = self.warm_solver if warm else self.solver
+            sol = solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
+            stats = solver.stats()
             t_eval = sum(v for k, v in stats.items() if k.startswith("t_wall_nlp"))
             X = np.asarray(sol["x"]).ravel()
             f = float(sol["f"])
@@ -1150,6 +1169,8 @@ class _Totals:
 
 #: at most this many re-splits of the estimator sub-windows after a run (``resplit_window``)
 RESPLIT_ROUNDS = 3
+#: ... each a warm start (``_Builder.warm_solver``)
+RESPLIT_WARM = True
 #: an estimator pole this close (1/s) to an inner sub-window edge sits on it
 EDGE_TOL = 1e-5
 
@@ -1190,7 +1211,7 @@ def _resplit_runs(problem, main, r):
         new = resplit_window(problem, r.G, cur)
         if new is None:
             break
-        rr = _assess(problem, main, main.run(r.G, window=new))
+        rr = _assess(problem, main, main.run(r.G, window=new, warm=RESPLIT_WARM))
         rr.label = f"estimator sub-windows re-split {k + 1}"
         tries.append(rr)
         if not (rr.feasible and np.isfinite(rr.f) and rr.f < r.f - 1e-9 * max(1.0, abs(r.f))):

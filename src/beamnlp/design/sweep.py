@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import InputError
-from ..executor import TaskError, run_batch
+from ..executor import TaskError
 from .multistart import (Start, _settings, _start_task, _user_sets, capped_options, chain_applies,
                          objective_value, pick_best)
 from .problem import DesignProblem, DesignResult, make_result
@@ -122,24 +122,13 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
               for k, G in enumerate(random_starts(p, p.multistart if solver != "reference" else 0, p.seed))]
            for p in probs]
     jobs = [(i, s) for i, ss in enumerate(own) for s in ss]
-    best, tried = _solve_own(probs, jobs, solver, options, executor, progress)
-    # 2. the marches: tightest -> loosest and loosest -> tightest, side by side
+    # 2. the marches: tightest -> loosest and loosest -> tightest, each step as soon as its
+    # inputs are in (``_pipeline``)
     order = sorted(range(len(values)), key=lambda i: sign * values[i])
-    if len(values) > 1:
-        workers, scheduler = _settings(executor)
-        tasks = [(probs, direction, [b[0] if b else None for b in best], key, values, solver, options)
-                 for direction in (order, order[::-1])]
-        out = run_batch(_march, tasks, workers=workers, scheduler=scheduler, desc="sweep (continuation)",
-                        keys=["march, tightest first", "march, loosest first"], progress=progress)
-        for march in out:
-            if isinstance(march, TaskError):
-                if isinstance(march.exception, InputError):
-                    raise march.exception
-                log.warning("sweep: a continuation march failed (%s); its points keep their other answers",
-                            march.error)
-                continue
-            for i, label, r in march:
-                _keep(best, tried, i, label, r, obj)
+    best, tried, marches = _pipeline(probs, jobs, order, key, values, solver, options, executor, progress)
+    for m in marches:
+        for i, label, r in m:
+            _keep(best, tried, i, label, r, obj)
     # 3. a tighter point's solution is feasible for a looser one: never worse as it loosens
     for a, b in zip(order[:-1], order[1:]):
         ra = best[a][0] if best[a] else None
@@ -185,45 +174,190 @@ def _run_from(prob, G, solver, options, kind) -> DesignResult:
 
 
 def _march(task) -> list:
-    """One continuation march over the points in ``direction`` (indices): see the module
-    docstring, step 2. Returns [(point index, label, result), ...] of every run and rechecked
-    solution, in order (top level, so that a process pool or Dask can run it)."""
+    """One continuation march over the points in ``direction`` (indices), run here from end to
+    end (``_March``; a sweep runs its steps through ``_pipeline``). Returns [(point index,
+    label, result), ...] of every run and rechecked solution, in order."""
     probs, direction, own, key, values, solver, options = task
-    obj, sign = probs[0].objective, LOOSER[key]
-    out = []
-    cur, ci = own[direction[0]], direction[0]
-    for k in direction[1:]:
-        mine = own[k]
-        cands = [mine] if mine is not None else []
-        if cur is not None and cur.success:
-            G = _gains(probs[ci], cur)
+    m = _March(probs, direction, key, values, solver, options)
+    for i, r in enumerate(own):
+        m.know(i, r)
+    while (run := m.step()) is not None:
+        m.took(_march_runs(run))
+    return m.out
+
+
+class _March:
+    """A continuation march (module docstring, step 2) as a state machine, so that its steps can
+    run as tasks of one growing batch as soon as their inputs are in: ``know(i, r)`` gives point
+    i's own answer, ``step()`` goes on through the points that need no run and returns the next
+    run's task (``_march_runs``) or None (it waits for an own answer or a run, or is done),
+    ``took(runs)`` takes that task's result. A step needs the point's own answer (to skip a
+    point whose own answer is certified and better) and the previous step's."""
+
+    def __init__(self, probs, direction, key, values, solver, options):
+        self.probs, self.direction, self.key, self.values = probs, list(direction), key, values
+        self.solver, self.options = solver, options
+        self.obj, self.sign = probs[0].objective, LOOSER[key]
+        self.own, self.out = {}, []
+        self.j, self.cur, self.ci, self.started, self.waiting = 1, None, self.direction[0], False, None
+
+    @property
+    def done(self) -> bool:
+        return self.j >= len(self.direction) and self.waiting is None
+
+    def know(self, i, r) -> None:
+        self.own[i] = r
+
+    def step(self):
+        if self.waiting is not None:
+            return None
+        if not self.started:
+            if self.ci not in self.own:
+                return None
+            self.cur, self.started = self.own[self.ci], True
+        probs, values = self.probs, self.values
+        while self.j < len(self.direction):
+            k = self.direction[self.j]
+            if k not in self.own:
+                return None
+            mine, cur, ci = self.own[k], self.cur, self.ci
+            cands = [mine] if mine is not None else []
+            G = _gains(probs[ci], cur) if cur is not None and cur.success else None
             # from the carried design unless the point's own answer is certified and better
-            if G is not None and (mine is None or mine.status != "optimal" or _better(cur, mine, obj)):
-                label = f"from value {values[ci]:g}"
-                r = _run_from(probs[k], G, solver, options, "neighbour")
-                out.append((k, label, r))
+            if G is not None and (mine is None or mine.status != "optimal" or _better(cur, mine, self.obj)):
+                prev = self.own[ci]
+                G_own = (_gains(probs[ci], prev) if prev is not None and prev is not cur and prev.success
+                         else None)
+                self.waiting = (k, cands, G)
+                return (probs[k], G, G_own, f"from value {values[ci]:g}", self.solver, self.options)
+            self._finish(k, cands, G)
+        return None
+
+    def took(self, runs) -> None:
+        k, cands, G = self.waiting
+        self.waiting = None
+        for label, r in runs:
+            self.out.append((k, label, r))
+            cands.append(r)
+        self._finish(k, cands, G)
+
+    def _finish(self, k, cands, G) -> None:
+        ci = self.ci
+        if G is not None and self.sign * (self.values[k] - self.values[ci]) > 0:     # k is looser than ci
+            r = _tighter_solution(self.probs, ci, k, self.cur, self.values, self.key, self.solver)
+            if r.success:
+                self.out.append((k, f"solution of value {self.values[ci]:g}", r))
                 cands.append(r)
-                if not r.success and solver == "ipopt" and not _user_sets(probs[k], options, "mu_init"):
-                    r = _run_from(probs[k], G, solver, options, "neighbour-retry")
-                    out.append((k, label + ", IPOPT's default barrier", r))
-                    cands.append(r)
-                elif not r.success and own[ci] is not None and own[ci] is not cur and own[ci].success:
-                    # the other solvers: once more from the previous point's own answer
-                    G_own = _gains(probs[ci], own[ci])
-                    if G_own is not None:
-                        r = _run_from(probs[k], G_own, solver, options, "neighbour")
-                        out.append((k, label + ", its own answer", r))
-                        cands.append(r)
-            if G is not None and sign * (values[k] - values[ci]) > 0:        # k is looser than ci
-                r = _tighter_solution(probs, ci, k, cur, values, key, solver)
-                if r.success:
-                    out.append((k, f"solution of value {values[ci]:g}", r))
-                    cands.append(r)
         if cands:
-            b = cands[pick_best(cands, obj)]
+            b = cands[pick_best(cands, self.obj)]
             if b.success:
-                cur, ci = b, k
-    return out
+                self.cur, self.ci = b, k
+        self.j += 1
+
+
+def _march_runs(task) -> list:
+    """The runs of one march step (top level, so that a process pool or Dask can run it): from
+    the carried design G; when that fails, once more -- IPOPT with its default barrier (unless
+    the caller or config sets ``mu_init``), the other solvers from the previous point's own
+    answer ``G_own`` (when it differs from G). Returns [(label, result), ...]."""
+    prob, G, G_own, label, solver, options = task
+    r = _run_from(prob, G, solver, options, "neighbour")
+    runs = [(label, r)]
+    if not r.success and solver == "ipopt" and not _user_sets(prob, options, "mu_init"):
+        runs.append((label + ", IPOPT's default barrier", _run_from(prob, G, solver, options, "neighbour-retry")))
+    elif not r.success and G_own is not None:
+        runs.append((label + ", its own answer", _run_from(prob, G_own, solver, options, "neighbour")))
+    return runs
+
+
+def _sweep_task(task):
+    """A task of the sweep's batch (top level): ("own", the start's task) or ("march", a step)."""
+    kind, payload = task
+    return _start_task(payload) if kind == "own" else _march_runs(payload)
+
+
+def _pipeline(probs, jobs, order, key, values, solver, options, executor, progress):
+    """Every own start (``jobs``: (point index, Start)) and the two marches' steps, as one
+    growing batch of the executor (``executor.run_dynamic``): a march's step is submitted as
+    soon as the point's own answer and the march's previous step are in, and goes before the
+    own starts still waiting. The own starts go in the order of the marches' needs: from both
+    ends of ``order`` inwards. Returns (each point's (best own result, label) or None, tried
+    labels, each march's [(point, label, result), ...]). The results are those of running the
+    own batch first and then each march from end to end: each own answer is taken in the order
+    of ``jobs``, and each march step depends only on its inputs."""
+    from ..executor import run_dynamic
+    n = len(probs)
+    best, tried = [None] * n, [[] for _ in probs]
+    rank = {}
+    for a, b in zip(order, order[::-1]):            # both ends inwards
+        for i in (a, b):
+            rank.setdefault(i, len(rank))
+    marches = [_March(probs, d, key, values, solver, options) for d in (order, order[::-1])] if n > 1 else []
+    left = [0] * n
+    for i, _ in jobs:
+        left[i] += 1
+    got_own = [[] for _ in probs]                 # (job position, result) per point
+    tasks = [("own", (probs[i], s.G, solver, options, s.kind)) for i, s in jobs]
+    keys = [f"point {i}: {s.label}" for i, s in jobs]
+    prio = [rank[i] for i, _ in jobs]
+    owner = {}                                    # task index -> ("own", job position) | ("march", m)
+    for t in range(len(jobs)):
+        owner[t] = ("own", t)
+    count = [len(jobs)]
+
+    def step_all():
+        new = []
+        for mi, m in enumerate(marches):
+            run = m.step()
+            if run is not None:
+                owner[count[0]] = ("march", mi)
+                count[0] += 1
+                new.append((("march", run), f"march {mi + 1}: {key} = {values[m.waiting[0]]:g}, {run[3]}", -1))
+        return new
+
+    def point_known(i):
+        for jp, r in sorted(got_own[i], key=lambda c: c[0]):
+            if isinstance(r, TaskError):
+                if isinstance(r.exception, InputError):
+                    raise r.exception
+                r = _failed(probs[i], solver, f"task failed: {r.error}")
+            _keep(best, tried, i, jobs[jp][1].label, r, probs[i].objective)
+        for m in marches:
+            m.know(i, best[i][0] if best[i] else None)
+
+    def more(t, r):
+        kind, ref = owner[t]
+        if kind == "own":
+            i = jobs[ref][0]
+            got_own[i].append((ref, r))
+            left[i] -= 1
+            if left[i] == 0:
+                point_known(i)
+        else:
+            m = marches[ref]
+            if isinstance(r, TaskError):
+                if isinstance(r.exception, InputError):
+                    raise r.exception
+                log.warning("sweep: a continuation step failed (%s); the march gives its point nothing", r.error)
+                r = []
+            m.took(r)
+        return step_all()
+
+    for i in range(n):                            # points without own starts (none today)
+        if left[i] == 0:
+            point_known(i)
+    workers, scheduler = _settings(executor)
+    initial_more = step_all()
+    tasks += [t for t, _, _ in initial_more]
+    keys += [k for _, k, _ in initial_more]
+    prio += [p for _, _, p in initial_more]
+    if tasks:
+        run_dynamic(_sweep_task, tasks, more=more, priorities=prio, workers=workers, scheduler=scheduler,
+                    desc="sweep", keys=keys, progress=progress)
+    for m in marches:
+        if not m.done:                           # a step that cannot run (no own answer came)
+            log.warning("sweep: a continuation march stopped before its end")
+    return best, tried, [m.out for m in marches]
 
 
 def _failed(prob, solver, message) -> DesignResult:
@@ -238,23 +372,3 @@ def _keep(best, tried, i, label, r, obj) -> None:
     cands = [best[i][0]] if best[i] else []
     if pick_best(cands + [r], obj) == len(cands):
         best[i] = (r, label)
-
-
-def _solve_own(probs, jobs, solver, options, executor, progress):
-    """Solve every (point index, Start) of ``jobs`` as one batch: (each point's (best result,
-    label) or None, each point's tried labels)."""
-    best, tried = [None] * len(probs), [[] for _ in probs]
-    if not jobs:
-        return best, tried
-    workers, scheduler = _settings(executor)
-    # the start's kind goes with it: an own start of IPOPT is a reference chain (``_start_task``)
-    tasks = [(probs[i], s.G, solver, options, s.kind) for i, s in jobs]
-    out = run_batch(_start_task, tasks, workers=workers, scheduler=scheduler, desc="sweep (own)",
-                    keys=[f"point {i}: {s.label}" for i, s in jobs], progress=progress)
-    for (i, s), r in zip(jobs, out):
-        if isinstance(r, TaskError):
-            if isinstance(r.exception, InputError):
-                raise r.exception
-            r = _failed(probs[i], solver, f"task failed: {r.error}")
-        _keep(best, tried, i, s.label, r, probs[i].objective)
-    return best, tried
