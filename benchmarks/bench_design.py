@@ -10,10 +10,13 @@ measures whatever the default path is:
 2. an 11-point sweep of b = 1.0 ... 3.5 on configs/experimental.yaml with continuation
    (``beamnlp.design.sweep.sweep`` when it exists; 'n/a' otherwise); target <= 5 s;
 3. the exact-integral 20-mode design (experimental motor, the constraint set of
-   configs/experimental.yaml); target <= 3 s, ending ``optimal``;
+   configs/experimental.yaml; ``solve`` designs it by continuation in model order, 3 -> 10 ->
+   20 modes, ``nlp.order_ladder``); target <= 3 s, ending ``optimal``; baseline: the direct
+   run (``order_continuation: false``);
 4. the growth table for 3, 6, 10, 15, 20 modes: time per design, status, iterations, ms per
    iteration, and the fitted time ~ N^k (N = closed-loop state dimension, log-log least
-   squares).
+   squares); above 6 modes the design goes through coarser models (the row names them), so
+   its iterations and ms per iteration are over all of its stages.
 
 Every row prints IPOPT's own time (its algorithm and CasADi's glue) beside the time in the
 function evaluations (the numpy callbacks), from the result's ``extra``.
@@ -46,14 +49,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SWEEP_B = [1.0 + 0.25 * i for i in range(11)]
 
 
-def _median_time(problem, solver, repeats):
+def _median_time(problem, solver, repeats, options=None):
     """Median wall time; every solver under single-threaded BLAS (what nlp.solve uses itself)."""
     from beamnlp.design.nlp_threads import single_thread_blas
     times, res = [], None
     for _ in range(repeats):
         with single_thread_blas():
             t0 = time.perf_counter()
-            res = solve(problem, solver)
+            res = solve(problem, solver, **(options or {}))
             times.append(time.perf_counter() - t0)
     return statistics.median(times), res
 
@@ -168,7 +171,7 @@ def _modes_problem(base, n):
     return replace(base, loops=[ClosedLoop(plant, base.loop.structure)])
 
 
-def bench_modes(modes, repeats: int):
+def bench_modes(modes, repeats: int, baseline: bool = True):
     base = problem_from_config(ROOT / "configs" / "experimental.yaml")
     cons = [k for k, v in (("window", base.estimator_window), ("floor", base.min_imag_lowest)) if v is not None]
     rows = []
@@ -185,9 +188,11 @@ def bench_modes(modes, repeats: int):
         per = t / max(1, it)
         rows.append((N, t, per))
         res[n] = (t, r)
+        oc = r.extra.get("order_continuation")
+        how = "  modes " + " -> ".join(str(st["modes"]) for st in oc["stages"]) if oc else "  direct"
         print(f"  {n:5d}  {N:6d}  {t:15.3f}  {r.status:9s} {r.pi:11.4g}  {it:10d}  {1e3 * per:12.2f}  "
               f"{r.extra.get('time_ipopt_itself_s', float('nan')):16.3f}  "
-              f"{r.extra.get('time_function_evaluations_s', float('nan')):18.3f}", flush=True)
+              f"{r.extra.get('time_function_evaluations_s', float('nan')):18.3f}{how}", flush=True)
     if len(rows) >= 2:
         N, t, per = np.array(rows).T
         k = np.polyfit(np.log(N), np.log(t), 1)[0]
@@ -198,6 +203,13 @@ def bench_modes(modes, repeats: int):
         t, r = res[20]
         ok = "met" if t <= 3.0 and r.status == "optimal" else "NOT met"
         print(f"exact-integral 20-mode design: {t:.3f} s, {r.status} (target <= 3 s, optimal: {ok})")
+        if baseline:
+            # the baseline: the same design without the continuation in model order (one run
+            # on the 20-mode plant from the start), as every session before the eleventh
+            tb, rb = _median_time(_modes_problem(base, 20), "ipopt", repeats, {"order_continuation": False})
+            print(f"  baseline (direct, order_continuation: false): {tb:.3f} s, {rb.status} PI {rb.pi:.4g}, "
+                  f"{rb.extra.get('total_iterations', rb.iterations)} iterations; ratio baseline / default = "
+                  f"{tb / t:.2f}x")
 
 
 VARIANTS = [
@@ -276,7 +288,7 @@ def main(argv=None):
     if a.pi_hessian_starts:
         bench_pi_hessian(a.pi_hessian_starts)
     if not a.skip_modes:
-        bench_modes([int(m) for m in a.modes.split(",")], a.repeats)
+        bench_modes([int(m) for m in a.modes.split(",")], a.repeats, not a.no_baseline)
 
 
 if __name__ == "__main__":

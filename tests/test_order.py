@@ -96,3 +96,49 @@ def test_failed_continuation_runs_the_whole_problem_directly(monkeypatch):
     assert stages[1]["status"] == "failed"
     assert stages[2]["from"].startswith("the start (direct")
     assert calls[-1][0] == 7 and calls[-1][1] != 0
+
+
+def test_multistart_runs_its_starts_on_the_coarse_model_and_refines_the_best():
+    """The default design of a 7-mode plant: the chain and a random start on the 3-mode model,
+    the best refined on the whole plant; the answer is rechecked on the whole plant."""
+    from beamnlp.design.multistart import multistart
+    p = _modes_problem(7)
+    r = multistart(p, count=1, executor=1)
+    ms = r.extra["multistart"]
+    assert ms["model_modes"] == 3 and ms["n_starts"] == 2
+    assert [s["kind"] for s in ms["starts"]] == ["reference-chain", "random"]
+    assert 1 <= len(ms["refined"]) <= 2 and ms["refined"][ms["refined_best"]]["pi"] == r.pi
+    best_coarse = min(s["pi"] for s in ms["starts"] if s["status"] in ("optimal", "feasible"))
+    assert ms["refined"][0]["label"].startswith("the 3-mode answer of start")
+    assert ms["starts"][ms["refined"][0]["from_start"]]["pi"] == best_coarse
+    oc = r.extra["order_continuation"]
+    assert [st["modes"] for st in oc["stages"]] == [7]
+    assert oc["stages"][0]["from"] == "the start (a coarser model's answer)"
+    G = p.loop.gains_vector(r.gains)
+    ok, mr, _, pi, _ = evaluate(p, G)
+    assert ok == r.success and pi == pytest.approx(r.pi, rel=1e-9)
+    assert mr == pytest.approx(np.linalg.eigvals(p.loop.A(G)).real.max(), abs=1e-9)
+    assert "refined from start" in r.message and "3 -> 7 modes" in r.message
+
+
+def test_multistart_falls_back_to_the_whole_plant_when_no_refinement_succeeds(monkeypatch):
+    import beamnlp.design.multistart as M
+    p = _modes_problem(7)
+    real = M.run_starts
+    seen = []
+
+    def fake(problem, starts, **kw):
+        seen.append((problem.loop.plant.n_modes, [s.kind for s in starts], kw["options"].get("order_continuation")))
+        if starts and starts[0].kind == "order-refine":
+            return [make_result(problem, np.full(problem.loop.n_gains, np.nan), solver="ipopt",
+                                status_hint="failed", wall=0.0, iterations=0, message="stub") for _ in starts]
+        if problem.loop.plant.n_modes == 7:         # the fallback: its result does not matter here
+            kw = {**kw, "options": {**kw["options"], "max_iter": 20}}
+        return real(problem, starts, **kw)
+
+    monkeypatch.setattr(M, "run_starts", fake)
+    r = M.multistart(p, count=0, executor=1)
+    assert [s[:2] for s in seen] == [(3, ["reference-chain"]), (7, ["order-refine"]), (7, ["reference-chain"])]
+    assert seen[-1][2] is False                      # the whole plant's own multistart, directly
+    assert "model_modes" not in r.extra["multistart"]
+    assert r.extra["multistart"]["order_continuation_failed"][0]["status"] == "failed"

@@ -58,8 +58,16 @@ def run(args) -> int:
     ms = res.extra.get("multistart")
     if ms:
         sp = ms["spread"]
-        print(f"multistart: {ms['n_starts']} starts, {sp['successes']} successful, {ms['optimal']} optimal; "
+        on = f" on the {ms['model_modes']}-mode model" if ms.get("model_modes") else ""
+        print(f"multistart: {ms['n_starts']} starts{on}, {sp['successes']} successful, {ms['optimal']} optimal; "
               f"PI min {_f(sp['pi_min'])}, median {_f(sp['pi_median'])}, max {_f(sp['pi_max'])}")
+        for rr in ms.get("refined", []):
+            print(f"  refined to the whole plant from start {rr['from_start']}: {rr['status']}, "
+                  f"PI {_f(rr['pi'])}, {rr['iterations']} iterations, {rr['wall_time_s']:.3f} s")
+        oc = res.extra.get("order_continuation")
+        if oc:
+            print("continuation in model order: " + " -> ".join(
+                f"{st['modes']} modes {st['status']} PI {_f(st['pi'])}" for st in oc["stages"]))
     for k, v in res.gains.items():
         print(f"  {k:10s} {v:.6g}" if v is not None else f"  {k:10s} -")
     if res.bound_active:

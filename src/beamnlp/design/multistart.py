@@ -458,7 +458,20 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
         count = problem.multistart if problem.multistart_set else DEFAULT_RANDOM_STARTS
     count = int(count)
     seed = problem.seed if seed is None else int(seed)
+    ladder = []
+    if solver == "ipopt":
+        from .nlp import order_ladder
+        ladder = order_ladder(problem, options)
+    if ladder:
+        return _multistart_by_order(problem, ladder, solver, count, seed, restarts, options, executor,
+                                    progress, extra_starts, t0)
     options = capped_options(problem, solver, options)
+    starts, results = _starts_and_results(problem, solver, count, seed, restarts, options, executor,
+                                          progress, extra_starts)
+    return _assemble(problem, solver, seed, starts, results, time.perf_counter() - t0)
+
+
+def _starts_and_results(problem, solver, count, seed, restarts, options, executor, progress, extra_starts):
     starts = default_starts(problem, count, seed, solver) + list(extra_starts or [])
     results = run_starts(problem, starts, solver=solver, options=options, executor=executor,
                          progress=progress, desc=f"design starts ({solver})")
@@ -468,7 +481,81 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
             results += run_starts(problem, more, solver=solver, options=options, executor=executor,
                                   progress=progress, desc=f"design restarts ({solver})")
             starts += more
-    return _assemble(problem, solver, seed, starts, results, time.perf_counter() - t0)
+    return starts, results
+
+
+#: a multistart of a plant with more modes than ``nlp.ORDER_DIRECT_MAX_MODES`` runs its starts on
+#: the coarsest model of its ladder (``nlp.order_ladder``) and refines up to this many of their
+#: best distinct successful answers up the ladder to the whole plant, one task each ...
+ORDER_REFINE = 2
+#: ... those whose objective is within this factor of the best's (when positive). On the
+#: experimental preset with 20 modes the second-best coarse answer, PI 4140 against 219.1,
+#: took 7.5 s to refine (400 iterations, `feasible` 2.1e4) where the best took 2.0 s
+ORDER_REFINE_WITHIN = 1.5
+
+
+def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options, executor, progress,
+                         extra_starts, t0) -> DesignResult:
+    """The multistart by continuation in model order: every start (the chain, the random
+    starts) on the coarsest model ``ladder[0]``, then the ORDER_REFINE best distinct successful
+    answers refined on the finer models and the whole plant (``nlp.solve`` with
+    ``order_warm_start``), as one batch; the best refined design wins. Measured on the
+    experimental preset with 20 modes (docs/nlp.md, "Continuation in model order"): the random
+    starts run on the whole plant took 7.7 and 8.0 s each and ended at PI 7.8e4 and 5.0e4.
+    ``extra["multistart"]`` is the coarse multistart's record (``model_modes``) with the
+    refined runs (``refined``). When no refined design succeeds, the ordinary multistart of
+    the whole plant runs instead (it gathers the evidence an ``infeasible`` status needs)."""
+    from .nlp import coarse_problem
+    coarse = coarse_problem(problem, ladder[0])
+    opts = {**(options or {}), "order_continuation": False}
+    copts = capped_options(coarse, solver, opts)
+    starts, results = _starts_and_results(coarse, solver, count, seed, restarts, copts, executor, progress,
+                                          extra_starts)
+    rec = _assemble(coarse, solver, seed, starts, results, 0.0)
+    obj = problem.objective
+    ok = sorted((i for i, r in enumerate(results) if r.success and np.isfinite(objective_value(r, obj))),
+                key=lambda i: (objective_value(results[i], obj), i))
+    picked = []
+    for i in ok:
+        v = objective_value(results[i], obj)
+        if picked and v > 0 and v > ORDER_REFINE_WITHIN * objective_value(results[picked[0]], obj):
+            break
+        if all(abs(v - objective_value(results[j], obj)) > 1e-6 * max(1.0, abs(v)) for j in picked):
+            picked.append(i)
+        if len(picked) == ORDER_REFINE:
+            break
+    fine = {**(options or {}), "order_continuation": list(ladder[1:]) or False, "order_warm_start": True}
+    fine = capped_options(problem, solver, fine)
+    refine = [Start("order-refine", coarse.loop.gains_vector(results[i].gains),
+                    f"the {ladder[0]}-mode answer of start {i} ({starts[i].label}), refined") for i in picked]
+    refined = run_starts(problem, refine, solver=solver, options=fine, executor=executor, progress=progress,
+                         desc=f"design refinement ({solver})") if refine else []
+    if not any(r.success for r in refined):
+        log.warning("multistart: no design on the %d-mode model refined to the whole plant; the whole "
+                    "plant's own multistart runs instead", ladder[0])
+        off = {**(options or {}), "order_continuation": False}
+        out = multistart(problem, solver=solver, count=count, seed=seed, restarts=restarts, options=off,
+                         executor=executor, progress=progress, extra_starts=extra_starts)
+        out.extra["multistart"]["order_continuation_failed"] = [
+            {"from_start": i, "status": r.status, "pi": r.pi} for i, r in zip(picked, refined)]
+        return replace(out, wall_time_s=time.perf_counter() - t0)
+    bi = pick_best(refined, obj)
+    best = refined[bi]
+    ms = dict(rec.extra["multistart"])
+    ms["model_modes"] = ladder[0]
+    ms["refined"] = [{"from_start": i, "label": s.label, "status": r.status, "pi": float(r.pi),
+                      "objective_value": objective_value(r, obj), "iterations": int(r.iterations),
+                      "wall_time_s": float(r.wall_time_s)} for i, s, r in zip(picked, refine, refined)]
+    ms["refined_best"] = bi
+    ms["wall_time_s"] = time.perf_counter() - t0
+    ms["total_iterations"] += sum(r.iterations for r in refined)
+    ms["total_function_evaluations"] += sum(r.function_evaluations for r in refined)
+    msg = (best.message + f"; the best of {len(starts)} starts on the {ladder[0]}-mode model "
+           f"({ms['spread']['optimal']} certified there), refined from start {picked[bi]} by continuation "
+           f"in model order, {' -> '.join(str(c) for c in ladder + [problem.loop.plant.n_modes])} modes")
+    log.info("multistart: %d starts on the %d-mode model, %d refined to the whole plant, best %s (%s)",
+             len(starts), ladder[0], len(refine), best.pi, best.status)
+    return replace(best, extra={**best.extra, "multistart": ms}, message=msg, wall_time_s=time.perf_counter() - t0)
 
 
 def _with_evidence(problem, solver, starts, results, bi):

@@ -841,6 +841,9 @@ class IpoptOptions:
     stall_valid_iterations: int | None = None
     #: continuation in model order: ``auto``, false or a list of mode counts (``order_ladder``)
     order_continuation: object = "auto"
+    #: the start is a coarser model's answer: IPOPT starts warm (``_solve_by_order``; set by
+    #: ``multistart``'s refinement of its coarse answers)
+    order_warm_start: bool = False
     #: IPOPT's own options (``max_iter``, ``tol`` ...)
     ipopt: dict = field(default_factory=dict)
 
@@ -966,8 +969,9 @@ def solve(problem: DesignProblem, **options):
     from .nlp_threads import single_thread_blas
     with single_thread_blas():
         ladder = order_ladder(problem, options)
-        if ladder:
-            return _solve_by_order(problem, options, ladder)
+        warm = bool({**(problem.solver_options or {}), **options}.get("order_warm_start", False))
+        if ladder or warm:
+            return _solve_by_order(problem, options, ladder, warm)
         return _solve(problem, **options)
 
 
@@ -1025,19 +1029,21 @@ def coarse_problem(problem: DesignProblem, n_modes: int) -> DesignProblem:
     return replace(problem, loops=[ClosedLoop(lp.plant.truncated(n_modes), lp.structure) for lp in problem.loops])
 
 
-def _solve_by_order(problem: DesignProblem, options: dict, ladder: list):
+def _solve_by_order(problem: DesignProblem, options: dict, ladder: list, warm_start: bool = False):
     """Continuation in model order: ``problem`` on each coarse model of ``ladder`` in turn, the
     first from the problem's start (and its random starts), each next one and last the whole
-    problem from the previous answer (ORDER_STEP_IPOPT, multistart 0). When the whole
-    problem's run from there fails, it runs again directly, as without continuation. The
-    result is the whole problem's; ``extra["order_continuation"]`` lists the stages."""
+    problem from the previous answer (ORDER_STEP_IPOPT, multistart 0). ``warm_start``: the
+    problem's start is itself a coarser model's answer (``multistart``'s refinement), so the
+    first stage starts warm too. When the whole problem's run from there fails, it runs again
+    directly, as without continuation. The result is the whole problem's;
+    ``extra["order_continuation"]`` lists the stages."""
     t0 = time.perf_counter()
     options = dict(options or {})
-    base = {**options, "order_continuation": False}
+    base = {**options, "order_continuation": False, "order_warm_start": False}
     user = set(options) | set(problem.solver_options or {})
     warm = {**{k: v for k, v in ORDER_STEP_IPOPT.items() if k not in user}, **base, "multistart": 0,
             "infeasibility_evidence": False}
-    G, stages, sums = None, [], {"total_iterations": 0, "time_ipopt_runs_s": 0.0,
+    G, stages, sums = (problem.start_vector() if warm_start else None), [], {"total_iterations": 0, "time_ipopt_runs_s": 0.0,
                                  "time_function_evaluations_s": 0.0, "time_ipopt_itself_s": 0.0}
     nfev = 0
 
@@ -1056,7 +1062,7 @@ def _solve_by_order(problem: DesignProblem, options: dict, ladder: list):
         return r
 
     n = _plant_modes(problem)
-    prev = "the start"
+    prev = "the start (a coarser model's answer)" if warm_start else "the start"
     for c in ladder:
         q = coarse_problem(problem, c)
         r = run(q, c, prev)

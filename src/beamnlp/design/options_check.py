@@ -67,7 +67,7 @@ def _order(v, c):
 SCHEMA = {
     "formulation": _choice("eig", "lyapunov"),
     "phase1": as_bool, "verbose": as_bool, "tracking": as_bool, "log_pi": as_bool,
-    "fallback": as_bool, "infeasibility_evidence": as_bool,
+    "fallback": as_bool, "infeasibility_evidence": as_bool, "order_warm_start": as_bool,
     "multistart": _int(0, MAX_MULTISTART), "seed": _int(0, MAX_SEED),
     "lyapunov_eps": _pos, "noise_bandwidth": _pos, "gain_bound": _opt_pos,
     "hessian": _choice("exact", "limited-memory"),
