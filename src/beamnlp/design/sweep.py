@@ -6,9 +6,11 @@ the swept bound. Each point is solved
 1. from its own starts (the problem's start -- for IPOPT through the reference iterator first,
    ``multistart.reference_chain`` with the iterator capped as in ``beamnlp design`` and the
    exact-Hessian run only, kind ``reference-chain-sweep`` -- and its ``multistart`` random starts
-   for the solvers that have them), all points as one batch of the executor;
+   for the solvers that have them);
 2. then by two marches, one from the tightest point to the loosest and one back, run side by
-   side (two tasks of the executor). A march goes point by point and carries the best design so
+   side: every own start and every march step is a task of one growing batch of the executor
+   (``executor.run_dynamic``, ``_pipeline``), a step submitted as soon as its point's own answer
+   and the march's previous step are in. A march goes point by point and carries the best design so
    far: at each point it solves again from the previous point's carried design unless the point's
    own answer is certified ``optimal`` and better (in the objective) -- an IPOPT run from a
    neighbour starts with a small barrier parameter (``multistart.NEIGHBOUR_IPOPT``), and is tried
