@@ -306,16 +306,15 @@ def run_batch(fn, tasks, *, workers=None, scheduler=None, desc="batch", keys=Non
             on_result(i, r)
 
     if scheduler is not None:
-        backend = f"dask {scheduler}"
-        runner = _run_dask
+        backend, runner = f"dask {scheduler}", _dynamic_dask
     elif workers == 1 or n == 1:
-        backend, runner = "1 process (serial)", _run_serial
+        backend, runner = "1 process (serial)", _dynamic_serial
     else:
-        w = min(workers, n)
-        backend, runner = f"{w} local processes", _run_pool
+        backend, runner = f"{min(workers, n)} local processes", _dynamic_pool
+    ready = [(i, i) for i in range(n)]          # a heap already: in task order
     interrupted = False
     try:
-        runner(fn, tasks, keys, got, workers=min(workers, n), scheduler=scheduler)
+        runner(fn, tasks, keys, ready, got, workers=min(workers, n), scheduler=scheduler)
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -400,13 +399,20 @@ def _dynamic_pool(fn, tasks, keys, ready, got, *, workers, **_):
         while ready or futs:
             while ready and len(futs) < workers:
                 _, i = heapq.heappop(ready)
+                if broken:                   # the pool is gone: so is every task still waiting
+                    got(i, TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                                     error="BrokenProcessPool: a worker of the pool died", exception=None))
+                    continue
                 futs[pool.submit(_call, fn, tasks[i], i, keys[i])] = i
+            if not futs:
+                continue
             done, _ = wait(set(futs), return_when=FIRST_COMPLETED)
             for f in sorted(done, key=futs.get):
                 i = futs.pop(f)
                 try:
                     r = f.result()
-                # as in _run_pool: the worker died or the result could not be sent back
+                # the task's failure outside _call: its worker died (BrokenProcessPool) or its
+                # result could not be sent back (pickling); reported as its TaskError
                 except Exception as exc:  # noqa: BLE001
                     broken = True
                     r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
@@ -445,7 +451,8 @@ def _dynamic_dask(fn, tasks, keys, ready, got, *, scheduler, **_):
             i = index[f.key]
             try:
                 r = f.result()
-            # as in _run_dask: the task's failure outside _call on the cluster
+            # the task's failure outside _call on the cluster (e.g. KilledWorker after too many
+            # worker deaths, a result that cannot be deserialised): reported as its TaskError
             except Exception as exc:  # noqa: BLE001
                 r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
                               error=f"{type(exc).__name__}: {exc}", exception=None)
@@ -461,11 +468,6 @@ def _dynamic_dask(fn, tasks, keys, ready, got, *, scheduler, **_):
         client.close()
         if cluster is not None:
             cluster.close()
-
-
-def _run_serial(fn, tasks, keys, got, **_):
-    for i, t in enumerate(tasks):
-        got(i, _call(fn, t, i, keys[i]))
 
 
 _POOL = None          # (workers, ProcessPoolExecutor): kept warm between the batches of one process
@@ -538,35 +540,6 @@ def shutdown_pool(terminate=False):
 atexit.register(shutdown_pool)
 
 
-def _run_pool(fn, tasks, keys, got, *, workers, **_):
-    pool = _get_pool(workers)
-    futs = {}
-    broken = False
-    try:
-        futs = {pool.submit(_call, fn, t, i, keys[i]): i for i, t in enumerate(tasks)}
-        pending = set(futs)
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in sorted(done, key=futs.get):
-                i = futs[f]
-                try:
-                    r = f.result()
-                # the task's failure outside _call: its worker died (BrokenProcessPool) or its
-                # result could not be sent back (pickling); reported as its TaskError
-                except Exception as exc:  # noqa: BLE001
-                    broken = True
-                    r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                                  error=f"{type(exc).__name__}: {exc}", exception=None)
-                got(i, r)
-    except BaseException:
-        for f in futs:
-            f.cancel()
-        shutdown_pool(terminate=True)
-        raise
-    if broken:
-        shutdown_pool(terminate=True)
-
-
 def _dask_client(scheduler):
     try:
         from dask.distributed import Client, LocalCluster
@@ -578,33 +551,3 @@ def _dask_client(scheduler):
                                env={k: "1" for k in _BLAS_ENV + (ENV_WORKERS,)})
         return Client(cluster), cluster
     return Client(scheduler), None
-
-
-def _run_dask(fn, tasks, keys, got, *, scheduler, **_):
-    from dask.distributed import as_completed
-
-    client, cluster = _dask_client(scheduler)
-    futs = []
-    try:
-        futs = client.map(_call, [fn] * len(tasks), tasks, list(range(len(tasks))), keys, pure=False)
-        index = {f.key: i for i, f in enumerate(futs)}
-        for f in as_completed(futs):
-            i = index[f.key]
-            try:
-                r = f.result()
-            # the task's failure outside _call on the cluster (e.g. KilledWorker after too many
-            # worker deaths, a result that cannot be deserialised): reported as its TaskError
-            except Exception as exc:  # noqa: BLE001
-                r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                              error=f"{type(exc).__name__}: {exc}", exception=None)
-            got(i, r)
-    except BaseException:
-        try:
-            client.cancel(futs)
-        except (OSError, RuntimeError, ValueError):  # pragma: no cover - the client is already closing
-            pass
-        raise
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
