@@ -353,7 +353,9 @@ def test_fallback_runs_only_when_the_exact_hessian_run_is_not_certified(exp_prob
                                      ("order_continuation: [0]", "order_continuation"),
                                      ("order_continuation: []", "order_continuation"),
                                      # the thesis plant has 3 modes: no coarser model of 3
-                                     ("order_continuation: [3]", "order_continuation")])
+                                     ("order_continuation: [3]", "order_continuation"),
+                                     # set by the design for its own runs, never by a config
+                                     ("order_warm_start: true", "order_warm_start")])
 def test_bad_strategy_options_are_bad_input(tmp_path, capsys, opt, key):
     cfg = _cfg(tmp_path, f"plant: experimental\nsolver_options: {{{opt}}}\n")
     before = cfg.read_bytes()

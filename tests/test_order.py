@@ -49,6 +49,9 @@ def test_ladder_rule_and_settings():
     assert nlp.order_ladder(replace(p, solver_options={"order_continuation": [4]}), {"order_continuation": False}) == []
     with pytest.raises(ConfigError, match="order_continuation"):
         nlp.order_ladder(p, {"order_continuation": [12]})
+    for bad in ("sometimes", 1, 0, [], [0]):              # a keyword caller's value, as in a config
+        with pytest.raises(ConfigError, match="order_continuation"):
+            nlp.order_ladder(p, {"order_continuation": bad})
 
 
 def test_design_by_continuation_is_the_whole_plants_and_rechecked():

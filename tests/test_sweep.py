@@ -103,6 +103,43 @@ def test_neighbour_runs_start_ipopt_with_a_small_barrier_and_retry_with_the_defa
     assert "mu_init" not in seen[1] and "bound_push" not in seen[1] and seen[1]["strategy"] == "exact-first"
     assert seen[2]["mu_init"] == 0.5 and seen[2]["bound_push"] == 1e-8   # the caller's setting wins
     assert "mu_init" not in seen[3] and "bound_push" not in seen[3]      # random starts: IPOPT's default
+    # a neighbour's answer is on the whole plant: no continuation in model order from it
+    assert seen[0]["order_continuation"] is False and seen[1]["order_continuation"] is False
+    assert "order_continuation" not in seen[3]
+
+
+def test_the_growing_batch_gives_what_own_starts_then_whole_marches_give():
+    """``_pipeline`` (each march step a task as soon as its inputs are in) against the two-phase
+    sweep it replaced: every own start first, then each march from end to end (``_march``), the
+    same bookkeeping after. The same designs at every point, serially and on a pool of 2."""
+    import beamnlp.design.sweep as sw
+    from beamnlp.design.multistart import _start_task
+    p = problem_from_config(CONFIGS / "thesis" / "experimental_gain_norm.yaml")
+    values = [-1.0, -2.0, -3.0, -2.5]
+    res = sweep(p, "max_real", values, solver="reference", executor=1)
+    probs = [sw._with(p, "max_real", v) for v in values]
+    best, tried = [None] * 4, [[] for _ in values]
+    for i, q in enumerate(probs):
+        sw._keep(best, tried, i, "own start", _start_task((q, q.start_vector(), "reference", None, "default")),
+                 p.objective)
+    order = sorted(range(4), key=lambda i: sw.LOOSER["max_real"] * values[i])
+    own = [b[0] for b in best]
+    ran = []
+    for d in (order, order[::-1]):
+        for i, label, r in sw._march((probs, d, own, "max_real", values, "reference", None)):
+            sw._keep(best, tried, i, label, r, p.objective)
+            if label.startswith("from value"):
+                ran.append(r.success)
+    assert sum(ran) >= 2                     # the marches' runs do succeed (not a vacuous match)
+    for i, pt in enumerate(res.points):
+        assert pt.tried[:len(tried[i])] == tried[i]
+        if pt.started_from == best[i][1]:                 # step 3 may still take a tighter design
+            np.testing.assert_array_equal(p.loop.gains_vector(pt.result.gains),
+                                          p.loop.gains_vector(best[i][0].gains))
+    pool = sweep(p, "max_real", values, solver="reference", executor=2)
+    assert [pt.to_json()["result"]["gains"] for pt in pool.points] == \
+        [pt.to_json()["result"]["gains"] for pt in res.points]
+    assert [pt.tried for pt in pool.points] == [pt.tried for pt in res.points]
 
 
 def test_a_failed_warm_neighbour_run_is_tried_again_with_ipopt_s_default(monkeypatch):

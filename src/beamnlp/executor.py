@@ -336,8 +336,9 @@ def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=Non
     tasks take ``priorities``, default their index), and no more tasks are in flight than
     there are workers, so a task added late with a low priority runs before those still
     waiting. On Dask the ready tasks go to the scheduler at once, with those priorities. The
-    rules of ``run_batch`` hold (faults, progress, Ctrl-C, nested batches serial); the results
-    do not depend on the backend as long as each task's result depends only on its inputs."""
+    rules of ``run_batch`` hold (faults, progress, Ctrl-C, nested batches serial). The tasks
+    ``more`` adds, and so their places in the list, may follow the order results arrive in;
+    each task's result does not depend on the backend as long as it depends only on its inputs."""
     import heapq
 
     tasks, keys = list(tasks), [str(k) for k in keys] if keys is not None else [str(i) for i in range(len(tasks))]
@@ -362,6 +363,7 @@ def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=Non
             prog.total += 1
             if prog.bar is not None:
                 prog.bar.total = prog.total
+                prog.bar.refresh()
             heapq.heappush(ready, (pr, len(tasks) - 1))
 
     if scheduler is not None:
@@ -403,7 +405,13 @@ def _dynamic_pool(fn, tasks, keys, ready, got, *, workers, **_):
                     got(i, TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
                                      error="BrokenProcessPool: a worker of the pool died", exception=None))
                     continue
-                futs[pool.submit(_call, fn, tasks[i], i, keys[i])] = i
+                try:
+                    futs[pool.submit(_call, fn, tasks[i], i, keys[i])] = i
+                # the pool broke between a result and this submit (a task added by ``more``)
+                except (RuntimeError, OSError) as exc:           # BrokenProcessPool is a RuntimeError
+                    broken = True
+                    got(i, TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
+                                     error=f"{type(exc).__name__}: {exc}", exception=None))
             if not futs:
                 continue
             done, _ = wait(set(futs), return_when=FIRST_COMPLETED)

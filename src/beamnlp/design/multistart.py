@@ -80,6 +80,11 @@ NEIGHBOUR_IPOPT = WARM_START_IPOPT
 #: iterations on the two presets and 2 % on partial_min_pi, and changed the answer of no run
 #: that ended below PI 600 (80 cut two: example 50.59, experimental 316.5)
 RANDOM_START_STALL_VALID = 100
+#: ... which a sweep point's own chain (kind ``reference-chain-sweep``) takes too, for its IPOPT
+#: run from the iterator's answer (eleventh session): on the 11 b values of configs/experimental.yaml
+#: those runs took 2.41 s against 2.85 s (one serial pass), each ending at the same PI, and both
+#: presets' 11-point sweeps gave the same values and the same winning starts
+SWEEP_CHAIN_STALL_VALID = True
 #: relative size of a warm restart's perturbation (gains x 10^U(-r, r))
 RESTART_SPREAD = 0.15
 #: seed of the default random starts (``multistart: {seed: S}`` overrides)
@@ -206,6 +211,9 @@ def _start_task(task) -> DesignResult:
     kind = task[4] if len(task) > 4 else "given"
     if kind in CHAIN_KINDS:
         cap = None if kind == "reference-chain-full" else CHAIN_REFERENCE_MAX_ITER_PI
+        if kind == "reference-chain-sweep" and solver == "ipopt" and SWEEP_CHAIN_STALL_VALID and \
+                not _user_sets(problem, options, "stall_valid_iterations"):
+            options = {**(options or {}), "stall_valid_iterations": RANDOM_START_STALL_VALID}
         return reference_chain(problem, G, solver, options, reference_max_iter_pi=cap,
                                fallback=kind != "reference-chain-sweep")
     if kind in ("random", "neighbour", "neighbour-retry") and solver == "ipopt":
@@ -216,7 +224,18 @@ def _start_task(task) -> DesignResult:
         if kind == "neighbour":
             options = {**(options or {}), **{k: v for k, v in NEIGHBOUR_IPOPT.items()
                                               if not _user_sets(problem, options, k)}}
+    if kind in ("neighbour", "neighbour-retry") and solver == "ipopt":
+        options = whole_plant_start(problem, options)
     return solve_from(problem, G, solver, options)
+
+
+def whole_plant_start(problem: DesignProblem, options):
+    """``options`` for a run that starts from an answer on the whole plant (a sweep neighbour's,
+    the reference iterator's): no continuation in model order (``nlp.order_ladder``), which
+    would start the coarsest model from it instead, unless the caller or config sets it."""
+    if _user_sets(problem, options, "order_continuation"):
+        return options
+    return {**(options or {}), "order_continuation": False}
 
 
 def _user_sets(problem: DesignProblem, options, key: str) -> bool:
@@ -318,6 +337,7 @@ def reference_chain(problem: DesignProblem, G, solver: str, options=None,
         runs, cands = [], ([cand] if cand.success else [])
         if solver == "ipopt":
             opts.setdefault("phase1", False)
+            opts = whole_plant_start(problem, opts)
             if not _user_sets(problem, opts, "strategy"):
                 # from a feasible point near a minimum, the exact-Hessian run alone first; the
                 # solver's default strategy only when that is not certified (``optimal``: IPOPT's
@@ -505,13 +525,12 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
     ``extra["multistart"]`` is the coarse multistart's record (``model_modes``) with the
     refined runs (``refined``). When no refined design succeeds, the ordinary multistart of
     the whole plant runs instead (it gathers the evidence an ``infeasible`` status needs)."""
-    from .nlp import coarse_problem
+    from .nlp import _plant_modes, coarse_problem
     coarse = coarse_problem(problem, ladder[0])
     opts = {**(options or {}), "order_continuation": False}
     copts = capped_options(coarse, solver, opts)
     starts, results = _starts_and_results(coarse, solver, count, seed, restarts, copts, executor, progress,
                                           extra_starts)
-    rec = _assemble(coarse, solver, seed, starts, results, 0.0)
     obj = problem.objective
     ok = sorted((i for i, r in enumerate(results) if r.success and np.isfinite(objective_value(r, obj))),
                 key=lambda i: (objective_value(results[i], obj), i))
@@ -541,6 +560,7 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
         return replace(out, wall_time_s=time.perf_counter() - t0)
     bi = pick_best(refined, obj)
     best = refined[bi]
+    rec = _assemble(coarse, solver, seed, starts, results, 0.0)        # a coarse start succeeded: no evidence runs
     ms = dict(rec.extra["multistart"])
     ms["model_modes"] = ladder[0]
     ms["refined"] = [{"from_start": i, "label": s.label, "status": r.status, "pi": float(r.pi),
@@ -552,7 +572,7 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
     ms["total_function_evaluations"] += sum(r.function_evaluations for r in refined)
     msg = (best.message + f"; the best of {len(starts)} starts on the {ladder[0]}-mode model "
            f"({ms['spread']['optimal']} certified there), refined from start {picked[bi]} by continuation "
-           f"in model order, {' -> '.join(str(c) for c in ladder + [problem.loop.plant.n_modes])} modes")
+           f"in model order, {' -> '.join(str(c) for c in ladder + [_plant_modes(problem)])} modes")
     log.info("multistart: %d starts on the %d-mode model, %d refined to the whole plant, best %s (%s)",
              len(starts), ladder[0], len(refine), best.pi, best.status)
     return replace(best, extra={**best.extra, "multistart": ms}, message=msg, wall_time_s=time.perf_counter() - t0)

@@ -447,7 +447,7 @@ class _Builder:
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
         # the warm-start solver (``warm_solver``): built when first needed
-        self._nlp, self._user_ipopt, self._warm = (X, f, g, opts), set(ipopt_opts), None
+        self._nlp, self._user_ipopt, self._warm = (X, f, g, opts), {k.split(".")[-1] for k in ipopt_opts}, None
 
     @property
     def warm_solver(self):
@@ -1003,18 +1003,22 @@ def order_ladder(problem: DesignProblem, options=None) -> list:
     (empty: designed directly). ``order_continuation`` (options first, then the config's
     ``solver_options``): ``auto`` (default; ORDER_DIRECT_MAX_MODES, ORDER_FIRST_MODES,
     ORDER_RATIO), ``false`` (off) or a list of mode counts, each below the plant's."""
+    from ..config import Ctx
     from ..errors import ConfigError
+    from .options_check import SCHEMA
     opts = {**(problem.solver_options or {}), **(options or {})}
     setting = opts.get("order_continuation", "auto")
+    if setting is not None:              # a keyword caller's value too, as in a config
+        setting = SCHEMA["order_continuation"](setting, Ctx(problem.source, "solver_options").sub("order_continuation"))
     n = _plant_modes(problem)
     if setting is False or setting is None:
         return []
-    if setting in ("auto", True):
+    if setting is True or setting == "auto":
         if n <= ORDER_DIRECT_MAX_MODES:
             return []
         out = [ORDER_FIRST_MODES]
-        while out[-1] * ORDER_RATIO < n * (1 - 1e-9):
-            out.append(int(round(out[-1] * ORDER_RATIO)))
+        while (nxt := int(round(out[-1] * ORDER_RATIO))) < n:
+            out.append(nxt)
         return out
     counts = sorted({int(c) for c in setting})
     if counts and (counts[0] < 1 or counts[-1] >= n):
@@ -1040,7 +1044,7 @@ def _solve_by_order(problem: DesignProblem, options: dict, ladder: list, warm_st
     t0 = time.perf_counter()
     options = dict(options or {})
     base = {**options, "order_continuation": False, "order_warm_start": False}
-    user = set(options) | set(problem.solver_options or {})
+    user = {k.split(".")[-1] for k in (*options, *(problem.solver_options or {}))}     # "ipopt.mu_init" too
     warm = {**{k: v for k, v in ORDER_STEP_IPOPT.items() if k not in user}, **base, "multistart": 0,
             "infeasibility_evidence": False}
     G, stages, sums = (problem.start_vector() if warm_start else None), [], {"total_iterations": 0, "time_ipopt_runs_s": 0.0,

@@ -67,7 +67,7 @@ def _order(v, c):
 SCHEMA = {
     "formulation": _choice("eig", "lyapunov"),
     "phase1": as_bool, "verbose": as_bool, "tracking": as_bool, "log_pi": as_bool,
-    "fallback": as_bool, "infeasibility_evidence": as_bool, "order_warm_start": as_bool,
+    "fallback": as_bool, "infeasibility_evidence": as_bool,
     "multistart": _int(0, MAX_MULTISTART), "seed": _int(0, MAX_SEED),
     "lyapunov_eps": _pos, "noise_bandwidth": _pos, "gain_bound": _opt_pos,
     "hessian": _choice("exact", "limited-memory"),
@@ -86,6 +86,9 @@ SCHEMA = {
     "bound_push": _pos, "bound_frac": _bound_frac,
 }
 
+
+#: ``solver_options`` keys of design/nlp.py that the design sets for its own runs, never a config
+INTERNAL = ("order_warm_start",)
 
 #: IPOPT's own options with a known type (also names some fields of the other solvers: max_iter)
 IPOPT_TYPED = ("max_iter", "tol", "acceptable_tol", "constr_viol_tol", "acceptable_iter", "print_level",
@@ -162,6 +165,8 @@ def check_solver_options(opts, ctx: Ctx) -> dict:
                 if rk not in ref:
                     raise c.sub(rk).error(f"unknown reference solver option (known: {', '.join(sorted(ref))})")
                 ref[rk](rv, c.sub(rk))
+        elif k in INTERNAL:
+            raise c.error("is set by the design itself (continuation in model order), not by a config")
         elif k in SCHEMA:
             SCHEMA[k](v, c)
         elif k in ref:

@@ -210,6 +210,10 @@ class _March:
     def know(self, i, r) -> None:
         self.own[i] = r
 
+    def stop(self) -> None:
+        """End the march here (what it has given so far stays)."""
+        self.j, self.waiting = len(self.direction), None
+
     def step(self):
         if self.waiting is not None:
             return None
@@ -310,7 +314,12 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
     def step_all():
         new = []
         for mi, m in enumerate(marches):
-            run = m.step()
+            try:
+                run = m.step()
+            except Exception as exc:  # noqa: BLE001 -- as in ``more``: this march ends
+                log.warning("sweep: continuation march %d stopped: %s: %s", mi + 1, type(exc).__name__, exc)
+                m.stop()
+                continue
             if run is not None:
                 owner[count[0]] = ("march", mi)
                 count[0] += 1
@@ -342,7 +351,13 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
                     raise r.exception
                 log.warning("sweep: a continuation step failed (%s); the march gives its point nothing", r.error)
                 r = []
-            m.took(r)
+            try:
+                m.took(r)
+            # the step's bookkeeping here (the recheck of a tighter design, the pick): a failure
+            # ends this march, as a failed march task did, and the sweep goes on
+            except Exception as exc:  # noqa: BLE001
+                log.warning("sweep: continuation march %d stopped: %s: %s", ref + 1, type(exc).__name__, exc)
+                m.stop()
         return step_all()
 
     for i in range(n):                            # points without own starts (none today)
