@@ -482,7 +482,7 @@ _POOL = None          # (workers, ProcessPoolExecutor): kept warm between the ba
 
 
 def _get_pool(workers):
-    """The process pool of ``workers`` spawned processes, reused by later batches of this process.
+    """A process pool of at least ``workers`` spawned processes, reused by later batches of this process.
 
     Spawning a worker and importing numpy, scipy and casadi in it costs a second or more, so
     the pool outlives the batch (shut down at exit, after a failure or Ctrl-C, or by
@@ -492,7 +492,8 @@ def _get_pool(workers):
 
     if _POOL is not None:
         w, pool = _POOL
-        if w == workers and not getattr(pool, "_broken", False):
+        # a larger pool serves too: the runners keep at most ``workers`` tasks in flight
+        if w >= workers and not getattr(pool, "_broken", False):
             return pool
         shutdown_pool()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),

@@ -239,8 +239,9 @@ def whole_plant_start(problem: DesignProblem, options):
 
 
 def _user_sets(problem: DesignProblem, options, key: str) -> bool:
-    """Whether the caller's ``options`` or the config's ``solver_options`` set ``key``."""
-    return key in (options or {}) or key in problem.solver_options
+    """Whether the caller's ``options`` or the config's ``solver_options`` set ``key`` (an IPOPT
+    option also as ``ipopt.<key>``)."""
+    return any(k == key or k == f"ipopt.{key}" for k in (*(options or {}), *(problem.solver_options or {})))
 
 
 def capped_options(problem: DesignProblem, solver: str, options=None):
