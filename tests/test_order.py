@@ -145,3 +145,22 @@ def test_multistart_falls_back_to_the_whole_plant_when_no_refinement_succeeds(mo
     assert seen[-1][2] is False                      # the whole plant's own multistart, directly
     assert "model_modes" not in r.extra["multistart"]
     assert r.extra["multistart"]["order_continuation_failed"][0]["status"] == "failed"
+
+
+def test_beamnlp_design_on_a_7_mode_config_names_the_coarse_model(tmp_path, capsys):
+    import json
+
+    from beamnlp.cli import main
+    cfg = tmp_path / "seven.yaml"
+    cfg.write_text("format: beamnlp-design/1\nplant: {preset: experimental, modes: {integrals: exact, count: 7}}\n"
+                   "controller: {structure: full}\nconstraints: {max_real: -2.5, estimator_window: [-55, -35], "
+                   "min_imag_lowest: 0.8}\nobjective: sensitivity\nsolver: ipopt\nsolver_options: {phase1: false}\n"
+                   "multistart: {count: 1}\n")
+    out = tmp_path / "seven.json"
+    code = main(["design", str(cfg), "--json", str(out), "--workers", "1"])
+    text = capsys.readouterr().out
+    d = json.loads(out.read_text())
+    assert code == (0 if d["status"] in ("optimal", "feasible") else 1)
+    assert "starts on the 3-mode model" in text and "refined to the whole plant from start" in text
+    assert d["extra"]["multistart"]["model_modes"] == 3 and d["extra"]["multistart"]["refined"]
+    assert len(d["eigenvalues"]) == 2 * 8 + 3       # the whole 7-mode loop's
