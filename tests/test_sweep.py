@@ -140,6 +140,11 @@ def test_the_growing_batch_gives_what_own_starts_then_whole_marches_give():
     assert [pt.to_json()["result"]["gains"] for pt in pool.points] == \
         [pt.to_json()["result"]["gains"] for pt in res.points]
     assert [pt.tried for pt in pool.points] == [pt.tried for pt in res.points]
+    import pytest
+    pytest.importorskip("dask.distributed")
+    dask = sweep(p, "max_real", values, solver="reference", executor=(None, "local:2"))
+    assert [pt.to_json()["result"]["gains"] for pt in dask.points] == \
+        [pt.to_json()["result"]["gains"] for pt in res.points]
 
 
 def test_a_failed_warm_neighbour_run_is_tried_again_with_ipopt_s_default(monkeypatch):
