@@ -164,3 +164,12 @@ def test_beamnlp_design_on_a_7_mode_config_names_the_coarse_model(tmp_path, caps
     assert "starts on the 3-mode model" in text and "refined to the whole plant from start" in text
     assert d["extra"]["multistart"]["model_modes"] == 3 and d["extra"]["multistart"]["refined"]
     assert len(d["eigenvalues"]) == 2 * 8 + 3       # the whole 7-mode loop's
+
+
+def test_the_shipped_20_mode_config_goes_through_10_modes():
+    p = problem_from_config(ROOT / "configs" / "experimental_20_modes.yaml")
+    assert p.loop.plant.n_modes == 20 and p.loop.n_states == 45
+    assert nlp.order_ladder(p) == [3, 10]
+    base = problem_from_config(ROOT / "configs" / "experimental.yaml")
+    assert (p.max_real, p.estimator_window, p.min_imag_lowest) == (base.max_real, base.estimator_window,
+                                                                   base.min_imag_lowest)
