@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from .options_check import WARM_START_IPOPT
-from .problem import DesignProblem, DesignResult
+from .problem import DesignProblem, DesignResult, failed_result
 
 log = logging.getLogger(__name__)
 
@@ -376,7 +376,6 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
     ``InputError`` -- is re-raised: that is bad input, not a failed solve)."""
     from ..errors import InputError
     from ..executor import TaskError, run_batch
-    from .problem import make_result
 
     solver = solver or problem.solver
     workers, scheduler = _settings(executor)
@@ -396,8 +395,7 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
         if isinstance(r, TaskError):
             if isinstance(r.exception, InputError):
                 raise r.exception
-            r = make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
-                            status_hint="failed", wall=0.0, iterations=0, message=f"task failed: {r.error}")
+            r = failed_result(problem, solver, f"task failed: {r.error}")
         res.append(r)
     return res
 

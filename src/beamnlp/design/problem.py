@@ -360,6 +360,13 @@ def make_result(problem: DesignProblem, G, *, solver: str, status_hint: str, wal
         bound_active=active_bounds(problem, G, ex.get("gain_bound")) if finite else [])
 
 
+def failed_result(problem: DesignProblem, solver: str, message: str) -> DesignResult:
+    """A ``failed`` result of ``problem`` without gains (NaN), saying why: a run or a batch task
+    that crashed, reported in its slot instead of stopping the batch."""
+    return make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver, status_hint="failed",
+                       wall=0.0, iterations=0, message=message)
+
+
 def _status(problem, G, hint, ok, mr, details, ex):
     """(status, reason to add) by the rules of ``make_result``; records ``ex["kkt"]``."""
     if hint not in STATUSES:

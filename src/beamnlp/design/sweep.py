@@ -36,13 +36,11 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
 from ..errors import InputError
 from ..executor import TaskError
 from .multistart import (Start, _settings, _start_task, _user_sets, capped_options, chain_applies,
                          objective_value, pick_best)
-from .problem import DesignProblem, DesignResult, make_result
+from .problem import DesignProblem, DesignResult, failed_result, make_result
 
 log = logging.getLogger(__name__)
 
@@ -172,7 +170,7 @@ def _run_from(prob, G, solver, options, kind) -> DesignResult:
     except InputError:
         raise
     except Exception as exc:            # noqa: BLE001 -- reported as the run's result
-        return _failed(prob, solver, f"run failed: {exc}")
+        return failed_result(prob, solver, f"run failed: {exc}")
 
 
 def _march(task) -> list:
@@ -331,7 +329,7 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
             if isinstance(r, TaskError):
                 if isinstance(r.exception, InputError):
                     raise r.exception
-                r = _failed(probs[i], solver, f"task failed: {r.error}")
+                r = failed_result(probs[i], solver, f"task failed: {r.error}")
             _keep(best, tried, i, jobs[jp][1].label, r, probs[i].objective)
         for m in marches:
             m.know(i, best[i][0] if best[i] else None)
@@ -375,12 +373,6 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
         if not m.done:                           # a step that cannot run (no own answer came)
             log.warning("sweep: a continuation march stopped before its end")
     return best, tried, [m.out for m in marches]
-
-
-def _failed(prob, solver, message) -> DesignResult:
-    """A failed result of ``prob`` (no gains) that says why."""
-    return make_result(prob, np.full(prob.loop.n_gains, np.nan), solver=solver, status_hint="failed",
-                       wall=0.0, iterations=0, message=message)
 
 
 def _keep(best, tried, i, label, r, obj) -> None:

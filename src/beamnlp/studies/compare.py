@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..design.nlp import random_starts
-from ..design.problem import STATUSES, DesignProblem, problem_from_config
+from ..design.problem import STATUSES, DesignProblem, failed_result, problem_from_config
 from ..design.solvers import solve
 from ..loop.closedloop import ClosedLoop
 from ..plant.model import preset
@@ -225,12 +225,6 @@ def available_solvers(requested=SOLVERS) -> list:
     return out
 
 
-def _crashed(problem, solver, message):
-    from ..design.problem import make_result
-    return make_result(problem, np.full(problem.loop.n_gains, np.nan), solver=solver,
-                       status_hint="failed", wall=0.0, iterations=0, message=message)
-
-
 def _solve_task(task) -> SolveRow:
     """One solve of the batch (top level, so that a process pool or Dask can run it)."""
     problem, solver = task
@@ -243,7 +237,7 @@ def _solve_task(task) -> SolveRow:
         raise
     except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         # a numerical crash of a solver is a result of the comparison, not a crash of it
-        res = _crashed(problem, solver, f"crashed: {exc!r}")
+        res = failed_result(problem, solver, f"crashed: {exc!r}")
     return SolveRow.of(problem, res)
 
 
@@ -258,7 +252,7 @@ def _solve_all(jobs, progress, ex: ExecutorSettings) -> list:
         if isinstance(row, TaskError):
             if isinstance(row.exception, InputError):
                 raise row.exception
-            row = SolveRow.of(p, _crashed(p, s, f"task failed: {row.error}"))
+            row = SolveRow.of(p, failed_result(p, s, f"task failed: {row.error}"))
         if progress:
             log.info("compare: %s: %s: %s, PI %.4g, max Re %.4g, %.2f s", label, s, row.status, row.pi,
                      row.max_real_recomputed, row.wall_time_s)

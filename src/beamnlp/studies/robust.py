@@ -31,7 +31,7 @@ import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
 from ..design.nlp_noise import noise_gain
-from ..design.problem import DesignProblem, problem_from_config
+from ..design.problem import DesignProblem, failed_result, problem_from_config
 from ..design.solvers import solve
 from ..experiment import Experiment
 from ..loop.closedloop import ClosedLoop, Structure, thesis_law_equivalent
@@ -328,14 +328,12 @@ class _Frontier:
 
     def take(self, jobs, results):
         from ..design.multistart import pick_best
-        from ..design.problem import make_result
         from ..executor import TaskError
 
         for (i, label, _), r in zip(jobs, results):
             pr = self.probs[i]
             if isinstance(r, TaskError):
-                r = make_result(pr, np.full(pr.loop.n_gains, np.nan), solver="ipopt", status_hint="failed",
-                                wall=0.0, iterations=0, message=f"task failed: {r.error}")
+                r = failed_result(pr, "ipopt", f"task failed: {r.error}")
             cur = self.best[i]
             n, wall = (cur[2] + 1, cur[3] + r.wall_time_s) if cur else (1, r.wall_time_s)
             if cur is None or pick_best([cur[0], r], pr.objective) == 1:
