@@ -98,11 +98,13 @@ def test_neighbour_runs_start_ipopt_with_a_small_barrier_and_retry_with_the_defa
     ms._start_task((p, G, "ipopt", {"max_iter": 200}, "neighbour-retry"))
     ms._start_task((p, G, "ipopt", {"mu_init": 0.5}, "neighbour"))
     ms._start_task((p, G, "ipopt", None, "random"))
+    ms._start_task((p, G, "ipopt", {"ipopt.mu_init": 0.5}, "neighbour"))
     assert seen[0]["mu_init"] == ms.NEIGHBOUR_IPOPT["mu_init"] and seen[0]["max_iter"] == 200
     assert seen[0]["bound_push"] == seen[0]["bound_frac"] == 1e-8        # the warm start kept
     assert "mu_init" not in seen[1] and "bound_push" not in seen[1] and seen[1]["strategy"] == "exact-first"
     assert seen[2]["mu_init"] == 0.5 and seen[2]["bound_push"] == 1e-8   # the caller's setting wins
     assert "mu_init" not in seen[3] and "bound_push" not in seen[3]      # random starts: IPOPT's default
+    assert "mu_init" not in seen[4] and seen[4]["ipopt.mu_init"] == 0.5   # spelled as IPOPT's, it wins too
     # a neighbour's answer is on the whole plant: no continuation in model order from it
     assert seen[0]["order_continuation"] is False and seen[1]["order_continuation"] is False
     assert "order_continuation" not in seen[3]

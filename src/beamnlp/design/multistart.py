@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from .options_check import WARM_START_IPOPT
+from .options_check import WARM_START_IPOPT, set_keys
 from .problem import DesignProblem, DesignResult, failed_result
 
 log = logging.getLogger(__name__)
@@ -241,7 +241,7 @@ def whole_plant_start(problem: DesignProblem, options):
 def _user_sets(problem: DesignProblem, options, key: str) -> bool:
     """Whether the caller's ``options`` or the config's ``solver_options`` set ``key`` (an IPOPT
     option also as ``ipopt.<key>``)."""
-    return any(k == key or k == f"ipopt.{key}" for k in (*(options or {}), *(problem.solver_options or {})))
+    return key in set_keys(options, problem.solver_options)
 
 
 def capped_options(problem: DesignProblem, solver: str, options=None):

@@ -54,7 +54,7 @@ import numpy as np
 from ..spectral.eigen import eigen
 from .nlp_callbacks import NumpyCallback, StallStop
 from .nlp_model import NLPModel
-from .options_check import WARM_START_IPOPT
+from .options_check import WARM_START_IPOPT, set_keys
 from .nlp_noise import NOISE_BANDWIDTH_RAD_S, POT, noise_gain
 from .nlp_noise import limits as noise_limits
 from .problem import DesignProblem, estimator_rule, estimator_window_eigs, make_result
@@ -447,7 +447,7 @@ class _Builder:
         self.solver = ca.nlpsol("design", "ipopt", {"x": X, "f": f, "g": g}, opts)
         self._g_fun = None
         # the warm-start solver (``warm_solver``): built when first needed
-        self._nlp, self._user_ipopt, self._warm = (X, f, g, opts), {k.split(".")[-1] for k in ipopt_opts}, None
+        self._nlp, self._user_ipopt, self._warm = (X, f, g, opts), set_keys(ipopt_opts), None
 
     @property
     def warm_solver(self):
@@ -1044,7 +1044,7 @@ def _solve_by_order(problem: DesignProblem, options: dict, ladder: list, warm_st
     t0 = time.perf_counter()
     options = dict(options or {})
     base = {**options, "order_continuation": False, "order_warm_start": False}
-    user = {k.split(".")[-1] for k in (*options, *(problem.solver_options or {}))}     # "ipopt.mu_init" too
+    user = set_keys(options, problem.solver_options)
     warm = {**{k: v for k, v in ORDER_STEP_IPOPT.items() if k not in user}, **base, "multistart": 0,
             "infeasibility_evidence": False}
     G, stages, sums = (problem.start_vector() if warm_start else None), [], {"total_iterations": 0, "time_ipopt_runs_s": 0.0,

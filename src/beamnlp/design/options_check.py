@@ -18,6 +18,13 @@ from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str
 #: a coarser model's answer, ``nlp.ORDER_STEP_IPOPT``): the barrier parameter and the bound push
 #: small (reasons and measurements at ``multistart.NEIGHBOUR_IPOPT``)
 WARM_START_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
+def set_keys(*mappings) -> set:
+    """The option names the given mappings set, an IPOPT option spelled ``ipopt.<key>`` as
+    ``<key>``: what a caller or config has chosen, which the design's own defaults for a run
+    (``WARM_START_IPOPT``, ``multistart``'s run settings) must not override."""
+    return {k[len("ipopt."):] if k.startswith("ipopt.") else k for m in mappings for k in (m or {})}
+
+
 #: the most random starts a design may ask for (``multistart.count``, ``solver_options.multistart``)
 MAX_MULTISTART = 1000
 MAX_ITER = 1_000_000
