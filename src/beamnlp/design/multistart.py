@@ -551,8 +551,7 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
     if not any(r.success for r in refined):
         log.warning("multistart: no design on the %d-mode model refined to the whole plant; the whole "
                     "plant's own multistart runs instead", ladder[0])
-        off = {**(options or {}), "order_continuation": False}
-        out = multistart(problem, solver=solver, count=count, seed=seed, restarts=restarts, options=off,
+        out = multistart(problem, solver=solver, count=count, seed=seed, restarts=restarts, options=opts,
                          executor=executor, progress=progress, extra_starts=extra_starts)
         out.extra["multistart"]["order_continuation_failed"] = [
             {"from_start": i, "status": r.status, "pi": r.pi} for i, r in zip(picked, refined)]

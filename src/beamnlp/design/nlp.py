@@ -1020,8 +1020,8 @@ def order_ladder(problem: DesignProblem, options=None) -> list:
         while (nxt := int(round(out[-1] * ORDER_RATIO))) < n:
             out.append(nxt)
         return out
-    counts = sorted({int(c) for c in setting})
-    if counts and (counts[0] < 1 or counts[-1] >= n):
+    counts = sorted(set(setting))              # a non-empty list of counts >= 1 (SCHEMA)
+    if counts[-1] >= n:
         raise ConfigError(f"mode counts must be between 1 and the plant's {n} - 1, got {list(setting)}",
                           file=problem.source, key="solver_options.order_continuation")
     return counts

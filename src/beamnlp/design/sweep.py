@@ -304,10 +304,9 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
     tasks = [("own", (probs[i], s.G, solver, options, s.kind)) for i, s in jobs]
     keys = [f"point {i}: {s.label}" for i, s in jobs]
     prio = [rank[i] for i, _ in jobs]
-    owner = {}                                    # task index -> ("own", job position) | ("march", m)
-    for t in range(len(jobs)):
-        owner[t] = ("own", t)
-    count = [len(jobs)]
+    # the batch's tasks: the own starts (task index = job position), then the march steps in
+    # the order they were added, each march's index here
+    step_march = []
 
     def step_all():
         new = []
@@ -319,8 +318,7 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
                 m.stop()
                 continue
             if run is not None:
-                owner[count[0]] = ("march", mi)
-                count[0] += 1
+                step_march.append(mi)
                 new.append((("march", run), f"march {mi + 1}: {key} = {values[m.waiting[0]]:g}, {run[3]}", -1))
         return new
 
@@ -335,14 +333,14 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
             m.know(i, best[i][0] if best[i] else None)
 
     def more(t, r):
-        kind, ref = owner[t]
-        if kind == "own":
-            i = jobs[ref][0]
-            got_own[i].append((ref, r))
+        if t < len(jobs):
+            i = jobs[t][0]
+            got_own[i].append((t, r))
             left[i] -= 1
             if left[i] == 0:
                 point_known(i)
         else:
+            ref = step_march[t - len(jobs)]
             m = marches[ref]
             if isinstance(r, TaskError):
                 if isinstance(r.exception, InputError):
