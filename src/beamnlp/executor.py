@@ -287,41 +287,10 @@ def run_batch(fn, tasks, *, workers=None, scheduler=None, desc="batch", keys=Non
     silences the bar and the summary line.
     """
     tasks = list(tasks)
-    n = len(tasks)
-    keys = [str(k) for k in keys] if keys is not None else [str(i) for i in range(n)]
-    if len(keys) != n:
-        raise ValueError("run_batch: one key per task")
+    keys = _keys(keys, len(tasks), "run_batch")
     workers, scheduler = resolve(workers, scheduler)
-    results = [None] * n
-    if n == 0:
-        return results
-    prog = _Progress(n, desc, progress)
-
-    def got(i, r):
-        results[i] = r
-        prog.update()
-        if isinstance(r, TaskError):
-            _emit(logging.WARNING, f"{desc}: {r}")
-        if on_result is not None:
-            on_result(i, r)
-
-    if scheduler is not None:
-        backend, runner = f"dask {scheduler}", _dynamic_dask
-    elif workers == 1 or n == 1:
-        backend, runner = "1 process (serial)", _dynamic_serial
-    else:
-        backend, runner = f"{min(workers, n)} local processes", _dynamic_pool
-    ready = [(i, i) for i in range(n)]          # a heap already: in task order
-    interrupted = False
-    try:
-        runner(fn, tasks, keys, ready, got, workers=min(workers, n), scheduler=scheduler)
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
-    finally:
-        failed = sum(isinstance(r, TaskError) for r in results)
-        prog.close(backend, failed, progress, interrupted)
-    return results
+    return _run(fn, tasks, keys, list(range(len(tasks))), on_result, workers=workers, scheduler=scheduler,
+                desc=desc, progress=progress, grows=False)
 
 
 def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=None, desc="batch", keys=None,
@@ -339,14 +308,30 @@ def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=Non
     rules of ``run_batch`` hold (faults, progress, Ctrl-C, nested batches serial). The tasks
     ``more`` adds, and so their places in the list, may follow the order results arrive in;
     each task's result does not depend on the backend as long as it depends only on its inputs."""
-    import heapq
-
-    tasks, keys = list(tasks), [str(k) for k in keys] if keys is not None else [str(i) for i in range(len(tasks))]
-    if len(keys) != len(tasks):
-        raise ValueError("run_dynamic: one key per task")
+    tasks = list(tasks)
+    keys = _keys(keys, len(tasks), "run_dynamic")
     prio = list(priorities) if priorities is not None else list(range(len(tasks)))
     workers, scheduler = resolve(workers, scheduler)
+    return _run(fn, tasks, keys, prio, more, workers=workers, scheduler=scheduler, desc=desc, progress=progress,
+                grows=True)
+
+
+def _keys(keys, n, name) -> list:
+    keys = [str(k) for k in keys] if keys is not None else [str(i) for i in range(n)]
+    if len(keys) != n:
+        raise ValueError(f"{name}: one key per task")
+    return keys
+
+
+def _run(fn, tasks, keys, prio, more, *, workers, scheduler, desc, progress, grows) -> list:
+    """The batch of ``run_batch`` (``grows`` False: ``more`` is its ``on_result``, adding nothing)
+    and ``run_dynamic`` (``more`` may add tasks): the backend, the progress, the results in the
+    order the tasks were added."""
+    import heapq
+
     results = [None] * len(tasks)
+    if not tasks:
+        return results
     ready = [(prio[i], i) for i in range(len(tasks))]
     heapq.heapify(ready)
     prog = _Progress(len(tasks), desc, progress)
@@ -356,7 +341,8 @@ def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=Non
         prog.update()
         if isinstance(r, TaskError):
             _emit(logging.WARNING, f"{desc}: {r}")
-        for task, key, pr in more(i, r) or ():
+        added = more(i, r) if more is not None else None
+        for task, key, pr in (added or ()) if grows else ():
             tasks.append(task)
             keys.append(str(key))
             results.append(None)
@@ -366,16 +352,17 @@ def run_dynamic(fn, tasks, *, more, priorities=None, workers=None, scheduler=Non
                 prog.bar.refresh()
             heapq.heappush(ready, (pr, len(tasks) - 1))
 
+    # a batch that cannot grow needs no more workers than tasks, and one task runs here
+    n_pool = workers if grows else min(workers, len(tasks))
     if scheduler is not None:
         backend, runner = f"dask {scheduler}", _dynamic_dask
-    elif workers == 1:
+    elif workers == 1 or (n_pool == 1 and not grows):
         backend, runner = "1 process (serial)", _dynamic_serial
     else:
-        backend, runner = f"{workers} local processes", _dynamic_pool
+        backend, runner = f"{n_pool} local processes", _dynamic_pool
     interrupted = False
     try:
-        if tasks:
-            runner(fn, tasks, keys, ready, got, workers=workers, scheduler=scheduler)
+        runner(fn, tasks, keys, ready, got, workers=n_pool, scheduler=scheduler)
     except KeyboardInterrupt:
         interrupted = True
         raise
