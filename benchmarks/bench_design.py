@@ -18,6 +18,19 @@ measures whatever the default path is:
    squares); above 6 modes the design goes through coarser models (the row names them), so
    its iterations and ms per iteration are over all of its stages.
 
+Before them, the rows a user waits for from a shell (``--skip-fresh`` skips them): each a new
+process, timed from its start to its exit, median of ``--repeats``:
+
+* ``beamnlp design CONFIG`` (``python -m beamnlp design CONFIG --quiet --json F``: imports, the
+  local pool's start, the multistart, the JSON, the exit) on configs/experimental.yaml,
+  configs/example.yaml and configs/partial_min_pi.yaml, target <= 2 s; beside it, in the same
+  run and alternating with it, the pool's workers spawned instead of forked
+  (``BEAMNLP_POOL_START=spawn``, every session before the twelfth), and their ratio;
+* ``beamnlp design configs/experimental_20_modes.yaml --single`` (the 20-mode design of row 3
+  in a new process), target <= 3 s, ending ``optimal``;
+* the 11-point sweep of row 2 in a new process (``python -c`` through the public API), target
+  <= 5 s.
+
 Every row prints IPOPT's own time (its algorithm and CasADi's glue) beside the time in the
 function evaluations (the numpy callbacks), from the result's ``extra``.
 
@@ -27,7 +40,7 @@ stop of a multistart's runs and without the chain's cap on the reference iterato
 baseline runs alternate, so that a drift of the machine's speed does not bias the ratio.
 
 Usage: python benchmarks/bench_design.py [--repeats 3] [--modes 3,6,10,15,20] [--skip-modes]
-       [--skip-sweep] [--no-baseline] [--reference] [--formulations] [--pi-hessian-starts 9]
+       [--skip-sweep] [--skip-fresh] [--no-baseline] [--reference] [--formulations] [--pi-hessian-starts 9]
 """
 from __future__ import annotations
 
@@ -106,11 +119,89 @@ def _baseline(problem):
 NO_STALL = {"stall_iterations": None, "stall_valid_iterations": None}
 
 
+def _fresh(argv, env_extra=None, json_path=None):
+    """(wall time from start to exit, the result JSON or None, return code) of a new process."""
+    import json
+    import os
+    import subprocess
+
+    env = {**os.environ, **(env_extra or {})}
+    if json_path is not None and os.path.exists(json_path):
+        os.remove(json_path)
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, *argv], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                       text=True)
+    t = time.perf_counter() - t0
+    res = None
+    if json_path is not None and os.path.exists(json_path):
+        with open(json_path) as fh:
+            res = json.load(fh)
+    if r.returncode not in (0, 1):
+        print(f"    (exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]})")
+    return t, res, r.returncode
+
+
+SWEEP_SCRIPT = """
+import sys
+from beamnlp.design.problem import problem_from_config
+from beamnlp.design.sweep import sweep
+if __name__ == "__main__":
+    p = problem_from_config(sys.argv[1])
+    out = sweep(p, "max_real", [-(1.0 + 0.25 * i) for i in range(11)])
+    print(" ".join(f"{pt.result.pi:.4g}" for pt in out.points))
+"""
+
+
+def bench_fresh(repeats: int, baseline: bool = True):
+    import os
+    import tempfile
+
+    tmp = tempfile.mkdtemp(prefix="bench_fresh_")
+    out = os.path.join(tmp, "d.json")
+    print(f"a new process, start to exit (what a user waits for from a shell), median of {repeats}:")
+    for cfg in ("experimental", "example", "partial_min_pi"):
+        argv = ["-m", "beamnlp", "design", str(ROOT / "configs" / f"{cfg}.yaml"), "--quiet", "--json", out]
+        times, tb, last = [], [], None
+        for k in range(repeats):
+            order = ("default", "spawn") if k % 2 == 0 else ("spawn", "default")
+            for name in order if baseline else ("default",):
+                t, res, _ = _fresh(argv, {"BEAMNLP_POOL_START": "spawn"} if name == "spawn" else None, out)
+                (times if name == "default" else tb).append(t)
+                if name == "default":
+                    last = res
+        t = statistics.median(times)
+        ok = "met" if t <= 2.0 and last and last["status"] in ("optimal", "feasible") else "NOT met"
+        status, pi = (last["status"], last["pi"]) if last else ("no result", float("nan"))
+        line = f"  beamnlp design configs/{cfg}.yaml  {t:6.3f} s  {status:9s} PI {pi:9.4g}  (target <= 2 s: {ok})"
+        if baseline:
+            tbm = statistics.median(tb)
+            line += f";  workers spawned: {tbm:.3f} s, ratio {tbm / t:.2f}x"
+        print(line, flush=True)
+    cfg20 = str(ROOT / "configs" / "experimental_20_modes.yaml")
+    times, last = [], None
+    for _ in range(repeats):
+        t, last, _ = _fresh(["-m", "beamnlp", "design", cfg20, "--single", "--quiet", "--json", out], None, out)
+        times.append(t)
+    t = statistics.median(times)
+    ok = "met" if t <= 3.0 and last and last["status"] == "optimal" else "NOT met"
+    print(f"  beamnlp design configs/experimental_20_modes.yaml --single  {t:6.3f} s  "
+          f"{last['status'] if last else 'no result':9s} PI {last['pi'] if last else float('nan'):9.4g}  "
+          f"(target <= 3 s, optimal: {ok})", flush=True)
+    script = os.path.join(tmp, "sweep.py")
+    with open(script, "w") as fh:
+        fh.write(SWEEP_SCRIPT)
+    times = [_fresh([script, str(ROOT / "configs" / "experimental.yaml")])[0] for _ in range(repeats)]
+    t = statistics.median(times)
+    print(f"  11-point b sweep, configs/experimental.yaml, in a new process  {t:6.3f} s  "
+          f"(target <= 5 s: {'met' if t <= 5.0 else 'NOT met'})", flush=True)
+
+
 def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
     from beamnlp.executor import run_batch
     t0 = time.perf_counter()
-    run_batch(abs, [-1, -2], progress=False)            # the pool starts (spawn + imports)
-    print(f"local pool start (spawn, imports): {time.perf_counter() - t0:.3f} s")
+    run_batch(abs, [-1, -2], progress=False)            # the pool starts
+    from beamnlp.executor import pool_start_method
+    print(f"local pool start ({pool_start_method()}, imports): {time.perf_counter() - t0:.3f} s")
     print(f"default design (`beamnlp design`: design.multistart.multistart on a warm pool), median of {repeats}:")
     for cfg in ("experimental", "example"):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
@@ -273,6 +364,7 @@ def main(argv=None):
     ap.add_argument("--modes", default="3,6,10,15,20")
     ap.add_argument("--skip-modes", action="store_true")
     ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--skip-fresh", action="store_true", help="skip the new-process rows")
     ap.add_argument("--no-baseline", action="store_true",
                     help="skip the baseline rows (the default without the stall stop and the chain cap)")
     ap.add_argument("--reference", action="store_true", help="also time the reference iterator")
@@ -280,6 +372,8 @@ def main(argv=None):
     ap.add_argument("--pi-hessian-starts", type=int, default=0, metavar="N",
                     help="also compare exact vs Gauss-Newton PI Hessians over N random starts")
     a = ap.parse_args(argv)
+    if not a.skip_fresh:
+        bench_fresh(a.repeats, not a.no_baseline)
     bench_default(a.repeats, a.reference, not a.no_baseline)
     if not a.skip_sweep:
         bench_sweep(a.repeats, not a.no_baseline)

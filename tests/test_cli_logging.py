@@ -109,3 +109,57 @@ def test_python_warnings_are_one_line_through_the_handler(monkeypatch, capsys):
     monkeypatch.setattr(model, "run", warns)
     assert cli.main(["-q", "model", CFG]) == 0
     assert capsys.readouterr().err == "warning: something to know (RuntimeWarning)\n"
+
+
+def test_the_executable_exits_quickly_with_everything_written_and_no_worker_left(tmp_path):
+    """``python -m beamnlp`` (cli.console) ends with os._exit after the exit handlers: the
+    stdout it printed, the JSON it wrote, its exit code and the pool's shutdown all hold."""
+    import json
+    import signal
+    import time
+
+    out = tmp_path / "d.json"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    env.pop("BEAMNLP_POOL_START", None)
+    proc = subprocess.Popen([sys.executable, "-m", "beamnlp", "design", CFG, "--workers", "2", "--quiet",
+                             "--json", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, env=env)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    lines = stdout.splitlines()
+    assert lines[0].startswith("status: optimal") and lines[-1].startswith("  G_est_ST3"), stdout
+    res = json.loads(out.read_text())
+    assert res["status"] == "optimal" and res["extra"]["multistart"]["n_starts"] == 3
+    left = True
+    for _ in range(100):          # the kept pool's workers were stopped by the exit handlers
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            left = False
+            break
+        time.sleep(0.1)
+    if left:
+        os.killpg(proc.pid, signal.SIGKILL)
+    assert not left
+
+
+@pytest.mark.parametrize("argv, command", [(["design", "c.yaml"], "design"), (["-q", "model", "c.yaml"], "model"),
+                                           (["--help"], None), (["desgn", "c.yaml"], None), ([], None)])
+def test_only_the_command_that_runs_is_imported(argv, command):
+    """A fresh ``beamnlp design`` imports the design's layers only; help and typos see every command."""
+    import json
+
+    code = ("import json, sys; from beamnlp import cli; c = cli._command_in(sys.argv[1:]); "
+            "parser, mods = cli.build_parser(c); print(json.dumps([c, sorted(mods), 'beamnlp.sim' in sys.modules, "
+            "parser.format_usage().split()[-2]]))")
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": str(ROOT / "src")})
+    assert r.returncode == 0, r.stderr
+    c, mods, sim, choices = json.loads(r.stdout)
+    assert c == command
+    if command is not None:
+        assert mods == [command] and sim is False
+    else:
+        assert "simulate" in mods and "design" in mods and sim is True
+    # the usage line lists every command either way
+    assert choices == "{study,model,design,compare,simulate,diagnose,thesis,ist,responses,robust}", r.stdout

@@ -373,3 +373,78 @@ def test_a_command_does_not_leave_its_backend_behind(monkeypatch, tmp_path):
     monkeypatch.setenv("BEAMNLP_WORKERS", "3")
     monkeypatch.delenv("BEAMNLP_DASK_SCHEDULER", raising=False)
     assert resolve(None, None) == (3, None)
+
+
+# --- how the local pool starts its processes -----------------------------------------------
+def worker_view(_):
+    """What a worker sees of the parent's logging and warning display, and its pid."""
+    import logging
+    import warnings
+
+    pkg = logging.getLogger("beamnlp")
+    return {"handlers": len(pkg.handlers) + len(logging.getLogger().handlers), "level": pkg.level,
+            "showwarning_orig": warnings.showwarning is getattr(warnings, "_showwarning_orig", None),
+            "blas_env": os.environ.get("OPENBLAS_NUM_THREADS"), "workers_env": os.environ.get("BEAMNLP_WORKERS")}
+
+
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_fork_and_spawn_pools_give_the_same_results_and_a_clean_worker(method, monkeypatch):
+    """The pool's start method changes how fast its workers are up, nothing they compute or
+    print: a forked worker drops the command's handler and warning display it inherited."""
+    import logging
+    import multiprocessing as mp
+    import warnings
+
+    from beamnlp import executor
+
+    if method not in mp.get_all_start_methods():
+        pytest.skip(f"{method} is not available here")
+    serial = json.dumps(run_batch(seeded_task, TASKS, workers=1, progress=False))
+    monkeypatch.setenv(executor.ENV_POOL_START, method)
+    executor.shutdown_pool()
+    pkg = logging.getLogger("beamnlp")
+    handler, level, shown = logging.StreamHandler(sys.stderr), pkg.level, warnings.showwarning
+    pkg.addHandler(handler)
+    pkg.setLevel(logging.DEBUG)
+    warnings.showwarning = lambda *a, **k: None
+    try:
+        pool = json.dumps(run_batch(seeded_task, TASKS, workers=2, progress=False))
+        assert executor._POOL[1]._mp_context.get_start_method() == method
+        views = run_batch(worker_view, [0, 1], workers=2, progress=False)
+    finally:
+        pkg.removeHandler(handler)
+        pkg.setLevel(level)
+        warnings.showwarning = shown
+        executor.shutdown_pool()
+    assert pool == serial
+    for v in views:
+        assert v == {"handlers": 0, "level": logging.NOTSET, "showwarning_orig": True,
+                     "blas_env": "1", "workers_env": "1"}
+
+
+def test_auto_start_forks_only_on_linux_without_other_python_threads(monkeypatch):
+    import threading
+
+    from beamnlp import executor
+
+    monkeypatch.delenv(executor.ENV_POOL_START, raising=False)
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, daemon=True)
+    t.start()
+    try:
+        assert executor.pool_start_method() == "spawn"      # a thread that could hold a lock
+    finally:
+        stop.set()
+        t.join()
+    if threading.active_count() == 1:
+        assert executor.pool_start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert executor.pool_start_method() == "spawn"
+
+
+def test_a_bad_pool_start_method_is_a_clear_exit_2(monkeypatch, capsys):
+    monkeypatch.setenv("BEAMNLP_POOL_START", "threads")
+    assert main(["design", CONFIG, "--single", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["beamnlp design: key 'BEAMNLP_POOL_START': must be one of auto, fork, spawn, forkserver, "
+                   "got 'threads'"], err

@@ -1,6 +1,4 @@
 """``python -m beamnlp ...``: the same as the ``beamnlp`` command."""
-import sys
+from .cli import console
 
-from .cli import main
-
-sys.exit(main())
+console()

@@ -60,7 +60,14 @@ def _add_verbosity(p, top: bool):
                        help="also debug lines on stderr, with the logger's name")
 
 
-def build_parser():
+def build_parser(only: str | None = None):
+    """The parser and the command modules it imported. ``only``: the command this run will run
+    (``main`` reads it off the command line); the other commands keep their entry in the usage
+    line and the top-level help, but their modules are not imported (a fresh ``beamnlp design``
+    does not pay the import of the simulator, the diagnosis and the studies: about 0.08 s of
+    its 2)."""
+    import importlib.util
+
     parser = _Parser(prog="beamnlp", description="Gain design, simulation and sim-to-real diagnosis "
                      "of a flexible beam on a DC servo motor. Exit codes: 0 success, 1 the run failed "
                      "its goal, 2 bad input.",
@@ -71,17 +78,26 @@ def build_parser():
     sub.required = True
     mods = {}
     for name, help_ in COMMANDS.items():
-        try:
-            mod = importlib.import_module(f"beamnlp.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"beamnlp.commands.{name}":
-                continue             # command not built yet
-            raise
+        if importlib.util.find_spec(f"beamnlp.commands.{name}") is None:
+            continue                 # command not built yet
+        if only is not None and name != only:
+            sub.add_parser(name, help=help_)
+            continue
+        mod = importlib.import_module(f"beamnlp.commands.{name}")
         p = sub.add_parser(name, help=help_, description=(mod.__doc__ or help_).strip().splitlines()[0])
         mod.add_arguments(p)
         _add_verbosity(p, top=False)
         mods[name] = mod
     return parser, mods
+
+
+def _command_in(argv) -> str | None:
+    """The subcommand of ``argv``: its first word that is not an option (the global options
+    take no value), when it names a command; else None (help, a typo: the full parser)."""
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in COMMANDS else None
+    return None
 
 
 class _StderrHandler(logging.StreamHandler):
@@ -147,7 +163,7 @@ def _restore_logging(saved):
 
 
 def main(argv=None) -> int:
-    parser, mods = build_parser()
+    parser, mods = build_parser(_command_in(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     try:
         level = _level(args)
@@ -165,6 +181,33 @@ def main(argv=None) -> int:
         # batches it runs; a caller of main() in the same process (a script, a test) gets its
         # own back (it used to keep the command's: BEAMNLP_WORKERS was then ignored)
         set_defaults(*saved_backend)
+
+
+def console() -> None:
+    """The ``beamnlp`` executable (and ``python -m beamnlp``): ``main()``, then a quick exit.
+
+    After a design, Python's own teardown of the process costs about 0.3 s, nearly all of it
+    unloading the compiled (numba/LLVM) kernels: on this 2-core machine a fresh serial
+    ``beamnlp design configs/experimental.yaml`` ended at 2.14 s with it, 1.81 s without. Once
+    ``main`` has returned there is nothing left to do but flush, so this runs the exit handlers
+    (logging's flush, the kept pool's shutdown, ...), flushes stdout and stderr and ends the
+    process with ``os._exit``. ``main`` itself, for callers in Python, returns as before."""
+    code = main()
+    import atexit
+    import os
+
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:         # pragma: no cover - not CPython: the normal exit
+        sys.exit(code)
+    try:
+        run_exit_handlers()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):     # a closed pipe or stream: nothing more to say
+                pass
+        os._exit(code)
 
 
 def _run(args, mods) -> int:

@@ -5,8 +5,11 @@ order**, wherever they ran:
 
 * ``workers=1``: in this process, one after another (no pool, no pickling);
 * ``workers=N`` (default: the cores this process may use): a local
-  ``concurrent.futures.ProcessPoolExecutor`` of N processes started with ``spawn`` (a fork of
-  a process whose OpenBLAS/CasADi threads are running is not safe), one BLAS thread each;
+  ``concurrent.futures.ProcessPoolExecutor`` of N processes, one BLAS thread each, started by
+  ``fork`` on Linux when this process runs no other Python thread (the workers then inherit
+  the imported modules and the loaded compiled kernels: no second import of numpy, scipy,
+  casadi and numba per worker), else by ``spawn`` (``$BEAMNLP_POOL_START`` = ``fork`` |
+  ``spawn`` | ``forkserver`` chooses; ``pool_start_method()``);
 * ``scheduler=ADDRESS`` (or ``$BEAMNLP_DASK_SCHEDULER``): the same batch on a
   ``dask.distributed.Client(ADDRESS)``; ``scheduler="local:N"`` starts a ``LocalCluster`` of N
   single-threaded worker processes for the batch (tests, benchmarks). Dask is the optional
@@ -44,6 +47,10 @@ from dataclasses import dataclass, field
 MAX_WORKERS = 1024
 ENV_SCHEDULER = "BEAMNLP_DASK_SCHEDULER"
 ENV_WORKERS = "BEAMNLP_WORKERS"
+#: how the local pool starts its processes: ``auto`` (default: ``fork`` where that is safe,
+#: else ``spawn``), ``fork``, ``spawn`` or ``forkserver``
+ENV_POOL_START = "BEAMNLP_POOL_START"
+POOL_START_METHODS = ("auto", "fork", "spawn", "forkserver")
 PROGRESS_DELAY_S = 2.0
 _BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -178,14 +185,37 @@ def dask_available() -> bool:
 
 # ----------------------------------------------------------------------------- the workers
 def _init_worker():
-    """Process-pool initializer: one BLAS thread, nested batches serial, Ctrl-C left to the parent."""
+    """Process-pool initializer: one BLAS thread, nested batches serial, Ctrl-C left to the parent.
+
+    A forked worker also drops what it inherited that belongs to the parent: the kept pool's
+    handle, and the logging and warning display a command set up (a spawned worker starts
+    without them: its warnings go to stderr through logging's last resort, its info lines
+    nowhere), so both kinds of worker print the same."""
     import signal
 
+    global _POOL
     for k in _BLAS_ENV:
         os.environ[k] = "1"
     os.environ[ENV_WORKERS] = "1"
     os.environ.pop(ENV_SCHEDULER, None)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _POOL is not None:            # forked: the parent's pool is not this process's to use
+        _POOL = None
+        _fresh_logging()
+
+
+def _fresh_logging():
+    """Logging and warnings as in a new interpreter (a forked worker's)."""
+    import warnings
+
+    for lg in [logging.getLogger()] + [v for v in logging.Logger.manager.loggerDict.values()
+                                       if isinstance(v, logging.Logger)]:
+        for h in list(lg.handlers):
+            lg.removeHandler(h)
+        lg.setLevel(logging.WARNING if lg is logging.getLogger() else logging.NOTSET)
+        lg.propagate = True
+        lg.disabled = False
+    warnings.showwarning = getattr(warnings, "_showwarning_orig", warnings.showwarning)
 
 
 def _describe(task, limit=300) -> str:
@@ -468,12 +498,40 @@ def _dynamic_dask(fn, tasks, keys, ready, got, *, scheduler, **_):
 _POOL = None          # (workers, ProcessPoolExecutor): kept warm between the batches of one process
 
 
-def _get_pool(workers):
-    """A process pool of at least ``workers`` spawned processes, reused by later batches of this process.
+def pool_start_method() -> str:
+    """How the local pool starts its processes (``$BEAMNLP_POOL_START``, default ``auto``).
 
-    Spawning a worker and importing numpy, scipy and casadi in it costs a second or more, so
-    the pool outlives the batch (shut down at exit, after a failure or Ctrl-C, or by
-    ``shutdown_pool()``). Workers hold no state between tasks that changes a result."""
+    ``auto`` is ``fork`` on Linux when this process runs no Python thread but the main one, else
+    ``spawn``. A forked worker starts in milliseconds with everything this process imported
+    (numpy, scipy, casadi, numba and the compiled kernels it loaded), where a spawned one
+    imports them again: about a second per worker, which is most of a fresh ``beamnlp design``
+    (docs/batches.md "Start-up cost"). The only other threads then are OpenBLAS's idle ones,
+    whose fork handler (``pthread_atfork``) stops them before the fork; a process with Python
+    threads (a Dask client, a progress bar's monitor, a caller's own) could hold a lock that
+    the child would wait on forever, so it spawns. macOS and Windows always spawn."""
+    import multiprocessing as mp
+    import threading
+
+    want = os.environ.get(ENV_POOL_START, "").strip().lower() or "auto"
+    if want not in POOL_START_METHODS:
+        raise ExecutorError(f"must be one of {', '.join(POOL_START_METHODS)}, got {want!r}", ENV_POOL_START)
+    if want != "auto":
+        if want not in mp.get_all_start_methods():
+            raise ExecutorError(f"{want!r} is not available on this platform", ENV_POOL_START)
+        return want
+    if sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods() \
+            and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def _get_pool(workers):
+    """A process pool of at least ``workers`` processes, reused by later batches of this process.
+
+    Starting the processes costs a second or more when they are spawned (each imports numpy,
+    scipy and casadi), milliseconds when forked (``pool_start_method``), so the pool outlives
+    the batch (shut down at exit, after a failure or Ctrl-C, or by ``shutdown_pool()``).
+    Workers hold no state between tasks that changes a result."""
     global _POOL
     import multiprocessing as mp
 
@@ -483,9 +541,21 @@ def _get_pool(workers):
         if w >= workers and not getattr(pool, "_broken", False):
             return pool
         shutdown_pool()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+    method = pool_start_method()
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
                                initializer=_init_worker)
     _POOL = (workers, pool)
+    if method == "fork":
+        # a fork pool starts all its processes at its first submit: do it now, while this
+        # process still has no thread of its own (the pool's manager thread starts right after
+        # the forks; a progress bar's monitor thread would start before the first task).
+        # Python >= 3.12 warns on any fork of a process with OS threads: OpenBLAS's idle ones
+        # (see pool_start_method) are the only ones here
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pool.submit(os.getpid).result()
     return pool
 
 
