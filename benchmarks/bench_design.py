@@ -197,11 +197,11 @@ def bench_fresh(repeats: int, baseline: bool = True):
 
 
 def bench_default(repeats: int, reference: bool = False, baseline: bool = True):
-    from beamnlp.executor import run_batch
+    from beamnlp.executor import pool_start_method, run_batch
+    method = pool_start_method()                        # before the pool's own thread exists
     t0 = time.perf_counter()
     run_batch(abs, [-1, -2], progress=False)            # the pool starts
-    from beamnlp.executor import pool_start_method
-    print(f"local pool start ({pool_start_method()}, imports): {time.perf_counter() - t0:.3f} s")
+    print(f"local pool start ({method}): {time.perf_counter() - t0:.3f} s")
     print(f"default design (`beamnlp design`: design.multistart.multistart on a warm pool), median of {repeats}:")
     for cfg in ("experimental", "example"):
         p = problem_from_config(ROOT / "configs" / f"{cfg}.yaml")
