@@ -140,11 +140,63 @@ def test_multistart_falls_back_to_the_whole_plant_when_no_refinement_succeeds(mo
         return real(problem, starts, **kw)
 
     monkeypatch.setattr(M, "run_starts", fake)
+    monkeypatch.setattr(M, "ORDER_PIPELINE", False)          # the two-batch path goes through run_starts
     r = M.multistart(p, count=0, executor=1)
     assert [s[:2] for s in seen] == [(3, ["reference-chain"]), (7, ["order-refine"]), (7, ["reference-chain"])]
     assert seen[-1][2] is False                      # the whole plant's own multistart, directly
     assert "model_modes" not in r.extra["multistart"]
     assert r.extra["multistart"]["order_continuation_failed"][0]["status"] == "failed"
+
+
+def _strip(o):
+    if isinstance(o, dict):
+        return {k: _strip(v) for k, v in o.items() if not (k.endswith("_s") or "time" in k)}
+    if isinstance(o, list):
+        return [_strip(v) for v in o]
+    return o
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_pipelined_refinement_gives_the_two_batch_answer(monkeypatch, workers):
+    """The coarse starts and the refinements as one growing batch (the chain's answer refined
+    early) give the JSON of the two batches, serially and on a pool."""
+    import json
+
+    import beamnlp.design.multistart as M
+    p = _modes_problem(7)
+    got = {}
+    for flag in (True, False):
+        monkeypatch.setattr(M, "ORDER_PIPELINE", flag)
+        r = M.multistart(p, count=1, executor=workers)
+        got[flag] = json.dumps(_strip(r.to_json()), sort_keys=True)
+    assert got[True] == got[False]
+    assert r.success and len(r.extra["multistart"]["refined"]) >= 1
+
+
+def test_an_early_refinement_that_is_not_picked_is_left_out(monkeypatch):
+    """When a random start's coarse answer beats the chain's by more than ORDER_REFINE_WITHIN,
+    the chain's early refinement is not used (and the JSON says so); the answer is the picked
+    start's refinement, as with two batches."""
+    import beamnlp.design.multistart as M
+    p = _modes_problem(7)
+    real = M._start_task
+
+    def worse_chain(task):
+        r = real(task)
+        if task[4] == "reference-chain" and task[0].loop.plant.n_modes == 3:
+            r = replace(r, pi=r.pi * 1e3)               # the chain's coarse answer, made far worse
+        return r
+
+    monkeypatch.setattr(M, "_start_task", worse_chain)
+    out = {}
+    for flag in (True, False):
+        monkeypatch.setattr(M, "ORDER_PIPELINE", flag)
+        out[flag] = M.multistart(p, count=2, executor=1)
+    ms = out[True].extra["multistart"]
+    assert ms["refined_early_unused"] == [0]
+    assert 0 not in [rr["from_start"] for rr in ms["refined"]]
+    assert "refined_early_unused" not in out[False].extra["multistart"]
+    assert out[True].pi == out[False].pi and out[True].gains == out[False].gains
 
 
 def test_beamnlp_design_on_a_7_mode_config_names_the_coarse_model(tmp_path, capsys):

@@ -513,24 +513,15 @@ ORDER_REFINE = 2
 ORDER_REFINE_WITHIN = 1.5
 
 
-def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options, executor, progress,
-                         extra_starts, t0) -> DesignResult:
-    """The multistart by continuation in model order: every start (the chain, the random
-    starts) on the coarsest model ``ladder[0]``, then the ORDER_REFINE best distinct successful
-    answers refined on the finer models and the whole plant (``nlp.solve`` with
-    ``order_warm_start``), as one batch; the best refined design wins. Measured on the
-    experimental preset with 20 modes (docs/nlp.md, "Continuation in model order"): the random
-    starts run on the whole plant took 7.7 and 8.0 s each and ended at PI 7.8e4 and 5.0e4.
-    ``extra["multistart"]`` is the coarse multistart's record (``model_modes``) with the
-    refined runs (``refined``). When no refined design succeeds, the ordinary multistart of
-    the whole plant runs instead (it gathers the evidence an ``infeasible`` status needs)."""
-    from .nlp import _plant_modes, coarse_problem
-    coarse = coarse_problem(problem, ladder[0])
-    opts = {**(options or {}), "order_continuation": False}
-    copts = capped_options(coarse, solver, opts)
-    starts, results = _starts_and_results(coarse, solver, count, seed, restarts, copts, executor, progress,
-                                          extra_starts)
-    obj = problem.objective
+#: the multistart by continuation in model order runs its coarse starts and their refinements as
+#: one growing batch (``_coarse_and_refined``); False: two batches, the coarse starts, then the
+#: refinements (the same results, ``tests/test_order.py``)
+ORDER_PIPELINE = True
+
+
+def _to_refine(results, obj) -> list:
+    """The coarse starts to refine: the ORDER_REFINE best distinct successful answers, those
+    within ORDER_REFINE_WITHIN of the best (indices into ``results``, best first)."""
     ok = sorted((i for i, r in enumerate(results) if r.success and np.isfinite(objective_value(r, obj))),
                 key=lambda i: (objective_value(results[i], obj), i))
     picked = []
@@ -542,12 +533,107 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
             picked.append(i)
         if len(picked) == ORDER_REFINE:
             break
+    return picked
+
+
+def _refine_start(coarse, starts, results, i, modes) -> Start:
+    return Start("order-refine", coarse.loop.gains_vector(results[i].gains),
+                 f"the {modes}-mode answer of start {i} ({starts[i].label}), refined")
+
+
+def _coarse_and_refined(problem, coarse, starts, solver, copts, fine, modes, executor, progress):
+    """The coarse starts and the refinements as one growing batch (``executor.run_dynamic``):
+    the chain's coarse answer -- the best of the coarse starts on the shipped presets -- is
+    refined as soon as it is in, beside the random starts still running; once every coarse
+    answer is in, the picked ones (``_to_refine``, the same rule as two batches) that are not
+    refined yet join the batch. A refinement started early whose start is not picked is left
+    out of the result (it cost a worker's time, nothing else), so the result is that of two
+    batches. Returns (coarse results, picked, their Starts, their refined results)."""
+    from ..errors import InputError
+    from ..executor import TaskError, run_dynamic
+
+    n = len(starts)
+    obj = problem.objective
+    order = sorted(range(n), key=lambda i: (starts[i].kind not in CHAIN_KINDS, i))   # chains first
+    tasks = [(coarse, starts[i].G, solver, copts, starts[i].kind) for i in order]
+    keys = [f"design start {i} ({starts[i].kind}, {modes} modes)" for i in order]
+    results = [None] * n
+    where = {}                           # start index -> task index of its refinement
+    added = [n]                          # the next task's index
+    state = {"left": n, "picked": None}
+
+    def as_result(r, prob):
+        if isinstance(r, TaskError):
+            if isinstance(r.exception, InputError):
+                raise r.exception
+            return failed_result(prob, solver, f"task failed: {r.error}")
+        return r
+
+    def refine_task(i):
+        st = _refine_start(coarse, starts, results, i, modes)
+        where[i] = added[0]
+        added[0] += 1
+        return ((problem, st.G, solver, fine, st.kind), f"design refinement of start {i}", -1)
+
+    def more(ti, r):
+        if ti >= n:
+            return []
+        i = order[ti]
+        results[i] = as_result(r, coarse)
+        state["left"] -= 1
+        new = []
+        if starts[i].kind in CHAIN_KINDS and results[i].success and np.isfinite(objective_value(results[i], obj)):
+            new.append(refine_task(i))
+        if state["left"] == 0:
+            state["picked"] = _to_refine(results, obj)
+            new += [refine_task(j) for j in state["picked"] if j not in where]
+        return new
+
+    workers, scheduler = _settings(executor)
+    out = run_dynamic(_start_task, tasks, more=more, keys=keys, workers=workers, scheduler=scheduler,
+                      progress=progress, desc=f"design starts and refinement ({solver})")
+    picked = state["picked"] or []
+    refine = [_refine_start(coarse, starts, results, i, modes) for i in picked]
+    refined = [as_result(out[where[i]], problem) for i in picked]
+    unused = sorted(i for i in where if i not in picked)
+    if unused:
+        log.info("multistart: the early refinement of start(s) %s was not needed (not among the best "
+                 "coarse answers)", unused)
+    return results, picked, refine, refined, unused
+
+
+def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options, executor, progress,
+                         extra_starts, t0) -> DesignResult:
+    """The multistart by continuation in model order: every start (the chain, the random
+    starts) on the coarsest model ``ladder[0]``, then the ORDER_REFINE best distinct successful
+    answers refined on the finer models and the whole plant (``nlp.solve`` with
+    ``order_warm_start``); the best refined design wins. The coarse starts and the refinements
+    are one growing batch (``_coarse_and_refined``: the chain's coarse answer is refined while
+    the random starts still run; ``ORDER_PIPELINE``), or with warm restarts two batches. Measured on the
+    experimental preset with 20 modes (docs/nlp.md, "Continuation in model order"): the random
+    starts run on the whole plant took 7.7 and 8.0 s each and ended at PI 7.8e4 and 5.0e4.
+    ``extra["multistart"]`` is the coarse multistart's record (``model_modes``) with the
+    refined runs (``refined``). When no refined design succeeds, the ordinary multistart of
+    the whole plant runs instead (it gathers the evidence an ``infeasible`` status needs)."""
+    from .nlp import _plant_modes, coarse_problem
+    coarse = coarse_problem(problem, ladder[0])
+    opts = {**(options or {}), "order_continuation": False}
+    copts = capped_options(coarse, solver, opts)
+    obj = problem.objective
     fine = {**(options or {}), "order_continuation": list(ladder[1:]) or False, "order_warm_start": True}
     fine = capped_options(problem, solver, fine)
-    refine = [Start("order-refine", coarse.loop.gains_vector(results[i].gains),
-                    f"the {ladder[0]}-mode answer of start {i} ({starts[i].label}), refined") for i in picked]
-    refined = run_starts(problem, refine, solver=solver, options=fine, executor=executor, progress=progress,
-                         desc=f"design refinement ({solver})") if refine else []
+    if ORDER_PIPELINE and restarts <= 0:
+        starts = default_starts(coarse, count, seed, solver) + list(extra_starts or [])
+        results, picked, refine, refined, unused = _coarse_and_refined(problem, coarse, starts, solver, copts,
+                                                                       fine, ladder[0], executor, progress)
+    else:
+        unused = []
+        starts, results = _starts_and_results(coarse, solver, count, seed, restarts, copts, executor, progress,
+                                              extra_starts)
+        picked = _to_refine(results, obj)
+        refine = [_refine_start(coarse, starts, results, i, ladder[0]) for i in picked]
+        refined = run_starts(problem, refine, solver=solver, options=fine, executor=executor, progress=progress,
+                             desc=f"design refinement ({solver})") if refine else []
     if not any(r.success for r in refined):
         log.warning("multistart: no design on the %d-mode model refined to the whole plant; the whole "
                     "plant's own multistart runs instead", ladder[0])
@@ -565,6 +651,8 @@ def _multistart_by_order(problem, ladder, solver, count, seed, restarts, options
                       "objective_value": objective_value(r, obj), "iterations": int(r.iterations),
                       "wall_time_s": float(r.wall_time_s)} for i, s, r in zip(picked, refine, refined)]
     ms["refined_best"] = bi
+    if unused:
+        ms["refined_early_unused"] = unused
     ms["wall_time_s"] = time.perf_counter() - t0
     ms["total_iterations"] += sum(r.iterations for r in refined)
     ms["total_function_evaluations"] += sum(r.function_evaluations for r in refined)
