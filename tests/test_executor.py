@@ -448,3 +448,25 @@ def test_a_bad_pool_start_method_is_a_clear_exit_2(monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["beamnlp design: key 'BEAMNLP_POOL_START': must be one of auto, fork, spawn, forkserver, "
                    "got 'threads'"], err
+
+
+def test_a_progress_bar_does_not_make_the_pool_spawn(monkeypatch):
+    """On a terminal the batch's tqdm bar starts a monitor thread; the pool is created before it,
+    so it still forks (a spawn would cost a second per worker)."""
+    import threading
+
+    from beamnlp import executor
+
+    if not sys.platform.startswith("linux") or threading.active_count() != 1:
+        pytest.skip("auto forks only on Linux in a process without other Python threads")
+    monkeypatch.delenv(executor.ENV_POOL_START, raising=False)
+    monkeypatch.setattr(executor, "_stderr_is_tty", lambda: True)
+    monkeypatch.setattr(executor, "_info_shown", lambda: True)
+    executor.shutdown_pool()
+    try:
+        out = run_batch(sleepy_task, [(i, 0.01) for i in range(4)], workers=2, progress=True)
+        assert [o[0] for o in out] == [0, 1, 2, 3]
+        assert executor._POOL[1]._mp_context.get_start_method() == "fork"
+        assert threading.active_count() > 1          # the bar's monitor (and the pool's manager) ran
+    finally:
+        executor.shutdown_pool()

@@ -364,6 +364,15 @@ def _run(fn, tasks, keys, prio, more, *, workers, scheduler, desc, progress, gro
         return results
     ready = [(prio[i], i) for i in range(len(tasks))]
     heapq.heapify(ready)
+    # a batch that cannot grow needs no more workers than tasks, and one task runs here
+    n_pool = workers if grows else min(workers, len(tasks))
+    if scheduler is not None:
+        backend, runner = f"dask {scheduler}", _dynamic_dask
+    elif workers == 1 or (n_pool == 1 and not grows):
+        backend, runner = "1 process (serial)", _dynamic_serial
+    else:
+        backend, runner = f"{n_pool} local processes", _dynamic_pool
+        _get_pool(n_pool)      # before the progress bar, whose monitor thread would make it spawn
     prog = _Progress(len(tasks), desc, progress)
 
     def got(i, r):
@@ -382,14 +391,6 @@ def _run(fn, tasks, keys, prio, more, *, workers, scheduler, desc, progress, gro
                 prog.bar.refresh()
             heapq.heappush(ready, (pr, len(tasks) - 1))
 
-    # a batch that cannot grow needs no more workers than tasks, and one task runs here
-    n_pool = workers if grows else min(workers, len(tasks))
-    if scheduler is not None:
-        backend, runner = f"dask {scheduler}", _dynamic_dask
-    elif workers == 1 or (n_pool == 1 and not grows):
-        backend, runner = "1 process (serial)", _dynamic_serial
-    else:
-        backend, runner = f"{n_pool} local processes", _dynamic_pool
     interrupted = False
     try:
         runner(fn, tasks, keys, ready, got, workers=n_pool, scheduler=scheduler)
@@ -545,6 +546,7 @@ def _get_pool(workers):
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(method),
                                initializer=_init_worker)
     _POOL = (workers, pool)
+    log.debug("local pool of %d processes (%s)", workers, method)
     if method == "fork":
         # a fork pool starts all its processes at its first submit: do it now, while this
         # process still has no thread of its own (the pool's manager thread starts right after
