@@ -436,8 +436,8 @@ def test_auto_start_forks_only_on_linux_without_other_python_threads(monkeypatch
     finally:
         stop.set()
         t.join()
-    if threading.active_count() == 1:
-        assert executor.pool_start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
+    monkeypatch.setattr(threading, "active_count", lambda: 1)     # no thread but the main one
+    assert executor.pool_start_method() == ("fork" if sys.platform.startswith("linux") else "spawn")
     monkeypatch.setattr(sys, "platform", "darwin")
     assert executor.pool_start_method() == "spawn"
 
@@ -450,23 +450,33 @@ def test_a_bad_pool_start_method_is_a_clear_exit_2(monkeypatch, capsys):
                    "got 'threads'"], err
 
 
-def test_a_progress_bar_does_not_make_the_pool_spawn(monkeypatch):
+PROGRESS_FORK_SCRIPT = """
+import sys, threading
+from beamnlp import executor
+executor._stderr_is_tty = lambda: True       # a terminal, and info lines shown: the bar is drawn
+executor._info_shown = lambda: True
+def task(x):
+    return x * x
+if __name__ == "__main__":
+    assert threading.active_count() == 1
+    out = executor.run_batch(task, [0, 1, 2, 3], workers=2, progress=True)
+    print(out, executor._POOL[1]._mp_context.get_start_method(),
+          any(type(t).__name__ == "TMonitor" for t in threading.enumerate()))
+"""
+
+
+def test_a_progress_bar_does_not_make_the_pool_spawn(tmp_path):
     """On a terminal the batch's tqdm bar starts a monitor thread; the pool is created before it,
-    so it still forks (a spawn would cost a second per worker)."""
-    import threading
+    so it still forks (a spawn would cost a second per worker). In a new process: the test
+    process's own threads (Dask's, earlier bars') would make it spawn anyway."""
+    import subprocess
 
-    from beamnlp import executor
-
-    if not sys.platform.startswith("linux") or threading.active_count() != 1:
-        pytest.skip("auto forks only on Linux in a process without other Python threads")
-    monkeypatch.delenv(executor.ENV_POOL_START, raising=False)
-    monkeypatch.setattr(executor, "_stderr_is_tty", lambda: True)
-    monkeypatch.setattr(executor, "_info_shown", lambda: True)
-    executor.shutdown_pool()
-    try:
-        out = run_batch(sleepy_task, [(i, 0.01) for i in range(4)], workers=2, progress=True)
-        assert [o[0] for o in out] == [0, 1, 2, 3]
-        assert executor._POOL[1]._mp_context.get_start_method() == "fork"
-        assert threading.active_count() > 1          # the bar's monitor (and the pool's manager) ran
-    finally:
-        executor.shutdown_pool()
+    if not sys.platform.startswith("linux"):
+        pytest.skip("auto forks only on Linux")
+    script = tmp_path / "bar.py"
+    script.write_text(PROGRESS_FORK_SCRIPT)
+    env = {k: v for k, v in os.environ.items() if k != "BEAMNLP_POOL_START"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["[0,", "1,", "4,", "9]", "fork", "True"], r.stdout
