@@ -121,10 +121,16 @@ def test_the_executable_exits_quickly_with_everything_written_and_no_worker_left
     out = tmp_path / "d.json"
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     env.pop("BEAMNLP_POOL_START", None)
-    proc = subprocess.Popen([sys.executable, "-m", "beamnlp", "design", CFG, "--workers", "2", "--quiet",
-                             "--json", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, env=env)
-    stdout, stderr = proc.communicate(timeout=300)
+    so, se = tmp_path / "stdout", tmp_path / "stderr"
+    with open(so, "w") as fo, open(se, "w") as fe:   # files, not pipes: a leaked worker must not hold them
+        proc = subprocess.Popen([sys.executable, "-m", "beamnlp", "design", CFG, "--workers", "2", "--quiet",
+                                 "--json", str(out)], stdout=fo, stderr=fe, start_new_session=True, env=env)
+        try:
+            proc.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise
+    stdout, stderr = so.read_text(), se.read_text()
     assert proc.returncode == 0, stderr
     lines = stdout.splitlines()
     assert lines[0].startswith("status: optimal") and lines[-1].startswith("  G_est_ST3"), stdout
@@ -163,3 +169,27 @@ def test_only_the_command_that_runs_is_imported(argv, command):
         assert "simulate" in mods and "design" in mods and sim is True
     # the usage line lists every command either way
     assert choices == "{study,model,design,compare,simulate,diagnose,thesis,ist,responses,robust}", r.stdout
+
+
+class _Stream:
+    def __init__(self, exc=None):
+        self.exc, self.text = exc, ""
+
+    def write(self, t):
+        self.text += t
+
+    def flush(self):
+        if self.exc is not None:
+            raise self.exc
+
+
+@pytest.mark.parametrize("exc, code, said", [(None, 0, ""), (BrokenPipeError(), 141, ""),
+                                             (OSError(28, "No space left on device"), 2, "could not write")])
+def test_the_quick_exit_says_when_stdout_could_not_be_written(monkeypatch, exc, code, said):
+    """What Python's own exit would report when the last flush fails, the quick exit reports too."""
+    err = _Stream()
+    monkeypatch.setattr(sys, "stdout", _Stream(exc))
+    monkeypatch.setattr(sys, "stderr", err)
+    assert cli._flush_streams(0) == code
+    assert cli._flush_streams(1) == 1                  # a run that failed keeps its own code
+    assert (said in err.text) if said else err.text == ""

@@ -376,50 +376,66 @@ def test_a_command_does_not_leave_its_backend_behind(monkeypatch, tmp_path):
 
 
 # --- how the local pool starts its processes -----------------------------------------------
-def worker_view(_):
-    """What a worker sees of the parent's logging and warning display, and its pid."""
-    import logging
-    import warnings
+START_METHOD_SCRIPT = """
+import json, logging, os, sys, warnings
+import numpy as np
+from beamnlp import executor
+from beamnlp.blas import _libraries
 
+def seeded(task):
+    base, name, k = task
+    rng = np.random.default_rng(executor.task_seed(base, name, k))
+    A = rng.standard_normal((12, 12))
+    return [float(np.linalg.det(A)), rng.standard_normal(3).tolist()]
+
+def view(_):
     pkg = logging.getLogger("beamnlp")
     return {"handlers": len(pkg.handlers) + len(logging.getLogger().handlers), "level": pkg.level,
             "showwarning_orig": warnings.showwarning is getattr(warnings, "_showwarning_orig", None),
-            "blas_env": os.environ.get("OPENBLAS_NUM_THREADS"), "workers_env": os.environ.get("BEAMNLP_WORKERS")}
+            "blas_threads": sorted({get() for get, _ in _libraries()}),
+            "workers_env": os.environ.get("BEAMNLP_WORKERS")}
+
+if __name__ == "__main__":
+    tasks = [(7, name, k) for name in ("a", "b") for k in range(5)]
+    serial = json.dumps(executor.run_batch(seeded, tasks, workers=1, progress=False))
+    pkg = logging.getLogger("beamnlp")               # what a command installs before its batches
+    pkg.addHandler(logging.StreamHandler(sys.stderr))
+    pkg.setLevel(logging.DEBUG)
+    warnings.showwarning = lambda *a, **k: None
+    pool = json.dumps(executor.run_batch(seeded, tasks, workers=2, progress=False))
+    method = executor._POOL[1]._mp_context.get_start_method()
+    views = executor.run_batch(view, [0, 1], workers=2, progress=False)
+    print(json.dumps({"same": pool == serial, "method": method, "views": views,
+                      "parent_blas": sorted({get() for get, _ in _libraries()})}))
+"""
 
 
 @pytest.mark.parametrize("method", ["fork", "spawn"])
-def test_fork_and_spawn_pools_give_the_same_results_and_a_clean_worker(method, monkeypatch):
+def test_fork_and_spawn_pools_give_the_same_results_and_a_clean_worker(method, tmp_path):
     """The pool's start method changes how fast its workers are up, nothing they compute or
-    print: a forked worker drops the command's handler and warning display it inherited."""
-    import logging
+    print: a forked worker drops the command's handler and warning display it inherited, and
+    runs one BLAS thread while its parent keeps its own count. In a new process (forking the
+    test process, with whatever threads earlier tests left, is what the auto rule avoids)."""
     import multiprocessing as mp
-    import warnings
-
-    from beamnlp import executor
+    import subprocess
 
     if method not in mp.get_all_start_methods():
         pytest.skip(f"{method} is not available here")
-    serial = json.dumps(run_batch(seeded_task, TASKS, workers=1, progress=False))
-    monkeypatch.setenv(executor.ENV_POOL_START, method)
-    executor.shutdown_pool()
-    pkg = logging.getLogger("beamnlp")
-    handler, level, shown = logging.StreamHandler(sys.stderr), pkg.level, warnings.showwarning
-    pkg.addHandler(handler)
-    pkg.setLevel(logging.DEBUG)
-    warnings.showwarning = lambda *a, **k: None
-    try:
-        pool = json.dumps(run_batch(seeded_task, TASKS, workers=2, progress=False))
-        assert executor._POOL[1]._mp_context.get_start_method() == method
-        views = run_batch(worker_view, [0, 1], workers=2, progress=False)
-    finally:
-        pkg.removeHandler(handler)
-        pkg.setLevel(level)
-        warnings.showwarning = shown
-        executor.shutdown_pool()
-    assert pool == serial
-    for v in views:
-        assert v == {"handlers": 0, "level": logging.NOTSET, "showwarning_orig": True,
-                     "blas_env": "1", "workers_env": "1"}
+    script = tmp_path / "start.py"
+    script.write_text(START_METHOD_SCRIPT)
+    env = {**os.environ, "BEAMNLP_POOL_START": method, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.pop(k, None)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["same"] and out["method"] == method
+    for v in out["views"]:
+        assert v["handlers"] == 0 and v["level"] == 0 and v["showwarning_orig"] and v["workers_env"] == "1", v
+        if method == "fork" and v["blas_threads"]:
+            assert v["blas_threads"] == [1], v
+    if method == "fork" and os.cpu_count() > 1 and out["parent_blas"]:
+        assert max(out["parent_blas"]) > 1                 # the parent's own count is restored
 
 
 def test_auto_start_forks_only_on_linux_without_other_python_threads(monkeypatch):

@@ -173,6 +173,67 @@ def test_the_pipelined_refinement_gives_the_two_batch_answer(monkeypatch, worker
     assert r.success and len(r.extra["multistart"]["refined"]) >= 1
 
 
+def _recording(M, monkeypatch, fail_refine=None):
+    """M._start_task recording (kind, modes) of each task it runs; ``fail_refine(n)``: raise
+    on the n-th refinement when it returns an exception."""
+    real, seen = M._start_task, []
+
+    def rec(task):
+        seen.append((task[4], task[0].loop.plant.n_modes))
+        if task[4] == "order-refine" and fail_refine is not None:
+            exc = fail_refine(sum(k == "order-refine" for k, _ in seen))
+            if exc is not None:
+                raise exc
+        return real(task)
+
+    monkeypatch.setattr(M, "_start_task", rec)
+    return seen
+
+
+def test_the_chain_is_refined_before_the_last_coarse_start_runs(monkeypatch):
+    """Serially the growing batch runs the chain, then its refinement (ahead of the random
+    starts still waiting), then the random starts: the refinement does start early."""
+    import beamnlp.design.multistart as M
+    seen = _recording(M, monkeypatch)
+    r = M.multistart(_modes_problem(7), count=2, executor=1)
+    assert seen[:2] == [("reference-chain", 3), ("order-refine", 7)]
+    assert [k for k, _ in seen[2:4]] == ["random", "random"]
+    assert r.extra["multistart"]["refined"][0]["from_start"] == 0
+
+
+def test_the_pipelined_path_falls_back_to_the_whole_plant_when_no_refinement_succeeds(monkeypatch):
+    import beamnlp.design.multistart as M
+    from beamnlp.design.problem import failed_result
+    p = _modes_problem(7)
+    real = M._start_task
+
+    def stub(task):
+        if task[4] == "order-refine":
+            return failed_result(task[0], "ipopt", "stub")
+        if task[0].loop.plant.n_modes == 7:            # the fallback's own runs: short
+            task = (task[0], task[1], task[2], {**(task[3] or {}), "max_iter": 20}, task[4])
+        return real(task)
+
+    monkeypatch.setattr(M, "_start_task", stub)
+    r = M.multistart(p, count=0, executor=1)
+    assert "model_modes" not in r.extra["multistart"]
+    assert r.extra["multistart"]["order_continuation_failed"][0]["status"] == "failed"
+
+
+def test_refinements_lost_with_a_broken_pool_run_again(monkeypatch):
+    """A refinement that failed because the pool broke (a worker died) runs again, as the
+    second of two batches would have: the answer is the one without the loss."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    import beamnlp.design.multistart as M
+    p = _modes_problem(7)
+    clean = M.multistart(p, count=1, executor=1)
+    seen = _recording(M, monkeypatch, fail_refine=lambda n: BrokenProcessPool("a worker died") if n == 1 else None)
+    r = M.multistart(p, count=1, executor=1)
+    assert [k for k, _ in seen].count("order-refine") == 2
+    assert r.pi == clean.pi and r.gains == clean.gains and "model_modes" in r.extra["multistart"]
+
+
 def test_an_early_refinement_that_is_not_picked_is_left_out(monkeypatch):
     """When a random start's coarse answer beats the chain's by more than ORDER_REFINE_WITHIN,
     the chain's early refinement is not used (and the JSON says so); the answer is the picked

@@ -1,4 +1,5 @@
 """``python -m beamnlp ...``: the same as the ``beamnlp`` command."""
 from .cli import console
 
-console()
+if __name__ == "__main__":
+    console()

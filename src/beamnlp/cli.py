@@ -202,12 +202,40 @@ def console() -> None:
     try:
         run_exit_handlers()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):     # a closed pipe or stream: nothing more to say
-                pass
+        code = _flush_streams(code)
         os._exit(code)
+
+
+def _flush_streams(code: int) -> int:
+    """Flush stdout and stderr before ``os._exit``; the exit code says when that lost output, as
+    Python's own exit would: a closed pipe is 141 (``_run``'s code for it), any other write
+    error (a full disk under ``> file``) one line on stderr and 2 (``_run``'s code for an
+    OSError), unless the run had failed already."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        code = code or 141
+    except (OSError, ValueError) as exc:
+        try:
+            sys.stderr.write(f"beamnlp: error: could not write the results to stdout: {exc}\n")
+        except (OSError, ValueError):
+            pass
+        code = code or 2
+    try:
+        sys.stderr.flush()
+    except (OSError, ValueError):                 # nowhere left to say it
+        pass
+    return code
+
+
+def _check_environment():
+    """The environment's settings every command may use, checked before it runs (exit 2)."""
+    from .executor import ExecutorError, pool_start_method
+
+    try:
+        pool_start_method()
+    except ExecutorError as exc:
+        raise InputError(str(exc), key=exc.key) from None
 
 
 def _run(args, mods) -> int:
@@ -215,6 +243,7 @@ def _run(args, mods) -> int:
 
     reset_inputs()               # the files this run reads (outputs may never be one of them)
     try:
+        _check_environment()
         for name in ("out", "json", "rootlocus", "config", "configs", "experiment"):
             if getattr(args, name, None) == "":       # "" would mean the current folder
                 raise InputError("must not be empty", key=f"--{name}")

@@ -29,7 +29,8 @@ Rules every batch follows (docs/batches.md):
 * A task run inside a worker sees ``BEAMNLP_WORKERS=1``, so a batch nested in a task runs
   serially instead of oversubscribing the machine.
 
-This module imports nothing from beamnlp: it sits beside the layers as infrastructure.
+This module imports nothing from beamnlp but ``beamnlp.blas`` (the BLAS thread control, infrastructure
+too): it sits beside the layers as infrastructure.
 """
 from __future__ import annotations
 
@@ -520,8 +521,10 @@ def pool_start_method() -> str:
         if want not in mp.get_all_start_methods():
             raise ExecutorError(f"{want!r} is not available on this platform", ENV_POOL_START)
         return want
-    if sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods() \
-            and threading.active_count() == 1:
+    # (before 3.10.5 a fork pool started its workers on demand, with its own threads running:
+    # CPython gh-90622)
+    if sys.platform.startswith("linux") and sys.version_info >= (3, 10, 5) \
+            and "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
         return "fork"
     return "spawn"
 
@@ -553,11 +556,24 @@ def _get_pool(workers):
         # the forks; a progress bar's monitor thread would start before the first task).
         # Python >= 3.12 warns on any fork of a process with OS threads: OpenBLAS's idle ones
         # (see pool_start_method) are the only ones here
+        # (a message filter, not a category one: the workers inherit this process's filters
+        # as they are at the fork, and keep it). The workers fork inside single_thread_blas():
+        # OpenBLAS's thread count is the parent's at the fork, and the OPENBLAS_NUM_THREADS=1
+        # of _init_worker only acts on a library loaded after it is set, so this is what gives
+        # each forked worker its one BLAS thread (docs/batches.md)
         import warnings
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            pool.submit(os.getpid).result()
+        from .blas import single_thread_blas
+
+        try:
+            with warnings.catch_warnings(), single_thread_blas():
+                warnings.filterwarnings("ignore", message=r"This process .* is multi-threaded, use of fork",
+                                        category=DeprecationWarning)
+                pool.submit(os.getpid).result()
+        # a worker that could not start: the pool is broken, and the batch's runner reports
+        # each of its tasks as a TaskError (BrokenProcessPool), as for a worker lost later
+        except Exception as exc:  # noqa: BLE001
+            log.warning("the local pool's workers did not start (%s: %s)", type(exc).__name__, exc)
     return pool
 
 

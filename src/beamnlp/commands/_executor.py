@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from ..config import load_yaml
 from ..errors import ConfigError
-from ..executor import (MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available,
-                        pool_start_method, set_defaults)
+from ..executor import MAX_WORKERS, ExecutorError, check_scheduler, check_workers, dask_available, set_defaults
 from ..studies import executor_from_config
 
 
@@ -39,7 +38,6 @@ def settings(args, config=None) -> tuple:
     try:
         w = check_workers(getattr(args, "workers", None), "--workers")
         s = check_scheduler(getattr(args, "scheduler", None), "--scheduler")
-        pool_start_method()          # $BEAMNLP_POOL_START, checked before any batch
     except ExecutorError as exc:
         raise ConfigError(str(exc), key=exc.key) from None
     cw, cs = from_config(config)

@@ -594,7 +594,14 @@ def _coarse_and_refined(problem, coarse, starts, solver, copts, fine, modes, exe
                       progress=progress, desc=f"design starts and refinement ({solver})")
     picked = state["picked"] or []
     refine = [_refine_start(coarse, starts, results, i, modes) for i in picked]
-    refined = [as_result(out[where[i]], problem) for i in picked]
+    # a worker that died broke the pool, and every refinement sent to it after that failed with
+    # it: those run again on a new pool, as the second of two batches would have
+    lost = [k for k, i in enumerate(picked) if isinstance(out[where[i]], TaskError)
+            and "BrokenProcessPool" in out[where[i]].error]
+    again = run_starts(problem, [refine[k] for k in lost], solver=solver, options=fine, executor=executor,
+                       progress=progress, desc=f"design refinement ({solver})") if lost else []
+    redo = dict(zip(lost, again))
+    refined = [redo[k] if k in redo else as_result(out[where[i]], problem) for k, i in enumerate(picked)]
     unused = sorted(i for i in where if i not in picked)
     if unused:
         log.info("multistart: the early refinement of start(s) %s was not needed (not among the best "
