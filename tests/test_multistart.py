@@ -204,3 +204,26 @@ def test_run_starts_submits_chains_last_and_returns_start_order(monkeypatch):
     for s, r in zip(starts, res):
         assert r.message.startswith(s.kind)
         assert np.allclose(p.loop.gains_vector(r.gains), s.G)
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_an_option_ipopt_does_not_know_is_one_message_not_one_per_start(tmp_path, capsys, workers):
+    """An IPOPT option IPOPT rejects fails every start the same way: the design says it once,
+    naming the file and key (exit 2), before any start runs; the sweep does the same."""
+    from beamnlp.cli import main
+    from beamnlp.design.problem import problem_from_config
+    from beamnlp.design.sweep import sweep
+    from beamnlp.errors import ConfigError
+
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("format: beamnlp-design/1\nplant: experimental\ncontroller: {structure: full}\n"
+                   "constraints: {max_real: -2.5}\nobjective: sensitivity\nsolver: ipopt\n"
+                   "solver_options: {ipopt.no_such_option: 3}\n")
+    before = cfg.read_bytes()
+    assert main(["design", str(cfg), "--quiet", "--workers", workers]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"beamnlp design: {cfg}, key 'solver_options.ipopt.no_such_option': IPOPT rejected")
+    assert cfg.read_bytes() == before
+    with pytest.raises(ConfigError, match="no_such_option"):
+        sweep(problem_from_config(cfg), "max_real", [-1.0, -2.0], executor=int(workers))

@@ -479,7 +479,8 @@ def multistart(problem: DesignProblem, *, solver: str | None = None, count: int 
     seed = problem.seed if seed is None else int(seed)
     ladder = []
     if solver == "ipopt":
-        from .nlp import order_ladder
+        from .nlp import check_ipopt_options, order_ladder
+        check_ipopt_options(problem, options)        # a bad option: one message, not one per start
         ladder = order_ladder(problem, options)
     if ladder:
         return _multistart_by_order(problem, ladder, solver, count, seed, restarts, options, executor,

@@ -884,6 +884,23 @@ class IpoptOptions:
         return o
 
 
+def check_ipopt_options(problem: DesignProblem, options=None) -> None:
+    """Bad solver options of ``problem`` and ``options`` as one ConfigError naming the key, before
+    any run: the design's own keys through ``IpoptOptions.build``, the IPOPT ones on a
+    one-variable NLP (a few milliseconds). A batch of starts calls it first, so that a key IPOPT
+    does not know is said once, not once per failed start (``multistart``, ``sweep``)."""
+    o = IpoptOptions.build(unit_gsys(problem), options)
+    if not o.ipopt:
+        return
+    x = ca.MX.sym("x")
+    try:
+        ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
+                  {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                   **{(k if "." in k else f"ipopt.{k}"): v for k, v in o.ipopt.items()}})(x0=1.0)
+    except RuntimeError:
+        _name_rejected_option(problem, o.ipopt)
+
+
 def _name_rejected_option(problem: DesignProblem, ipopt_opts: dict):
     """The NLP build failed with IPOPT options given: find the one IPOPT rejects (each alone on
     a one-variable NLP) and raise a ConfigError naming it; return if all are accepted."""

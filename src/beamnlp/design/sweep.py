@@ -110,6 +110,9 @@ def sweep(problem: DesignProblem, key: str, values, *, solver: str = "ipopt", op
         raise ValueError(f"cannot sweep {key!r} (one of {', '.join(LOOSER)})")
     obj = problem.objective
     probs = [_with(problem, key, v) for v in values]
+    if solver == "ipopt":
+        from .nlp import check_ipopt_options
+        check_ipopt_options(problem, options)    # a bad option: one message, not one per run
     options = capped_options(problem, solver, options)     # the multistart's cap per run
     # 1. own starts: the problem's start plus its random starts, each one task
     from .nlp import random_starts
