@@ -496,3 +496,11 @@ def test_a_progress_bar_does_not_make_the_pool_spawn(tmp_path):
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["[0,", "1,", "4,", "9]", "fork", "True"], r.stdout
+
+
+def test_a_fault_report_is_one_line_whatever_the_inputs_repr():
+    from beamnlp.executor import _describe
+
+    d = _describe((np.eye(4), "x" * 500))
+    assert "\n" not in d and d.startswith("(array([[1., 0., 0., 0.], [0., 1.,") and d.endswith("...")
+    assert len(d) == 303

@@ -220,8 +220,10 @@ def _fresh_logging():
 
 
 def _describe(task, limit=300) -> str:
+    """A task's inputs for its fault report: its repr on one line (a numpy array's repr spans
+    several, and a warning is one line), cut at ``limit`` characters."""
     try:
-        s = repr(task)
+        s = " ".join(repr(task).split())
     # a task's own __repr__ may raise anything; the fault report must still be written
     except Exception:  # noqa: BLE001  # pragma: no cover
         s = f"<{type(task).__name__}>"
