@@ -27,7 +27,8 @@ process, timed from its start to its exit, median of ``--repeats``:
   run and alternating with it, the pool's workers spawned instead of forked
   (``BEAMNLP_POOL_START=spawn``, every session before the twelfth), and their ratio;
 * ``beamnlp design configs/experimental_20_modes.yaml --single`` (the 20-mode design of row 3
-  in a new process), target <= 3 s, ending ``optimal``;
+  in a new process), target <= 3 s, ending ``optimal``; and without ``--single`` (its
+  multistart), no target;
 * the 11-point sweep of row 2 in a new process (``python -c`` through the public API), target
   <= 5 s.
 
@@ -187,6 +188,14 @@ def bench_fresh(repeats: int, baseline: bool = True):
     print(f"  beamnlp design configs/experimental_20_modes.yaml --single  {t:6.3f} s  "
           f"{last['status'] if last else 'no result':9s} PI {last['pi'] if last else float('nan'):9.4g}  "
           f"(target <= 3 s, optimal: {ok})", flush=True)
+    times, last = [], None
+    for _ in range(repeats):
+        t, last, _ = _fresh(["-m", "beamnlp", "design", cfg20, "--quiet", "--json", out], None, out)
+        times.append(t)
+    t = statistics.median(times)
+    print(f"  beamnlp design configs/experimental_20_modes.yaml (its multistart: coarse starts, refinement)  "
+          f"{t:6.3f} s  {last['status'] if last else 'no result':9s} PI {last['pi'] if last else float('nan'):9.4g}",
+          flush=True)
     script = os.path.join(tmp, "sweep.py")
     with open(script, "w") as fh:
         fh.write(SWEEP_SCRIPT)
