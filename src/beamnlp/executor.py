@@ -553,16 +553,15 @@ def _get_pool(workers):
     _POOL = (workers, pool)
     log.debug("local pool of %d processes (%s)", workers, method)
     if method == "fork":
-        # a fork pool starts all its processes at its first submit: do it now, while this
+        # A fork pool starts all its processes at its first submit: do it now, while this
         # process still has no thread of its own (the pool's manager thread starts right after
         # the forks; a progress bar's monitor thread would start before the first task).
-        # Python >= 3.12 warns on any fork of a process with OS threads: OpenBLAS's idle ones
-        # (see pool_start_method) are the only ones here
-        # (a message filter, not a category one: the workers inherit this process's filters
-        # as they are at the fork, and keep it). The workers fork inside single_thread_blas():
-        # OpenBLAS's thread count is the parent's at the fork, and the OPENBLAS_NUM_THREADS=1
-        # of _init_worker only acts on a library loaded after it is set, so this is what gives
-        # each forked worker its one BLAS thread (docs/batches.md)
+        # * Python >= 3.12 warns on any fork of a process with OS threads, and OpenBLAS's idle
+        #   ones (see pool_start_method) are the only ones here: that warning is filtered by
+        #   its message, not its category, since the workers keep the filters of the fork.
+        # * The workers fork inside single_thread_blas(): OpenBLAS keeps the parent's thread
+        #   count across the fork, and _init_worker's OPENBLAS_NUM_THREADS=1 only acts on a
+        #   library loaded after it is set, so this gives each forked worker one BLAS thread.
         import warnings
 
         from .blas import single_thread_blas
