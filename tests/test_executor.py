@@ -414,7 +414,7 @@ if __name__ == "__main__":
 def test_fork_and_spawn_pools_give_the_same_results_and_a_clean_worker(method, tmp_path):
     """The pool's start method changes how fast its workers are up, nothing they compute or
     print: a forked worker drops the command's handler and warning display it inherited, and
-    runs one BLAS thread while its parent keeps its own count. In a new process (forking the
+    every worker runs one BLAS thread while the parent keeps its own count. In a new process (forking the
     test process, with whatever threads earlier tests left, is what the auto rule avoids)."""
     import multiprocessing as mp
     import subprocess
@@ -432,7 +432,7 @@ def test_fork_and_spawn_pools_give_the_same_results_and_a_clean_worker(method, t
     assert out["same"] and out["method"] == method
     for v in out["views"]:
         assert v["handlers"] == 0 and v["level"] == 0 and v["showwarning_orig"] and v["workers_env"] == "1", v
-        if method == "fork" and v["blas_threads"]:
+        if v["blas_threads"]:
             assert v["blas_threads"] == [1], v
     if method == "fork" and os.cpu_count() > 1 and out["parent_blas"]:
         assert max(out["parent_blas"]) > 1                 # the parent's own count is restored

@@ -31,7 +31,7 @@ _SCAN: list = [-1, []]
 #: set to "keep" to leave the BLAS thread counts alone
 ENV_BLAS_THREADS = "BEAMNLP_BLAS_THREADS"
 
-__all__ = ["single_thread_blas", "ENV_BLAS_THREADS"]
+__all__ = ["single_thread_blas", "one_blas_thread", "ENV_BLAS_THREADS"]
 
 
 def _libraries():
@@ -100,3 +100,19 @@ def single_thread_blas():
         for s, n in before:
             if n != 1:
                 s(n)
+
+
+def one_blas_thread() -> None:
+    """Set every OpenBLAS loaded now to one thread for the rest of the process (a pool worker's:
+    ``beamnlp.executor``'s initializer). ``OPENBLAS_NUM_THREADS=1`` set in a worker acts only on
+    a library loaded after it, and a spawned worker has loaded numpy's by the time its
+    initializer runs (measured: 2 threads in each worker of a spawned pool of 2 on 2 cores).
+    A no-op with ``BEAMNLP_BLAS_THREADS=keep``."""
+    if os.environ.get(ENV_BLAS_THREADS, "") == "keep":
+        return
+    for g, s in _libraries():
+        try:
+            if int(g()) != 1:
+                s(1)
+        except (OSError, ValueError, TypeError, ctypes.ArgumentError):  # pragma: no cover
+            continue            # a foreign library exporting these names: leave it alone

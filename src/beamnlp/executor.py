@@ -200,6 +200,9 @@ def _init_worker():
     os.environ[ENV_WORKERS] = "1"
     os.environ.pop(ENV_SCHEDULER, None)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .blas import one_blas_thread
+
+    one_blas_thread()                # the env above is too late for the OpenBLAS loaded already
     if _POOL is not None:            # forked: the parent's pool is not this process's to use
         _POOL = None
         _fresh_logging()
