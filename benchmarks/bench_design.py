@@ -179,23 +179,22 @@ def bench_fresh(repeats: int, baseline: bool = True):
             line += f";  workers spawned: {tbm:.3f} s, ratio {tbm / t:.2f}x"
         print(line, flush=True)
     cfg20 = str(ROOT / "configs" / "experimental_20_modes.yaml")
-    times, last = [], None
-    for _ in range(repeats):
-        t, last, _ = _fresh(["-m", "beamnlp", "design", cfg20, "--single", "--quiet", "--json", out], None, out)
-        times.append(t)
-    t = statistics.median(times)
+
+    def median_of(argv):
+        """(median wall time, the last run's result JSON or None) of ``repeats`` new processes."""
+        runs = [_fresh(argv, None, out) for _ in range(repeats)]
+        return statistics.median(t for t, _, _ in runs), runs[-1][1]
+
+    def shown(res):
+        return f"{res['status'] if res else 'no result':9s} PI {res['pi'] if res else float('nan'):9.4g}"
+
+    t, last = median_of(["-m", "beamnlp", "design", cfg20, "--single", "--quiet", "--json", out])
     ok = "met" if t <= 3.0 and last and last["status"] == "optimal" else "NOT met"
-    print(f"  beamnlp design configs/experimental_20_modes.yaml --single  {t:6.3f} s  "
-          f"{last['status'] if last else 'no result':9s} PI {last['pi'] if last else float('nan'):9.4g}  "
+    print(f"  beamnlp design configs/experimental_20_modes.yaml --single  {t:6.3f} s  {shown(last)}  "
           f"(target <= 3 s, optimal: {ok})", flush=True)
-    times, last = [], None
-    for _ in range(repeats):
-        t, last, _ = _fresh(["-m", "beamnlp", "design", cfg20, "--quiet", "--json", out], None, out)
-        times.append(t)
-    t = statistics.median(times)
+    t, last = median_of(["-m", "beamnlp", "design", cfg20, "--quiet", "--json", out])
     print(f"  beamnlp design configs/experimental_20_modes.yaml (its multistart: coarse starts, refinement)  "
-          f"{t:6.3f} s  {last['status'] if last else 'no result':9s} PI {last['pi'] if last else float('nan'):9.4g}",
-          flush=True)
+          f"{t:6.3f} s  {shown(last)}", flush=True)
     script = os.path.join(tmp, "sweep.py")
     with open(script, "w") as fh:
         fh.write(SWEEP_SCRIPT)

@@ -84,16 +84,7 @@ def single_thread_blas():
     if os.environ.get(ENV_BLAS_THREADS, "") == "keep":
         yield
         return
-    libs = _libraries()
-    before = []
-    for g, s in libs:
-        try:
-            n = int(g())
-            before.append((s, n))
-            if n != 1:
-                s(1)
-        except (OSError, ValueError, TypeError, ctypes.ArgumentError):  # pragma: no cover
-            continue            # a foreign library exporting these names: leave it alone
+    before = _to_one_thread()
     try:
         yield
     finally:
@@ -102,17 +93,25 @@ def single_thread_blas():
                 s(n)
 
 
+def _to_one_thread() -> list:
+    """Every OpenBLAS loaded now at one thread; returns [(set, count before), ...]."""
+    before = []
+    for g, s in _libraries():
+        try:
+            n = int(g())
+            before.append((s, n))
+            if n != 1:
+                s(1)
+        except (OSError, ValueError, TypeError, ctypes.ArgumentError):  # pragma: no cover
+            continue            # a foreign library exporting these names: leave it alone
+    return before
+
+
 def one_blas_thread() -> None:
     """Set every OpenBLAS loaded now to one thread for the rest of the process (a pool worker's:
     ``beamnlp.executor``'s initializer). ``OPENBLAS_NUM_THREADS=1`` set in a worker acts only on
     a library loaded after it, and a spawned worker has loaded numpy's by the time its
     initializer runs (measured: 2 threads in each worker of a spawned pool of 2 on 2 cores).
     A no-op with ``BEAMNLP_BLAS_THREADS=keep``."""
-    if os.environ.get(ENV_BLAS_THREADS, "") == "keep":
-        return
-    for g, s in _libraries():
-        try:
-            if int(g()) != 1:
-                s(1)
-        except (OSError, ValueError, TypeError, ctypes.ArgumentError):  # pragma: no cover
-            continue            # a foreign library exporting these names: leave it alone
+    if os.environ.get(ENV_BLAS_THREADS, "") != "keep":
+        _to_one_thread()

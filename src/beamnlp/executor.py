@@ -408,6 +408,11 @@ def _run(fn, tasks, keys, prio, more, *, workers, scheduler, desc, progress, gro
     return results
 
 
+def _lost(i, tasks, keys, error) -> TaskError:
+    """The TaskError of task i that failed outside ``_call`` (its worker, the pool, the cluster)."""
+    return TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]), error=error, exception=None)
+
+
 def _dynamic_serial(fn, tasks, keys, ready, got, **_):
     import heapq
 
@@ -426,16 +431,14 @@ def _dynamic_pool(fn, tasks, keys, ready, got, *, workers, **_):
             while ready and len(futs) < workers:
                 _, i = heapq.heappop(ready)
                 if broken:                   # the pool is gone: so is every task still waiting
-                    got(i, TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                                     error="BrokenProcessPool: a worker of the pool died", exception=None))
+                    got(i, _lost(i, tasks, keys, "BrokenProcessPool: a worker of the pool died"))
                     continue
                 try:
                     futs[pool.submit(_call, fn, tasks[i], i, keys[i])] = i
                 # the pool broke between a result and this submit (a task added by ``more``)
                 except (RuntimeError, OSError) as exc:           # BrokenProcessPool is a RuntimeError
                     broken = True
-                    got(i, TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                                     error=f"{type(exc).__name__}: {exc}", exception=None))
+                    got(i, _lost(i, tasks, keys, f"{type(exc).__name__}: {exc}"))
             if not futs:
                 continue
             done, _ = wait(set(futs), return_when=FIRST_COMPLETED)
@@ -447,8 +450,7 @@ def _dynamic_pool(fn, tasks, keys, ready, got, *, workers, **_):
                 # result could not be sent back (pickling); reported as its TaskError
                 except Exception as exc:  # noqa: BLE001
                     broken = True
-                    r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                                  error=f"{type(exc).__name__}: {exc}", exception=None)
+                    r = _lost(i, tasks, keys, f"{type(exc).__name__}: {exc}")
                 got(i, r)
     except BaseException:
         for f in futs:
@@ -486,8 +488,7 @@ def _dynamic_dask(fn, tasks, keys, ready, got, *, scheduler, **_):
             # the task's failure outside _call on the cluster (e.g. KilledWorker after too many
             # worker deaths, a result that cannot be deserialised): reported as its TaskError
             except Exception as exc:  # noqa: BLE001
-                r = TaskError(index=i, key=keys[i], inputs=_describe(tasks[i]),
-                              error=f"{type(exc).__name__}: {exc}", exception=None)
+                r = _lost(i, tasks, keys, f"{type(exc).__name__}: {exc}")
             got(i, r)
             submit_ready(ac)
     except BaseException:
@@ -562,15 +563,11 @@ def _get_pool(workers):
         # * Python >= 3.12 warns on any fork of a process with OS threads, and OpenBLAS's idle
         #   ones (see pool_start_method) are the only ones here: that warning is filtered by
         #   its message, not its category, since the workers keep the filters of the fork.
-        # * The workers fork inside single_thread_blas(): OpenBLAS keeps the parent's thread
-        #   count across the fork, and _init_worker's OPENBLAS_NUM_THREADS=1 only acts on a
-        #   library loaded after it is set, so this gives each forked worker one BLAS thread.
+        # (One BLAS thread per worker: _init_worker, for forked and spawned ones alike.)
         import warnings
 
-        from .blas import single_thread_blas
-
         try:
-            with warnings.catch_warnings(), single_thread_blas():
+            with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message=r"This process .* is multi-threaded, use of fork",
                                         category=DeprecationWarning)
                 pool.submit(os.getpid).result()

@@ -373,9 +373,8 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
                executor=None, progress=False, desc="multistart") -> list:
     """Every start of ``starts`` solved as one batch; DesignResults in start order. A start
     whose task raised becomes a ``failed`` result naming the error (a bad option -- an
-    ``InputError`` -- is re-raised: that is bad input, not a failed solve)."""
-    from ..errors import InputError
-    from ..executor import TaskError, run_batch
+    ``InputError`` -- is re-raised: that is bad input, not a failed solve; ``task_result``)."""
+    from ..executor import run_batch
 
     solver = solver or problem.solver
     workers, scheduler = _settings(executor)
@@ -390,14 +389,21 @@ def run_starts(problem: DesignProblem, starts: list, *, solver: str | None = Non
     out = [None] * len(starts)
     for i, r in zip(order, got):
         out[i] = r
-    res = []
-    for s, r in zip(starts, out):
-        if isinstance(r, TaskError):
-            if isinstance(r.exception, InputError):
-                raise r.exception
-            r = failed_result(problem, solver, f"task failed: {r.error}")
-        res.append(r)
-    return res
+    return [task_result(r, problem, solver) for r in out]
+
+
+def task_result(r, problem: DesignProblem, solver: str) -> DesignResult:
+    """A design task's slot of a batch as a DesignResult: a task that raised is a ``failed``
+    result naming the error, except a bad option (an ``InputError``), which is re-raised:
+    that is bad input, not a failed solve."""
+    from ..errors import InputError
+    from ..executor import TaskError
+
+    if isinstance(r, TaskError):
+        if isinstance(r.exception, InputError):
+            raise r.exception
+        return failed_result(problem, solver, f"task failed: {r.error}")
+    return r
 
 
 # ---------------------------------------------------------------------- the start set
@@ -549,8 +555,8 @@ def _coarse_and_refined(problem, coarse, starts, solver, copts, fine, modes, exe
     answer is in, the picked ones (``_to_refine``, the same rule as two batches) that are not
     refined yet join the batch. A refinement started early whose start is not picked is left
     out of the result (it cost a worker's time, nothing else), so the result is that of two
-    batches. Returns (coarse results, picked, their Starts, their refined results)."""
-    from ..errors import InputError
+    batches. Returns (coarse results, picked, their Starts, their refined results, the starts
+    refined early but not picked)."""
     from ..executor import TaskError, run_dynamic
 
     n = len(starts)
@@ -559,28 +565,21 @@ def _coarse_and_refined(problem, coarse, starts, solver, copts, fine, modes, exe
     tasks = [(coarse, starts[i].G, solver, copts, starts[i].kind) for i in order]
     keys = [f"design start {i} ({starts[i].kind}, {modes} modes)" for i in order]
     results = [None] * n
-    where = {}                           # start index -> task index of its refinement
-    added = [n]                          # the next task's index
+    # start index -> (task index, Start) of its refinement: every task added is a refinement,
+    # so the k-th one added is task n + k
+    where = {}
     state = {"left": n, "picked": None}
-
-    def as_result(r, prob):
-        if isinstance(r, TaskError):
-            if isinstance(r.exception, InputError):
-                raise r.exception
-            return failed_result(prob, solver, f"task failed: {r.error}")
-        return r
 
     def refine_task(i):
         st = _refine_start(coarse, starts, results, i, modes)
-        where[i] = added[0]
-        added[0] += 1
+        where[i] = (n + len(where), st)
         return ((problem, st.G, solver, fine, st.kind), f"design refinement of start {i}", -1)
 
     def more(ti, r):
         if ti >= n:
             return []
         i = order[ti]
-        results[i] = as_result(r, coarse)
+        results[i] = task_result(r, coarse, solver)
         state["left"] -= 1
         new = []
         if starts[i].kind in CHAIN_KINDS and results[i].success and np.isfinite(objective_value(results[i], obj)):
@@ -594,15 +593,15 @@ def _coarse_and_refined(problem, coarse, starts, solver, copts, fine, modes, exe
     out = run_dynamic(_start_task, tasks, more=more, keys=keys, workers=workers, scheduler=scheduler,
                       progress=progress, desc=f"design starts and refinement ({solver})")
     picked = state["picked"] or []
-    refine = [_refine_start(coarse, starts, results, i, modes) for i in picked]
+    refine = [where[i][1] for i in picked]
+    slots = [out[where[i][0]] for i in picked]
     # a worker that died broke the pool, and every refinement sent to it after that failed with
     # it: those run again on a new pool, as the second of two batches would have
-    lost = [k for k, i in enumerate(picked) if isinstance(out[where[i]], TaskError)
-            and "BrokenProcessPool" in out[where[i]].error]
+    lost = [k for k, r in enumerate(slots) if isinstance(r, TaskError) and "BrokenProcessPool" in r.error]
     again = run_starts(problem, [refine[k] for k in lost], solver=solver, options=fine, executor=executor,
                        progress=progress, desc=f"design refinement ({solver})") if lost else []
     redo = dict(zip(lost, again))
-    refined = [redo[k] if k in redo else as_result(out[where[i]], problem) for k, i in enumerate(picked)]
+    refined = [redo[k] if k in redo else task_result(r, problem, solver) for k, r in enumerate(slots)]
     unused = sorted(i for i in where if i not in picked)
     if unused:
         log.info("multistart: the early refinement of start(s) %s was not needed (not among the best "

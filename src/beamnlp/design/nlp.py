@@ -892,25 +892,27 @@ def check_ipopt_options(problem: DesignProblem, options=None) -> None:
     o = IpoptOptions.build(unit_gsys(problem), options)
     if not o.ipopt:
         return
-    x = ca.MX.sym("x")
     try:
-        ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
-                  {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                   **{(k if "." in k else f"ipopt.{k}"): v for k, v in o.ipopt.items()}})(x0=1.0)
+        _probe_ipopt(o.ipopt)
     except RuntimeError:
         _name_rejected_option(problem, o.ipopt)
+
+
+def _probe_ipopt(ipopt_opts: dict) -> None:
+    """IPOPT with these options on a one-variable NLP (RuntimeError when it rejects one)."""
+    x = ca.MX.sym("x")
+    ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
+              {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+               **{(k if "." in k else f"ipopt.{k}"): v for k, v in ipopt_opts.items()}})(x0=1.0)
 
 
 def _name_rejected_option(problem: DesignProblem, ipopt_opts: dict):
     """The NLP build failed with IPOPT options given: find the one IPOPT rejects (each alone on
     a one-variable NLP) and raise a ConfigError naming it; return if all are accepted."""
     from ..errors import ConfigError
-    x = ca.MX.sym("x")
     for k, v in ipopt_opts.items():
         try:
-            ca.nlpsol("probe", "ipopt", {"x": x, "f": x ** 2},
-                      {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                       (k if "." in k else f"ipopt.{k}"): v})(x0=1.0)
+            _probe_ipopt({k: v})
         except RuntimeError as exc:
             raise ConfigError(f"IPOPT rejected this option: {str(exc).splitlines()[-1][:200]}",
                               file=problem.source, key=f"solver_options.{k}") from None

@@ -18,6 +18,8 @@ from ..config import Ctx, as_bool, as_float, as_float_list, as_int, as_str
 #: a coarser model's answer, ``nlp.ORDER_STEP_IPOPT``): the barrier parameter and the bound push
 #: small (reasons and measurements at ``multistart.NEIGHBOUR_IPOPT``)
 WARM_START_IPOPT = {"mu_init": 1e-3, "bound_push": 1e-8, "bound_frac": 1e-8}
+
+
 def set_keys(*mappings) -> set:
     """The option names the given mappings set, an IPOPT option spelled ``ipopt.<key>`` as
     ``<key>``: what a caller or config has chosen, which the design's own defaults for a run
@@ -58,6 +60,7 @@ def _bound_frac(v, c):
     if x > 0.5:
         raise c.error(f"must be in (0, 0.5], got {x}")
     return x
+
 
 def _order(v, c):
     """``order_continuation``: auto, true, false or a list of mode counts (design/nlp.py

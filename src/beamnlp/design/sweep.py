@@ -39,7 +39,7 @@ from dataclasses import dataclass, field, replace
 from ..errors import InputError
 from ..executor import TaskError
 from .multistart import (Start, _settings, _start_task, _user_sets, capped_options, chain_applies,
-                         objective_value, pick_best)
+                         objective_value, pick_best, task_result)
 from .problem import DesignProblem, DesignResult, failed_result, make_result
 
 log = logging.getLogger(__name__)
@@ -327,11 +327,7 @@ def _pipeline(probs, jobs, order, key, values, solver, options, executor, progre
 
     def point_known(i):
         for jp, r in sorted(got_own[i], key=lambda c: c[0]):
-            if isinstance(r, TaskError):
-                if isinstance(r.exception, InputError):
-                    raise r.exception
-                r = failed_result(probs[i], solver, f"task failed: {r.error}")
-            _keep(best, tried, i, jobs[jp][1].label, r, probs[i].objective)
+            _keep(best, tried, i, jobs[jp][1].label, task_result(r, probs[i], solver), probs[i].objective)
         for m in marches:
             m.know(i, best[i][0] if best[i] else None)
 

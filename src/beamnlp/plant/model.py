@@ -128,8 +128,6 @@ class Plant:
         to the hub or to one mode (the modes are uncoupled but for the hub), so for
         ``build_plant``'s plants this equals building with ``count=n_modes``. Used by the
         design's continuation in model order (``design.nlp``, ``order_continuation``)."""
-        from dataclasses import replace
-
         k = int(n_modes)
         if not 1 <= k <= self.n_modes:
             raise ValueError(f"cannot truncate a {self.n_modes}-mode plant to {n_modes} modes")
@@ -142,10 +140,10 @@ class Plant:
             out.setflags(write=False)
             return out
 
-        return replace(self, M=cut(self.M), C=cut(self.C), K=cut(self.K), B=cut(self.B),
-                       T=cut(self.T, rows=False),
-                       phi2=None if self.phi2 is None else np.array(self.phi2[:k]),
-                       beta_l=None if self.beta_l is None else np.array(self.beta_l[:k]))
+        return self.with_changes(M=cut(self.M), C=cut(self.C), K=cut(self.K), B=cut(self.B),
+                                 T=cut(self.T, rows=False),
+                                 phi2=None if self.phi2 is None else np.array(self.phi2[:k]),
+                                 beta_l=None if self.beta_l is None else np.array(self.beta_l[:k]))
 
     def with_changes(self, **kw) -> "Plant":
         """A copy with some fields replaced (the plant itself is frozen)."""
